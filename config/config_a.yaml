@@ -1,0 +1,43 @@
+# Configuration A: all three sensors (upper, lower, wrist) -- the baseline.
+# ROS 2 parameter file, loaded unchanged by the fusion and admittance nodes
+# and by `exo tune`. Names and bounds: src/exo_fusion/exo_fusion/params.py.
+#
+# Why these values
+# ----------------
+# noise.*: diag R of the full set [N²·m²]. Each variance says how well a
+#   sensor's joint torque stands for the operator's effort on that joint; it
+#   covers sensor noise (Mini40: ~0.02 N, ~0.5 mN·m at rest) and, much larger,
+#   cuff and soft-tissue dynamics and misalignment, so it is tuned, not
+#   measured. Per joint the combined standard deviation is 0.05 N·m
+#   (shoulder, J1-3), 0.03 N·m (J4-5) and 0.01 N·m (wrist, J6-7), split
+#   between the sensors by trust: on J1-3 the shares 0.511 / 0.256 / 0.233
+#   (upper / lower / wrist) reproduce the paper's eqs. 25-26 (the lower
+#   sensor's share of joint 1 is 0.256 in A and 0.767 once compensated in B);
+#   on J4-5 the nearer lower sensor gets 0.6, the wrist 0.4.
+# process_noise: diag Q_Γ [N²·m²/s²] of the random walk (eq. 4), the expected
+#   rate of change of the operator's joint torques (σ ≈ 6.3, 3.9, 1.3 N·m/s).
+#   With R above it sets the steady-state gain to about 0.06-0.12 per 1 ms
+#   step: a fusion time constant of 8-16 ms, well above the < 10 Hz band of
+#   voluntary arm forces and far below the admittance time constants.
+# time_constant, gain: eq. 15 makes each joint a spring 1/a [N·m/rad] with a
+#   damper τ/a [N·m·s/rad] about the hanging posture. a is chosen so that
+#   holding the end of a joint's range costs at most about 25 % of Table I's
+#   limit (e.g. J1 at 90°: 1.57 rad / 0.5 = 3.1 N·m, 20 % of 15.6 N·m); τ of
+#   50-100 ms gives damping of 0.03-0.2 N·m·s/rad, which feels responsive
+#   yet filters the last of the sensor noise. Exact discretisation (eq. 16)
+#   is stable for any τ > 0 at 1 kHz.
+/**:
+  ros__parameters:
+    sensors: [upper, lower, wrist]
+    compensate: true
+    filter: time_varying
+    compensation:
+      takeover: proximal
+    sample_period: 0.001
+    process_noise: [40.0, 40.0, 40.0, 15.0, 15.0, 1.6, 1.6]
+    noise:
+      upper: [4.9e-3, 4.9e-3, 4.9e-3]
+      lower: [9.8e-3, 9.8e-3, 9.8e-3, 1.5e-3, 1.5e-3]
+      wrist: [1.07e-2, 1.07e-2, 1.07e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4]
+    time_constant: [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05]
+    gain: [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0]

@@ -1,0 +1,21 @@
+# Configuration B: lower and wrist sensors (the upper cuff detached).
+# The noise values are the full set's baseline R; the reduced set's
+# compensated R̃ (eq. 24) is derived from them, never typed by hand.
+# With compensate: false the filter runs the full-set R with the missing
+# rows removed (the paper's 'uncompensated' case). See config_a.yaml for
+# the reasoning behind every value.
+/**:
+  ros__parameters:
+    sensors: [lower, wrist]
+    compensate: true
+    filter: time_varying
+    compensation:
+      takeover: proximal
+    sample_period: 0.001
+    process_noise: [40.0, 40.0, 40.0, 15.0, 15.0, 1.6, 1.6]
+    noise:
+      upper: [4.9e-3, 4.9e-3, 4.9e-3]
+      lower: [9.8e-3, 9.8e-3, 9.8e-3, 1.5e-3, 1.5e-3]
+      wrist: [1.07e-2, 1.07e-2, 1.07e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4]
+    time_constant: [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05]
+    gain: [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0]

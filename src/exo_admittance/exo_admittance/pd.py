@@ -1,0 +1,45 @@
+"""The low-level joint PD law that tracks the admittance references (Fig. 2).
+
+u = sat(K_p (θ^ref − θ) + K_d (θ̇^ref − θ̇), ±u_max) per joint. Pure module.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .admittance import AdmittanceError, _positive_vector
+
+
+class PDController:
+    """Joint PD with a symmetric torque saturation.
+
+    :param stiffness: K_p [N·m/rad] per joint (>= 0).
+    :param damping: K_d [N·m·s/rad] per joint (>= 0).
+    :param torque_limit: u_max [N·m] per joint (> 0).
+    :raises AdmittanceError: for negative, non-finite or mismatched values.
+    """
+
+    def __init__(self, stiffness: Sequence[float], damping: Sequence[float],
+                 torque_limit: Sequence[float]) -> None:
+        self.stiffness = _positive_vector("stiffness", stiffness, None, allow_zero=True)
+        n = self.stiffness.size
+        self.damping = _positive_vector("damping", damping, n, allow_zero=True)
+        self.torque_limit = _positive_vector("torque_limit", torque_limit, n)
+        self._torque = np.empty(n)
+        self._scratch = np.empty(n)
+
+    def torque(self, position_ref: np.ndarray, velocity_ref: np.ndarray,
+               position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """The saturated PD torque [N·m] (the controller's buffer: copy to keep)."""
+        u, e = self._torque, self._scratch
+        np.subtract(position_ref, position, out=u)
+        u *= self.stiffness
+        np.subtract(velocity_ref, velocity, out=e)
+        e *= self.damping
+        u += e
+        return np.clip(u, -self.torque_limit, self.torque_limit, out=u)
+
+
+__all__ = ["AdmittanceError", "PDController"]

@@ -1,0 +1,171 @@
+"""Sensor-reduction compensation (paper §III-D, eqs. 20-26).
+
+With a subset of the sensors, the measurement covariance of the remaining
+ones is re-tuned so that the filter dynamics, K∞H, equal those of the full
+set (eq. 20). Pure module: no ROS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+import numpy as np
+
+from .kalman import FilterModel, SteadyState, steady_state
+from .sensors import (
+    DEFAULT_SENSOR_DOFS,
+    FULL_SET,
+    N_JOINTS,
+    SENSOR_NAMES,
+    CompensationError,
+    FusionError,
+    canonical_sensor_set,
+    measurement_matrix,
+    measurement_rows,
+)
+
+Takeover = Literal["proximal", "distal"]
+TAKEOVER_RULES: tuple[str, ...] = ("proximal", "distal")
+
+
+def baseline_noise(noise: Mapping[str, Sequence[float]]) -> np.ndarray:
+    """diag R = diag(R_u, R_l, R_w) of the full set (eq. 7) [N²·m²].
+
+    :param noise: per-sensor variances, one per joint the sensor acts on.
+    :raises FusionError: for a missing sensor, a wrong length or a value that
+        is not finite and positive.
+    """
+    values: list[float] = []
+    for sensor in FULL_SET:
+        if sensor not in noise:
+            raise FusionError(f"noise.{sensor} is missing")
+        v = np.asarray(noise[sensor], dtype=float).reshape(-1)
+        n = DEFAULT_SENSOR_DOFS[sensor]
+        if v.shape != (n,):
+            raise FusionError(f"noise.{sensor} has {v.size} values, expected {n} "
+                              f"(one per joint 1-{n})")
+        if not np.all(np.isfinite(v)) or np.any(v <= 0):
+            raise FusionError(f"noise.{sensor} must be finite and positive [N²·m²]")
+        values.extend(v.tolist())
+    return np.diag(values)
+
+
+def selection_matrix(subset: Sequence[str], takeover: Takeover = "proximal") -> np.ndarray:
+    """E with H = E H_sub (eq. 22), shape (m_full, m_sub).
+
+    Each row (sensor s, joint j) of the full H is taken by a row of H_sub that
+    measures the same joint: s's own row if s is present, otherwise the row of
+    the remaining sensor picked by ``takeover``. E is not unique when two
+    remaining sensors measure j (configuration C, joints 1-3):
+
+    * ``proximal``: the most proximal remaining sensor takes over (in
+      configuration B this is the paper's eq. 22: the lower sensor takes the
+      upper one's rows; in C the upper sensor takes the lower one's rows 1-3
+      and the wrist its rows 4-5);
+    * ``distal``: the most distal remaining sensor (the wrist) takes over.
+
+    :raises FusionError: for an unknown rule or an infeasible subset.
+    """
+    if takeover not in TAKEOVER_RULES:
+        raise FusionError(f"takeover must be one of {TAKEOVER_RULES}, not {takeover!r}")
+    subset = canonical_sensor_set(subset)
+    full_rows = measurement_rows(FULL_SET)
+    sub_rows = measurement_rows(subset)
+    position = {label: i for i, label in enumerate(sub_rows)}
+    order = subset if takeover == "proximal" else tuple(reversed(subset))
+    e = np.zeros((len(full_rows), len(sub_rows)))
+    for r, (sensor, joint) in enumerate(full_rows):
+        if sensor in subset:
+            e[r, position[(sensor, joint)]] = 1.0
+            continue
+        heir = next(s for s in order if DEFAULT_SENSOR_DOFS[s] >= joint)
+        e[r, position[(heir, joint)]] = 1.0
+    return e
+
+
+def compensated_noise(noise: np.ndarray, process_noise: np.ndarray, sample_period: float,
+                      subset: Sequence[str], takeover: Takeover = "proximal",
+                      baseline: SteadyState | None = None) -> np.ndarray:
+    """R̃ of the subset (eq. 24): R̃ = [Eᵀ (H P∞ Hᵀ + R)⁻¹ E]⁻¹ − H_sub P∞ H_subᵀ.
+
+    :param noise: the full set's R [N²·m²] (15 × 15).
+    :param process_noise: diag Q_Γ [N²·m²/s²].
+    :param sample_period: Δt [s].
+    :param baseline: the full set's steady state, if already solved.
+    :returns: R̃ [N²·m²], symmetric, rows as ``measurement_rows(subset)``.
+    :raises CompensationError: when R̃ is not symmetric positive definite.
+    """
+    subset = canonical_sensor_set(subset)
+    full = FilterModel(FULL_SET, noise, process_noise, sample_period)
+    base = steady_state(full) if baseline is None else baseline
+    p = base.prior_covariance
+    h = full.measurement_matrix
+    e = selection_matrix(subset, takeover)
+    h_sub = measurement_matrix(subset)
+    assert np.array_equal(h, e @ h_sub), "E must satisfy H = E H_sub (eq. 22)"
+    info = e.T @ np.linalg.solve(h @ p @ h.T + noise, e)
+    r_sub = np.linalg.inv(info) - h_sub @ p @ h_sub.T
+    r_sub = 0.5 * (r_sub + r_sub.T)
+    try:
+        np.linalg.cholesky(r_sub)
+    except np.linalg.LinAlgError as exc:
+        eig = float(np.min(np.linalg.eigvalsh(r_sub)))
+        raise CompensationError(
+            f"compensated covariance for {list(subset)} is not positive definite "
+            f"(smallest eigenvalue {eig:.3g} N²·m²)") from exc
+    return r_sub
+
+
+def uncompensated_noise(noise: np.ndarray, subset: Sequence[str]) -> np.ndarray:
+    """The full set's R with the rows and columns of the missing sensors removed."""
+    subset = canonical_sensor_set(subset)
+    keep = [i for i, (s, _) in enumerate(measurement_rows(FULL_SET)) if s in subset]
+    return noise[np.ix_(keep, keep)].copy()
+
+
+def contributions(noise: np.ndarray, sensors: Sequence[str]) -> dict[str, list[float | None]]:
+    """Normalised reciprocal variances per joint (eqs. 25-26, Fig. 3).
+
+    For joint j and active sensor s: (1/R(s,j)) / Σ_s' (1/R(s',j)), using the
+    diagonal of R; None where s does not act on j. Sensors not in the set are
+    listed with None everywhere.
+    """
+    rows = measurement_rows(sensors)
+    variance = np.diag(noise)
+    out: dict[str, list[float | None]] = {s: [None] * N_JOINTS for s in SENSOR_NAMES}
+    for joint in range(1, N_JOINTS + 1):
+        idx = [i for i, (_, j) in enumerate(rows) if j == joint]
+        total = float(np.sum(1.0 / variance[idx]))
+        for i in idx:
+            out[rows[i][0]][joint - 1] = float(1.0 / variance[i] / total)
+    return out
+
+
+def dynamics_error(baseline: SteadyState, full: FilterModel,
+                   reduced: SteadyState, model: FilterModel) -> float:
+    """max |K∞ H − K̃∞ H_sub| (eq. 20) [1]: zero when the feel is preserved."""
+    return float(np.max(np.abs(baseline.gain @ full.measurement_matrix
+                               - reduced.gain @ model.measurement_matrix)))
+
+
+def build_model(sensors: Sequence[str], noise: Mapping[str, Sequence[float]],
+                process_noise: Sequence[float], sample_period: float, compensate: bool,
+                takeover: Takeover = "proximal") -> tuple[FilterModel, FilterModel, SteadyState]:
+    """The filter model of a sensor set, with R̃ (eq. 24) or the plain subset of R.
+
+    :returns: (model, full-set model, full-set steady state).
+    :raises FusionError: for an infeasible set or invalid values.
+    """
+    subset = canonical_sensor_set(sensors)
+    r_full = baseline_noise(noise)
+    q = np.asarray(process_noise, dtype=float)
+    full = FilterModel(FULL_SET, r_full, q, sample_period)
+    base = steady_state(full)
+    if subset == FULL_SET:
+        return full, full, base
+    if compensate:
+        r = compensated_noise(r_full, q, sample_period, subset, takeover, base)
+    else:
+        r = uncompensated_noise(r_full, subset)
+    return FilterModel(subset, r, q, sample_period), full, base

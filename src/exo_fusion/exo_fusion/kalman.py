@@ -1,0 +1,289 @@
+"""Kalman filter-based torque fusion (paper eqs. 4-14).
+
+The state is the joint torque vector Γ [N·m], modelled as a random walk
+(eq. 4): Γ[k+1] = Γ[k] + Δt w[k], w ~ N(0, Q_Γ). The measurements are the
+stacked joint torques of the active sensors, z = H Γ + noise (eqs. 5-7).
+
+Pure module (numpy, scipy): no ROS. The update works in place on
+preallocated buffers so that one step allocates as little as numpy allows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg.lapack import dposv
+
+from .sensors import (
+    DEFAULT_SENSOR_DOFS,
+    N_JOINTS,
+    FusionError,
+    measurement_matrix,
+    measurement_rows,
+)
+
+FilterMode = Literal["time_varying", "steady_state"]
+FILTER_MODES: tuple[str, ...] = ("time_varying", "steady_state")
+
+
+@dataclass(frozen=True)
+class FilterModel:
+    """The estimation problem for one sensor set.
+
+    :param sensors: active sensors, proximal to distal.
+    :param measurement_noise: R [N²·m²], shape (m, m), rows as :attr:`rows`.
+    :param process_noise: diag Q_Γ [N²·m²/s²], shape (7,).
+    :param sample_period: Δt [s].
+    """
+
+    sensors: tuple[str, ...]
+    measurement_noise: np.ndarray
+    process_noise: np.ndarray
+    sample_period: float
+    rows: tuple[tuple[str, int], ...] = field(init=False)
+    measurement_matrix: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        rows = tuple(measurement_rows(self.sensors, DEFAULT_SENSOR_DOFS))
+        h = measurement_matrix(self.sensors, DEFAULT_SENSOR_DOFS)
+        r = np.array(self.measurement_noise, dtype=float)
+        q = np.array(self.process_noise, dtype=float).reshape(-1)
+        if r.shape != (len(rows), len(rows)):
+            raise FusionError(f"measurement noise has shape {r.shape}, expected "
+                              f"({len(rows)}, {len(rows)}) for sensors {list(self.sensors)}")
+        if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)) or np.any(q <= 0):
+            raise FusionError("process noise must be 7 finite positive values [N²·m²/s²]")
+        if not (np.isfinite(self.sample_period) and self.sample_period > 0):
+            raise FusionError(f"sample period must be positive, not {self.sample_period}")
+        for name, value in (("rows", rows), ("measurement_matrix", h),
+                            ("measurement_noise", r), ("process_noise", q)):
+            object.__setattr__(self, name, value)
+        r.setflags(write=False)
+        q.setflags(write=False)
+        h.setflags(write=False)
+
+    @property
+    def discrete_process_noise(self) -> np.ndarray:
+        """(Δt)² Q_Γ [N²·m²], the per-step process covariance of eqs. 9-10."""
+        return self.sample_period ** 2 * np.diag(self.process_noise)
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """Steady-state solution of the filter (§II-C).
+
+    :param prior_covariance: P∞ of the a priori estimate, the solution of the
+        discrete algebraic Riccati equation [N²·m²]. This is the P∞ that makes
+        ``gain = P∞ Hᵀ (H P∞ Hᵀ + R)⁻¹`` the steady-state gain.
+    :param posterior_covariance: (I - K∞ H) P∞ [N²·m²].
+    :param gain: K∞, shape (7, m).
+    :param transition: I - K∞ H, the state matrix of the LTI filter (eq. 14).
+    """
+
+    prior_covariance: np.ndarray
+    posterior_covariance: np.ndarray
+    gain: np.ndarray
+    transition: np.ndarray
+
+
+def steady_state(model: FilterModel) -> SteadyState:
+    """Solve the DARE of the random-walk model for P∞ and K∞ (eq. 14).
+
+    The filter's Riccati equation is the dual of the control one: A → Iᵀ,
+    B → Hᵀ, Q → (Δt)² Q_Γ, R → R.
+
+    :raises FusionError: when the Riccati equation has no stabilising solution.
+    """
+    h = model.measurement_matrix
+    r = model.measurement_noise
+    try:
+        p = scipy.linalg.solve_discrete_are(np.eye(N_JOINTS), h.T,
+                                            model.discrete_process_noise, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise FusionError(f"no steady-state Kalman filter for sensors "
+                          f"{list(model.sensors)}: {exc}") from exc
+    p = 0.5 * (p + p.T)
+    gain = np.linalg.solve(h @ p @ h.T + r, h @ p).T  # K∞ = P Hᵀ (H P Hᵀ + R)⁻¹
+    transition = np.eye(N_JOINTS) - gain @ h
+    posterior = transition @ p
+    return SteadyState(p, 0.5 * (posterior + posterior.T), gain, transition)
+
+
+class KalmanFusion:
+    """Fuses stacked sensor torques z [N·m] into the estimate Γ̂ [N·m].
+
+    ``time_varying`` runs eqs. 10-13 each step (Joseph form); ``steady_state``
+    runs eq. 14 with K∞. :meth:`configure` changes the model (sensor set,
+    noise) or the mode between two steps and keeps Γ̂ and the covariance, so
+    the estimate has no jump at a switch.
+
+    The covariance recursion (eqs. 10, 11, 13) does not depend on the data.
+    Once a step maps P_m onto itself to within ``freeze_tolerance``
+    (relative, max-norm; round-off keeps some sets from ever reaching a
+    bit-exact fixed point), K[k] no longer changes beyond that tolerance and
+    the time-varying step reuses it: the estimate is the one the running
+    recursion would give, to about that relative precision. ``freeze_tolerance=None``
+    keeps the recursion running every step. :meth:`configure` restarts it.
+
+    Measurements come in two layouts: compact z (m,) as eq. 5, or padded:
+    one row of 7 per active sensor, zeros on the joints it does not act on
+    (what one pass of the kinematics gives). The padded update saves the
+    gather on the 1 kHz path.
+    """
+
+    def __init__(self, model: FilterModel, mode: FilterMode = "time_varying",
+                 freeze_tolerance: float | None = 1e-12) -> None:
+        if freeze_tolerance is not None and not freeze_tolerance >= 0:
+            raise FusionError(f"freeze_tolerance must be >= 0 or None, not {freeze_tolerance}")
+        self._freeze_tolerance = freeze_tolerance
+        self._estimate = np.zeros(N_JOINTS)  # eq. 8
+        self._covariance = model.discrete_process_noise.copy()  # eq. 9
+        self._mode: str = ""
+        self.configure(model, mode)
+
+    @property
+    def model(self) -> FilterModel:
+        return self._model
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    @property
+    def converged(self) -> bool:
+        """True when the gain is constant: steady state, or a frozen time-varying filter."""
+        return self._lti is not None
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """Γ̂ [N·m] (a read-only view; copy it to keep it)."""
+        view = self._estimate.view()
+        view.setflags(write=False)
+        return view
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Posterior covariance P_m [N²·m²] (a copy)."""
+        if self._mode == "steady_state":
+            return self._steady.posterior_covariance.copy()
+        return self._covariance.copy()
+
+    @property
+    def gain(self) -> np.ndarray:
+        """The gain of the last step (K∞ in steady state), shape (7, m), a copy."""
+        return self._gain.copy()
+
+    @property
+    def steady(self) -> SteadyState:
+        return self._steady
+
+    @property
+    def padded_index(self) -> np.ndarray:
+        """Positions of z's rows in the padded layout (a copy)."""
+        return self._pad_index.copy()
+
+    def reset(self, estimate: np.ndarray | None = None) -> None:
+        """Back to eqs. 8-9 (or to a given estimate with the initial covariance)."""
+        self._estimate[:] = 0.0 if estimate is None else estimate
+        self._covariance[:] = self._model.discrete_process_noise
+        self.configure(self._model, self._mode, self._steady)
+
+    def configure(self, model: FilterModel, mode: FilterMode | None = None,
+                  steady: SteadyState | None = None) -> None:
+        """Take a new model and/or mode; Γ̂ and P carry over.
+
+        :param steady: the model's precomputed steady state, if the caller has it.
+        :raises FusionError: for an unknown mode or a model without a steady state.
+        """
+        mode = self._mode if mode is None else mode
+        if mode not in FILTER_MODES:
+            raise FusionError(f"filter must be one of {FILTER_MODES}, not {mode!r}")
+        steady = steady_state(model) if steady is None else steady
+        if self._mode == "steady_state" and mode == "time_varying":
+            # Continue from the steady-state covariance the estimate had.
+            self._covariance[:] = self._steady.posterior_covariance
+        m = len(model.rows)
+        self._model, self._mode, self._steady = model, mode, steady
+        self._index = np.array([joint - 1 for _, joint in model.rows], dtype=np.intp)
+        sensor_slot = {s: i for i, s in enumerate(model.sensors)}
+        self._pad_index = np.array([sensor_slot[s] * N_JOINTS + joint - 1
+                                    for s, joint in model.rows], dtype=np.intp)
+        self._h = model.measurement_matrix
+        self._r = model.measurement_noise
+        self._qd = model.discrete_process_noise
+        self._prior = np.empty((N_JOINTS, N_JOINTS))
+        self._pht = np.empty((N_JOINTS, m))
+        self._s = np.empty((m, m))
+        self._z = np.empty(m)
+        self._innovation = np.empty(m)
+        self._eye = np.eye(N_JOINTS)
+        self._stacked = np.empty(N_JOINTS + m)
+        self._stacked_pad = np.zeros(N_JOINTS * (1 + len(model.sensors)))
+        self._gain = steady.gain.copy()
+        self._lti: np.ndarray | None = None
+        self._lti_pad: np.ndarray | None = None
+        if mode == "steady_state":
+            self._use_constant_gain(steady.gain)
+
+    def _use_constant_gain(self, gain: np.ndarray) -> None:
+        """Eq. 14 as one product: Γ̂ ← [I - KH | K] · [Γ̂; z]."""
+        self._gain = gain.copy()
+        self._lti = np.hstack([self._eye - gain @ self._h, gain])
+        lti_pad = np.zeros((N_JOINTS, self._stacked_pad.size))
+        lti_pad[:, :N_JOINTS] = self._lti[:, :N_JOINTS]
+        lti_pad[:, N_JOINTS + self._pad_index] = gain
+        self._lti_pad = lti_pad
+
+    def update(self, z: np.ndarray) -> np.ndarray:
+        """One filter step on the stacked sensor torques z (eq. 5), rows as the model's.
+
+        z must be finite (validated at the node boundary, not here, to keep
+        the 1 kHz step lean).
+
+        :returns: Γ̂ [N·m], the filter's own buffer (overwritten next step).
+        :raises FusionError: if the innovation covariance is not positive definite.
+        """
+        if self._lti is not None:
+            stacked = self._stacked
+            stacked[:N_JOINTS] = self._estimate
+            stacked[N_JOINTS:] = z
+            np.dot(self._lti, stacked, out=self._estimate)  # eq. 14
+            return self._estimate
+        return self._recursion(z)
+
+    def update_padded(self, z_padded: np.ndarray) -> np.ndarray:
+        """As :meth:`update`, with z in the padded layout (7 per active sensor)."""
+        if self._lti_pad is not None:
+            stacked = self._stacked_pad
+            stacked[:N_JOINTS] = self._estimate
+            stacked[N_JOINTS:] = z_padded
+            np.dot(self._lti_pad, stacked, out=self._estimate)  # eq. 14
+            return self._estimate
+        return self._recursion(np.take(z_padded, self._pad_index, out=self._z))
+
+    def _recursion(self, z: np.ndarray) -> np.ndarray:
+        prior, pht, s, idx = self._prior, self._pht, self._s, self._index
+        np.add(self._covariance, self._qd, out=prior)  # eq. 10
+        np.take(prior, idx, axis=1, out=pht)  # P_p Hᵀ (H selects joints)
+        np.take(pht, idx, axis=0, out=s)  # H P_p Hᵀ
+        s += self._r
+        _, gain_t, info = dposv(s, pht.T)  # Kᵀ = S⁻¹ H P_p, eq. 11
+        if info != 0:
+            raise FusionError(f"innovation covariance is not positive definite (LAPACK info {info})")
+        gain = gain_t.T
+        # Eq. 12, (I - KH) Γ̂ + K z, written as Γ̂ + K (z - H Γ̂).
+        np.subtract(z, np.take(self._estimate, idx), out=self._innovation)
+        self._estimate += gain @ self._innovation
+        ikh = self._eye - gain @ self._h
+        # Eq. 13, Joseph form.
+        posterior = ikh @ prior @ ikh.T + gain @ self._r @ gain_t
+        tolerance = self._freeze_tolerance
+        if tolerance is not None and (np.max(np.abs(posterior - self._covariance))
+                                      <= tolerance * np.max(np.abs(posterior))):
+            self._use_constant_gain(gain)
+        self._covariance[:] = posterior
+        self._gain = gain
+        return self._estimate

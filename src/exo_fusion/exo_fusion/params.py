@@ -1,0 +1,259 @@
+"""The parameter contract of the fusion and admittance nodes.
+
+One table (:data:`PARAMETERS`) describes every parameter: type, default,
+bounds and description. The nodes turn it into ROS 2 ``ParameterDescriptor``s,
+``exo tune`` and the tests read parameter files with it, and
+:func:`validate` is the one pure check behind all of them, so a bad value is
+refused the same way in a YAML file at start-up and in ``ros2 param set``.
+
+Parameter files are ROS 2 files: ``/**: ros__parameters: {...}`` (or a node
+name instead of ``/**``); nested keys are the dotted names
+(``noise: {upper: [...]}`` is ``noise.upper``).
+
+Defaults are those of ``config/config_a.yaml`` (the full sensor set); the
+reasoning behind each value is in that file.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .compensation import TAKEOVER_RULES, build_model
+from .kalman import FILTER_MODES, FilterModel, SteadyState
+from .sensors import DEFAULT_SENSOR_DOFS, N_JOINTS, SENSOR_NAMES, FusionError, canonical_sensor_set
+
+
+class ParameterError(FusionError):
+    """A parameter value, or a parameter file, that the contract refuses."""
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One parameter of the contract.
+
+    :param kind: ``bool``, ``double``, ``string``, ``double_array`` or ``string_array``.
+    :param length: fixed length of an array, if any.
+    :param low, high: inclusive bounds of a double or of every array element.
+    :param positive: values must be > 0 (strictly).
+    :param choices: allowed values of a string or of every string-array element.
+    """
+
+    name: str
+    kind: str
+    default: Any
+    description: str
+    length: int | None = None
+    low: float | None = None
+    high: float | None = None
+    positive: bool = False
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+
+
+# Config A defaults; see config/config_a.yaml for the reasoning.
+DEFAULT_NOISE: Mapping[str, tuple[float, ...]] = {
+    "upper": (4.9e-3, 4.9e-3, 4.9e-3),
+    "lower": (9.8e-3, 9.8e-3, 9.8e-3, 1.5e-3, 1.5e-3),
+    "wrist": (1.07e-2, 1.07e-2, 1.07e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4),
+}
+
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec("sensors", "string_array", list(SENSOR_NAMES),
+                  "Active F/T sensors (subset of upper, lower, wrist; wrist and one of "
+                  "upper/lower required, paper §III-B).", choices=SENSOR_NAMES),
+    ParameterSpec("compensate", "bool", True,
+                  "Re-tune the measurement covariance of a reduced set so the admittance "
+                  "feel equals the full set's (paper eq. 24)."),
+    ParameterSpec("filter", "string", "time_varying",
+                  "Kalman filter form: time_varying (eqs. 8-13) or steady_state (eq. 14).",
+                  choices=FILTER_MODES),
+    ParameterSpec("compensation.takeover", "string", "proximal",
+                  "Which remaining sensor takes over a missing sensor's rows in E (eq. 22) "
+                  "when two could: proximal (paper's eq. 22 for config B) or distal.",
+                  choices=TAKEOVER_RULES),
+    ParameterSpec("sample_period", "double", 1e-3,
+                  "Control period Δt [s] of the fusion and admittance steps.",
+                  low=1e-5, high=0.1, read_only=True),
+    ParameterSpec("process_noise", "double_array", [40.0, 40.0, 40.0, 15.0, 15.0, 1.6, 1.6],
+                  "diag Q_Γ of the random-walk torque model (eq. 4) [N²·m²/s²], joints 1-7.",
+                  length=N_JOINTS, positive=True, high=1e9),
+    *(ParameterSpec(f"noise.{s}", "double_array", list(DEFAULT_NOISE[s]),
+                    f"Baseline (full-set) measurement variance of the {s} sensor's joint "
+                    f"torques, joints 1-{DEFAULT_SENSOR_DOFS[s]} [N²·m²] (diag R_{s[0]}, eq. 7).",
+                    length=DEFAULT_SENSOR_DOFS[s], positive=True, high=1e6)
+      for s in SENSOR_NAMES),
+    ParameterSpec("time_constant", "double_array", [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05],
+                  "Admittance time constant τ_j [s] per joint (eq. 15).",
+                  length=N_JOINTS, positive=True, high=100.0),
+    ParameterSpec("gain", "double_array", [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0],
+                  "Admittance DC gain a_j [rad/(N·m)] per joint (eq. 15).",
+                  length=N_JOINTS, positive=True, high=100.0),
+)
+
+SPECS: Mapping[str, ParameterSpec] = {p.name: p for p in PARAMETERS}
+
+
+def defaults() -> dict[str, Any]:
+    """The embedded default value of every parameter (fresh copies)."""
+    return {p.name: list(p.default) if isinstance(p.default, list) else p.default
+            for p in PARAMETERS}
+
+
+def check_value(spec: ParameterSpec, value: Any) -> Any:
+    """Check one value against its spec and return it normalised.
+
+    :raises ParameterError: naming the parameter and what is wrong.
+    """
+    name = spec.name
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name} must be true or false, not {value!r}")
+        return value
+    if spec.kind == "string":
+        if not isinstance(value, str):
+            raise ParameterError(f"{name} must be a string, not {value!r}")
+        if spec.choices and value not in spec.choices:
+            raise ParameterError(f"{name} must be one of {', '.join(spec.choices)}, not {value!r}")
+        return value
+    if spec.kind == "string_array":
+        if isinstance(value, str) or not isinstance(value, Sequence) \
+                or not all(isinstance(v, str) for v in value):
+            raise ParameterError(f"{name} must be a list of strings, not {value!r}")
+        return list(value)
+    if spec.kind == "double":
+        return _check_number(spec, value, name)
+    if spec.kind == "double_array":
+        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+            raise ParameterError(f"{name} must be a list of numbers, not {value!r}")
+        if spec.length is not None and len(value) != spec.length:
+            raise ParameterError(f"{name} must have {spec.length} values, not {len(value)}")
+        return [_check_number(spec, v, f"{name}[{i}]") for i, v in enumerate(value)]
+    raise AssertionError(f"unknown kind {spec.kind}")
+
+
+def _check_number(spec: ParameterSpec, value: Any, label: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"{label} must be a number, not {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParameterError(f"{label} must be finite, not {value!r}")
+    if spec.positive and v <= 0:
+        raise ParameterError(f"{label} must be > 0, not {value!r}")
+    if spec.low is not None and v < spec.low:
+        raise ParameterError(f"{label} must be >= {spec.low:g}, not {value!r}")
+    if spec.high is not None and v > spec.high:
+        raise ParameterError(f"{label} must be <= {spec.high:g}, not {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """A checked parameter set. :meth:`build` gives the filter model."""
+
+    sensors: tuple[str, ...]
+    compensate: bool
+    filter: str
+    takeover: str
+    sample_period: float
+    process_noise: tuple[float, ...]
+    noise: Mapping[str, tuple[float, ...]]
+    time_constant: tuple[float, ...]
+    gain: tuple[float, ...]
+
+    def build(self) -> tuple[FilterModel, FilterModel, SteadyState]:
+        """(model of this set, full-set model, full-set steady state)."""
+        return build_model(self.sensors, self.noise, self.process_noise, self.sample_period,
+                           self.compensate, self.takeover)  # type: ignore[arg-type]
+
+
+def validate(values: Mapping[str, Any]) -> FusionConfig:
+    """Check a full or partial parameter set (missing names take their defaults).
+
+    Unknown names are ignored: a parameter file shared by several nodes holds
+    parameters of the others too.
+
+    :raises ParameterError: for a bad value, naming the parameter.
+    :raises InfeasibleSensorSetError: for an infeasible sensor set, with the reason.
+    """
+    merged = defaults()
+    for name, spec in SPECS.items():
+        if name in values:
+            merged[name] = check_value(spec, values[name])
+    sensors = canonical_sensor_set(merged["sensors"])
+    return FusionConfig(
+        sensors=sensors,
+        compensate=merged["compensate"],
+        filter=merged["filter"],
+        takeover=merged["compensation.takeover"],
+        sample_period=merged["sample_period"],
+        process_noise=tuple(merged["process_noise"]),
+        noise={s: tuple(merged[f"noise.{s}"]) for s in SENSOR_NAMES},
+        time_constant=tuple(merged["time_constant"]),
+        gain=tuple(merged["gain"]),
+    )
+
+
+def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def read_parameter_file(path: str | Path, node: str = "fusion") -> dict[str, Any]:
+    """The parameters a node gets from a ROS 2 parameter file (dotted names).
+
+    Entries for ``/**`` apply to every node; an entry whose key ends in
+    ``node`` (``fusion``, ``/right/fusion``) overrides them.
+
+    :raises ParameterError: for a missing or unreadable file, YAML that does
+        not parse, or a file without ``ros__parameters``.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ParameterError(f"{path}: cannot read parameter file: {exc.strerror}") from exc
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(doc, Mapping):
+        raise ParameterError(f"{path}: expected a mapping of node names to ros__parameters")
+    found = False
+    params: dict[str, Any] = {}
+    keys = sorted(doc, key=lambda k: k != "/**")  # wildcard first, then node-specific
+    for key in keys:
+        entry = doc[key]
+        if key != "/**" and str(key).rstrip("/").split("/")[-1] != node:
+            continue
+        if not isinstance(entry, Mapping) or not isinstance(entry.get("ros__parameters"), Mapping):
+            raise ParameterError(f"{path}: entry {key!r} has no ros__parameters mapping")
+        found = True
+        params.update(_flatten(entry["ros__parameters"]))
+    if not found:
+        raise ParameterError(f"{path}: no ros__parameters for '/**' or node {node!r}")
+    return params
+
+
+def load_config(path: str | Path, node: str = "fusion") -> FusionConfig:
+    """Read and validate a parameter file.
+
+    :raises ParameterError: naming the file and the problem.
+    :raises InfeasibleSensorSetError: for an infeasible sensor set.
+    """
+    values = read_parameter_file(path, node)
+    try:
+        return validate(values)
+    except FusionError as exc:
+        raise type(exc)(f"{path}: {exc}") from exc

@@ -1,0 +1,1 @@
+"""The ``exo`` command line: tools around the EXO-UL8 control stack."""

@@ -1,0 +1,18 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>exo_tools</name>
+  <version>0.1.0</version>
+  <description>The exo command line: tune, and later simulate, record and report.</description>
+  <maintainer email="exo-ul8-stack@users.noreply.github.com">EXO-UL8 stack maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>exo_fusion</exec_depend>
+  <exec_depend>exo_admittance</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
