@@ -16,9 +16,10 @@
 #   on J4-5 the nearer lower sensor gets 0.6, the wrist 0.4.
 # process_noise: diag Q_Γ [N²·m²/s²] of the random walk (eq. 4), the expected
 #   rate of change of the operator's joint torques (σ ≈ 6.3, 3.9, 1.3 N·m/s).
-#   With R above it sets the steady-state gain to about 0.06-0.12 per 1 ms
-#   step: a fusion time constant of 8-16 ms, well above the < 10 Hz band of
-#   voluntary arm forces and far below the admittance time constants.
+#   With R above, the steady-state gains of a joint sum to about 0.12 per
+#   1 ms step: a fusion time constant of about 8 ms (a 19 Hz corner), above
+#   the < 10 Hz band of voluntary arm forces and well below the admittance
+#   time constants.
 # time_constant, gain: eq. 15 makes each joint a spring 1/a [N·m/rad] with a
 #   damper τ/a [N·m·s/rad] about the hanging posture. a is chosen so that
 #   holding the end of a joint's range costs at most about 25 % of Table I's
@@ -36,8 +37,8 @@
     sample_period: 0.001
     process_noise: [40.0, 40.0, 40.0, 15.0, 15.0, 1.6, 1.6]
     noise:
-      upper: [4.9e-3, 4.9e-3, 4.9e-3]
-      lower: [9.8e-3, 9.8e-3, 9.8e-3, 1.5e-3, 1.5e-3]
-      wrist: [1.07e-2, 1.07e-2, 1.07e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4]
+      upper: [4.892e-3, 4.892e-3, 4.892e-3]
+      lower: [9.766e-3, 9.766e-3, 9.766e-3, 1.5e-3, 1.5e-3]
+      wrist: [1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4]
     time_constant: [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05]
     gain: [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0]

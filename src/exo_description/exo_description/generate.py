@@ -169,7 +169,7 @@ def build_urdf(side: str = "right") -> str:
             f'    <child link="{j.link}"/>',
             f'    <origin xyz="{_fmt(origin - parent_origin)}" rpy="0 0 0"/>',
             f'    <axis xyz="{_fmt(axis)}"/>',
-            f'    <limit lower="{math.radians(j.lower_deg):.6g}" upper="{math.radians(j.upper_deg):.6g}"'
+            f'    <limit lower="{math.radians(j.lower_deg):.9g}" upper="{math.radians(j.upper_deg):.9g}"'
             f' effort="{j.effort:g}" velocity="{j.velocity:g}"/>',
             "  </joint>",
             f'  <link name="{j.link}">',

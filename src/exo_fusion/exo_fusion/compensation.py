@@ -104,8 +104,11 @@ def compensated_noise(noise: np.ndarray, process_noise: np.ndarray, sample_perio
     e = selection_matrix(subset, takeover)
     h_sub = measurement_matrix(subset)
     assert np.array_equal(h, e @ h_sub), "E must satisfy H = E H_sub (eq. 22)"
-    info = e.T @ np.linalg.solve(h @ p @ h.T + noise, e)
-    r_sub = np.linalg.inv(info) - h_sub @ p @ h_sub.T
+    try:
+        info = e.T @ np.linalg.solve(h @ p @ h.T + noise, e)
+        r_sub = np.linalg.inv(info) - h_sub @ p @ h_sub.T
+    except np.linalg.LinAlgError as exc:
+        raise CompensationError(f"eq. 24 is singular for {list(subset)}: {exc}") from exc
     r_sub = 0.5 * (r_sub + r_sub.T)
     try:
         np.linalg.cholesky(r_sub)
@@ -113,7 +116,9 @@ def compensated_noise(noise: np.ndarray, process_noise: np.ndarray, sample_perio
         eig = float(np.min(np.linalg.eigvalsh(r_sub)))
         raise CompensationError(
             f"compensated covariance for {list(subset)} is not positive definite "
-            f"(smallest eigenvalue {eig:.3g} N²·m²)") from exc
+            f"(smallest eigenvalue {eig:.3g} N²·m²): the measurement variances are too small "
+            f"next to P∞ (max {np.max(np.diag(p)):.3g} N²·m²) for eq. 24 in double precision"
+        ) from exc
     return r_sub
 
 

@@ -58,9 +58,9 @@ class ParameterSpec:
 
 # Config A defaults; see config/config_a.yaml for the reasoning.
 DEFAULT_NOISE: Mapping[str, tuple[float, ...]] = {
-    "upper": (4.9e-3, 4.9e-3, 4.9e-3),
-    "lower": (9.8e-3, 9.8e-3, 9.8e-3, 1.5e-3, 1.5e-3),
-    "wrist": (1.07e-2, 1.07e-2, 1.07e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4),
+    "upper": (4.892e-3, 4.892e-3, 4.892e-3),
+    "lower": (9.766e-3, 9.766e-3, 9.766e-3, 1.5e-3, 1.5e-3),
+    "wrist": (1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4),
 }
 
 PARAMETERS: tuple[ParameterSpec, ...] = (

@@ -6,8 +6,8 @@
     <parent link="base_link"/>
     <child link="shoulder_abduction_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="0.70708 -0.521059 -0.478054"/>
-    <limit lower="0" upper="1.5708" effort="60" velocity="2"/>
+    <axis xyz="0.707079905 -0.521058883 -0.478054023"/>
+    <limit lower="0" upper="1.57079633" effort="60" velocity="2"/>
   </joint>
   <link name="shoulder_abduction_link">
     <inertial>
@@ -20,8 +20,8 @@
     <parent link="shoulder_abduction_link"/>
     <child link="shoulder_flexion_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="0.593097 0.805131 0"/>
-    <limit lower="-0.174533" upper="1.22173" effort="60" velocity="2"/>
+    <axis xyz="0.593096683 0.805131247 0"/>
+    <limit lower="-0.174532925" upper="1.22173048" effort="60" velocity="2"/>
   </joint>
   <link name="shoulder_flexion_link">
     <inertial>
@@ -35,7 +35,7 @@
     <child link="upper_arm_link"/>
     <origin xyz="0 0 -0.3023" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-0.174533" upper="1.48353" effort="40" velocity="2"/>
+    <limit lower="-0.174532925" upper="1.48352986" effort="40" velocity="2"/>
   </joint>
   <link name="upper_arm_link">
     <inertial>
@@ -49,7 +49,7 @@
     <child link="forearm_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="0" upper="1.5708" effort="40" velocity="2"/>
+    <limit lower="0" upper="1.57079633" effort="40" velocity="2"/>
   </joint>
   <link name="forearm_link">
     <inertial>
@@ -63,7 +63,7 @@
     <child link="forearm_ring_link"/>
     <origin xyz="0 0 -0.2776" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-0.436332" upper="0.523599" effort="15" velocity="3"/>
+    <limit lower="-0.436332313" upper="0.523598776" effort="15" velocity="3"/>
   </joint>
   <link name="forearm_ring_link">
     <inertial>
@@ -77,7 +77,7 @@
     <child link="wrist_link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
-    <limit lower="-0.523599" upper="0.174533" effort="10" velocity="3"/>
+    <limit lower="-0.523598776" upper="0.174532925" effort="10" velocity="3"/>
   </joint>
   <link name="wrist_link">
     <inertial>
@@ -91,7 +91,7 @@
     <child link="gripper_link"/>
     <origin xyz="0 0 -0.0001" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.523599" upper="0.523599" effort="10" velocity="3"/>
+    <limit lower="-0.523598776" upper="0.523598776" effort="10" velocity="3"/>
   </joint>
   <link name="gripper_link">
     <inertial>
@@ -103,25 +103,25 @@
   <joint name="upper_ft_joint" type="fixed">
     <parent link="upper_arm_link"/>
     <child link="upper_ft"/>
-    <origin xyz="0.06 0 0.1523" rpy="-0 -1.5708 0"/>
+    <origin xyz="0.06 0 0.1523" rpy="-0 -1.57079633 0"/>
   </joint>
   <link name="upper_ft"/>
   <joint name="lower_ft_joint" type="fixed">
     <parent link="forearm_ring_link"/>
     <child link="lower_ft"/>
-    <origin xyz="0.05 0 0.0549" rpy="-0 -1.5708 0"/>
+    <origin xyz="0.05 0 0.0549" rpy="-0 -1.57079633 0"/>
   </joint>
   <link name="lower_ft"/>
   <joint name="wrist_ft_joint" type="fixed">
     <parent link="gripper_link"/>
     <child link="wrist_ft"/>
-    <origin xyz="0 0 -0.07" rpy="3.14159 -0 0"/>
+    <origin xyz="0 0 -0.07" rpy="3.14159265 -0 0"/>
   </joint>
   <link name="wrist_ft"/>
   <joint name="pointer_tip_joint" type="fixed">
     <parent link="gripper_link"/>
     <child link="pointer_tip"/>
-    <origin xyz="0 0 -0.12" rpy="3.14159 -0 0"/>
+    <origin xyz="0 0 -0.12" rpy="3.14159265 -0 0"/>
   </joint>
   <link name="pointer_tip"/>
 </robot>

@@ -1,0 +1,87 @@
+"""Admittance model (eqs. 15-16) against scipy's zero-order-hold discretisation
+and the analytic step response; the PD law's properties."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from exo_admittance.admittance import AdmittanceError, FirstOrderAdmittance
+from exo_admittance.pd import PDController
+
+TAU = np.array([0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05])
+GAIN = np.array([0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0])
+DT = 1e-3
+
+
+def test_eq_16_is_the_zoh_discretisation_of_eq_15():
+    model = FirstOrderAdmittance(TAU, GAIN, DT)
+    for j in range(7):
+        # τ θ̇ + θ = a Γ  ->  θ̇ = -θ/τ + (a/τ) Γ.
+        ad, bd, *_ = scipy.signal.cont2discrete(
+            (np.array([[-1 / TAU[j]]]), np.array([[GAIN[j] / TAU[j]]]), np.eye(1),
+             np.zeros((1, 1))), DT, method="zoh")
+        torque = np.zeros(7)
+        torque[j] = 1.0
+        model.reset(np.zeros(7))
+        first = model.step(torque)[j]
+        assert first == pytest.approx(bd[0, 0], rel=1e-12)
+        model.reset(np.eye(7)[j])
+        assert model.step(np.zeros(7))[j] == pytest.approx(ad[0, 0], rel=1e-12)
+
+
+def test_constant_torque_gives_the_analytic_step_response(rng):
+    model = FirstOrderAdmittance(TAU, GAIN, DT)
+    torque = rng.normal(size=7)
+    steps = 400
+    for _ in range(steps):
+        position = model.step(torque)
+    t = steps * DT
+    expected = GAIN * torque * (1 - np.exp(-t / TAU))
+    np.testing.assert_allclose(position, expected, rtol=1e-10)
+    # θ̇ from eq. 15 equals the derivative of the analytic response.
+    np.testing.assert_allclose(model.velocity, GAIN * torque / TAU * np.exp(-t / TAU), rtol=1e-9)
+
+
+def test_new_parameters_keep_the_reference():
+    model = FirstOrderAdmittance(TAU, GAIN, DT)
+    for _ in range(50):
+        model.step(np.ones(7))
+    before = model.position.copy()
+    model.set_parameters(TAU * 2, GAIN * 3, DT)
+    np.testing.assert_array_equal(model.position, before)
+
+
+@pytest.mark.parametrize("tau, gain, dt, message", [
+    (TAU * 0, GAIN, DT, "time_constant"),
+    (TAU, -GAIN, DT, "gain"),
+    (TAU, GAIN[:6], DT, "gain must have 7"),
+    (TAU, np.full(7, np.nan), DT, "gain"),
+    (TAU, GAIN, 0.0, "sample_period"),
+])
+def test_bad_admittance_parameters_are_refused(tau, gain, dt, message):
+    with pytest.raises(AdmittanceError, match=message):
+        FirstOrderAdmittance(tau, gain, dt)
+
+
+def test_pd_law_properties(rng):
+    pd = PDController(np.full(7, 100.0), np.full(7, 5.0), np.full(7, 2.0))
+    zero = np.zeros(7)
+    assert np.all(pd.torque(zero, zero, zero, zero) == 0)
+    for _ in range(100):
+        a, b, c, d = (rng.normal(scale=0.01, size=7) for _ in range(4))
+        u = pd.torque(a, b, c, d).copy()
+        assert np.all(np.abs(u) <= 2.0)
+        # Inside the limit the law is linear in the errors (superposition).
+        if np.all(np.abs(u) < 2.0):
+            u1 = pd.torque(a, zero, c, zero).copy()
+            u2 = pd.torque(zero, b, zero, d).copy()
+            np.testing.assert_allclose(u, u1 + u2, atol=1e-12)
+    big = pd.torque(np.full(7, 10.0), zero, zero, zero)
+    np.testing.assert_array_equal(big, np.full(7, 2.0))
+    # Pushes toward the reference: position error and torque share their sign.
+    e = rng.normal(size=7) * 1e-3
+    assert np.all(np.sign(pd.torque(e, zero, zero, zero)) == np.sign(e))
+    with pytest.raises(AdmittanceError, match="torque_limit"):
+        PDController(np.ones(7), np.ones(7), np.zeros(7))

@@ -1,0 +1,75 @@
+"""`exo tune` as users run it: the installed console script, in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CONFIG
+
+EXO = shutil.which("exo") or str(Path(sys.executable).parent / "exo")
+KEYS = {"sensors", "compensate", "rows", "measurement_noise", "contributions",
+        "baseline_contributions", "process_noise", "sample_period", "steady_state_gain",
+        "dynamics_error"}
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([EXO, *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("name, m", [("a", 15), ("b", 12), ("c", 10)])
+def test_tune_json(name, m):
+    result = run("tune", str(CONFIG / f"config_{name}.yaml"), "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert KEYS <= set(report)
+    assert len(report["rows"]) == m and all(1 <= j <= 7 for _, j in report["rows"])
+    assert np.asarray(report["measurement_noise"]).shape == (m, m)
+    assert np.asarray(report["steady_state_gain"]).shape == (7, m)
+    assert report["dynamics_error"] < 1e-12
+    for table in (report["contributions"], report["baseline_contributions"]):
+        assert set(table) == {"upper", "lower", "wrist"}
+        shares = np.array([[np.nan if v is None else v for v in table[s]] for s in table])
+        np.testing.assert_allclose(np.nansum(shares, axis=0), 1.0)
+
+
+def test_tune_uncompensated_reports_the_dynamics_mismatch(tmp_path):
+    text = (CONFIG / "config_c.yaml").read_text().replace("compensate: true", "compensate: false")
+    path = tmp_path / "c_uncompensated.yaml"
+    path.write_text(text)
+    report = json.loads(run("tune", str(path), "--json").stdout)
+    assert report["compensate"] is False and report["dynamics_error"] > 1e-3
+
+
+def test_tune_text_report():
+    result = run("tune", str(CONFIG / "config_b.yaml"))
+    assert result.returncode == 0
+    for needle in ("feasible", "controllability rank 7", "compensated (eq. 24)",
+                   "dynamics_error", "P∞", "lower    0.767"):
+        assert needle in result.stdout
+
+
+@pytest.mark.parametrize("body, reason", [
+    ("sensors: [upper, lower]", "wrist sensor is required"),
+    ("sensors: [wrist]", "6-dimensional"),
+    ("sensors: [wrist, wrist, lower]", "listed twice"),
+    ("process_noise: [1, 2]", "process_noise must have 7 values"),
+])
+def test_tune_infeasible_exits_2_with_one_line(tmp_path, body, reason):
+    path = tmp_path / "bad.yaml"
+    path.write_text(f"/**:\n  ros__parameters:\n    {body}\n")
+    for extra in ((), ("--json",)):
+        result = run("tune", str(path), *extra)
+        assert result.returncode == 2 and result.stdout == ""
+        assert len(result.stderr.strip().splitlines()) == 1 and reason in result.stderr
+
+
+def test_tune_missing_file_exits_2():
+    result = run("tune", "/nonexistent/params.yaml")
+    assert result.returncode == 2 and "cannot read parameter file" in result.stderr
