@@ -122,8 +122,8 @@ class KalmanFusion:
 
     The covariance recursion (eqs. 10, 11, 13) does not depend on the data.
     Once a step maps P_m onto itself to within ``freeze_tolerance``
-    (relative, max-norm; round-off keeps some sets from ever reaching a
-    bit-exact fixed point), K[k] no longer changes beyond that tolerance and
+    (relative to P∞, Frobenius norm; round-off keeps some sets from ever
+    reaching a bit-exact fixed point), K[k] no longer changes beyond that tolerance and
     the time-varying step reuses it: the estimate is the one the running
     recursion would give, to about that relative precision. ``freeze_tolerance=None``
     keeps the recursion running every step. :meth:`configure` restarts it.
@@ -223,6 +223,11 @@ class KalmanFusion:
         self._stacked = np.empty(N_JOINTS + m)
         self._stacked_pad = np.zeros(N_JOINTS * (1 + len(model.sensors)))
         self._gain = steady.gain.copy()
+        self._change = np.empty((N_JOINTS, N_JOINTS))
+        # Freeze when ‖ΔP_m‖_F <= tolerance · ‖P∞‖_F (P∞: the steady posterior, the scale P_m tends to).
+        tolerance = self._freeze_tolerance
+        self._freeze_threshold = None if tolerance is None else \
+            (tolerance * float(np.linalg.norm(steady.posterior_covariance))) ** 2
         self._lti: np.ndarray | None = None
         self._lti_pad: np.ndarray | None = None
         if mode == "steady_state":
@@ -280,10 +285,10 @@ class KalmanFusion:
         ikh = self._eye - gain @ self._h
         # Eq. 13, Joseph form.
         posterior = ikh @ prior @ ikh.T + gain @ self._r @ gain_t
-        tolerance = self._freeze_tolerance
-        if tolerance is not None and (np.max(np.abs(posterior - self._covariance))
-                                      <= tolerance * np.max(np.abs(posterior))):
-            self._use_constant_gain(gain)
+        if self._freeze_threshold is not None:
+            change = np.subtract(posterior, self._covariance, out=self._change).ravel()
+            if change @ change <= self._freeze_threshold:  # ‖ΔP‖²_F, one call
+                self._use_constant_gain(gain)
         self._covariance[:] = posterior
         self._gain = gain
         return self._estimate

@@ -1,0 +1,125 @@
+"""Benchmark of one fusion step against filterpy, side by side in one run.
+
+A fusion step is what the 1 kHz loop does between reading the sensors and
+handing Γ̂ to the admittance model: three wrench mappings (eqs. 1-2, one
+kinematics pass) and the filter update. Measured:
+
+* ``fusion_step_time_varying_us``: the time-varying filter with the
+  covariance recursion (eqs. 10-13, Joseph form) running every step, as it
+  does after start-up and after every reconfiguration;
+* ``fusion_step_time_varying_converged_us``: the same filter once its gain is
+  a fixed point of the recursion (see ``KalmanFusion``), its usual regime;
+* ``fusion_step_steady_state_us``: eq. 14;
+* ``filterpy_update_us``: ``filterpy.kalman.KalmanFilter.update`` alone for
+  the same 7-state, 15-measurement problem (no kinematics, no predict), and
+  ``filterpy_predict_update_us``.
+
+The candidates run in interleaved rounds on the same pre-generated inputs,
+so machine noise hits them alike; medians and 99th percentiles in µs. The
+last line printed is one JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from exo_fusion.kalman import KalmanFusion
+from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.params import validate
+
+SENSORS = ("upper", "lower", "wrist")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rounds", type=int, default=30)
+    parser.add_argument("--steps", type=int, default=1000, help="steps per candidate and round")
+    args = parser.parse_args(argv)
+
+    rng = np.random.default_rng(1)
+    arm = ArmKinematics()
+    model = validate({"sensors": list(SENSORS)}).build()[0]
+    n = args.steps
+    postures = rng.uniform(arm.lower_limits, arm.upper_limits, size=(n, 7))
+    wrenches = rng.normal(size=(n, len(SENSORS), 6)) * [10, 10, 20, 0.5, 0.5, 0.5]
+    z_compact = np.array([arm.sensor_torques(q, SENSORS, w) for q, w in zip(postures, wrenches)])
+    padded = np.zeros((len(SENSORS), 7))
+    flat = padded.reshape(-1)
+    wrench_rows = [[w[i] for i in range(len(SENSORS))] for w in wrenches]
+
+    def fusion_step(kf: KalmanFusion) -> Callable[[int], None]:
+        def step(k: int) -> None:
+            arm.sensor_torques_padded(postures[k], SENSORS, wrench_rows[k], padded)
+            kf.update_padded(flat)
+        return step
+
+    running = KalmanFusion(model, "time_varying", freeze_tolerance=None)
+    converged = KalmanFusion(model, "time_varying")
+    while not converged.converged:
+        converged.update(z_compact[0])
+    steady = KalmanFusion(model, "steady_state")
+
+    def filterpy_filter() -> KalmanFilter:
+        f = KalmanFilter(dim_x=7, dim_z=len(model.rows))
+        f.F, f.H, f.R = np.eye(7), model.measurement_matrix.copy(), model.measurement_noise.copy()
+        f.Q, f.P = model.discrete_process_noise, model.discrete_process_noise.copy()
+        return f
+
+    fp_update, fp_both = filterpy_filter(), filterpy_filter()
+
+    def fp_update_step(k: int) -> None:
+        fp_update.P = fp_update.P + fp_update.Q  # keep P evolving like the predict would
+        t0 = time.perf_counter_ns()
+        fp_update.update(z_compact[k])
+        samples["filterpy_update_us"].append(time.perf_counter_ns() - t0)
+
+    def fp_both_step(k: int) -> None:
+        fp_both.predict()
+        fp_both.update(z_compact[k])
+
+    timed: dict[str, Callable[[int], None]] = {
+        "fusion_step_time_varying_us": fusion_step(running),
+        "fusion_step_time_varying_converged_us": fusion_step(converged),
+        "fusion_step_steady_state_us": fusion_step(steady),
+        "filterpy_predict_update_us": fp_both_step,
+    }
+    samples: dict[str, list[int]] = {name: [] for name in [*timed, "filterpy_update_us"]}
+    for _ in range(args.rounds):
+        for name, step in timed.items():
+            out = samples[name]
+            for k in range(n):
+                t0 = time.perf_counter_ns()
+                step(k)
+                out.append(time.perf_counter_ns() - t0)
+        for k in range(n):
+            fp_update_step(k)
+    # The converged filter must still be the converged one (nothing re-armed it).
+    assert converged.converged and not running.converged
+
+    figures = {name: {"median": float(np.median(v)) / 1e3,
+                      "p99": float(np.percentile(v, 99)) / 1e3, "samples": len(v)}
+               for name, v in samples.items()}
+    base = figures["filterpy_update_us"]["median"]
+    figures["speedup_vs_filterpy_update"] = {
+        name: round(base / figures[name]["median"], 2)
+        for name in ("fusion_step_time_varying_us", "fusion_step_time_varying_converged_us",
+                     "fusion_step_steady_state_us")}
+    print(f"{'candidate':42} {'median µs':>10} {'p99 µs':>10}")
+    for name in samples:
+        print(f"{name:42} {figures[name]['median']:10.2f} {figures[name]['p99']:10.2f}")
+    for name, ratio in figures["speedup_vs_filterpy_update"].items():
+        print(f"filterpy update / {name}: {ratio:.2f}x (target >= 3x)")
+    sys.stdout.flush()
+    print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
