@@ -19,11 +19,15 @@ $(STAMP): requirements.txt $(PACKAGES)
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else \
 	  "CPython 3.11 is required (the ROS 2 Jazzy wheels are cp311); set PYTHON=python3.11")'
 	$(PYTHON) -m venv $(VENV)
+	@# pip is pinned: newer pips drop the setup.py-develop editable path that
+	@# honours setup.cfg's script_dir (lib/<pkg>/, where ros2 run looks).
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check pip==24.0
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps \
 	  --no-build-isolation $(addprefix -e ,$(dir $(PACKAGES)))
 	@# setup.cfg puts executables in lib/<pkg>/ (for ros2 run); put them on the venv's PATH too.
-	for exe in $(VENV)/lib/exo_*/*; do ln -sf "$$(realpath $$exe)" $(BIN)/; done
+	for exe in $(VENV)/lib/exo_*/*; do [ -e "$$exe" ] || continue; ln -sf "$$(realpath $$exe)" $(BIN)/; done
+	@test -x $(BIN)/exo || { echo "set-up: the exo command was not installed"; exit 1; }
 	touch $@
 
 # The main job. Until the simulation lands: the `exo tune` report of the

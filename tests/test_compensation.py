@@ -154,12 +154,16 @@ def test_closed_form_of_eq_24_holds_for_correlated_noise(rng):
         np.testing.assert_allclose(compensated_noise(r, Q, DT, subset), expected, rtol=1e-6)
 
 
-def test_a_covariance_that_eq_24_cannot_resolve_is_refused():
-    """Variances far below P∞: the subtraction in eq. 24 loses all precision."""
-    tiny = {s: [1e-12] * len(v) for s, v in DEFAULT_NOISE.items()}
-    config = validate({"sensors": ["lower", "wrist"], "process_noise": [1e9] * 7,
-                       **{f"noise.{s}": v for s, v in tiny.items()}})
-    with pytest.raises(CompensationError, match="not positive definite|singular"):
+@pytest.mark.parametrize("scale, q", [(1e-10, None), (1e-12, 1e9)])
+def test_a_covariance_that_eq_24_cannot_resolve_is_refused(scale, q):
+    """Variances far below P∞: the subtraction in eq. 24 loses the answer; it is
+    refused rather than returned wrong (found in review: 73 % off at 1e-10)."""
+    values = {f"noise.{s}": [v * scale for v in vs] for s, vs in DEFAULT_NOISE.items()}
+    if q is not None:
+        values["process_noise"] = [q] * 7
+    config = validate({"sensors": ["lower", "wrist"], **values})
+    with pytest.raises(FusionError,
+                       match="lost precision|not positive definite|singular|no steady-state"):
         config.build()
 
 

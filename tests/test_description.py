@@ -74,3 +74,14 @@ def test_positive_directions_are_the_documented_anatomical_motions():
     assert _hand_motion(2, bent)[0] < -0.01  # J3 internal rotation: forearm swings medially
     assert _hand_motion(6)[1] > 0.002  # J7 radial deviation: hand toward the thumb (forward)
     assert _hand_motion(5)[0] > 0.002  # J6 extension: hand toward the back of the hand (lateral)
+    # J5 pronation (right arm, elbow at 90°, forearm forward, thumb up): the thumb turns
+    # medially. With the hand deviated radially (toward the thumb) the pointer follows it.
+    bent_radial = np.array([0, 0, 0, np.pi / 2, 0, 0, 0.5])
+    assert _hand_motion(4, bent_radial)[0] < -0.002
+
+
+def test_shoulder_axes_are_oblique_as_documented():
+    """J1 and J2 are not anatomical axes: at q = 0 each moves the hand forward and sideways."""
+    j1, j2 = _hand_motion(0), _hand_motion(1)
+    assert j1[0] > 0.01 and j1[1] > 0.01  # abduction with forward flexion
+    assert j2[0] < -0.01 and j2[1] > 0.01  # flexion with horizontal adduction

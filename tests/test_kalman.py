@@ -92,13 +92,21 @@ def test_frozen_gain_gives_the_running_recursion_output(sensors, rng):
 
 @pytest.mark.parametrize("mode", ["time_varying", "steady_state"])
 def test_padded_layout_gives_the_same_estimate(mode, rng):
+    """Flat and (sensors, 7) padded input, before and after the gain freezes."""
     model = model_of(("upper", "wrist"))
     compact, padded = KalmanFusion(model, mode), KalmanFusion(model, mode)
     index = compact.padded_index
-    for z in measurements(model, rng, 300):
+    for k, z in enumerate(measurements(model, rng, 300)):
         zp = np.zeros(14)
         zp[index] = z
+        if k % 2:
+            zp = zp.reshape(2, 7)
         np.testing.assert_allclose(padded.update_padded(zp), compact.update(z), atol=1e-15)
+    assert padded.converged
+    with pytest.raises(FusionError, match="padded z has 7 values"):
+        padded.update_padded(np.zeros(7))
+    with pytest.raises(FusionError, match="z has shape"):
+        compact.update(np.zeros(1))
 
 
 def test_reconfiguration_keeps_the_estimate_and_the_covariance(rng):

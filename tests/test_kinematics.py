@@ -104,6 +104,7 @@ def test_power_is_the_same_in_every_frame(arm, rng, sensor):
         v_body = pin.getFrameVelocity(arm.model, arm.data, arm.frame_ids[sensor], pin.LOCAL).vector
         assert spatial == pytest.approx(wrench @ v_body, rel=1e-9, abs=1e-12)
         assert spatial == pytest.approx(gamma @ dq[:len(gamma)], rel=1e-9, abs=1e-12)
+        assert arm.power(q, dq, sensor, wrench) == pytest.approx(spatial, rel=1e-9, abs=1e-12)
 
 
 def test_twist_matches_finite_difference_of_the_pose(arm, rng):

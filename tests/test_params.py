@@ -58,6 +58,8 @@ def test_every_parameter_is_documented():
     ({"gain": [1.0] * 6 + ["x"]}, r"gain\[6\] must be a number"),
     ({"time_constant": [True] * 7}, r"time_constant\[0\] must be a number"),
     ({"compensation.takeover": "middle"}, "takeover must be one of"),
+    ({"process_noise": [40, 40.0, 40.0, 15.0, 15.0, 1.6, 1.6]}, r"write 40.0, not 40"),
+    ({"sample_period": 1}, "must be a double"),
 ])
 def test_bad_values_are_refused_with_the_parameter_name(values, message):
     with pytest.raises(FusionError, match=message):
@@ -68,6 +70,14 @@ def test_unknown_names_are_ignored_and_partial_sets_take_defaults():
     config = validate({"sensors": ["wrist", "upper"], "can_channel": "can0"})
     assert config.sensors == ("upper", "wrist")
     assert config.process_noise == tuple(SPECS["process_noise"].default)
+
+
+def test_exponent_floats_read_as_ros_reads_them(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    sample_period: 2e-3\n"
+                    "    process_noise: [4e1, 4e1, 4e1, 1.5e+1, 15.0, 1.6, 16E-1]\n")
+    config = load_config(path)
+    assert config.sample_period == 2e-3 and config.process_noise[0] == 40.0
 
 
 def test_node_specific_entries_override_the_wildcard(tmp_path):
@@ -83,12 +93,15 @@ def test_node_specific_entries_override_the_wildcard(tmp_path):
     (None, "cannot read parameter file"),
     ("a: [1, 2\n", "not valid YAML"),
     ("- 1\n- 2\n", "expected a mapping"),
+    (b"\xff\xfe\x00", "not a UTF-8 text file"),
     ("/**:\n  parameters: {}\n", "no ros__parameters"),
     ("other_node:\n  ros__parameters: {sensors: [wrist]}\n", "no ros__parameters for"),
 ])
 def test_bad_files_are_refused_naming_the_file(tmp_path, text, message):
     path = tmp_path / "params.yaml"
-    if text is not None:
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    elif text is not None:
         path.write_text(text)
     with pytest.raises(ParameterError, match=message) as info:
         load_config(path)

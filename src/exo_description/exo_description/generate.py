@@ -29,7 +29,10 @@ Where the numbers come from
 
 Sign conventions (right arm, positive joint angle): J1 abduction, J2 flexion,
 J3 internal rotation, J4 elbow flexion, J5 pronation, J6 wrist extension,
-J7 radial deviation. The left arm is the mirror image through the sagittal
+J7 radial deviation. J1 and J2 are oblique, as on the EXO-UL8 (their axes
+keep the shoulder singularity out of the workspace): at the zero posture +J1
+moves the hand laterally *and* forward, +J2 forward *and* medially. The names
+are the paper's (Fig. 1b); Table I's limits are applied to them as named. The left arm is the mirror image through the sagittal
 plane (x -> -x) with the axes flipped so that a positive angle means the same
 anatomical motion on both arms.
 """

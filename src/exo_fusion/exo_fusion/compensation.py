@@ -104,12 +104,23 @@ def compensated_noise(noise: np.ndarray, process_noise: np.ndarray, sample_perio
     e = selection_matrix(subset, takeover)
     h_sub = measurement_matrix(subset)
     assert np.array_equal(h, e @ h_sub), "E must satisfy H = E H_sub (eq. 22)"
+    # Eq. 24 subtracts H_sub P∞ H_subᵀ from a matrix that contains it; with
+    # variances far below P∞ that loses precision. Since H = E H_sub it equals
+    # (Eᵀ R⁻¹ E)⁻¹ exactly (push-through identity), which has no subtraction:
+    # the two must agree.
     try:
         info = e.T @ np.linalg.solve(h @ p @ h.T + noise, e)
         r_sub = np.linalg.inv(info) - h_sub @ p @ h_sub.T
+        closed = np.linalg.inv(e.T @ np.linalg.solve(noise, e))
     except np.linalg.LinAlgError as exc:
         raise CompensationError(f"eq. 24 is singular for {list(subset)}: {exc}") from exc
     r_sub = 0.5 * (r_sub + r_sub.T)
+    mismatch = float(np.max(np.abs(r_sub - closed)) / np.max(np.abs(closed)))
+    if not mismatch <= 1e-6:
+        raise CompensationError(
+            f"eq. 24 for {list(subset)} lost precision (relative error {mismatch:.1e} against "
+            f"(Eᵀ R⁻¹ E)⁻¹): the measurement variances are too small next to P∞ "
+            f"(max {np.max(np.diag(p)):.3g} N²·m²)")
     try:
         np.linalg.cholesky(r_sub)
     except np.linalg.LinAlgError as exc:

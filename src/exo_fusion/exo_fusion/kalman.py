@@ -102,11 +102,11 @@ def steady_state(model: FilterModel) -> SteadyState:
     try:
         p = scipy.linalg.solve_discrete_are(np.eye(N_JOINTS), h.T,
                                             model.discrete_process_noise, r)
+        p = 0.5 * (p + p.T)
+        gain = np.linalg.solve(h @ p @ h.T + r, h @ p).T  # K∞ = P Hᵀ (H P Hᵀ + R)⁻¹
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise FusionError(f"no steady-state Kalman filter for sensors "
                           f"{list(model.sensors)}: {exc}") from exc
-    p = 0.5 * (p + p.T)
-    gain = np.linalg.solve(h @ p @ h.T + r, h @ p).T  # K∞ = P Hᵀ (H P Hᵀ + R)⁻¹
     transition = np.eye(N_JOINTS) - gain @ h
     posterior = transition @ p
     return SteadyState(p, 0.5 * (posterior + posterior.T), gain, transition)
@@ -251,6 +251,8 @@ class KalmanFusion:
         :returns: Γ̂ [N·m], the filter's own buffer (overwritten next step).
         :raises FusionError: if the innovation covariance is not positive definite.
         """
+        if z.shape != self._z.shape:
+            raise FusionError(f"z has shape {z.shape}, expected {self._z.shape}")
         if self._lti is not None:
             stacked = self._stacked
             stacked[:N_JOINTS] = self._estimate
@@ -260,7 +262,12 @@ class KalmanFusion:
         return self._recursion(z)
 
     def update_padded(self, z_padded: np.ndarray) -> np.ndarray:
-        """As :meth:`update`, with z in the padded layout (7 per active sensor)."""
+        """As :meth:`update`, with z in the padded layout (7 per active sensor),
+        flat or of shape (sensors, 7)."""
+        z_padded = z_padded.reshape(-1)
+        if z_padded.size != self._stacked_pad.size - N_JOINTS:
+            raise FusionError(f"padded z has {z_padded.size} values, expected "
+                              f"{self._stacked_pad.size - N_JOINTS}")
         if self._lti_pad is not None:
             stacked = self._stacked_pad
             stacked[:N_JOINTS] = self._estimate

@@ -155,3 +155,11 @@ class ArmKinematics:
         """v_s^sp = J_s(θ) θ̇, the spatial twist of a frame [m/s, rad/s] (for eq. 27)."""
         self.forward(q)
         return self.spatial_jacobian(name) @ np.asarray(dq, dtype=float)
+
+    def power(self, q: np.ndarray, dq: np.ndarray, sensor: str, wrench: np.ndarray) -> float:
+        """P_s = ⟨F_s^sp, v_s^sp⟩ [W], the integrand of eq. 27, from a body wrench.
+
+        Equals ⟨Γ_s, θ̇⟩ (the power is the same in every frame).
+        """
+        gamma = self.sensor_torque(q, sensor, wrench)
+        return float(gamma @ np.asarray(dq, dtype=float)[:gamma.size])

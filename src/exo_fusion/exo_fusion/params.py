@@ -17,6 +17,7 @@ reasoning behind each value is in that file.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -138,7 +139,11 @@ def check_value(spec: ParameterSpec, value: Any) -> Any:
 
 
 def _check_number(spec: ParameterSpec, value: Any, label: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, int) and not isinstance(value, bool):
+        # ROS 2 types parameters by their YAML form: 40 is an integer and would be
+        # refused by a double parameter of the node, so it is refused here too.
+        raise ParameterError(f"{label} must be a double: write {value}.0, not {value}")
+    if not isinstance(value, float):
         raise ParameterError(f"{label} must be a number, not {value!r}")
     v = float(value)
     if not math.isfinite(v):
@@ -199,6 +204,17 @@ def validate(values: Mapping[str, Any]) -> FusionConfig:
     )
 
 
+class _RosYamlLoader(yaml.SafeLoader):
+    """SafeLoader that reads ``1e-3`` as a float, as ROS 2's parameter parser does
+    (PyYAML's YAML 1.1 rules want a dot and a signed exponent)."""
+
+
+_RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
 def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in tree.items():
@@ -221,13 +237,19 @@ def read_parameter_file(path: str | Path, node: str = "fusion") -> dict[str, Any
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read parameter file: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{path}: not a UTF-8 text file ({exc.reason} at byte "
+                             f"{exc.start})") from exc
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_RosYamlLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as exc:
-        raise ParameterError(f"{path}: not valid YAML: {exc}") from exc
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ParameterError(f"{path}: not valid YAML{at}: {problem}") from exc
     if not isinstance(doc, Mapping):
         raise ParameterError(f"{path}: expected a mapping of node names to ros__parameters")
     found = False

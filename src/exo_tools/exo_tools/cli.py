@@ -26,7 +26,7 @@ def _tune(args: argparse.Namespace) -> int:
     try:
         report = tune_report(load_config(args.params))
     except FusionError as exc:
-        print(f"exo tune: {exc}", file=sys.stderr)
+        print("exo tune: " + " ".join(str(exc).split()), file=sys.stderr)  # one line
         return EXIT_INVALID
     if args.json:
         print(json.dumps(report))
