@@ -39,7 +39,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest tests
 
 bench: $(STAMP)
-	$(BIN)/python bench/bench_fusion.py
+	$(BIN)/python bench/run_all.py
 
 # The ROS 2 install layout: colcon builds ros2_ws (its src is ../src) and
 # every declared executable must land in install/<pkg>/lib/<pkg>/.

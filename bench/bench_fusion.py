@@ -37,7 +37,8 @@ from exo_fusion.params import validate
 SENSORS = ("upper", "lower", "wrist")
 
 
-def main(argv: list[str] | None = None) -> int:
+def run(argv: list[str] | None = None) -> dict:
+    """Run the benchmark, print its table, return the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--steps", type=int, default=1000, help="steps per candidate and round")
@@ -117,7 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     for name, ratio in figures["speedup_vs_filterpy_update"].items():
         print(f"filterpy update / {name}: {ratio:.2f}x (target >= 3x)")
     sys.stdout.flush()
-    print(json.dumps(figures))
+    return figures
+
+
+def main(argv: list[str] | None = None) -> int:
+    print(json.dumps(run(argv)))
     return 0
 
 

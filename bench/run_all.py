@@ -1,0 +1,28 @@
+"""``make bench``: every benchmark; the last line is one JSON object.
+
+The fusion figures sit at the top level (``fusion_step_*_us``,
+``filterpy_update_us``, ...), the drivers' under ``drivers``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_drivers  # noqa: E402
+import bench_fusion  # noqa: E402
+
+
+def main() -> int:
+    drivers = bench_drivers.run([])
+    figures = bench_fusion.run([])
+    figures["drivers"] = drivers
+    print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,437 @@
+"""CANopen master for the CiA 402 joint drives of one arm (no ROS).
+
+Start-up goes through the ``canopen`` package: per bus a ``canopen.Network``
+on python-can, per drive a ``RemoteNode`` with the drive's EDS; over SDO the
+master maps the PDOs (TPDO1 statusword/position/torque, TPDO2 velocity, both
+synchronous; RPDO1 controlword/target torque, synchronous), selects cyclic
+synchronous torque (mode 10), sets the heartbeat, checks the rated torque,
+then starts the nodes (NMT) and the SYNC producer.
+
+The cyclic path runs in the networks' receive threads and decodes the PDOs
+with precompiled structs: every TPDO1 walks the drive's state machine
+(fault reset included) toward Operation Enabled, or away from it when torque
+is off; once every drive of the arm has reported in a cycle, ``on_cycle``
+gets the joint states. Commands go out as RPDOs at once; a command older
+than ``command_timeout`` is never applied (zero torque is sent instead).
+EMCY, a lost heartbeat, a drive in Fault or a missing cycle take the torque
+off the whole arm until :meth:`CiA402Master.reset`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+from canopen.sdo.exceptions import SdoError
+
+from . import cia402
+from .cia402 import JointScaling, PdoLayout, State
+from .eds import default_eds_path
+from .errors import DecodeError, DriverInitializationError
+
+logger = logging.getLogger(__name__)
+
+MAX_BUS_LOAD = 0.9
+#: Time a drive has to leave Fault after :meth:`CiA402Master.reset` [s].
+RESET_GRACE = 0.5
+#: Interfaces without a wire (in-process): bus load is reported, not enforced.
+WIRELESS_INTERFACES = frozenset({"virtual"})
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """One CAN bus and the node ids of the drives on it."""
+
+    channel: str
+    node_ids: tuple[int, ...]
+
+
+def parse_buses(specs: Sequence[str]) -> list[BusConfig]:
+    """Parse ``["can0=1,2", "can1=3,4"]`` (channel = node ids; the last ``=`` splits,
+    so a channel may be a URL with a query).
+
+    :raises DriverInitializationError: for a malformed entry, a node id out
+        of 1-127, or an id on two buses.
+    """
+    buses: list[BusConfig] = []
+    seen: set[int] = set()
+    for spec in specs:
+        channel, sep, ids = str(spec).rpartition("=")
+        if not sep or not channel.strip():
+            raise DriverInitializationError(f"bus {spec!r} is not 'channel=id,id,...'")
+        try:
+            node_ids = tuple(int(x) for x in ids.split(",") if x.strip())
+        except ValueError as exc:
+            raise DriverInitializationError(f"bus {spec!r}: node ids must be integers") from exc
+        if not node_ids:
+            raise DriverInitializationError(f"bus {spec!r} has no node ids")
+        for nid in node_ids:
+            if not 1 <= nid <= 127:
+                raise DriverInitializationError(f"bus {spec!r}: node id {nid} is not in 1-127")
+            if nid in seen:
+                raise DriverInitializationError(f"node id {nid} is on two buses")
+            seen.add(nid)
+        buses.append(BusConfig(channel.strip(), node_ids))
+    return buses
+
+
+def check_bus_loads(buses: Sequence[BusConfig], sync_period: float, bitrate: float,
+                    limit: float = MAX_BUS_LOAD) -> dict[str, float]:
+    """Bus load per channel [0-1]: one SYNC plus 8 + 4 + 4 PDO bytes per drive.
+
+    :raises DriverInitializationError: when a bus is above ``limit``.
+    """
+    loads = {b.channel: cia402.bus_load(len(b.node_ids), sync_period, bitrate) for b in buses}
+    over = {c: v for c, v in loads.items() if v > limit}
+    if over:
+        detail = ", ".join(f"{c} {v:.0%}" for c, v in over.items())
+        raise DriverInitializationError(
+            f"bus load above {limit:.0%} ({detail}) at a {sync_period * 1e3:g} ms cycle: "
+            "spread the drives over more buses or lengthen sync_period")
+    return loads
+
+
+@dataclass
+class JointFeedback:
+    """One cycle of the arm: SI values in joint order (arrays reused every cycle)."""
+
+    position: np.ndarray  # [rad]
+    velocity: np.ndarray  # [rad/s]
+    effort: np.ndarray  # [N·m]
+    states: list[State]
+    timestamp: float  # time.monotonic() of the last TPDO of the cycle [s]
+
+
+@dataclass
+class DriveStatus:
+    node_id: int
+    state: State = State.NOT_READY_TO_SWITCH_ON
+    last_heartbeat: float = 0.0
+    nmt_state: int | None = None
+    emcy: list[tuple[int, int]] = field(default_factory=list)
+
+
+class CiA402Master:
+    """The drives of one arm, in joint order.
+
+    :param node_ids: node id of each joint's drive.
+    :param scalings: each joint's unit conversion.
+    :param buses: channels and the node ids on each.
+    :param on_cycle: called from a receive thread with each complete cycle.
+    :param on_fault: called (once per fault) with a reason string.
+    :raises DriverInitializationError: for an inconsistent configuration.
+    """
+
+    def __init__(self, node_ids: Sequence[int], scalings: Sequence[JointScaling],
+                 buses: Sequence[BusConfig], *, interface: str = "socketcan",
+                 bitrate: int = 1_000_000, sync_period: float = 1e-3,
+                 heartbeat_period: float = 0.1, heartbeat_timeout: float = 0.35,
+                 command_timeout: float = 0.01, cycle_timeout: float = 0.1,
+                 eds: str | Path | None = None,
+                 sdo_timeout: float = 0.5, bus_options: Mapping[str, object] | None = None,
+                 on_cycle: Callable[[JointFeedback], None] | None = None,
+                 on_fault: Callable[[str], None] | None = None) -> None:
+        if len(node_ids) != len(scalings):
+            raise DriverInitializationError("one scaling per joint is needed")
+        on_buses = [nid for b in buses for nid in b.node_ids]
+        if sorted(on_buses) != sorted(node_ids):
+            raise DriverInitializationError(
+                f"node ids on the buses {sorted(on_buses)} differ from the joints' {list(node_ids)}")
+        self.node_ids = list(node_ids)
+        self.scalings = list(scalings)
+        self.buses = list(buses)
+        self.interface = interface
+        self.bitrate = bitrate
+        self.sync_period = sync_period
+        self.heartbeat_period = heartbeat_period
+        self.heartbeat_timeout = heartbeat_timeout
+        self.command_timeout = command_timeout
+        self.cycle_timeout = max(cycle_timeout, 2 * sync_period)
+        self.eds = str(eds or default_eds_path())
+        self.sdo_timeout = sdo_timeout
+        self.bus_options = dict(bus_options or {})
+        self.on_cycle = on_cycle
+        self.on_fault = on_fault
+        # A virtual bus has no wire: its load is reported, a real bus's is enforced.
+        self.bus_loads = check_bus_loads(self.buses, sync_period, bitrate,
+                                         limit=np.inf if interface in WIRELESS_INTERFACES
+                                         else MAX_BUS_LOAD)
+
+        n = len(node_ids)
+        self._joint_of = {nid: j for j, nid in enumerate(node_ids)}
+        self._tpdo1 = PdoLayout(cia402.TPDO1)
+        self._tpdo2 = PdoLayout(cia402.TPDO2)
+        self._rpdo1 = PdoLayout(cia402.RPDO1)
+        self._rad_per_count = np.array([s.rad_per_count for s in scalings])
+        self._offset = np.array([s.offset for s in scalings])
+        self._nm_per_permille = np.array([s.nm_per_permille for s in scalings])
+        self._counts = np.zeros(n)
+        self._speeds = np.zeros(n)
+        self._permille = np.zeros(n)
+        self.feedback = JointFeedback(np.zeros(n), np.zeros(n), np.zeros(n),
+                                      [State.NOT_READY_TO_SWITCH_ON] * n, 0.0)
+        self.status = {nid: DriveStatus(nid) for nid in node_ids}
+        self._controlword = [0] * n
+        self._reported = 0
+        self._last_reported = 0
+        self._all = (1 << 2 * n) - 1  # TPDO1 and TPDO2 of every drive
+        self._lock = threading.Lock()
+        self._networks: dict[str, canopen.Network] = {}
+        self._network_of: dict[int, canopen.Network] = {}
+        self._cob = {nid: cia402.rpdo_cob(1, nid) for nid in node_ids}
+        self._command = np.zeros(n, dtype=int)  # [‰]
+        self._command_time = -np.inf
+        self.enabled = False
+        self.fault: str | None = None
+        self._reset_until = -np.inf
+        self.cycles = 0
+        self.stale_commands = 0
+        self.rejected_frames = 0
+
+    # --- lifecycle ------------------------------------------------------------
+    def __enter__(self) -> CiA402Master:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Connect, configure every drive over SDO, start NMT and SYNC.
+
+        :raises DriverInitializationError: when a bus cannot be opened or a
+            drive does not answer or does not accept the configuration.
+        """
+        try:
+            for bus in self.buses:
+                net = canopen.Network()
+                net.connect(interface=self.interface, channel=bus.channel, bitrate=self.bitrate,
+                            **self.bus_options)
+                self._networks[bus.channel] = net
+                for nid in bus.node_ids:
+                    self._network_of[nid] = net
+                    try:
+                        self._configure(net, nid)
+                    except (SdoError, canopen.nmt.NmtError) as exc:
+                        raise DriverInitializationError(
+                            f"drive {nid} on {bus.channel}: configuration over SDO failed: "
+                            f"{exc}") from exc
+            now = time.monotonic()
+            for nid, net in self._network_of.items():
+                self.status[nid].last_heartbeat = now
+                net.subscribe(cia402.tpdo_cob(1, nid), self._on_tpdo1)
+                net.subscribe(cia402.tpdo_cob(2, nid), self._on_tpdo2)
+                net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
+                net.subscribe(cia402.heartbeat_cob(nid), self._on_heartbeat)
+            self.enabled = True
+            for net in self._networks.values():
+                net.nmt.send_command(0x01)  # start remote nodes (broadcast)
+                net.sync.start(self.sync_period)
+        except DriverInitializationError:
+            self.close()
+            raise
+        except (SdoError, canopen.nmt.NmtError, can.CanError, OSError, ValueError) as exc:
+            self.close()
+            raise DriverInitializationError(f"CANopen start-up failed: {exc}") from exc
+
+    def _configure(self, net: canopen.Network, nid: int) -> None:
+        node = canopen.RemoteNode(nid, self.eds)
+        net.add_node(node)
+        node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
+        node.nmt.send_command(0x80)  # to pre-operational for configuration
+        j = self._joint_of[nid]
+        rated = node.sdo[cia402.MOTOR_RATED_TORQUE].raw / 1000.0  # [mN·m] -> [N·m]
+        expected = self.scalings[j].rated_torque
+        if abs(rated - expected) > 0.01 * expected:
+            raise DriverInitializationError(
+                f"drive {nid} reports a rated torque of {rated:g} N·m, the parameters say "
+                f"{expected:g} N·m")
+        node.tpdo.read(from_od=True)
+        node.rpdo.read(from_od=True)
+        for pdo in list(node.tpdo.map.values()) + list(node.rpdo.map.values()):
+            pdo.clear()
+            pdo.enabled = False
+        for pdo, entries in ((node.tpdo[1], cia402.TPDO1), (node.tpdo[2], cia402.TPDO2),
+                             (node.rpdo[1], cia402.RPDO1)):
+            for e in entries:
+                pdo.add_variable(e.index, e.subindex)
+            pdo.trans_type = 1  # synchronous, every SYNC
+            pdo.enabled = True
+        node.tpdo.save()
+        node.rpdo.save()
+        node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CYCLIC_SYNC_TORQUE
+        node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw = int(round(self.heartbeat_period * 1000))
+        node.sdo[cia402.COMMUNICATION_CYCLE_PERIOD].raw = int(round(self.sync_period * 1e6))
+
+    def close(self) -> None:
+        """Torque off, stop SYNC, put the nodes to pre-operational, disconnect."""
+        self.enabled = False
+        for nid, net in list(self._network_of.items()):
+            try:
+                self._send(nid, cia402.CW_SHUTDOWN, 0)
+            except (can.CanError, OSError):  # closing: the bus may already be gone
+                pass
+        for net in self._networks.values():
+            try:
+                net.sync.stop()
+                net.nmt.send_command(0x80)
+            except (can.CanError, OSError):
+                pass
+            net.disconnect()
+        self._networks.clear()
+        self._network_of.clear()
+
+    # --- commands ---------------------------------------------------------
+    def command(self, torque: np.ndarray) -> bool:
+        """Send joint torques [N·m] (joint order) as RPDOs now.
+
+        :returns: False when torque is off (fault, not yet enabled); nothing is sent.
+        """
+        permille = np.rint(torque / self._nm_per_permille)
+        np.clip(permille, -32768, 32767, out=permille)
+        with self._lock:
+            self._command[:] = permille
+            self._command_time = time.monotonic()
+            ready = self.enabled and self.fault is None and all(
+                s == State.OPERATION_ENABLED for s in self.feedback.states)
+        if not ready:
+            return False
+        for j, nid in enumerate(self.node_ids):
+            self._send(nid, cia402.CW_ENABLE_OPERATION, int(permille[j]))
+        return True
+
+    def _send(self, nid: int, controlword: int, permille: int) -> None:
+        net = self._network_of.get(nid)
+        if net is not None:
+            net.send_message(self._cob[nid], self._rpdo1.pack(controlword, permille))
+
+    def torque_off(self, reason: str) -> None:
+        """Take the torque off the arm (latched until :meth:`reset`)."""
+        first = False
+        with self._lock:
+            if self.fault is None:
+                self.fault = reason
+                first = True
+        if first:
+            logger.error("torque off: %s", reason)
+            for nid in self.node_ids:
+                self._send(nid, cia402.CW_DISABLE_OPERATION, 0)
+            if self.on_fault is not None:
+                self.on_fault(reason)
+
+    def reset(self) -> None:
+        """Clear the latched fault: drives are walked back to Operation Enabled."""
+        now = time.monotonic()
+        with self._lock:
+            self._reset_until = now + RESET_GRACE
+            self.fault = None
+            for st in self.status.values():
+                st.emcy.clear()
+                st.last_heartbeat = now
+
+    def check_heartbeats(self, now: float | None = None) -> None:
+        """Torque off when a drive's heartbeat is older than ``heartbeat_timeout``, or
+        when no complete cycle came for ``cycle_timeout``."""
+        now = time.monotonic() if now is None else now
+        silence = now - self.feedback.timestamp
+        if self.cycles and silence > self.cycle_timeout:
+            missing = [self.node_ids[j] for j in range(len(self.node_ids))
+                       if not self._last_reported >> j & 1]
+            self.torque_off(f"no complete cycle for {silence:.3f} s (missing TPDOs of "
+                            f"drives {missing or 'unknown'})")
+        for nid, st in self.status.items():
+            if now - st.last_heartbeat > self.heartbeat_timeout:
+                self.torque_off(f"heartbeat of drive {nid} lost "
+                                f"({now - st.last_heartbeat:.3f} s > {self.heartbeat_timeout} s)")
+
+    # --- receive threads --------------------------------------------------
+    def _on_tpdo1(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        nid = can_id - 0x180
+        j = self._joint_of[nid]
+        try:
+            word, counts, permille = self._tpdo1.decode(data)
+            state = cia402.state_from_statusword(word)
+        except DecodeError:
+            self.rejected_frames += 1
+            return
+        self._counts[j] = counts
+        self._permille[j] = permille
+        self.feedback.states[j] = state
+        self.status[nid].state = state
+        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and self.fault is None \
+                and self.cycles > 0 and time.monotonic() > self._reset_until:
+            # (After reset() a drive gets RESET_GRACE to leave Fault before it latches again.)
+            self.torque_off(f"drive {nid} is in {state.value}")
+        enable = self.enabled and self.fault is None
+        if state != State.OPERATION_ENABLED or not enable:
+            word_out = cia402.next_controlword(state, enable, self._controlword[j])
+            self._controlword[j] = word_out
+            self._send(nid, word_out, 0)
+        else:
+            self._controlword[j] = cia402.CW_ENABLE_OPERATION
+        self._report(j)
+
+    def _on_tpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        try:
+            (speed,) = self._tpdo2.decode(data)
+        except DecodeError:
+            self.rejected_frames += 1
+            return
+        j = self._joint_of[can_id - 0x280]
+        self._speeds[j] = speed
+        self._report(len(self.node_ids) + j)
+
+    def _report(self, bit: int) -> None:
+        """Mark one TPDO of the cycle; the cycle is complete when all are in."""
+        with self._lock:
+            self._reported |= 1 << bit
+            complete = self._reported == self._all
+            if complete:
+                self._reported = 0
+            self._last_reported = self._reported | (self._reported >> len(self.node_ids))
+        if complete:
+            self._complete_cycle()
+
+    def _complete_cycle(self) -> None:
+        fb = self.feedback
+        np.multiply(self._counts, self._rad_per_count, out=fb.position)
+        fb.position += self._offset
+        np.multiply(self._speeds, self._rad_per_count, out=fb.velocity)
+        np.multiply(self._permille, self._nm_per_permille, out=fb.effort)
+        fb.timestamp = now = time.monotonic()
+        self.cycles += 1
+        if self.enabled and self.fault is None and \
+                now - self._command_time > self.command_timeout:
+            # No fresh command: never apply an old one.
+            self.stale_commands += 1
+            for j, nid in enumerate(self.node_ids):
+                if fb.states[j] == State.OPERATION_ENABLED:
+                    self._send(nid, cia402.CW_ENABLE_OPERATION, 0)
+        if self.on_cycle is not None:
+            self.on_cycle(fb)
+
+    def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        nid = can_id - 0x80
+        if len(data) < 3:
+            self.rejected_frames += 1
+            return
+        code = int.from_bytes(data[:2], "little")
+        register = data[2]
+        if code == 0:
+            return  # "error reset / no error"
+        self.status[nid].emcy.append((code, register))
+        self.torque_off(f"EMCY 0x{code:04X} (register 0x{register:02X}) from drive {nid}")
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        st = self.status.get(can_id - 0x700)
+        if st is not None and data:
+            st.last_heartbeat = time.monotonic()
+            st.nmt_state = data[0]
+

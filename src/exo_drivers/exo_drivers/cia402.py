@@ -1,0 +1,337 @@
+"""CiA 402 drive profile: state machine, PDO layouts, unit conversion, bus load.
+
+Pure module (no CAN, no ROS). Facts from CiA 402 as collected in the
+project's ``shared/REFERENCE.md``; object indices below.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from .errors import DecodeError, DriverInitializationError
+
+# Object dictionary indices.
+CONTROLWORD = 0x6040
+STATUSWORD = 0x6041
+MODES_OF_OPERATION = 0x6060
+MODES_OF_OPERATION_DISPLAY = 0x6061
+POSITION_ACTUAL = 0x6064
+VELOCITY_ACTUAL = 0x606C
+TARGET_TORQUE = 0x6071
+MOTOR_RATED_TORQUE = 0x6076
+TORQUE_ACTUAL = 0x6077
+PRODUCER_HEARTBEAT_TIME = 0x1017
+COMMUNICATION_CYCLE_PERIOD = 0x1006
+
+MODE_CYCLIC_SYNC_TORQUE = 10
+
+# Default COB-IDs.
+NMT_COB = 0x000
+SYNC_COB = 0x080
+
+
+def emcy_cob(node_id: int) -> int:
+    return 0x080 + node_id
+
+
+def tpdo_cob(n: int, node_id: int) -> int:
+    return 0x180 + 0x100 * (n - 1) + node_id
+
+
+def rpdo_cob(n: int, node_id: int) -> int:
+    return 0x200 + 0x100 * (n - 1) + node_id
+
+
+def heartbeat_cob(node_id: int) -> int:
+    return 0x700 + node_id
+
+
+class State(enum.Enum):
+    """CiA 402 power states (the drive's state machine)."""
+
+    NOT_READY_TO_SWITCH_ON = "not ready to switch on"
+    SWITCH_ON_DISABLED = "switch on disabled"
+    READY_TO_SWITCH_ON = "ready to switch on"
+    SWITCHED_ON = "switched on"
+    OPERATION_ENABLED = "operation enabled"
+    QUICK_STOP_ACTIVE = "quick stop active"
+    FAULT_REACTION_ACTIVE = "fault reaction active"
+    FAULT = "fault"
+
+
+# (mask, value) of the statusword for each state, and the statusword a drive reports.
+_STATUS_PATTERNS: tuple[tuple[int, int, State], ...] = (
+    (0x4F, 0x00, State.NOT_READY_TO_SWITCH_ON),
+    (0x4F, 0x40, State.SWITCH_ON_DISABLED),
+    (0x6F, 0x21, State.READY_TO_SWITCH_ON),
+    (0x6F, 0x23, State.SWITCHED_ON),
+    (0x6F, 0x27, State.OPERATION_ENABLED),
+    (0x6F, 0x07, State.QUICK_STOP_ACTIVE),
+    (0x4F, 0x0F, State.FAULT_REACTION_ACTIVE),
+    (0x4F, 0x08, State.FAULT),
+)
+_STATUSWORD: dict[State, int] = {
+    State.NOT_READY_TO_SWITCH_ON: 0x0000,
+    State.SWITCH_ON_DISABLED: 0x0040,
+    State.READY_TO_SWITCH_ON: 0x0021,
+    State.SWITCHED_ON: 0x0023,
+    State.OPERATION_ENABLED: 0x0027,
+    State.QUICK_STOP_ACTIVE: 0x0007,
+    State.FAULT_REACTION_ACTIVE: 0x000F,
+    State.FAULT: 0x0008,
+}
+
+# Controlwords (the commands of the state machine).
+CW_SHUTDOWN = 0x06
+CW_SWITCH_ON = 0x07
+CW_DISABLE_VOLTAGE = 0x00
+CW_QUICK_STOP = 0x02
+CW_DISABLE_OPERATION = 0x07
+CW_ENABLE_OPERATION = 0x0F
+CW_FAULT_RESET = 0x80
+
+STATUS_VOLTAGE_ENABLED = 0x0010
+STATUS_REMOTE = 0x0200
+STATUS_TARGET_REACHED = 0x0400
+
+
+def state_from_statusword(statusword: int) -> State:
+    """The power state a statusword reports.
+
+    :raises DecodeError: for a pattern that is no CiA 402 state.
+    """
+    for mask, value, state in _STATUS_PATTERNS:
+        if statusword & mask == value:
+            return state
+    raise DecodeError(f"statusword 0x{statusword:04X} matches no CiA 402 state")
+
+
+def statusword_of(state: State, extra: int = STATUS_VOLTAGE_ENABLED | STATUS_REMOTE) -> int:
+    """The statusword a drive in ``state`` reports (with the given extra bits)."""
+    word = _STATUSWORD[state]
+    if state in (State.NOT_READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED, State.FAULT):
+        extra &= ~STATUS_VOLTAGE_ENABLED
+    return word | extra
+
+
+def next_controlword(state: State, enable: bool, previous: int = 0) -> int:
+    """The master's next controlword to reach Operation Enabled (or to leave it).
+
+    With ``enable`` the drive is walked up the state machine, fault reset
+    included (a rising edge of bit 7: 0x00 first, then 0x80); without it,
+    torque is taken off (Disable Operation from Operation Enabled, Shutdown
+    otherwise).
+    """
+    if not enable:
+        if state == State.FAULT:
+            return CW_DISABLE_VOLTAGE
+        return CW_DISABLE_OPERATION if state == State.OPERATION_ENABLED else CW_SHUTDOWN
+    if state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+        # Reset needs a 0 -> 1 edge of bit 7.
+        return CW_FAULT_RESET if previous & CW_FAULT_RESET == 0 else CW_DISABLE_VOLTAGE
+    if state in (State.SWITCH_ON_DISABLED, State.NOT_READY_TO_SWITCH_ON):
+        return CW_SHUTDOWN
+    if state == State.READY_TO_SWITCH_ON:
+        return CW_SWITCH_ON
+    if state == State.QUICK_STOP_ACTIVE:
+        return CW_DISABLE_VOLTAGE
+    return CW_ENABLE_OPERATION  # SWITCHED_ON -> enable; OPERATION_ENABLED stays
+
+
+def drive_transition(state: State, controlword: int, previous: int = 0) -> State:
+    """The drive side: the state after a controlword (CiA 402 transitions 2-15).
+
+    ``previous`` is the controlword before, for the fault-reset edge.
+    """
+    if state == State.NOT_READY_TO_SWITCH_ON:
+        return State.SWITCH_ON_DISABLED  # transition 1, automatic
+    if state == State.FAULT_REACTION_ACTIVE:
+        return State.FAULT  # transition 14, automatic
+    if state == State.FAULT:
+        rising = controlword & CW_FAULT_RESET and not previous & CW_FAULT_RESET
+        return State.SWITCH_ON_DISABLED if rising else State.FAULT  # transition 15
+    enable_voltage = controlword & 0x02
+    quick_stop_off = controlword & 0x04  # bit 2 low = quick stop
+    if not enable_voltage:
+        return State.SWITCH_ON_DISABLED  # 7, 9, 10, 12
+    if not quick_stop_off:
+        if state == State.OPERATION_ENABLED:
+            return State.QUICK_STOP_ACTIVE  # 11
+        if state == State.QUICK_STOP_ACTIVE:
+            return state
+        return State.SWITCH_ON_DISABLED  # 7, 10
+    if state == State.QUICK_STOP_ACTIVE:
+        # Transition 16: enable operation leaves quick stop.
+        return State.OPERATION_ENABLED if controlword & 0x09 == 0x09 else state
+    if not controlword & 0x01:
+        return State.READY_TO_SWITCH_ON  # shutdown (x110): transitions 2, 6, 8
+    if not controlword & 0x08:
+        # Switch on / disable operation (0111): transitions 3, 5.
+        return State.SWITCHED_ON if state != State.SWITCH_ON_DISABLED else state
+    # Enable operation (1111): transition 4; from ready to switch on, switch on first (3).
+    if state in (State.SWITCHED_ON, State.OPERATION_ENABLED):
+        return State.OPERATION_ENABLED
+    if state == State.READY_TO_SWITCH_ON:
+        return State.SWITCHED_ON
+    return state
+
+
+# --- PDO layouts -------------------------------------------------------------
+
+_TYPE_FORMAT = {(True, 8): "b", (False, 8): "B", (True, 16): "h", (False, 16): "H",
+                (True, 32): "i", (False, 32): "I"}
+
+
+@dataclass(frozen=True)
+class PdoEntry:
+    """One mapped object: index, subindex, width [bits], signed."""
+
+    index: int
+    subindex: int
+    bits: int
+    signed: bool
+
+    @property
+    def mapping(self) -> int:
+        """The 32-bit mapping parameter value (index << 16 | subindex << 8 | bits)."""
+        return self.index << 16 | self.subindex << 8 | self.bits
+
+
+STATUSWORD_ENTRY = PdoEntry(STATUSWORD, 0, 16, False)
+POSITION_ENTRY = PdoEntry(POSITION_ACTUAL, 0, 32, True)
+VELOCITY_ENTRY = PdoEntry(VELOCITY_ACTUAL, 0, 32, True)
+TORQUE_ENTRY = PdoEntry(TORQUE_ACTUAL, 0, 16, True)
+CONTROLWORD_ENTRY = PdoEntry(CONTROLWORD, 0, 16, False)
+TARGET_TORQUE_ENTRY = PdoEntry(TARGET_TORQUE, 0, 16, True)
+
+
+class PdoLayout:
+    """A PDO's mapping compiled to one ``struct`` (little-endian, as CANopen).
+
+    :raises DriverInitializationError: when the entries exceed 8 bytes or use
+        a width that is not 8, 16 or 32 bits.
+    """
+
+    def __init__(self, entries: Sequence[PdoEntry]) -> None:
+        try:
+            fmt = "<" + "".join(_TYPE_FORMAT[(e.signed, e.bits)] for e in entries)
+        except KeyError as exc:
+            raise DriverInitializationError(f"unsupported PDO entry width {exc}") from exc
+        self.entries = tuple(entries)
+        self._struct = struct.Struct(fmt)
+        if self._struct.size > 8:
+            raise DriverInitializationError(f"PDO of {self._struct.size} bytes exceeds 8")
+        self.size = self._struct.size
+        self.pack = self._struct.pack
+        self.unpack = self._struct.unpack
+
+    def decode(self, data: bytes | bytearray) -> tuple[int, ...]:
+        """Unpack a PDO payload.
+
+        :raises DecodeError: for a payload of the wrong length.
+        """
+        if len(data) != self.size:
+            raise DecodeError(f"PDO payload of {len(data)} bytes, expected {self.size}")
+        return self._struct.unpack(data)
+
+
+#: The cyclic PDOs of one drive: TPDO1 statusword/position/torque (8 bytes),
+#: TPDO2 velocity (4 bytes), RPDO1 controlword/target torque (4 bytes).
+TPDO1 = (STATUSWORD_ENTRY, POSITION_ENTRY, TORQUE_ENTRY)
+TPDO2 = (VELOCITY_ENTRY,)
+RPDO1 = (CONTROLWORD_ENTRY, TARGET_TORQUE_ENTRY)
+
+
+# --- Bus load -----------------------------------------------------------------
+
+def frame_time(data_bytes: int, bitrate: float = 1e6, worst_case: bool = True) -> float:
+    """Time of a CAN 2.0A data frame on the wire [s].
+
+    47 bits of frame overhead (with interframe space) plus the data, and at
+    worst one stuff bit per four bits of the 34 + 8n stuffable bits.
+    """
+    if not 0 <= data_bytes <= 8:
+        raise ValueError(f"a CAN frame carries 0-8 bytes, not {data_bytes}")
+    bits = 47 + 8 * data_bytes
+    if worst_case:
+        bits += (34 + 8 * data_bytes - 1) // 4
+    return bits / bitrate
+
+
+def bus_load(drives: int, period: float, bitrate: float = 1e6,
+             pdo_sizes: Iterable[int] = (8, 4, 4)) -> float:
+    """Share of the bus [0-1] one cycle takes: a SYNC and each drive's PDOs.
+
+    :param drives: drives on the bus.
+    :param period: SYNC period [s].
+    :param pdo_sizes: payload bytes of every cyclic PDO of one drive.
+    """
+    per_drive = sum(frame_time(n, bitrate) for n in pdo_sizes)
+    return (frame_time(0, bitrate) + drives * per_drive) / period
+
+
+# --- Units --------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class JointScaling:
+    """Drive units ↔ joint SI units for one joint.
+
+    θ = direction · counts / (counts_per_rad · gear_ratio) + offset [rad],
+    θ̇ = direction · counts/s / (counts_per_rad · gear_ratio) [rad/s],
+    τ = direction · gear_ratio · (‰ / 1000) · rated_torque [N·m].
+
+    :param counts_per_rad: encoder counts per motor radian.
+    :param rated_torque: motor rated torque [N·m] (object 0x6076 is in mN·m).
+    :param gear_ratio: motor turns per joint turn (> 0).
+    :param direction: +1 or -1 (motor sense relative to the URDF joint).
+    :param offset: joint angle at zero counts [rad].
+    :raises DriverInitializationError: for non-finite or non-positive values.
+    """
+
+    counts_per_rad: float
+    rated_torque: float
+    gear_ratio: float = 1.0
+    direction: int = 1
+    offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("counts_per_rad", "rated_torque", "gear_ratio"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise DriverInitializationError(f"{name} must be finite and > 0, not {v}")
+        if self.direction not in (1, -1):
+            raise DriverInitializationError(f"direction must be +1 or -1, not {self.direction}")
+        if not math.isfinite(self.offset):
+            raise DriverInitializationError(f"offset must be finite, not {self.offset}")
+
+    @property
+    def rad_per_count(self) -> float:
+        return self.direction / (self.counts_per_rad * self.gear_ratio)
+
+    @property
+    def nm_per_permille(self) -> float:
+        return self.direction * self.gear_ratio * self.rated_torque / 1000.0
+
+    def position(self, counts: int) -> float:
+        return counts * self.rad_per_count + self.offset
+
+    def velocity(self, counts_per_s: int) -> float:
+        return counts_per_s * self.rad_per_count
+
+    def torque(self, permille: int) -> float:
+        return permille * self.nm_per_permille
+
+    def position_counts(self, rad: float) -> int:
+        return int(round((rad - self.offset) / self.rad_per_count))
+
+    def velocity_counts(self, rad_s: float) -> int:
+        return int(round(rad_s / self.rad_per_count))
+
+    def torque_permille(self, nm: float) -> int:
+        """Target torque in ‰ of the rated torque, clipped to the int16 range."""
+        value = round(nm / self.nm_per_permille)
+        return max(-32768, min(32767, int(value)))

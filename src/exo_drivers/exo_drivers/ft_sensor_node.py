@@ -1,0 +1,414 @@
+"""``ft_sensor_node``: one ATI Net F/T box as a ROS 2 wrench stream.
+
+Node ``ft_<sensor>`` (``ft_upper``, ``ft_lower``, ``ft_wrist``). Topics and
+the service are relative, so one arm runs under a namespace:
+
+* ``ft/<sensor>/wrench`` (``geometry_msgs/WrenchStamped``, sensor-data QoS):
+  force [N] and torque [N·m] in ``frame_id`` (the URDF sensor frame),
+  stamped with the node clock when the datagram was drained;
+* ``diagnostics`` (``diagnostic_msgs/DiagnosticArray``), one status
+  ``ft_<sensor>: Net F/T``;
+* ``~/tare`` (``std_srvs/Trigger``): the mean of the last ``tare_samples``
+  valid samples becomes a bias subtracted from the next sample on.
+
+The socket is drained every 1/``publish_rate`` s on a steady-clock timer
+and only the newest record is published (see :mod:`.netft`); nothing is
+published when no new record came. A record with any error bit in its
+status word (saturation included) is not published: it is counted as
+``invalid`` and makes the diagnostics an error.
+
+Diagnostics, once per ``diagnostics_period``: ERROR for invalid samples
+(error bit, saturation) in the period, no data for more than 0.1 s, or a
+socket failure; WARN for records lost or re-ordered, or malformed or
+foreign datagrams, in the period, or a latched threshold monitor; OK
+otherwise. The key-values are totals since start and the last status word.
+An endless stream that stays silent for 1 s is asked for again (a box that
+rebooted has forgotten its client).
+
+The node name needs the sensor before parameters exist, so ``main`` reads
+it from the ROS arguments: ``ros2 run exo_drivers ft_sensor_node --ros-args
+-p sensor:=upper`` (or ``--param sensor:=upper``; default ``wrist``). A
+parameter file for this node is keyed by that name (``ft_upper:``).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from std_srvs.srv import Trigger
+
+from .errors import DriverError, DriverInitializationError, DriverOperationError
+from .executor import spin_until_shutdown
+from .netft import NetFTClient, TareBuffer
+from .rdt import RDT_PORT, Calibration, RdtStatus
+
+SENSORS: tuple[str, ...] = ("upper", "lower", "wrist")
+DEFAULT_SENSOR = "wrist"
+STALE_AFTER = 0.1
+"""[s] without a record before the diagnostics report an error."""
+RESTART_AFTER = 1.0
+"""[s] without a record before an endless stream is asked for again (box rebooted)."""
+LOG_THROTTLE = 5.0  # [s] between two log lines about the same kind of bad input
+
+
+def _descriptor(description: str, *, read_only: bool = False,
+                floating: tuple[float, float] | None = None,
+                integer: tuple[int, int] | None = None) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if floating is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=floating[0], to_value=floating[1])]
+    if integer is not None:
+        d.integer_range = [IntegerRange(from_value=integer[0], to_value=integer[1])]
+    return d
+
+
+def parameter_table(sensor: str) -> list[tuple[str, Any, ParameterDescriptor]]:
+    """(name, default, descriptor) of every parameter of ``ft_<sensor>``."""
+    return [
+        ("sensor", sensor, _descriptor(
+            f"Which F/T sensor this node serves: one of {', '.join(SENSORS)}. Also the node "
+            "name ft_<sensor>; main() reads it from -p sensor:=X.", read_only=True)),
+        ("frame_id", f"{sensor}_ft", _descriptor(
+            "frame_id of the wrench: the sensor frame of the URDF.")),
+        ("address", "127.0.0.1", _descriptor(
+            "IPv4 address or host name of the Net F/T box.", read_only=True)),
+        ("port", RDT_PORT, _descriptor(
+            "RDT UDP port of the box.", read_only=True, integer=(1, 65535))),
+        ("counts_per_force", 1_000_000.0, _descriptor(
+            "Counts per N (cfgcpf of the box's netftapi2.xml), > 0. Applies from the next "
+            "sample.")),
+        ("counts_per_torque", 1_000_000.0, _descriptor(
+            "Counts per N·m (cfgcpt, when the box's torque unit is N·m; ×1000 for N·mm), > 0. "
+            "Applies from the next sample.")),
+        ("publish_rate", 1000.0, _descriptor(
+            "Rate [Hz] at which the socket is drained and the newest sample published.",
+            read_only=True, floating=(1.0, 10_000.0))),
+        ("rdt_sample_count", 0, _descriptor(
+            "Records the box is asked to stream (0 = without end).",
+            read_only=True, integer=(0, 2**31 - 1))),
+        ("tare_samples", 100, _descriptor(
+            "Number of the latest valid samples ~/tare averages into the bias. A change "
+            "restarts their collection.", integer=(1, 10_000))),
+        ("diagnostics_period", 1.0, _descriptor(
+            "Period [s] of the diagnostics report.", read_only=True, floating=(0.01, 60.0))),
+    ]
+
+
+def _check(name: str, value: Any) -> str | None:
+    if name == "sensor" and value not in SENSORS:
+        return f"sensor must be one of {', '.join(SENSORS)}, not {value!r}"
+    if name in ("frame_id", "address") and (not isinstance(value, str) or not value.strip()):
+        return f"{name} must be a non-empty string"
+    if name in ("counts_per_force", "counts_per_torque", "publish_rate", "diagnostics_period"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value) or value <= 0:
+            return f"{name} must be a positive finite number, not {value!r}"
+    return None
+
+
+def validate_parameters(parameters: Sequence[Parameter]) -> SetParametersResult:
+    """Refuse a bad value, naming the parameter (types and ranges are checked
+    by rclpy from the descriptors first). Other names pass."""
+    for parameter in parameters:
+        reason = _check(parameter.name, parameter.value)
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
+    return SetParametersResult(successful=True)
+
+
+class FtSensorNode(Node):
+    """One Net F/T box: RDT client, wrench publisher, tare and diagnostics.
+
+    :param sensor: ``upper``, ``lower`` or ``wrist``; the node is ``ft_<sensor>``.
+    :param kwargs: passed to :class:`rclpy.node.Node` (``context``,
+        ``parameter_overrides``, ``namespace``, ...).
+    :raises ValueError: for an unknown sensor.
+    :raises DriverInitializationError: when the ``sensor`` parameter contradicts
+        the node name, or the socket cannot be opened.
+    :raises rclpy.exceptions.ParameterException: for a refused parameter value.
+    """
+
+    def __init__(self, sensor: str = DEFAULT_SENSOR, **kwargs: Any) -> None:
+        if sensor not in SENSORS:
+            raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, not {sensor!r}")
+        super().__init__(f"ft_{sensor}", **kwargs)
+        self._client: NetFTClient | None = None
+        try:
+            self._set_up(sensor)
+        except BaseException:
+            self.destroy_node()  # no half-made node left in the context
+            raise
+
+    def _set_up(self, sensor: str) -> None:
+        self.add_on_set_parameters_callback(validate_parameters)
+        for name, default, descriptor in parameter_table(sensor):
+            self.declare_parameter(name, default, descriptor)
+        p = {name: self.get_parameter(name).value for name, _, _ in parameter_table(sensor)}
+        if p["sensor"] != sensor:
+            raise DriverInitializationError(
+                f"parameter sensor={p['sensor']!r} contradicts node name ft_{sensor}: "
+                f"start it with -p sensor:={p['sensor']}")
+        self.sensor = sensor
+        self._address = f"{p['address']}:{p['port']}"
+
+        self._client = NetFTClient(p["address"], p["port"],
+                                   Calibration(p["counts_per_force"], p["counts_per_torque"]))
+        self._tare = TareBuffer(p["tare_samples"])
+        self._bias = np.zeros(6)
+        self._out = np.empty(6)
+        self._msg = WrenchStamped()
+        self._msg.header.frame_id = p["frame_id"]
+        self._sample_count = p["rdt_sample_count"]
+
+        # Counters of the node (the client keeps those of the wire).
+        self.published = 0
+        self.invalid = 0
+        self.socket_errors = 0
+        self.restarts = 0
+        self._errors_in_period = 0
+        self._last_error_status = 0
+        self._last_status = 0
+        self._last_rx: float | None = None  # time.monotonic() [s] of the newest record
+        self._last_socket_error = ""
+        self._seen_malformed = self._seen_foreign = 0
+        self._reported = self._client.statistics
+        self._reported_socket_errors = 0
+
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        self._wrench_pub = self.create_publisher(
+            WrenchStamped, f"ft/{sensor}/wrench", qos_profile_sensor_data)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self.create_service(Trigger, "~/tare", self._on_tare)
+        # Steady clock: the driver keeps draining the socket under sim time too.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / p["publish_rate"], self._on_poll, clock=steady)
+        self.create_timer(p["diagnostics_period"], self._on_diagnostics, clock=steady)
+        self._start_streaming()
+
+    # ------------------------------------------------------------ life cycle
+
+    def _start_streaming(self) -> None:
+        assert self._client is not None
+        try:
+            self._client.start_streaming(self._sample_count)
+        except DriverOperationError as exc:
+            self.socket_errors += 1
+            self._last_socket_error = str(exc)
+            self.get_logger().error(str(exc), throttle_duration_sec=LOG_THROTTLE)
+
+    def destroy_node(self) -> None:
+        """Stop the stream, close the socket, destroy the node (idempotent)."""
+        client, self._client = self._client, None
+        if client is not None:
+            try:
+                client.stop_streaming()
+            except DriverOperationError as exc:
+                self.get_logger().warning(f"could not stop the stream: {exc}")
+            client.close()
+        super().destroy_node()
+
+    def _on_parameters_set(self, parameters: list[Parameter]) -> None:
+        names = {parameter.name for parameter in parameters}
+        if names & {"counts_per_force", "counts_per_torque"} and self._client is not None:
+            self._client.calibration = Calibration(
+                self.get_parameter("counts_per_force").value,
+                self.get_parameter("counts_per_torque").value)
+        if "frame_id" in names:
+            self._msg.header.frame_id = self.get_parameter("frame_id").value
+        if "tare_samples" in names:
+            self._tare = TareBuffer(self.get_parameter("tare_samples").value)
+
+    # ------------------------------------------------------------ cycle
+
+    def _on_poll(self) -> None:
+        client = self._client
+        if client is None:
+            return
+        try:
+            sample = client.poll()
+        except DriverOperationError as exc:
+            self.socket_errors += 1
+            self._last_socket_error = str(exc)
+            self.get_logger().error(str(exc), throttle_duration_sec=LOG_THROTTLE)
+            return
+        if client.malformed != self._seen_malformed:
+            self._seen_malformed = client.malformed
+            self.get_logger().warning(
+                f"malformed datagram from the box dropped ({client.malformed} so far): "
+                f"{client.last_decode_error}", throttle_duration_sec=LOG_THROTTLE)
+        if client.foreign != self._seen_foreign:
+            self._seen_foreign = client.foreign
+            self.get_logger().warning(
+                f"datagram from {client.last_foreign}, not the box {self._address}, dropped "
+                f"({client.foreign} so far)", throttle_duration_sec=LOG_THROTTLE)
+        if sample is None:
+            return
+        self._last_rx = sample.stamp
+        self._last_status = sample.status.word
+        if not sample.valid:
+            self.invalid += 1
+            self._errors_in_period += 1
+            self._last_error_status = sample.status.word
+            self.get_logger().error(
+                f"invalid sample, status 0x{sample.status.word:08x} "
+                f"({sample.status.describe()}): not published", throttle_duration_sec=LOG_THROTTLE)
+            return
+        self._tare.push(sample.wrench)
+        w = np.subtract(sample.wrench, self._bias, out=self._out).tolist()
+        msg = self._msg
+        msg.header.stamp = self.get_clock().now().to_msg()
+        force, torque = msg.wrench.force, msg.wrench.torque
+        force.x, force.y, force.z, torque.x, torque.y, torque.z = w
+        self._publish(self._wrench_pub, msg)
+        self.published += 1
+
+    def _publish(self, publisher: Any, msg: Any) -> None:
+        try:
+            publisher.publish(msg)
+        except _rclpy.RCLError:
+            # A shutdown (Ctrl-C) from another thread may land between the
+            # timer firing and the publish; anything else is a real failure.
+            if self.context.ok():
+                raise
+
+    def _on_tare(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        try:
+            bias = self._tare.mean()
+        except ValueError as exc:
+            response.success = False
+            response.message = f"tare refused: {exc} (tare_samples = {self._tare.capacity})"
+            return response
+        self._bias[:] = bias
+        response.success = True
+        response.message = (f"bias from {self._tare.capacity} samples: force "
+                            f"{np.round(bias[:3], 4).tolist()} N, torque "
+                            f"{np.round(bias[3:], 5).tolist()} N·m")
+        self.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------ diagnostics
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The current status (and the start of a new reporting period)."""
+        client = self._client
+        status = DiagnosticStatus(name=f"{self.get_name()}: Net F/T",
+                                  hardware_id=f"netft {self._address}")
+        if client is None:
+            status.level, status.message = DiagnosticStatus.ERROR, "closed"
+            return status
+        stats, before = client.statistics, self._reported
+        self._reported = stats
+        errors: list[str] = []
+        warnings: list[str] = []
+        age = None if self._last_rx is None else time.monotonic() - self._last_rx
+        if age is None:
+            errors.append(f"no data from {self._address}")
+        elif age > STALE_AFTER:
+            errors.append(f"no data for {age:.2f} s")
+        if self._errors_in_period:
+            word = RdtStatus(self._last_error_status)
+            kind = "saturation" if word.saturated else "error"
+            errors.append(f"{kind}: {self._errors_in_period} invalid samples, status "
+                          f"0x{word.word:08x} ({word.describe()})")
+        if self.socket_errors != self._reported_socket_errors:
+            self._reported_socket_errors = self.socket_errors
+            errors.append(f"socket: {self._last_socket_error}")
+        for name in ("lost", "malformed", "reordered", "foreign"):
+            new = getattr(stats, name) - getattr(before, name)
+            if new:
+                warnings.append(f"{new} {name}")
+        if RdtStatus(self._last_status).monitor_latched:
+            warnings.append("threshold monitor latched")
+        self._errors_in_period = 0
+        if errors:
+            status.level, status.message = DiagnosticStatus.ERROR, "; ".join(errors + warnings)
+        elif warnings:
+            status.level, status.message = DiagnosticStatus.WARN, "; ".join(warnings)
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "streaming"
+        values = {
+            "received": stats.received, "published": self.published, "invalid": self.invalid,
+            "lost": stats.lost, "reordered": stats.reordered, "dropped": stats.dropped,
+            "malformed": stats.malformed, "foreign": stats.foreign, "resyncs": stats.resyncs,
+            "socket_errors": self.socket_errors, "restarts": self.restarts,
+            "status": f"0x{self._last_status:08x}",
+            "last_sample_age": "none" if age is None else f"{age:.4f}",
+        }
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        return status
+
+    def _on_diagnostics(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self._publish(self._diag_pub, msg)
+        silent = self._last_rx is None or time.monotonic() - self._last_rx > RESTART_AFTER
+        if silent and self._sample_count == 0:
+            # The box forgets its client when it reboots: ask again.
+            self.restarts += 1
+            self._start_streaming()
+
+
+def sensor_from_args(args: Sequence[str]) -> str:
+    """The sensor of ``-p sensor:=X`` / ``--param sensor:=X`` among the ROS
+    arguments (after ``--ros-args``, up to ``--``); :data:`DEFAULT_SENSOR` if none.
+    The last one wins, as for rclpy."""
+    sensor = DEFAULT_SENSOR
+    in_ros_args = False
+    items = iter(args)
+    for arg in items:
+        if arg == "--ros-args":
+            in_ros_args = True
+        elif arg == "--":
+            in_ros_args = False
+        elif in_ros_args and arg in ("-p", "--param"):
+            name, sep, value = next(items, "").partition(":=")
+            if sep and name == "sensor":
+                sensor = value.strip().strip("'\"")
+    return sensor
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run exo_drivers ft_sensor_node``."""
+    rclpy.init(args=args)
+    sensor = sensor_from_args(sys.argv if args is None else args)
+    try:
+        node = FtSensorNode(sensor)
+    except (ValueError, DriverError, ParameterException) as exc:
+        rclpy.try_shutdown()
+        raise SystemExit(f"ft_sensor_node: {exc}") from exc
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        spin_until_shutdown(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,298 @@
+"""``joint_can_node``: the arm's CiA 402 joint drives as ROS 2 topics.
+
+Publishes ``joint_states`` (sensor_msgs/JointState: position [rad], velocity
+[rad/s], effort [N·m] measured; sensor-data QoS) once per SYNC cycle and
+``diagnostics``; subscribes ``joint_commands`` (sensor_msgs/JointState,
+effort = torque command [N·m]; reliable). Service ``~/reset``
+(std_srvs/Trigger) clears a latched fault. All CANopen work is in
+:mod:`exo_drivers.canopen_master`; this node validates at the boundary.
+
+Run: ``ros2 run exo_drivers joint_can_node --ros-args -p can_interface:=socketcan``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from .canopen_master import CiA402Master, JointFeedback, parse_buses
+from .cia402 import JointScaling, State
+from .errors import DriverError, DriverInitializationError
+from .executor import spin_until_shutdown
+
+JOINT_NAMES = ["shoulder_abduction", "shoulder_flexion", "shoulder_rotation", "elbow_flexion",
+               "forearm_pronation", "wrist_flexion", "wrist_deviation"]
+N = len(JOINT_NAMES)
+
+#: name -> (default, description, read_only, range)
+PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = {
+    "joint_names": (JOINT_NAMES, "URDF joint names, in the order of node_ids.", True, None),
+    "node_ids": ([1, 2, 3, 4, 5, 6, 7], "CANopen node id of each joint's drive (1-127).",
+                 True, None),
+    "buses": (["can0=1,2", "can1=3,4", "can2=5,6", "can3=7"],
+              "CAN channels and their drives, 'channel=id,id'. One 1 Mbit/s bus carries 2 "
+              "drives at 1 kHz with these PDOs (worst-case bit stuffing); refused above 90 %.",
+              True, None),
+    "can_channel": ("", "If set, one bus on this channel carries every drive (overrides "
+                    "buses), e.g. can0.", True, None),
+    "can_interface": ("socketcan", "python-can interface: socketcan on a robot, virtual "
+                      "in one process, remote (python-can-remote on 127.0.0.1) between processes.",
+                      True, None),
+    "can_bitrate": (1_000_000, "CAN bitrate [bit/s].", True, (10_000, 1_000_000)),
+    "sync_period": (0.001, "SYNC period [s]: the control cycle.", True, (0.0002, 0.1)),
+    "heartbeat_period": (0.1, "Drives' producer heartbeat time [s] (object 0x1017).",
+                         True, (0.01, 10.0)),
+    "heartbeat_timeout": (0.35, "A drive whose heartbeat is older than this [s] takes the "
+                          "arm's torque off.", False, (0.02, 30.0)),
+    "command_timeout": (0.01, "A torque command older than this [s] is never applied "
+                        "(zero torque instead).", False, (0.0005, 1.0)),
+    "cycle_timeout": (0.1, "No complete cycle (every drive's TPDOs) for this long [s] takes "
+                      "the arm's torque off.", False, (0.002, 5.0)),
+    "counts_per_rad": ([16384 / (2 * math.pi)] * N, "Encoder counts per motor radian.",
+                       True, (1e-3, 1e9)),
+    "rated_torque": ([1.0] * N, "Motor rated torque [N·m] (must match object 0x6076).",
+                     True, (1e-6, 1e4)),
+    "gear_ratio": ([100.0] * N, "Motor turns per joint turn.", True, (1e-3, 1e5)),
+    "direction": ([1] * N, "+1 or -1: motor sense against the URDF joint.", True, None),
+    "offset": ([0.0] * N, "Joint angle at zero counts [rad].", True, (-10.0, 10.0)),
+    "torque_limit": ([60.0, 60.0, 40.0, 40.0, 15.0, 10.0, 10.0],
+                     "Commanded joint torques are clipped to ± this [N·m] (URDF effort limits).",
+                     False, (0.0, 1e4)),
+    "eds_file": ("", "EDS of the drives (default: the shipped config/cia402_drive.eds).",
+                 True, None),
+    "diagnostics_period": (1.0, "Period of the diagnostics message [s].", True, (0.01, 60.0)),
+}
+
+_PER_JOINT = ("node_ids", "counts_per_rad", "rated_torque", "gear_ratio", "direction", "offset",
+              "torque_limit")
+
+
+def validate_parameters(values: dict[str, Any]) -> str | None:
+    """Why a set of parameter values is refused, or None when it is fine (pure)."""
+    for name, value in values.items():
+        if name not in PARAMETERS:
+            continue
+        default, _, _, bounds = PARAMETERS[name]
+        if name in _PER_JOINT and len(value) != N:
+            return f"{name} needs {N} values, not {len(value)}"
+        items = value if isinstance(default, list) else [value]
+        for v in items:
+            if isinstance(v, float) and not math.isfinite(v):
+                return f"{name} must be finite"
+            if bounds is not None and isinstance(v, (int, float)) and not \
+                    bounds[0] <= v <= bounds[1]:
+                return f"{name} must be within [{bounds[0]:g}, {bounds[1]:g}], not {v}"
+        if name == "direction" and any(v not in (1, -1) for v in value):
+            return "direction values must be +1 or -1"
+        if name == "joint_names" and (len(value) != N or len(set(value)) != N):
+            return f"joint_names needs {N} distinct names"
+        if name == "buses":
+            try:
+                parse_buses(value)
+            except DriverInitializationError as exc:
+                return str(exc)
+    if "heartbeat_timeout" in values and "heartbeat_period" in values and \
+            values["heartbeat_timeout"] <= values["heartbeat_period"]:
+        return "heartbeat_timeout must be longer than heartbeat_period"
+    return None
+
+
+def _descriptor(name: str) -> ParameterDescriptor:
+    default, text, read_only, bounds = PARAMETERS[name]
+    d = ParameterDescriptor(description=text, read_only=read_only)
+    if bounds is not None:
+        sample = default[0] if isinstance(default, list) else default
+        if isinstance(sample, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                         to_value=float(bounds[1]))]
+        elif isinstance(sample, int):
+            d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]))]
+    return d
+
+
+class JointCanNode(Node):
+    """The drives of one arm. Topics are relative: run one per namespace.
+
+    :raises DriverInitializationError: when the buses or drives cannot be started.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("joint_can", **kwargs)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        for name, (default, *_rest) in PARAMETERS.items():
+            self.declare_parameter(name, default, _descriptor(name))
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        problem = validate_parameters(p)
+        if problem:
+            raise DriverInitializationError(problem)
+        self.joint_names: list[str] = list(p["joint_names"])
+        self._name_index = {n: i for i, n in enumerate(self.joint_names)}
+        self._torque_limit = np.array(p["torque_limit"], dtype=float)
+        scalings = [JointScaling(p["counts_per_rad"][j], p["rated_torque"][j], p["gear_ratio"][j],
+                                 int(p["direction"][j]), p["offset"][j]) for j in range(N)]
+        buses = [f"{p['can_channel']}=" + ",".join(str(n) for n in p["node_ids"])] \
+            if p["can_channel"] else p["buses"]
+        self.master = CiA402Master(
+            list(p["node_ids"]), scalings, parse_buses(buses),
+            interface=p["can_interface"], bitrate=int(p["can_bitrate"]),
+            sync_period=p["sync_period"], heartbeat_period=p["heartbeat_period"],
+            heartbeat_timeout=p["heartbeat_timeout"], command_timeout=p["command_timeout"],
+            cycle_timeout=p["cycle_timeout"],
+            eds=p["eds_file"] or None, on_cycle=self._on_cycle, on_fault=self._on_fault)
+        for channel, load in self.master.bus_loads.items():
+            self.get_logger().info(f"bus {channel}: load {load:.0%} at "
+                                   f"{p['sync_period'] * 1e3:g} ms")
+        self._state_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(JointState, "joint_commands", self._on_command, reliable)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self._msg = JointState()
+        self._msg.name = list(self.joint_names)
+        self._torque = np.zeros(N)
+        self.rejected_commands = 0
+        self.master.open()
+        # Heartbeats are checked every 20 ms, diagnostics at their own period.
+        self.create_timer(0.02, self.master.check_heartbeats)
+        self.create_timer(p["diagnostics_period"], self._publish_diagnostics)
+
+    # --- parameters -------------------------------------------------------
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        values = {p.name: p.value for p in params}
+        problem = validate_parameters(values)
+        if problem:
+            return SetParametersResult(successful=False, reason=problem)
+        if hasattr(self, "master"):
+            if "command_timeout" in values:
+                self.master.command_timeout = values["command_timeout"]
+            if "heartbeat_timeout" in values:
+                self.master.heartbeat_timeout = values["heartbeat_timeout"]
+            if "cycle_timeout" in values:
+                self.master.cycle_timeout = values["cycle_timeout"]
+            if "torque_limit" in values:
+                self._torque_limit = np.array(values["torque_limit"], dtype=float)
+        return SetParametersResult(successful=True)
+
+    # --- cyclic (CAN receive thread) --------------------------------------
+    def _on_cycle(self, fb: JointFeedback) -> None:
+        """Publish one cycle, from the CAN receive thread (rcl publish is thread-safe).
+
+        """
+        msg = self._msg
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.position = fb.position.tolist()
+        msg.velocity = fb.velocity.tolist()
+        msg.effort = fb.effort.tolist()
+        self._state_pub.publish(msg)
+
+    def _on_command(self, msg: JointState) -> None:
+        names, effort = msg.name, msg.effort
+        if len(effort) != N or len(names) != N:
+            self._reject(f"joint_commands with {len(names)} names and {len(effort)} efforts; "
+                         f"expected {N} of each")
+            return
+        torque = self._torque
+        try:
+            if list(names) == self.joint_names:
+                torque[:] = effort
+            else:
+                torque[[self._name_index[n] for n in names]] = effort
+        except KeyError as exc:
+            self._reject(f"joint_commands names unknown joint {exc}")
+            return
+        if not np.all(np.isfinite(torque)):
+            self._reject("joint_commands effort is not finite")
+            return
+        np.clip(torque, -self._torque_limit, self._torque_limit, out=torque)
+        self.master.command(torque)
+
+    def _reject(self, why: str) -> None:
+        self.rejected_commands += 1
+        self.get_logger().warning(f"rejected: {why}", throttle_duration_sec=1.0)
+
+    def _on_fault(self, reason: str) -> None:
+        self.get_logger().error(f"torque off: {reason}")
+        self._publish_diagnostics()
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        previous = self.master.fault
+        self.master.reset()
+        response.success = True
+        response.message = f"cleared: {previous}" if previous else "no fault was latched"
+        return response
+
+    # --- diagnostics --------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        m = self.master
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        arm = DiagnosticStatus(name=f"{self.get_name()}: arm", hardware_id="cia402")
+        arm.level = DiagnosticStatus.ERROR if m.fault else DiagnosticStatus.OK
+        arm.message = f"torque off: {m.fault}" if m.fault else "operational"
+        arm.values = [KeyValue(key="cycles", value=str(m.cycles)),
+                      KeyValue(key="stale_command_cycles", value=str(m.stale_commands)),
+                      KeyValue(key="rejected_commands", value=str(self.rejected_commands)),
+                      KeyValue(key="rejected_frames", value=str(m.rejected_frames))]
+        arm.values += [KeyValue(key=f"bus_load/{c}", value=f"{v:.3f}")
+                       for c, v in m.bus_loads.items()]
+        array.status.append(arm)
+        for j, nid in enumerate(m.node_ids):
+            st = m.status[nid]
+            s = DiagnosticStatus(name=f"{self.get_name()}: {self.joint_names[j]}",
+                                 hardware_id=f"node {nid}")
+            bad = st.state in (State.FAULT, State.FAULT_REACTION_ACTIVE) or st.emcy
+            s.level = DiagnosticStatus.ERROR if bad else (
+                DiagnosticStatus.OK if st.state == State.OPERATION_ENABLED
+                else DiagnosticStatus.WARN)
+            s.message = st.state.value
+            s.values = [KeyValue(key="emcy", value=", ".join(f"0x{c:04X}" for c, _ in st.emcy)),
+                        KeyValue(key="nmt_state", value=str(st.nmt_state))]
+            array.status.append(s)
+        self._diag_pub.publish(array)
+
+    def destroy_node(self) -> None:
+        if hasattr(self, "master"):
+            self.master.close()
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    rclpy.init(args=args)
+    executor = EventsExecutor()
+    node = None
+    try:
+        node = JointCanNode()
+        executor.add_node(node)
+        spin_until_shutdown(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except DriverError as exc:
+        if node is None:
+            rclpy.logging.get_logger("joint_can").fatal(str(exc))
+        raise SystemExit(1) from exc
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""Shared helpers for the CAN tests: emulated drives on unique virtual channels."""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable
+
+from exo_drivers.canopen_master import parse_buses
+from exo_drivers.cia402 import JointScaling
+from exo_drivers.cia402_emulator import EmulatedDriveBus
+
+NODE_IDS = [1, 2, 3, 4, 5, 6, 7]
+SCALING = JointScaling(counts_per_rad=1000.0, rated_torque=1.0, gear_ratio=100.0)
+
+
+def wait_for(condition: Callable[[], bool], timeout: float = 5.0, period: float = 0.002) -> bool:
+    """Poll ``condition`` on a steady clock until it holds or ``timeout`` [s] passes."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(period)
+    return bool(condition())
+
+
+def unique_buses(split: tuple[tuple[int, ...], ...] = ((1, 2, 3), (4, 5, 6, 7))) -> list[str]:
+    """Bus specs on channel names no other test uses (virtual channels are per process)."""
+    tag = uuid.uuid4().hex[:8]
+    return [f"exo-{tag}-{i}=" + ",".join(map(str, ids)) for i, ids in enumerate(split)]
+
+
+def start_emulators(specs: list[str], rated_torque: int = 1000) -> list[EmulatedDriveBus]:
+    return [EmulatedDriveBus(b.channel, list(b.node_ids), rated_torque=rated_torque)
+            for b in parse_buses(specs)]
+
+
+def drives(emulators: list[EmulatedDriveBus]) -> dict:
+    return {nid: d for e in emulators for nid, d in e.drives.items()}

@@ -1,0 +1,146 @@
+"""The CiA 402 master against emulated drives over real python-can virtual buses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from can_helpers import NODE_IDS, SCALING, drives, start_emulators, unique_buses, wait_for
+from exo_drivers import cia402
+from exo_drivers.canopen_master import CiA402Master, parse_buses
+from exo_drivers.cia402 import State
+from exo_drivers.errors import DriverInitializationError
+
+
+@pytest.fixture
+def arm():
+    specs = unique_buses()
+    emulators = start_emulators(specs)
+    faults: list[str] = []
+    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual",
+                          sync_period=0.002, command_timeout=0.05, heartbeat_period=0.05,
+                          heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=faults.append)
+    master.open()
+    assert wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states))
+    yield master, drives(emulators), faults
+    master.close()
+    for e in emulators:
+        e.close()
+
+
+def test_start_up_configures_every_drive_over_sdo(arm):
+    master, by_id, _ = arm
+    for nid, drive in by_id.items():
+        assert drive.mode == cia402.MODE_CYCLIC_SYNC_TORQUE
+        assert drive.node.nmt.state == "OPERATIONAL"
+        assert [layout.entries for _, layout in drive._tpdos] == [cia402.TPDO1, cia402.TPDO2]
+        assert drive._rpdo[1].entries == cia402.RPDO1
+        assert drive.node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw == 50
+    # Both buses cycle, and heartbeats arrive from every drive.
+    start = master.cycles
+    assert wait_for(lambda: master.cycles > start + 20)
+    assert wait_for(lambda: all(st.nmt_state == 5 for st in master.status.values()))
+
+
+def test_feedback_in_si_units(arm):
+    master, by_id, _ = arm
+    for j, nid in enumerate(NODE_IDS):
+        counts, speed = 1000 * (j + 1), -500 * (j + 1)
+        by_id[nid].state_source = lambda c=counts, v=speed: (c, v)
+    expected_position = [SCALING.position(1000 * (j + 1)) for j in range(7)]
+    assert wait_for(lambda: np.allclose(master.feedback.position, expected_position))
+    np.testing.assert_allclose(master.feedback.velocity,
+                               [SCALING.velocity(-500 * (j + 1)) for j in range(7)])
+    assert master.feedback.position[0] == pytest.approx(0.01)  # 1000 counts / (1000 · 100)
+
+
+def test_commands_reach_the_drives_and_come_back_as_torque(arm):
+    master, by_id, _ = arm
+    torque = np.array([10.0, -20.0, 5.0, 1.0, -1.0, 0.5, 0.0])  # [N·m] at the joints
+    expected = [SCALING.torque_permille(t) for t in torque]
+    assert wait_for(lambda: master.command(torque) and
+                    [by_id[n].applied_torque for n in NODE_IDS] == expected, timeout=2.0)
+    assert wait_for(lambda: master.command(torque) and
+                    np.allclose(master.feedback.effort, torque, atol=0.1), timeout=2.0)
+
+
+def test_a_stale_command_is_never_applied(arm):
+    master, by_id, _ = arm
+    assert wait_for(lambda: master.command(np.full(7, 10.0)) and
+                    by_id[1].applied_torque == 100, timeout=2.0)
+    # No new command: after command_timeout (50 ms) the drives get zero torque.
+    assert wait_for(lambda: all(by_id[n].applied_torque == 0 for n in NODE_IDS), timeout=2.0)
+    assert master.stale_commands > 0
+
+
+def test_emcy_takes_the_torque_off_the_arm_until_reset(arm):
+    master, by_id, faults = arm
+    by_id[5].fault(0x2310)
+    assert wait_for(lambda: master.fault is not None)
+    assert "EMCY 0x2310" in master.fault and "drive 5" in master.fault and len(faults) == 1
+    assert wait_for(lambda: all(s != State.OPERATION_ENABLED for s in master.feedback.states))
+    assert master.command(np.full(7, 10.0)) is False
+    assert all(by_id[n].applied_torque == 0 for n in NODE_IDS)
+    master.reset()  # fault reset on drive 5, all drives walked back up
+    assert wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states))
+    assert wait_for(lambda: master.command(np.full(7, 1.0)) and by_id[5].applied_torque == 10)
+
+
+def test_heartbeat_loss_takes_the_torque_off(arm):
+    master, by_id, _ = arm
+    by_id[3].stop_heartbeat()
+    assert wait_for(lambda: (master.check_heartbeats(), master.fault)[1] is not None)
+    assert "heartbeat of drive 3 lost" in master.fault
+
+
+def test_a_silent_drive_takes_the_torque_off(arm):
+    master, by_id, _ = arm
+    by_id[6].muted = True  # still on the bus (heartbeat), but no more TPDOs
+    assert wait_for(lambda: (master.check_heartbeats(), master.fault)[1] is not None)
+    assert "no complete cycle" in master.fault and "[6]" in master.fault
+
+
+def test_runs_at_the_default_one_millisecond_cycle():
+    specs = unique_buses()
+    emulators = start_emulators(specs)
+    try:
+        with CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs),
+                          interface="virtual") as master:
+            assert wait_for(lambda: master.cycles > 200)
+            assert all(s == State.OPERATION_ENABLED for s in master.feedback.states)
+    finally:
+        for e in emulators:
+            e.close()
+
+
+def test_wrong_rated_torque_is_refused_at_start_up():
+    specs = unique_buses()
+    emulators = start_emulators(specs, rated_torque=2000)  # 2 N·m, parameters say 1 N·m
+    try:
+        master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual")
+        with pytest.raises(DriverInitializationError, match="rated torque of 2 N·m"):
+            master.open()
+    finally:
+        for e in emulators:
+            e.close()
+
+
+def test_a_missing_drive_is_refused_at_start_up():
+    specs = unique_buses(((1, 2, 3), (4, 5, 6)))
+    emulators = start_emulators(specs)
+    bus_specs = [specs[0], specs[1] + ",7"]  # drive 7 is not on the bus
+    try:
+        master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(bus_specs),
+                              interface="virtual", sdo_timeout=0.1)
+        with pytest.raises(DriverInitializationError,
+                           match="drive 7 on .*configuration over SDO failed"):
+            master.open()
+    finally:
+        for e in emulators:
+            e.close()
+
+
+def test_a_real_bus_above_90_percent_is_refused_before_opening():
+    with pytest.raises(DriverInitializationError, match="bus load above 90%"):
+        CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(["can0=1,2,3,4,5,6,7"]),
+                     interface="socketcan")

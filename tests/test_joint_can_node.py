@@ -1,0 +1,183 @@
+"""joint_can_node against emulated CiA 402 drives: real python-can buses, real DDS."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from can_helpers import NODE_IDS, drives, start_emulators, unique_buses
+from exo_drivers.cia402 import JointScaling
+from exo_drivers.joint_can_node import JOINT_NAMES, JointCanNode, validate_parameters
+
+COUNTS_PER_RAD = 1000.0
+GEAR = 50.0
+SCALING = JointScaling(COUNTS_PER_RAD, 1.0, GEAR)
+
+
+class Harness:
+    def __init__(self) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        specs = unique_buses()
+        self.emulators = start_emulators(specs)
+        self.drives = drives(self.emulators)
+        self.node = JointCanNode(context=self.context, namespace="right", parameter_overrides=[
+            Parameter("can_interface", value="virtual"), Parameter("buses", value=specs),
+            Parameter("sync_period", value=0.002), Parameter("command_timeout", value=0.05),
+            Parameter("counts_per_rad", value=[COUNTS_PER_RAD] * 7),
+            Parameter("gear_ratio", value=[GEAR] * 7), Parameter("diagnostics_period", value=0.1),
+            # The shared test machine stalls for tens of ms at times.
+            Parameter("cycle_timeout", value=1.0),
+        ])
+        self.peer = Node("peer", context=self.context, namespace="right")
+        self.states: list[JointState] = []
+        self.diagnostics: list[DiagnosticStatus] = []
+        self.peer.create_subscription(JointState, "joint_states", self.states.append,
+                                      qos_profile_sensor_data)
+        self.peer.create_subscription(DiagnosticArray, "diagnostics",
+                                      lambda m: self.diagnostics.extend(m.status), 10)
+        self.commands = self.peer.create_publisher(
+            JointState, "joint_commands", QoSProfile(depth=10,
+                                                     reliability=ReliabilityPolicy.RELIABLE))
+        self.reset = self.peer.create_client(Trigger, "joint_can/reset")
+        # The EventsExecutor only works spun from the main thread: wait() spins it.
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+
+    def wait(self, condition: Callable[[], Any], timeout: float = 10.0) -> bool:
+        """Spin the executor until ``condition`` holds or ``timeout`` [s] (steady clock)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.005)
+        return bool(condition())
+
+    def command(self, effort: list[float], names: list[str] | None = None) -> None:
+        msg = JointState()
+        msg.name = list(JOINT_NAMES if names is None else names)
+        msg.effort = [float(e) for e in effort]
+        self.commands.publish(msg)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.peer.destroy_node()
+        for e in self.emulators:
+            e.close()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def h():
+    harness = Harness()
+    yield harness
+    harness.close()
+
+
+def arm_status(h: Harness) -> DiagnosticStatus | None:
+    arm = [s for s in h.diagnostics if s.name.endswith(": arm")]
+    return arm[-1] if arm else None
+
+
+def test_joint_states_in_si_units(h):
+    for j, nid in enumerate(NODE_IDS):
+        h.drives[nid].state_source = lambda c=2000 * (j + 1): (c, -c)
+    assert h.wait(lambda: h.states and math.isclose(h.states[-1].position[6],
+                                                      SCALING.position(14000)), timeout=10)
+    msg = h.states[-1]
+    assert list(msg.name) == JOINT_NAMES
+    assert msg.position[0] == pytest.approx(2000 / (COUNTS_PER_RAD * GEAR))
+    assert msg.velocity[1] == pytest.approx(-4000 / (COUNTS_PER_RAD * GEAR))
+
+
+def test_commands_are_applied_and_a_stale_one_never(h):
+    assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+    torque = [5.0, -5.0, 2.0, 1.0, 0.5, -0.5, 0.25]  # [N·m]
+    expected = [SCALING.torque_permille(t) for t in torque]
+    assert h.wait(lambda: (h.command(torque),
+                             [h.drives[n].applied_torque for n in NODE_IDS])[1] == expected,
+                    timeout=10)
+    # Commands stop: within command_timeout the drives get zero torque.
+    assert h.wait(lambda: all(h.drives[n].applied_torque == 0 for n in NODE_IDS), timeout=5)
+    # Names in another order are mapped by name.
+    assert h.wait(lambda: (h.command(list(reversed(torque)), list(reversed(JOINT_NAMES))),
+                             h.drives[1].applied_torque)[1] == expected[0], timeout=10)
+
+
+@pytest.mark.parametrize("names, effort", [
+    (JOINT_NAMES[:6], [1.0] * 6),
+    (JOINT_NAMES[:6] + ["elbow"], [1.0] * 7),
+    (JOINT_NAMES, [1.0] * 6 + [math.nan]),
+])
+def test_bad_commands_are_rejected(h, names, effort):
+    assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+    assert h.wait(lambda: (h.command(effort, names), h.node.rejected_commands)[1] > 2,
+                    timeout=10)
+    assert all(h.drives[n].applied_torque == 0 for n in NODE_IDS)
+
+
+def test_emcy_gives_an_error_and_the_reset_service_clears_it(h):
+    assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+    h.drives[2].fault(0x3210)
+    assert h.wait(lambda: (s := arm_status(h)) is not None and
+                    s.level == DiagnosticStatus.ERROR and "EMCY 0x3210" in s.message)
+    assert h.reset.wait_for_service(timeout_sec=5)
+    future = h.reset.call_async(Trigger.Request())
+    assert h.wait(future.done)
+    assert future.result().success and "EMCY 0x3210" in future.result().message
+    assert h.wait(lambda: (s := arm_status(h)) is not None and
+                    s.level == DiagnosticStatus.OK, timeout=10)
+    assert h.wait(lambda: (h.command([1.0] * 7), h.drives[2].applied_torque)[1] == 20,
+                    timeout=10)
+
+
+def test_can_channel_puts_every_drive_on_one_bus():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    (spec,) = unique_buses(((1, 2, 3, 4, 5, 6, 7),))
+    emulators = start_emulators([spec])
+    try:
+        node = JointCanNode(context=context, parameter_overrides=[
+            Parameter("can_interface", value="virtual"),
+            Parameter("can_channel", value=spec.split("=")[0])])
+        try:
+            assert list(node.master.bus_loads) == [spec.split("=")[0]]
+            assert node.master.bus_loads[spec.split("=")[0]] > 1.0  # reported, not enforced
+        finally:
+            node.destroy_node()
+    finally:
+        for e in emulators:
+            e.close()
+        rclpy.try_shutdown(context=context)
+
+
+def test_bad_parameter_values_are_refused_and_the_old_kept(h):
+    result = h.node.set_parameters([Parameter("command_timeout", value=-1.0)])[0]
+    assert not result.successful
+    assert h.node.get_parameter("command_timeout").value == 0.05
+    result = h.node.set_parameters([Parameter("torque_limit", value=[1.0] * 6)])[0]
+    assert not result.successful and "7 values" in result.reason
+    assert h.node.set_parameters([Parameter("command_timeout", value=0.02)])[0].successful
+    assert h.node.master.command_timeout == 0.02
+
+
+@pytest.mark.parametrize("values, message", [
+    ({"buses": ["can0"]}, "channel=id"), ({"direction": [1] * 6 + [0]}, "+1 or -1"),
+    ({"node_ids": [1, 2, 3]}, "7 values"), ({"joint_names": ["a"] * 7}, "distinct"),
+    ({"heartbeat_period": 0.5, "heartbeat_timeout": 0.4}, "longer than"),
+])
+def test_parameter_validation_is_a_pure_function(values: dict[str, Any], message: str):
+    assert message in validate_parameters(values)
