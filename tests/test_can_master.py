@@ -48,9 +48,9 @@ def test_feedback_in_si_units(arm):
         counts, speed = 1000 * (j + 1), -500 * (j + 1)
         by_id[nid].state_source = lambda c=counts, v=speed: (c, v)
     expected_position = [SCALING.position(1000 * (j + 1)) for j in range(7)]
-    assert wait_for(lambda: np.allclose(master.feedback.position, expected_position))
-    np.testing.assert_allclose(master.feedback.velocity,
-                               [SCALING.velocity(-500 * (j + 1)) for j in range(7)])
+    expected_velocity = [SCALING.velocity(-500 * (j + 1)) for j in range(7)]
+    assert wait_for(lambda: np.allclose(master.feedback.position, expected_position)
+                    and np.allclose(master.feedback.velocity, expected_velocity))
     assert master.feedback.position[0] == pytest.approx(0.01)  # 1000 counts / (1000 · 100)
 
 

@@ -39,7 +39,7 @@ class Harness:
             Parameter("counts_per_rad", value=[COUNTS_PER_RAD] * 7),
             Parameter("gear_ratio", value=[GEAR] * 7), Parameter("diagnostics_period", value=0.1),
             # The shared test machine stalls for tens of ms at times.
-            Parameter("cycle_timeout", value=1.0),
+            Parameter("cycle_timeout", value=1.0), Parameter("heartbeat_timeout", value=2.0),
         ])
         self.peer = Node("peer", context=self.context, namespace="right")
         self.states: list[JointState] = []
@@ -95,8 +95,11 @@ def arm_status(h: Harness) -> DiagnosticStatus | None:
 def test_joint_states_in_si_units(h):
     for j, nid in enumerate(NODE_IDS):
         h.drives[nid].state_source = lambda c=2000 * (j + 1): (c, -c)
-    assert h.wait(lambda: h.states and math.isclose(h.states[-1].position[6],
-                                                      SCALING.position(14000)), timeout=10)
+    expected = [SCALING.position(2000 * (j + 1)) for j in range(7)]
+    # The buses are not synchronous: wait for a message with every drive's new value.
+    assert h.wait(lambda: h.states and all(
+        math.isclose(a, b) for a, b in zip(h.states[-1].position, expected)) and all(
+        math.isclose(v, -p) for v, p in zip(h.states[-1].velocity, expected)), timeout=10)
     msg = h.states[-1]
     assert list(msg.name) == JOINT_NAMES
     assert msg.position[0] == pytest.approx(2000 / (COUNTS_PER_RAD * GEAR))
