@@ -39,10 +39,15 @@ def bench_can(layout: list[tuple[int, ...]], seconds: float) -> dict[str, float]
     specs = [f"bench-{tag}-{i}=" + ",".join(map(str, ids)) for i, ids in enumerate(layout)]
     buses = parse_buses(specs)
     emulators = [EmulatedDriveBus(b.channel, list(b.node_ids)) for b in buses]
-    master = CiA402Master(list(range(1, 8)), [JointScaling(1000.0, 1.0, 100.0)] * 7, buses,
-                          interface="virtual", sync_period=1e-3)
     work: list[int] = []
     per_cycle = [0]
+
+    def cycle(_feedback: object) -> None:
+        work.append(per_cycle[0])
+        per_cycle[0] = 0
+
+    master = CiA402Master(list(range(1, 8)), [JointScaling(1000.0, 1.0, 100.0)] * 7, buses,
+                          interface="virtual", sync_period=1e-3, on_cycle=cycle)
 
     def timed(handler: Callable[..., None]) -> Callable[..., None]:
         def wrapper(*args: object) -> None:
@@ -51,14 +56,6 @@ def bench_can(layout: list[tuple[int, ...]], seconds: float) -> dict[str, float]
             per_cycle[0] += time.perf_counter_ns() - t0
         return wrapper
 
-    original_complete = master._complete_cycle
-
-    def complete() -> None:
-        original_complete()
-        work.append(per_cycle[0])
-        per_cycle[0] = 0
-
-    master._complete_cycle = complete  # type: ignore[method-assign]
     master._on_tpdo1 = timed(master._on_tpdo1)  # type: ignore[method-assign]
     master._on_tpdo2 = timed(master._on_tpdo2)  # type: ignore[method-assign]
     try:

@@ -2,26 +2,15 @@
 
 from __future__ import annotations
 
-import time
 import uuid
-from collections.abc import Callable
 
+from conftest import wait_for  # noqa: F401 (re-exported for the CAN tests)
 from exo_drivers.canopen_master import parse_buses
 from exo_drivers.cia402 import JointScaling
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 
 NODE_IDS = [1, 2, 3, 4, 5, 6, 7]
 SCALING = JointScaling(counts_per_rad=1000.0, rated_torque=1.0, gear_ratio=100.0)
-
-
-def wait_for(condition: Callable[[], bool], timeout: float = 5.0, period: float = 0.002) -> bool:
-    """Poll ``condition`` on a steady clock until it holds or ``timeout`` [s] passes."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(period)
-    return bool(condition())
 
 
 def unique_buses(split: tuple[tuple[int, ...], ...] = ((1, 2, 3), (4, 5, 6, 7))) -> list[str]:

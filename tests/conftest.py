@@ -8,6 +8,10 @@ from pathlib import Path
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(60 + os.getpid() % 40))
 
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from typing import Any  # noqa: E402
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
@@ -34,3 +38,19 @@ def rng() -> np.random.Generator:
 def random_posture(arm, rng: np.random.Generator) -> np.ndarray:
     """A joint configuration inside the URDF limits [rad]."""
     return rng.uniform(arm.lower_limits, arm.upper_limits)
+
+
+WAIT_TIMEOUT = 10.0  # [s] generous: the machine is shared
+
+
+def wait_for(condition: Callable[[], Any], timeout: float = WAIT_TIMEOUT,
+             what: str = "condition", period: float = 0.002) -> Any:
+    """Poll ``condition`` until truthy (returned) or fail after ``timeout`` [s] (steady clock)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(period)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,7 @@ from can_helpers import NODE_IDS, SCALING, drives, start_emulators, unique_buses
 from exo_drivers import cia402
 from exo_drivers.canopen_master import CiA402Master, parse_buses
 from exo_drivers.cia402 import State
-from exo_drivers.errors import DriverInitializationError
+from exo_drivers.errors import DriverInitializationError, DriverOperationError
 
 
 @pytest.fixture
@@ -86,11 +88,33 @@ def test_emcy_takes_the_torque_off_the_arm_until_reset(arm):
     assert wait_for(lambda: master.command(np.full(7, 1.0)) and by_id[5].applied_torque == 10)
 
 
+@pytest.mark.parametrize("state", [State.SWITCH_ON_DISABLED, State.QUICK_STOP_ACTIVE, State.FAULT])
+def test_a_drive_leaving_operation_enabled_latches_without_emcy(arm, state):
+    """E.g. a released STO or a fault without EMCY: torque off, and no walk back up."""
+    master, by_id, faults = arm
+    assert wait_for(lambda: master.command(np.full(7, 10.0)) and by_id[1].applied_torque == 100)
+    by_id[3].state = state  # the drive changes state by itself, no EMCY
+    assert wait_for(lambda: master.fault is not None)
+    assert "drive 3 left operation enabled" in master.fault
+    assert wait_for(lambda: all(by_id[n].applied_torque == 0 for n in NODE_IDS))
+    time.sleep(0.2)  # it stays down: nothing re-enables it without reset()
+    assert by_id[3].state != State.OPERATION_ENABLED and master.command(np.ones(7)) is False
+    master.reset()
+    assert wait_for(lambda: master.command(np.ones(7)) and by_id[3].applied_torque == 10)
+
+
+def test_non_finite_commands_raise(arm):
+    master, _, _ = arm
+    with pytest.raises(DriverOperationError, match="not finite"):
+        master.command(np.array([np.nan] * 7))
+
+
 def test_heartbeat_loss_takes_the_torque_off(arm):
     master, by_id, _ = arm
     by_id[3].stop_heartbeat()
     assert wait_for(lambda: (master.check_heartbeats(), master.fault)[1] is not None)
     assert "heartbeat of drive 3 lost" in master.fault
+    assert wait_for(lambda: all(s != State.OPERATION_ENABLED for s in master.feedback.states))
 
 
 def test_a_silent_drive_takes_the_torque_off(arm):

@@ -27,6 +27,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
+from conftest import wait_for as _wait_for
 from exo_drivers.errors import DriverInitializationError
 from exo_drivers.ft_sensor_node import FtSensorNode, sensor_from_args, validate_parameters
 from exo_drivers.netft_emulator import NetFTEmulator
@@ -36,15 +37,8 @@ TIMEOUT = 10.0  # [s] generous: the machine is shared
 
 
 def wait_for(condition: Callable[[], Any], timeout: float = TIMEOUT, what: str = "condition") -> Any:
-    """Poll ``condition`` until truthy (returned) or fail after ``timeout`` [s] (steady clock)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.005)
+    """conftest's wait_for with this file's timeout and poll period."""
+    return _wait_for(condition, timeout, what, 0.005)
 
 
 class Harness:

@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 import rclpy
+import rclpy.duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -49,7 +50,7 @@ class Harness:
         self.peer.create_subscription(DiagnosticArray, "diagnostics",
                                       lambda m: self.diagnostics.extend(m.status), 10)
         self.commands = self.peer.create_publisher(
-            JointState, "joint_commands", QoSProfile(depth=10,
+            JointState, "joint_commands", QoSProfile(depth=1,
                                                      reliability=ReliabilityPolicy.RELIABLE))
         self.reset = self.peer.create_client(Trigger, "joint_can/reset")
         # The EventsExecutor only works spun from the main thread: wait() spins it.
@@ -124,11 +125,32 @@ def test_commands_are_applied_and_a_stale_one_never(h):
     (JOINT_NAMES[:6], [1.0] * 6),
     (JOINT_NAMES[:6] + ["elbow"], [1.0] * 7),
     (JOINT_NAMES, [1.0] * 6 + [math.nan]),
+    (JOINT_NAMES[:1] + JOINT_NAMES[:6], [1.0] * 7),  # a joint twice, one missing
 ])
 def test_bad_commands_are_rejected(h, names, effort):
+    """A bad command never moves a drive, not even one that had a good command before."""
     assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
-    assert h.wait(lambda: (h.command(effort, names), h.node.rejected_commands)[1] > 2,
-                    timeout=10)
+    good = [3.0] * 7
+    assert h.wait(lambda: (h.command(good), h.drives[7].applied_torque)[1] == 60)
+    before = h.node.rejected_commands
+    assert h.wait(lambda: (h.command(effort, names), h.node.rejected_commands)[1] > before + 2)
+    # Only bad commands since: the last good one goes stale and every drive gets zero.
+    assert h.wait(lambda: (h.command(effort, names),
+                           all(h.drives[n].applied_torque == 0 for n in NODE_IDS))[1])
+
+
+def test_stale_stamped_commands_are_rejected(h):
+    assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+
+    def old_command() -> int:
+        msg = JointState()
+        msg.name, msg.effort = list(JOINT_NAMES), [2.0] * 7
+        stamp = h.peer.get_clock().now() - rclpy.duration.Duration(seconds=1.0)
+        msg.header.stamp = stamp.to_msg()
+        h.commands.publish(msg)
+        return h.node.rejected_commands
+
+    assert h.wait(lambda: old_command() > 2)
     assert all(h.drives[n].applied_torque == 0 for n in NODE_IDS)
 
 

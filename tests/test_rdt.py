@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from conftest import wait_for as _wait_for
 from exo_drivers.errors import (
     DecodeError,
     DriverInitializationError,
@@ -49,15 +50,8 @@ I32 = st.integers(-(2**31), 2**31 - 1)
 
 
 def wait_for(condition: Callable[[], Any], timeout: float = TIMEOUT, what: str = "condition") -> Any:
-    """Poll ``condition`` until truthy (returned) or fail after ``timeout`` [s] (steady clock)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.0005)
+    """conftest's wait_for with this file's timeout and poll period."""
+    return _wait_for(condition, timeout, what, 0.0005)
 
 
 def polling(client: NetFTClient, condition: Callable[[], Any]) -> Callable[[], Any]:

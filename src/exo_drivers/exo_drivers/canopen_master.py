@@ -34,13 +34,14 @@ from canopen.sdo.exceptions import SdoError
 from . import cia402
 from .cia402 import JointScaling, PdoLayout, State
 from .eds import default_eds_path
-from .errors import DecodeError, DriverInitializationError
+from .errors import DecodeError, DriverInitializationError, DriverOperationError
 
 logger = logging.getLogger(__name__)
 
 MAX_BUS_LOAD = 0.9
 #: Time a drive has to leave Fault after :meth:`CiA402Master.reset` [s].
 RESET_GRACE = 0.5
+NMT_OPERATIONAL = 0x05
 #: Interfaces without a wire (in-process): bus load is reported, not enforced.
 WIRELESS_INTERFACES = frozenset({"virtual"})
 
@@ -191,6 +192,8 @@ class CiA402Master:
         self.enabled = False
         self.fault: str | None = None
         self._reset_until = -np.inf
+        self._operational = False  # every drive reached Operation Enabled since (re)start
+        self._tx_lock = threading.RLock()  # decisions + RPDO sends
         self.cycles = 0
         self.stale_commands = 0
         self.rejected_frames = 0
@@ -292,20 +295,34 @@ class CiA402Master:
     def command(self, torque: np.ndarray) -> bool:
         """Send joint torques [N·m] (joint order) as RPDOs now.
 
-        :returns: False when torque is off (fault, not yet enabled); nothing is sent.
+        Only when every drive is in Operation Enabled and no fault is latched;
+        otherwise nothing is sent and the drives that are enabled get zero
+        torque. Decision and sending hold the transmit lock, so no command
+        can follow a torque-off onto the bus.
+
+        :returns: False when the torque was not sent.
+        :raises DriverOperationError: for torques that are not finite.
         """
-        permille = np.rint(torque / self._nm_per_permille)
-        np.clip(permille, -32768, 32767, out=permille)
-        with self._lock:
-            self._command[:] = permille
+        if not np.all(np.isfinite(torque)):
+            raise DriverOperationError("torque command is not finite")
+        permille = np.clip(np.rint(torque / self._nm_per_permille), -32768, 32767)
+        states = self.feedback.states
+        with self._tx_lock:
+            if not (self.enabled and self.fault is None):
+                return False
+            if not all(s == State.OPERATION_ENABLED for s in states):
+                self._zero_enabled()
+                return False
             self._command_time = time.monotonic()
-            ready = self.enabled and self.fault is None and all(
-                s == State.OPERATION_ENABLED for s in self.feedback.states)
-        if not ready:
-            return False
-        for j, nid in enumerate(self.node_ids):
-            self._send(nid, cia402.CW_ENABLE_OPERATION, int(permille[j]))
+            for j, nid in enumerate(self.node_ids):
+                self._send(nid, cia402.CW_ENABLE_OPERATION, int(permille[j]))
         return True
+
+    def _zero_enabled(self) -> None:
+        """Zero torque to every drive in Operation Enabled (hold the transmit lock)."""
+        for j, nid in enumerate(self.node_ids):
+            if self.feedback.states[j] == State.OPERATION_ENABLED:
+                self._send(nid, cia402.CW_ENABLE_OPERATION, 0)
 
     def _send(self, nid: int, controlword: int, permille: int) -> None:
         net = self._network_of.get(nid)
@@ -314,24 +331,25 @@ class CiA402Master:
 
     def torque_off(self, reason: str) -> None:
         """Take the torque off the arm (latched until :meth:`reset`)."""
-        first = False
-        with self._lock:
-            if self.fault is None:
-                self.fault = reason
-                first = True
-        if first:
-            logger.error("torque off: %s", reason)
+        with self._tx_lock:
+            if self.fault is not None:
+                return
+            self.fault = reason
+            self._operational = False
             for nid in self.node_ids:
                 self._send(nid, cia402.CW_DISABLE_OPERATION, 0)
-            if self.on_fault is not None:
-                self.on_fault(reason)
+        logger.error("torque off: %s", reason)
+        if self.on_fault is not None:
+            self.on_fault(reason)
 
     def reset(self) -> None:
-        """Clear the latched fault: drives are walked back to Operation Enabled."""
+        """Clear the latched fault: drives are walked back to Operation Enabled
+        (fault reset included); a drive still failing latches again."""
         now = time.monotonic()
-        with self._lock:
+        with self._tx_lock:
             self._reset_until = now + RESET_GRACE
             self.fault = None
+            self._operational = False
             for st in self.status.values():
                 st.emcy.clear()
                 st.last_heartbeat = now
@@ -361,21 +379,27 @@ class CiA402Master:
         except DecodeError:
             self.rejected_frames += 1
             return
-        self._counts[j] = counts
-        self._permille[j] = permille
+        with self._lock:
+            self._counts[j] = counts
+            self._permille[j] = permille
         self.feedback.states[j] = state
         self.status[nid].state = state
-        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and self.fault is None \
+        if state != State.OPERATION_ENABLED and self._operational and self.fault is None:
+            # Once the arm is up, a drive leaves Operation Enabled only on a fault, a
+            # quick stop or an STO: latch, and never walk it back up by ourselves.
+            self.torque_off(f"drive {nid} left operation enabled ({state.value})")
+        elif state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and self.fault is None \
                 and self.cycles > 0 and time.monotonic() > self._reset_until:
             # (After reset() a drive gets RESET_GRACE to leave Fault before it latches again.)
             self.torque_off(f"drive {nid} is in {state.value}")
-        enable = self.enabled and self.fault is None
-        if state != State.OPERATION_ENABLED or not enable:
-            word_out = cia402.next_controlword(state, enable, self._controlword[j])
-            self._controlword[j] = word_out
-            self._send(nid, word_out, 0)
-        else:
-            self._controlword[j] = cia402.CW_ENABLE_OPERATION
+        with self._tx_lock:
+            enable = self.enabled and self.fault is None
+            if state != State.OPERATION_ENABLED or not enable:
+                word_out = cia402.next_controlword(state, enable, self._controlword[j])
+                self._controlword[j] = word_out
+                self._send(nid, word_out, 0)
+            else:
+                self._controlword[j] = cia402.CW_ENABLE_OPERATION
         self._report(j)
 
     def _on_tpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -385,35 +409,39 @@ class CiA402Master:
             self.rejected_frames += 1
             return
         j = self._joint_of[can_id - 0x280]
-        self._speeds[j] = speed
+        with self._lock:
+            self._speeds[j] = speed
         self._report(len(self.node_ids) + j)
 
     def _report(self, bit: int) -> None:
-        """Mark one TPDO of the cycle; the cycle is complete when all are in."""
+        """Mark one TPDO of the cycle; the cycle is complete when all are in.
+
+        The feedback is converted under the lock, so a second bus's thread
+        cannot write into a cycle being converted.
+        """
         with self._lock:
             self._reported |= 1 << bit
             complete = self._reported == self._all
-            if complete:
-                self._reported = 0
             self._last_reported = self._reported | (self._reported >> len(self.node_ids))
-        if complete:
-            self._complete_cycle()
-
-    def _complete_cycle(self) -> None:
-        fb = self.feedback
-        np.multiply(self._counts, self._rad_per_count, out=fb.position)
-        fb.position += self._offset
-        np.multiply(self._speeds, self._rad_per_count, out=fb.velocity)
-        np.multiply(self._permille, self._nm_per_permille, out=fb.effort)
-        fb.timestamp = now = time.monotonic()
-        self.cycles += 1
-        if self.enabled and self.fault is None and \
-                now - self._command_time > self.command_timeout:
-            # No fresh command: never apply an old one.
-            self.stale_commands += 1
-            for j, nid in enumerate(self.node_ids):
-                if fb.states[j] == State.OPERATION_ENABLED:
-                    self._send(nid, cia402.CW_ENABLE_OPERATION, 0)
+            if not complete:
+                return
+            self._reported = 0
+            fb = self.feedback
+            np.multiply(self._counts, self._rad_per_count, out=fb.position)
+            fb.position += self._offset
+            np.multiply(self._speeds, self._rad_per_count, out=fb.velocity)
+            np.multiply(self._permille, self._nm_per_permille, out=fb.effort)
+            fb.timestamp = now = time.monotonic()
+            self.cycles += 1
+        if not self._operational and self.fault is None and \
+                all(s == State.OPERATION_ENABLED for s in fb.states):
+            self._operational = True
+        with self._tx_lock:
+            if self.enabled and self.fault is None and \
+                    now - self._command_time > self.command_timeout:
+                # No fresh command: never apply an old one.
+                self.stale_commands += 1
+                self._zero_enabled()
         if self.on_cycle is not None:
             self.on_cycle(fb)
 
@@ -430,8 +458,13 @@ class CiA402Master:
         self.torque_off(f"EMCY 0x{code:04X} (register 0x{register:02X}) from drive {nid}")
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        st = self.status.get(can_id - 0x700)
-        if st is not None and data:
-            st.last_heartbeat = time.monotonic()
-            st.nmt_state = data[0]
+        nid = can_id - 0x700
+        st = self.status.get(nid)
+        if st is None or not data:
+            return
+        st.last_heartbeat = time.monotonic()
+        st.nmt_state = data[0]
+        if data[0] != NMT_OPERATIONAL and self._operational:
+            what = "rebooted (boot-up)" if data[0] == 0 else f"left NMT operational ({data[0]})"
+            self.torque_off(f"drive {nid} {what}: restart the driver to configure it again")
 

@@ -13,6 +13,7 @@ Run: ``ros2 run exo_drivers joint_can_node --ros-args -p can_interface:=socketca
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -29,6 +30,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -162,14 +164,19 @@ class JointCanNode(Node):
                                    f"{p['sync_period'] * 1e3:g} ms")
         self._state_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # Reliable, depth 1: a backlog of old commands is never replayed.
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(JointState, "joint_commands", self._on_command, reliable)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._msg = JointState()
         self._msg.name = list(self.joint_names)
-        self._torque = np.zeros(N)
+        self._publish_lock = threading.Lock()
         self.rejected_commands = 0
-        self.master.open()
+        try:
+            self.master.open()
+        except DriverError:
+            super().destroy_node()  # nothing of a half-started node stays behind
+            raise
         # Heartbeats are checked every 20 ms, diagnostics at their own period.
         self.create_timer(0.02, self.master.check_heartbeats)
         self.create_timer(p["diagnostics_period"], self._publish_diagnostics)
@@ -177,7 +184,10 @@ class JointCanNode(Node):
     # --- parameters -------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         values = {p.name: p.value for p in params}
-        problem = validate_parameters(values)
+        # Cross-checks (heartbeat_timeout > heartbeat_period) see the current values too.
+        current = {n: self.get_parameter(n).value for n in ("heartbeat_period", "heartbeat_timeout")
+                   if self.has_parameter(n)}
+        problem = validate_parameters({**current, **values})
         if problem:
             return SetParametersResult(successful=False, reason=problem)
         if hasattr(self, "master"):
@@ -186,7 +196,8 @@ class JointCanNode(Node):
             if "heartbeat_timeout" in values:
                 self.master.heartbeat_timeout = values["heartbeat_timeout"]
             if "cycle_timeout" in values:
-                self.master.cycle_timeout = values["cycle_timeout"]
+                self.master.cycle_timeout = max(values["cycle_timeout"],
+                                                2 * self.master.sync_period)
             if "torque_limit" in values:
                 self._torque_limit = np.array(values["torque_limit"], dtype=float)
         return SetParametersResult(successful=True)
@@ -196,28 +207,39 @@ class JointCanNode(Node):
         """Publish one cycle, from the CAN receive thread (rcl publish is thread-safe).
 
         """
-        msg = self._msg
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.position = fb.position.tolist()
-        msg.velocity = fb.velocity.tolist()
-        msg.effort = fb.effort.tolist()
-        self._state_pub.publish(msg)
+        with self._publish_lock:  # two buses: two receive threads
+            msg = self._msg
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.position = fb.position.tolist()
+            msg.velocity = fb.velocity.tolist()
+            msg.effort = fb.effort.tolist()
+            self._state_pub.publish(msg)
 
     def _on_command(self, msg: JointState) -> None:
-        names, effort = msg.name, msg.effort
+        names, effort = list(msg.name), msg.effort
         if len(effort) != N or len(names) != N:
             self._reject(f"joint_commands with {len(names)} names and {len(effort)} efforts; "
                          f"expected {N} of each")
             return
-        torque = self._torque
-        try:
-            if list(names) == self.joint_names:
-                torque[:] = effort
-            else:
-                torque[[self._name_index[n] for n in names]] = effort
-        except KeyError as exc:
-            self._reject(f"joint_commands names unknown joint {exc}")
-            return
+        stamp = msg.header.stamp
+        if stamp.sec or stamp.nanosec:  # unstamped commands count from their arrival
+            age = (self.get_clock().now() - Time.from_msg(stamp)).nanoseconds * 1e-9
+            if age > self.master.command_timeout:
+                self._reject(f"joint_commands stamped {age:.3f} s ago (> command_timeout)")
+                return
+        if names == self.joint_names:
+            torque = np.array(effort, dtype=float)
+        else:
+            if len(set(names)) != N:
+                self._reject("joint_commands names a joint twice")
+                return
+            try:
+                order = [self._name_index[n] for n in names]
+            except KeyError as exc:
+                self._reject(f"joint_commands names unknown joint {exc}")
+                return
+            torque = np.empty(N)
+            torque[order] = effort
         if not np.all(np.isfinite(torque)):
             self._reject("joint_commands effort is not finite")
             return
@@ -285,8 +307,7 @@ def main(args: Sequence[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except DriverError as exc:
-        if node is None:
-            rclpy.logging.get_logger("joint_can").fatal(str(exc))
+        rclpy.logging.get_logger("joint_can").fatal(str(exc))
         raise SystemExit(1) from exc
     finally:
         if node is not None:
