@@ -276,6 +276,7 @@ class CiA402Master:
     def close(self) -> None:
         """Torque off, stop SYNC, put the nodes to pre-operational, disconnect."""
         self.enabled = False
+        self._operational = False  # leaving Operation Enabled is expected from here on
         for nid, net in list(self._network_of.items()):
             try:
                 self._send(nid, cia402.CW_SHUTDOWN, 0)
@@ -384,7 +385,8 @@ class CiA402Master:
             self._permille[j] = permille
         self.feedback.states[j] = state
         self.status[nid].state = state
-        if state != State.OPERATION_ENABLED and self._operational and self.fault is None:
+        if state != State.OPERATION_ENABLED and self._operational and self.enabled \
+                and self.fault is None:
             # Once the arm is up, a drive leaves Operation Enabled only on a fault, a
             # quick stop or an STO: latch, and never walk it back up by ourselves.
             self.torque_off(f"drive {nid} left operation enabled ({state.value})")
