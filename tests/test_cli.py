@@ -70,6 +70,15 @@ def test_tune_infeasible_exits_2_with_one_line(tmp_path, body, reason):
         assert len(result.stderr.strip().splitlines()) == 1 and reason in result.stderr
 
 
+def test_tune_warns_about_a_misspelt_name(tmp_path):
+    path = tmp_path / "typo.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    sensor: [lower, wrist]\n    can_channel: can0\n")
+    result = run("tune", str(path), "--json")
+    assert result.returncode == 0  # still the defaults, but the user is told
+    assert "unknown parameter 'sensor' (did you mean 'sensors'?)" in result.stderr
+    assert "can_channel" not in result.stderr  # another node's parameter: no warning
+
+
 def test_tune_missing_file_exits_2():
     result = run("tune", "/nonexistent/params.yaml")
     assert result.returncode == 2 and "cannot read parameter file" in result.stderr

@@ -173,7 +173,8 @@ class KalmanFusion:
 
     @property
     def gain(self) -> np.ndarray:
-        """The gain of the last step (K∞ in steady state), shape (7, m), a copy."""
+        """The gain of the last step (K∞ before the first step after :meth:`configure`
+        and in steady state), shape (7, m), a copy."""
         return self._gain.copy()
 
     @property

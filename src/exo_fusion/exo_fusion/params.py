@@ -16,6 +16,7 @@ reasoning behind each value is in that file.
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -213,6 +214,20 @@ _RosYamlLoader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
     list("-+0123456789"))
+
+
+def near_misses(values: Mapping[str, Any]) -> dict[str, str]:
+    """Unknown names that look like a contract parameter misspelt: {name: suggestion}.
+
+    Unknown names are legal (a file serves several nodes), so this only warns.
+    """
+    misses: dict[str, str] = {}
+    for name in values:
+        if name not in SPECS:
+            close = difflib.get_close_matches(name, SPECS, n=1, cutoff=0.8)
+            if close:
+                misses[name] = close[0]
+    return misses
 
 
 def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

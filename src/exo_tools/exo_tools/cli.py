@@ -19,11 +19,14 @@ EXIT_INVALID = 2
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from exo_fusion.params import load_config
+    from exo_fusion.params import load_config, near_misses, read_parameter_file
     from exo_fusion.sensors import FusionError
     from exo_fusion.tune import format_report, tune_report
 
     try:
+        for name, suggestion in near_misses(read_parameter_file(args.params)).items():
+            print(f"exo tune: warning: {args.params}: unknown parameter {name!r} "
+                  f"(did you mean {suggestion!r}?)", file=sys.stderr)
         report = tune_report(load_config(args.params))
     except FusionError as exc:
         print("exo tune: " + " ".join(str(exc).split()), file=sys.stderr)  # one line
