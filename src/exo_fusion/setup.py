@@ -19,6 +19,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'fusion_node = exo_fusion.fusion_node:main',
         ],
     },
 )

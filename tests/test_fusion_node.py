@@ -1,0 +1,144 @@
+"""fusion_node over real DDS: wiring, the math end to end, reconfiguration, bad input."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+
+from exo_fusion.fusion_node import FusionNode, check_update
+from exo_fusion.kalman import KalmanFusion
+from exo_fusion.params import defaults, validate
+
+Q = np.array([0.3, 0.4, 0.2, 0.9, 0.1, -0.2, 0.1])  # a posture inside the limits [rad]
+WRENCH = {"upper": [2.0, -1.0, 3.0, 0.1, 0.0, -0.1], "lower": [1.0, 0.5, -2.0, 0.0, 0.05, 0.0],
+          "wrist": [0.5, 1.0, 1.0, 0.02, -0.01, 0.03]}
+
+
+class Harness:
+    def __init__(self, **overrides: Any) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = FusionNode(context=self.context, namespace="right", parameter_overrides=[
+            Parameter(k, value=v) for k, v in overrides.items()])
+        self.peer = Node("peer", context=self.context, namespace="right")
+        self.out: list[JointState] = []
+        self.peer.create_subscription(JointState, "fusion/joint_torques", self.out.append, 10)
+        self.js = self.peer.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
+        self.ft = {s: self.peer.create_publisher(WrenchStamped, f"ft/{s}/wrench",
+                                                 qos_profile_sensor_data) for s in WRENCH}
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+
+    def wait(self, condition: Callable[[], Any], timeout: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.005)
+        return bool(condition())
+
+    def cycle(self, frame: dict[str, str] | None = None, wrench: dict | None = None,
+              wrench_age: float = 0.0) -> None:
+        """Publish every sensor's wrench, then a joint state with the same stamp."""
+        now = self.peer.get_clock().now()
+        for s, w in (wrench or WRENCH).items():
+            msg = WrenchStamped()
+            msg.header.stamp = (now - rclpy.duration.Duration(seconds=wrench_age)).to_msg()
+            msg.header.frame_id = (frame or {}).get(s, f"{s}_ft")
+            (msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z,
+             msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z) = w
+            self.ft[s].publish(msg)
+        self.wait(lambda: False, timeout=0.01)  # let the wrenches land first
+        js = JointState(name=list(self.node.arm.joint_names), position=Q.tolist())
+        js.header.stamp = now.to_msg()
+        self.js.publish(js)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.peer.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def h():
+    harness = Harness()
+    yield harness
+    harness.close()
+
+
+def test_fused_torque_is_the_pure_pipelines(h):
+    model = validate(defaults()).build()[0]
+    reference = KalmanFusion(model, "time_varying")
+    z = h.node.arm.sensor_torques(Q, model.sensors, [np.array(WRENCH[s]) for s in model.sensors])
+    for k in range(5):
+        h.cycle()
+        assert h.wait(lambda: len(h.out) > k)
+        expected = reference.update(z)
+    np.testing.assert_allclose(h.out[-1].effort, expected, rtol=1e-12, atol=1e-15)
+    assert list(h.out[-1].name) == h.node.arm.joint_names
+
+
+def test_infeasible_set_is_refused_and_the_old_one_kept(h):
+    result = h.node.set_parameters([Parameter("sensors", value=["wrist"])])[0]
+    assert not result.successful and "6-dimensional" in result.reason
+    assert h.node.config.sensors == ("upper", "lower", "wrist")
+    assert h.node.get_parameter("sensors").value == ["upper", "lower", "wrist"]
+
+
+def test_a_new_set_takes_effect_next_cycle_and_the_state_carries_over(h):
+    """The first output after the switch is one step of the new filter from the old Γ̂ and P
+    (no restart from zero), exactly as the pure filter reconfigured in place."""
+    model_a = validate(defaults()).build()[0]
+    model_b = validate({**defaults(), "sensors": ["lower", "wrist"]}).build()[0]
+    reference = KalmanFusion(model_a, "time_varying")
+    z_a = h.node.arm.sensor_torques(Q, model_a.sensors, [np.array(WRENCH[s]) for s in model_a.sensors])
+    z_b = h.node.arm.sensor_torques(Q, model_b.sensors, [np.array(WRENCH[s]) for s in model_b.sensors])
+    for k in range(50):
+        h.cycle()
+        assert h.wait(lambda: len(h.out) > k)
+        reference.update(z_a)
+    result = h.node.set_parameters([Parameter("sensors", value=["lower", "wrist"])])[0]
+    assert result.successful
+    assert h.node.config.sensors == ("upper", "lower", "wrist")  # not before the next cycle
+    h.cycle(wrench={s: WRENCH[s] for s in ("lower", "wrist")})
+    assert h.wait(lambda: len(h.out) > 50)
+    assert h.node.config.sensors == ("lower", "wrist")
+    reference.configure(model_b)
+    np.testing.assert_allclose(h.out[-1].effort, reference.update(z_b), rtol=1e-12, atol=1e-15)
+    fresh = KalmanFusion(model_b, "time_varying").update(z_b)
+    assert np.max(np.abs(np.array(h.out[-1].effort) - fresh)) > 1e-3  # a restart would differ
+
+
+@pytest.mark.parametrize("kind", ["frame_id", "not_finite", "stale_wrench"])
+def test_bad_wrenches_are_not_used_and_reported(h, kind):
+    if kind == "frame_id":
+        h.cycle(frame={"upper": "wrist_ft"})
+    elif kind == "not_finite":
+        h.cycle(wrench={**WRENCH, "lower": [float("nan")] * 6})
+    else:
+        h.cycle(wrench_age=1.0)
+    assert h.wait(lambda: h.node.rejected[kind] > 0)
+    h.wait(lambda: False, timeout=0.1)
+    assert h.out == []  # no wrench of every active sensor: no output this cycle
+
+
+def test_check_update_is_pure_and_names_the_problem():
+    current = defaults()
+    config, reason = check_update(current, {"sensors": ["upper", "lower"]})
+    assert config is None and "wrist sensor is required" in reason
+    config, reason = check_update(current, {"process_noise": [1.0] * 6})
+    assert config is None and "7 values" in reason
+    config, reason = check_update(current, {"filter": "steady_state"})
+    assert config is not None and config.filter == "steady_state" and reason == ""
