@@ -19,6 +19,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'admittance_node = exo_admittance.nodes:admittance_main',
+            'pd_bridge_node = exo_admittance.nodes:pd_bridge_main',
         ],
     },
 )

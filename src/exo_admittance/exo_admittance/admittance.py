@@ -99,3 +99,16 @@ class FirstOrderAdmittance:
         np.subtract(self._target, position, out=self._velocity)
         self._velocity /= self.time_constant
         return position
+
+
+def limit_reference(position: np.ndarray, previous: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray, max_step: np.ndarray) -> bool:
+    """Clamp a new reference in place: at most ``max_step`` [rad] from ``previous``
+    (a velocity limit times Δt) and within [lower, upper] [rad].
+
+    :returns: True when anything was clamped.
+    """
+    before = position.copy()
+    np.clip(position, previous - max_step, previous + max_step, out=position)
+    np.clip(position, lower, upper, out=position)
+    return bool(np.any(position != before))

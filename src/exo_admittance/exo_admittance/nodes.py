@@ -1,0 +1,261 @@
+"""``admittance_node`` and ``pd_bridge_node``: thin ROS wrappers of eq. 16 and the PD law.
+
+* ``admittance`` subscribes ``fusion/joint_torques`` (JointState effort = Γ̂
+  [N·m]) and publishes ``admittance/reference`` (JointState position [rad],
+  velocity [rad/s]): eq. 16 per joint, clamped to the URDF joint limits and a
+  velocity limit. It starts from the first measured posture (``joint_states``).
+* ``pd_bridge`` subscribes ``admittance/reference`` and ``joint_states`` and
+  publishes ``joint_commands`` (effort = torque [N·m]): the saturated PD law.
+  With a reference or joint state older than ``input_timeout`` it holds the
+  last measured posture with at most ``hold_torque_limit``, never a jump.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+
+from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.params import SPECS, ParameterError, check_value
+
+from .admittance import AdmittanceError, FirstOrderAdmittance, limit_reference
+from .pd import PDController
+
+N = 7
+RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _vector_check(name: str, value: Any, positive: bool = True) -> str | None:
+    """Why a 7-vector parameter is refused, or None (pure)."""
+    if len(value) != N:
+        return f"{name} needs {N} values, not {len(value)}"
+    for v in value:
+        if not isinstance(v, float) or not math.isfinite(v) or (v <= 0 if positive else v < 0):
+            return f"{name} values must be finite and {'> 0' if positive else '>= 0'}: {v!r}"
+    return None
+
+
+def _declare(node: Node, name: str, default: Any, text: str, read_only: bool = False,
+             bounds: tuple[float, float] | None = None) -> None:
+    d = ParameterDescriptor(description=text, read_only=read_only)
+    if bounds is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=bounds[0], to_value=bounds[1])]
+    node.declare_parameter(name, default, d)
+
+
+def _positions(msg: JointState, index: dict[str, int], out: np.ndarray, field: str) -> bool:
+    """Copy a JointState field into ``out`` in joint order; False if names or values are bad."""
+    values = getattr(msg, field)
+    if len(msg.name) != N or len(values) != N or len(set(msg.name)) != N:
+        return False
+    try:
+        out[[index[n] for n in msg.name]] = values
+    except KeyError:
+        return False
+    return bool(np.all(np.isfinite(out)))
+
+
+class AdmittanceNode(Node):
+    """Eq. 16 per joint, one step per fused torque message."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("admittance", **kwargs)
+        self.add_on_set_parameters_callback(self._on_set)
+        for name in ("time_constant", "gain", "sample_period"):
+            spec = SPECS[name]
+            _declare(self, name, spec.default, spec.description, spec.read_only)
+        self.arm = ArmKinematics()
+        _declare(self, "velocity_limit", self.arm.velocity_limits.tolist(),
+                 "Reference velocity limit [rad/s] per joint (URDF velocity limits).")
+        p = {n: self.get_parameter(n).value for n in ("time_constant", "gain", "sample_period")}
+        self.model = FirstOrderAdmittance(p["time_constant"], p["gain"], p["sample_period"])
+        self._max_step = np.array(self.get_parameter("velocity_limit").value) * p["sample_period"]
+        self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
+        self._started = False
+        self._previous = np.zeros(N)
+        self._torque = np.zeros(N)
+        self._measured = np.zeros(N)
+        self.clamped = 0
+        self.rejected = 0
+        self._pub = self.create_publisher(JointState, "admittance/reference", RELIABLE)
+        self._msg = JointState(name=list(self.arm.joint_names))
+        self.create_subscription(JointState, "fusion/joint_torques", self._on_torque, RELIABLE)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                 qos_profile_sensor_data)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        values = {p.name: p.value for p in params}
+        for name, value in values.items():
+            try:
+                if name in SPECS:
+                    check_value(SPECS[name], value)
+                elif name == "velocity_limit" and (why := _vector_check(name, value)):
+                    raise ParameterError(why)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if hasattr(self, "model"):
+            tau = values.get("time_constant", self.model.time_constant)
+            gain = values.get("gain", self.model.gain)
+            try:
+                self.model.set_parameters(tau, gain, self.model.sample_period)  # next step
+            except AdmittanceError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            if "velocity_limit" in values:
+                self._max_step = np.array(values["velocity_limit"]) * self.model.sample_period
+        return SetParametersResult(successful=True)
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        if not self._started and _positions(msg, self._index, self._measured, "position"):
+            start = np.clip(self._measured, self.arm.lower_limits, self.arm.upper_limits)
+            self.model.reset(start)  # bumpless start from the measured posture
+            self._previous[:] = start
+            self._started = True
+
+    def _on_torque(self, msg: JointState) -> None:
+        if not self._started:
+            return
+        if not _positions(msg, self._index, self._torque, "effort"):
+            self.rejected += 1
+            self.get_logger().warning("fusion/joint_torques: bad names or values",
+                                      throttle_duration_sec=1.0)
+            return
+        position = self.model.step(self._torque)  # eq. 16
+        if limit_reference(position, self._previous, self.arm.lower_limits,
+                           self.arm.upper_limits, self._max_step):
+            self.clamped += 1
+        self._previous[:] = position
+        out = self._msg
+        out.header.stamp = msg.header.stamp
+        out.position = position.tolist()
+        out.velocity = self.model.velocity.tolist()
+        self._pub.publish(out)
+
+
+class PdBridgeNode(Node):
+    """PD tracking of the admittance reference, with a bounded hold on stale input."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("pd_bridge", **kwargs)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.arm = ArmKinematics()
+        _declare(self, "stiffness", [200.0, 200.0, 150.0, 150.0, 40.0, 30.0, 30.0],
+                 "PD stiffness K_p [N·m/rad] per joint.")
+        _declare(self, "damping", [10.0, 10.0, 8.0, 8.0, 2.0, 1.5, 1.5],
+                 "PD damping K_d [N·m·s/rad] per joint.")
+        _declare(self, "torque_limit", self.arm.effort_limits.tolist(),
+                 "PD torque saturation [N·m] per joint (URDF effort limits).")
+        _declare(self, "hold_torque_limit", [10.0, 10.0, 8.0, 8.0, 3.0, 2.0, 2.0],
+                 "Torque bound [N·m] while holding on stale input.")
+        _declare(self, "input_timeout", 0.02, "A reference or joint state older than this [s] "
+                 "is stale: hold position.", bounds=(0.001, 1.0))
+        g = {n: self.get_parameter(n).value for n in ("stiffness", "damping", "torque_limit",
+                                                      "hold_torque_limit")}
+        self.pd = PDController(g["stiffness"], g["damping"], g["torque_limit"])
+        self.hold = PDController(g["stiffness"], g["damping"], g["hold_torque_limit"])
+        self._timeout = int(self.get_parameter("input_timeout").value * 1e9)
+        self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
+        self._ref_pos, self._ref_vel = np.zeros(N), np.zeros(N)
+        self._q, self._dq = np.zeros(N), np.zeros(N)
+        self._hold_at = np.zeros(N)
+        self._zero = np.zeros(N)
+        self._ref_time: int | None = None
+        self.holding = True
+        self._hold_set = False
+        self.rejected = 0
+        self._pub = self.create_publisher(JointState, "joint_commands", RELIABLE)
+        self._msg = JointState(name=list(self.arm.joint_names))
+        self.create_subscription(JointState, "admittance/reference", self._on_reference, RELIABLE)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                 qos_profile_sensor_data)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name in ("stiffness", "damping", "torque_limit", "hold_torque_limit"):
+                why = _vector_check(p.name, p.value, positive=p.name.endswith("limit"))
+                if why:
+                    return SetParametersResult(successful=False, reason=why)
+        if hasattr(self, "pd"):
+            v = {p.name: p.value for p in params}
+            try:
+                self.pd = PDController(v.get("stiffness", self.pd.stiffness),
+                                       v.get("damping", self.pd.damping),
+                                       v.get("torque_limit", self.pd.torque_limit))
+                self.hold = PDController(self.pd.stiffness, self.pd.damping,
+                                         v.get("hold_torque_limit", self.hold.torque_limit))
+            except AdmittanceError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            if "input_timeout" in v:
+                self._timeout = int(v["input_timeout"] * 1e9)
+        return SetParametersResult(successful=True)
+
+    def _on_reference(self, msg: JointState) -> None:
+        pos, vel = self._ref_pos.copy(), self._ref_vel.copy()
+        if not (_positions(msg, self._index, pos, "position")
+                and _positions(msg, self._index, vel, "velocity")):
+            self.rejected += 1
+            self.get_logger().warning("admittance/reference: bad names or values",
+                                      throttle_duration_sec=1.0)
+            return
+        self._ref_pos, self._ref_vel = pos, vel
+        self._ref_time = self.get_clock().now().nanoseconds
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        if not (_positions(msg, self._index, self._q, "position")
+                and _positions(msg, self._index, self._dq, "velocity")):
+            self.rejected += 1
+            return
+        now = self.get_clock().now().nanoseconds
+        fresh = self._ref_time is not None and now - self._ref_time <= self._timeout
+        if fresh:
+            self.holding = self._hold_set = False
+            torque = self.pd.torque(self._ref_pos, self._ref_vel, self._q, self._dq)
+        else:
+            if not self._hold_set:  # hold where the arm is when the input went stale
+                self._hold_at[:] = self._q
+                self._hold_set = True
+                if self._ref_time is not None:
+                    self.get_logger().warning("stale admittance reference: holding position",
+                                              throttle_duration_sec=1.0)
+            self.holding = True
+            torque = self.hold.torque(self._hold_at, self._zero, self._q, self._dq)
+        out = self._msg
+        out.header.stamp = msg.header.stamp
+        out.effort = torque.tolist()
+        self._pub.publish(out)
+
+
+def _run(factory: type[Node], args: Sequence[str] | None) -> None:
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)  # EventsExecutor.spin() never dispatches here
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def admittance_main(args: Sequence[str] | None = None) -> None:
+    _run(AdmittanceNode, args)
+
+
+def pd_bridge_main(args: Sequence[str] | None = None) -> None:
+    _run(PdBridgeNode, args)
