@@ -14,6 +14,7 @@ cycle, with Γ̂ and P carried over.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -100,6 +101,7 @@ class FusionNode(Node):
         self.rejected: dict[str, int] = {"joint_states": 0, "frame_id": 0, "not_finite": 0,
                                          "stale_wrench": 0}
         self.cycles = 0
+        self._last_log = -1.0
         for sensor in SENSOR_NAMES:
             self.create_subscription(WrenchStamped, f"ft/{sensor}/wrench",
                                      lambda msg, s=sensor: self._on_wrench(s, msg),
@@ -164,7 +166,10 @@ class FusionNode(Node):
 
     def _reject(self, key: str, why: str) -> None:
         self.rejected[key] += 1
-        self.get_logger().warning(f"not used: {why}", throttle_duration_sec=1.0)
+        now = time.monotonic()
+        if now - self._last_log >= 1.0:  # one line a second (rclpy's throttle is costly at 1 kHz)
+            self._last_log = now
+            self.get_logger().warning(f"not used: {why} ({self.rejected[key]} so far)")
 
     def _on_joint_state(self, msg: JointState) -> None:
         if self._pending is not None:  # new parameters between two cycles only

@@ -6,6 +6,8 @@ Subcommands:
   file's sensor set (feasibility, covariances, gains, contributions,
   ``dynamics_error``). An infeasible set or a bad file exits with status 2
   and a one-line reason on stderr.
+* ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--seconds S]``:
+  one arm's whole graph in one process (with the device emulators).
 """
 
 from __future__ import annotations
@@ -38,6 +40,21 @@ def _tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bringup(args: argparse.Namespace) -> int:
+    import os
+
+    from exo_fusion.sensors import FusionError
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from exo_bringup.bringup import run
+
+    try:
+        return run(args.params, args.namespace, args.emulate, args.seconds)
+    except FusionError as exc:
+        print("exo bringup: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exo", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -45,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("params", help="ROS 2 parameter file (e.g. config/config_b.yaml)")
     tune.add_argument("--json", action="store_true", help="print one JSON object")
     tune.set_defaults(func=_tune)
+    bringup = sub.add_parser("bringup", help="run one arm's graph in one process")
+    bringup.add_argument("params", help="ROS 2 parameter file")
+    bringup.add_argument("--emulate", action="store_true",
+                         help="against the device emulators (no hardware)")
+    bringup.add_argument("--namespace", default="right", help="arm namespace (default right)")
+    bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    bringup.set_defaults(func=_bringup)
     return parser
 
 

@@ -1,0 +1,1 @@
+"""Bringup of one arm's graph: drivers, fusion, admittance, PD bridge (and emulators)."""
