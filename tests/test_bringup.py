@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -59,3 +61,79 @@ def test_exo_bringup_command_runs_and_stops():
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "/left running" in result.stdout and "ft_lower" not in result.stdout
+
+
+def _set_remotely(graph: ArmGraph, node: str, params: list) -> object:
+    """Set parameters of a graph node through rclpy's parameter client (DDS services)."""
+    from rclpy.node import Node
+    from rclpy.parameter_client import AsyncParameterClient
+
+    peer = Node("operator", context=graph.context)
+    graph.executor.add_node(peer)
+    try:
+        client = AsyncParameterClient(peer, f"/{graph.namespace}/{node}")
+        assert client.wait_for_services(timeout_sec=10)
+        future = client.set_parameters(params)
+        deadline = time.monotonic() + 10
+        while not future.done() and time.monotonic() < deadline:
+            graph.spin_for(0.01)
+        return future.result().results[0]
+    finally:
+        graph.executor.remove_node(peer)
+        peer.destroy_node()
+
+
+def test_sensor_set_switch_through_the_parameter_service_has_no_jump(graph):
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    fusion = graph.node("fusion")
+    outputs: list[np.ndarray] = []
+    fusion.create_subscription(JointState, "fusion/joint_torques",
+                               lambda m: outputs.append(np.array(m.effort)), QoSProfile(depth=100))
+    graph.apply_wrench("wrist", [3.0, 0.0, 0.0, 0.0, 0.05, 0.0])
+    graph.apply_wrench("upper", [0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    graph.spin_for(1.5)
+    refused = _set_remotely(graph, "fusion", [Parameter("sensors", value=["upper", "lower"])])
+    assert not refused.successful and "wrist sensor is required" in refused.reason
+    before = len(outputs)
+    accepted = _set_remotely(graph, "fusion", [Parameter("sensors", value=["lower", "wrist"])])
+    assert accepted.successful
+    graph.spin_for(1.0)
+    assert fusion.config.sensors == ("lower", "wrist")
+    trace = np.array(outputs[before - 5:])
+    steps = np.abs(np.diff(trace, axis=0))
+    # Joints 4-7 (the upper sensor never acted on them) go on as if nothing happened:
+    # the estimate and its covariance carried over. A restart from eq. 8 would drop them.
+    assert np.max(steps[:, 3:]) < 1e-3 + 1e-3 * np.max(np.abs(trace[:, 3:]))
+    # Joints 1-3 move to the reduced set's estimate through the filter, not in one jump.
+    total = np.max(np.abs(trace[-1, :3] - trace[0, :3]))
+    assert total > 0.01  # the estimate does change: the upper sensor's torque is gone
+    assert np.max(steps[:, :3]) < 0.5 * total
+
+
+def test_two_arms_side_by_side_do_not_talk_to_each_other():
+    # Two emulated arms in one process: 100 Hz each, so that both keep up.
+    right = ArmGraph(CONFIG / "config_a.yaml", namespace="right", period=0.01)
+    left = ArmGraph(CONFIG / "config_b.yaml", namespace="left", period=0.01)
+    try:
+        def spin(seconds: float) -> None:
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                right.spin_for(0.005)
+                left.spin_for(0.005)
+
+        spin(1.0)
+        right.apply_wrench("wrist", [3.0, 0.0, 0.0, 0.0, 0.05, 0.0])
+        spin(3.0)
+        moved_right = right.node("joint_can").master.feedback.position
+        moved_left = left.node("joint_can").master.feedback.position
+        assert np.max(np.abs(moved_right)) > 0.05
+        assert np.max(np.abs(moved_left)) < 1e-3
+        assert left.node("fusion").config.sensors == ("lower", "wrist")
+        # Both run (two emulated arms share one process here: liveness, not rate).
+        assert left.node("fusion").cycles > 20 and right.node("fusion").cycles > 20
+    finally:
+        left.close()
+        right.close()
