@@ -19,7 +19,6 @@ from exo_fusion.kalman import FilterModel, KalmanFusion, steady_state
 from exo_fusion.params import DEFAULT_NOISE, load_config, validate
 from exo_fusion.sensors import (
     FULL_SET,
-    CompensationError,
     FusionError,
     measurement_matrix,
     measurement_rows,

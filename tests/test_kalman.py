@@ -7,7 +7,6 @@ import pytest
 import scipy.signal
 from filterpy.kalman import KalmanFilter
 
-from exo_fusion.compensation import build_model
 from exo_fusion.kalman import FilterModel, KalmanFusion, steady_state
 from exo_fusion.params import validate
 from exo_fusion.sensors import FusionError
