@@ -54,3 +54,14 @@ def wait_for(condition: Callable[[], Any], timeout: float = WAIT_TIMEOUT,
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
         time.sleep(period)
+
+
+def spin_until(executor: Any, condition: Callable[[], Any], timeout: float = WAIT_TIMEOUT) -> bool:
+    """Spin ``executor`` (spin_once with a timeout: EventsExecutor.spin() never dispatches
+    here) until ``condition`` holds or ``timeout`` [s] passes on a steady clock."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        executor.spin_once(timeout_sec=0.005)
+    return bool(condition())

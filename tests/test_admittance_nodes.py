@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 import rclpy
+from conftest import spin_until
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -42,12 +43,7 @@ class Harness:
         self.executor.add_node(self.peer)
 
     def wait(self, condition: Callable[[], Any], timeout: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.005)
-        return bool(condition())
+        return spin_until(self.executor, condition, timeout)
 
     def send(self, publisher: Any, **fields: Any) -> None:
         msg = JointState(name=self.names, **{k: [float(x) for x in v] for k, v in fields.items()})

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
 import rclpy
+from conftest import spin_until
 from geometry_msgs.msg import WrenchStamped
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -42,12 +42,7 @@ class Harness:
         self.executor.add_node(self.peer)
 
     def wait(self, condition: Callable[[], Any], timeout: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.005)
-        return bool(condition())
+        return spin_until(self.executor, condition, timeout)
 
     def cycle(self, frame: dict[str, str] | None = None, wrench: dict | None = None,
               wrench_age: float = 0.0) -> None:

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from typing import Any
 
 import pytest
 import rclpy
+from conftest import spin_until
 import rclpy.duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.experimental import EventsExecutor
@@ -59,13 +59,7 @@ class Harness:
         self.executor.add_node(self.peer)
 
     def wait(self, condition: Callable[[], Any], timeout: float = 10.0) -> bool:
-        """Spin the executor until ``condition`` holds or ``timeout`` [s] (steady clock)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.005)
-        return bool(condition())
+        return spin_until(self.executor, condition, timeout)
 
     def command(self, effort: list[float], names: list[str] | None = None) -> None:
         msg = JointState()

@@ -10,6 +10,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>exo_fusion</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>exo_drivers</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
 

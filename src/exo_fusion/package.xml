@@ -9,6 +9,7 @@
 
   <exec_depend>exo_description</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>exo_drivers</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

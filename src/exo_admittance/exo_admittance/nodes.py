@@ -17,14 +17,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 
+from exo_drivers.executor import run_node
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.params import SPECS, ParameterError, check_value
 
@@ -234,28 +233,11 @@ class PdBridgeNode(Node):
         self._pub.publish(out)
 
 
-def _run(factory: type[Node], args: Sequence[str] | None) -> None:
-    from rclpy.experimental import EventsExecutor
-
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = factory()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)  # EventsExecutor.spin() never dispatches here
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
-
 def admittance_main(args: Sequence[str] | None = None) -> None:
-    _run(AdmittanceNode, args)
+    """Entry point of ``ros2 run exo_admittance admittance_node``."""
+    run_node(AdmittanceNode, args, fatal=(AdmittanceError,), name="admittance")
 
 
 def pd_bridge_main(args: Sequence[str] | None = None) -> None:
-    _run(PdBridgeNode, args)
+    """Entry point of ``ros2 run exo_admittance pd_bridge_node``."""
+    run_node(PdBridgeNode, args, fatal=(AdmittanceError,), name="pd_bridge")

@@ -51,8 +51,6 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -60,7 +58,7 @@ from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
 from .errors import DriverError, DriverInitializationError, DriverOperationError
-from .executor import spin_until_shutdown
+from .executor import run_node
 from .netft import NetFTClient, TareBuffer
 from .rdt import RDT_PORT, Calibration, RdtStatus
 
@@ -392,23 +390,9 @@ def sensor_from_args(args: Sequence[str]) -> str:
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run exo_drivers ft_sensor_node``."""
-    rclpy.init(args=args)
-    sensor = sensor_from_args(sys.argv if args is None else args)
-    try:
-        node = FtSensorNode(sensor)
-    except (ValueError, DriverError, ParameterException) as exc:
-        rclpy.try_shutdown()
-        raise SystemExit(f"ft_sensor_node: {exc}") from exc
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-
+    argv = sys.argv if args is None else args
+    run_node(lambda: FtSensorNode(sensor_from_args(argv)), args,
+             fatal=(ValueError, DriverError, ParameterException), name="ft_sensor_node")
 
 if __name__ == "__main__":
     main()

@@ -18,7 +18,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -26,8 +25,6 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -38,7 +35,7 @@ from std_srvs.srv import Trigger
 from .canopen_master import CiA402Master, JointFeedback, parse_buses
 from .cia402 import JointScaling, State
 from .errors import DriverError, DriverInitializationError
-from .executor import spin_until_shutdown
+from .executor import run_node
 
 JOINT_NAMES = ["shoulder_abduction", "shoulder_flexion", "shoulder_rotation", "elbow_flexion",
                "forearm_pronation", "wrist_flexion", "wrist_deviation"]
@@ -297,23 +294,8 @@ class JointCanNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> None:
-    rclpy.init(args=args)
-    executor = EventsExecutor()
-    node = None
-    try:
-        node = JointCanNode()
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except DriverError as exc:
-        rclpy.logging.get_logger("joint_can").fatal(str(exc))
-        raise SystemExit(1) from exc
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
+    """Entry point of ``ros2 run exo_drivers joint_can_node``."""
+    run_node(JointCanNode, args, fatal=(DriverError,), name="joint_can")
 
 if __name__ == "__main__":
     main()

@@ -19,16 +19,16 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
+
+from exo_drivers.executor import run_node
 
 from .kalman import KalmanFusion, steady_state
 from .kinematics import ArmKinematics
@@ -224,26 +224,8 @@ class FusionNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> None:
-    from rclpy.experimental import EventsExecutor
-
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FusionNode()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)  # EventsExecutor.spin() never dispatches here
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FusionError as exc:
-        rclpy.logging.get_logger("fusion").fatal(str(exc))
-        raise SystemExit(1) from exc
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
+    """Entry point of ``ros2 run exo_fusion fusion_node``."""
+    run_node(FusionNode, args, fatal=(FusionError,), name="fusion")
 
 if __name__ == "__main__":
     main()
