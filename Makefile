@@ -30,10 +30,11 @@ $(STAMP): requirements.txt $(PACKAGES)
 	@test -x $(BIN)/exo || { echo "set-up: the exo command was not installed"; exit 1; }
 	touch $@
 
-# The main job. Until the simulation lands: the `exo tune` report of the
-# three shipped sensor configurations.
+# The main job: the paper's experiment (§IV) on the simulated arm and
+# operator, 10 trials of each of the five cases; report, figures and
+# results.json in results/ (about 3 minutes on 2 cores).
 demo: $(STAMP)
-	@for c in a b c; do $(BIN)/exo tune config/config_$$c.yaml || exit 1; echo; done
+	$(BIN)/exo experiment --trials 10 --out results
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import rclpy
 from conftest import spin_until
@@ -111,6 +112,23 @@ def test_pd_bridge_tracks_a_fresh_reference(pd):
     pd.send(pd.js, position=q, velocity=[0] * 7)
     assert pd.wait(lambda: pd.received)
     kp = np.array(pd.node.get_parameter("stiffness").value)
+    np.testing.assert_allclose(pd.received[-1].effort, kp * 0.01 + _weight(pd, q), rtol=1e-9)
+
+
+def _weight(pd, q) -> np.ndarray:
+    """The arm's gravity torque [N·m] by RNEA at rest (independent of the node's call)."""
+    model = pd.node.arm.model
+    zero = np.zeros(7)
+    return pin.rnea(model, model.createData(), np.asarray(q, dtype=float), zero, zero)
+
+
+def test_pd_bridge_gravity_feed_forward_can_be_switched_off(pd):
+    assert pd.node.set_parameters([Parameter("gravity_compensation", value=False)])[0].successful
+    pd.send(pd.refs, position=START + 0.01, velocity=[0] * 7)
+    assert pd.wait(lambda: pd.node._ref_time is not None)
+    pd.send(pd.js, position=START, velocity=[0] * 7)
+    assert pd.wait(lambda: pd.received)
+    kp = np.array(pd.node.get_parameter("stiffness").value)
     np.testing.assert_allclose(pd.received[-1].effort, kp * 0.01, rtol=1e-9)
 
 
@@ -123,6 +141,7 @@ def test_pd_bridge_holds_with_bounded_torque_on_a_stale_reference(pd):
         assert pd.wait(lambda: len(pd.received) > k)
     assert pd.node.holding
     efforts = np.array([m.effort for m in pd.received])
+    efforts -= [_weight(pd, START + offset) for offset in (0.0, 0.02, 0.04)]  # the weight on top
     limit = np.array(pd.node.get_parameter("hold_torque_limit").value)
     assert np.all(np.abs(efforts) <= limit + 1e-12)
     np.testing.assert_allclose(efforts[0], 0.0, atol=1e-12)  # no jump: it holds where it is

@@ -10,6 +10,7 @@
   <exec_depend>exo_fusion</exec_depend>
   <exec_depend>exo_admittance</exec_depend>
   <exec_depend>exo_bringup</exec_depend>
+  <exec_depend>exo_sim</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

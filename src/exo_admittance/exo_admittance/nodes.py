@@ -5,7 +5,8 @@
   velocity [rad/s]): eq. 16 per joint, clamped to the URDF joint limits and a
   velocity limit. It starts from the first measured posture (``joint_states``).
 * ``pd_bridge`` subscribes ``admittance/reference`` and ``joint_states`` and
-  publishes ``joint_commands`` (effort = torque [N·m]): the saturated PD law.
+  publishes ``joint_commands`` (effort = torque [N·m]): the saturated PD law,
+  plus the arm's own gravity torque g(θ) (``gravity_compensation``).
   With a reference or joint state older than ``input_timeout`` it holds the
   last measured posture with at most ``hold_torque_limit``, never a jump.
 """
@@ -28,7 +29,7 @@ from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.params import SPECS, ParameterError, check_value
 
 from .admittance import AdmittanceError, FirstOrderAdmittance, limit_reference
-from .pd import PDController
+from .pd import DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS, PDController
 
 N = 7
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -147,14 +148,14 @@ class PdBridgeNode(Node):
         super().__init__("pd_bridge", **kwargs)
         self.add_on_set_parameters_callback(self._on_set)
         self.arm = ArmKinematics()
-        _declare(self, "stiffness", [200.0, 200.0, 150.0, 150.0, 40.0, 30.0, 30.0],
-                 "PD stiffness K_p [N·m/rad] per joint.")
-        _declare(self, "damping", [10.0, 10.0, 8.0, 8.0, 2.0, 1.5, 1.5],
-                 "PD damping K_d [N·m·s/rad] per joint.")
+        _declare(self, "stiffness", list(DEFAULT_STIFFNESS), "PD stiffness K_p [N·m/rad] per joint.")
+        _declare(self, "damping", list(DEFAULT_DAMPING), "PD damping K_d [N·m·s/rad] per joint.")
         _declare(self, "torque_limit", self.arm.effort_limits.tolist(),
                  "PD torque saturation [N·m] per joint (URDF effort limits).")
-        _declare(self, "hold_torque_limit", [10.0, 10.0, 8.0, 8.0, 3.0, 2.0, 2.0],
+        _declare(self, "hold_torque_limit", list(DEFAULT_HOLD_TORQUE_LIMIT),
                  "Torque bound [N·m] while holding on stale input.")
+        _declare(self, "gravity_compensation", True, "Add the arm's own gravity torque g(θ) "
+                 "(URDF masses) to the PD torque: the non-back-drivable joints still lift the arm.")
         _declare(self, "input_timeout", 0.02, "A reference or joint state older than this [s] "
                  "is stale: hold position.", bounds=(0.001, 1.0))
         g = {n: self.get_parameter(n).value for n in ("stiffness", "damping", "torque_limit",
@@ -162,6 +163,7 @@ class PdBridgeNode(Node):
         self.pd = PDController(g["stiffness"], g["damping"], g["torque_limit"])
         self.hold = PDController(g["stiffness"], g["damping"], g["hold_torque_limit"])
         self._timeout = int(self.get_parameter("input_timeout").value * 1e9)
+        self._gravity = bool(self.get_parameter("gravity_compensation").value)
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
         self._ref_pos, self._ref_vel = np.zeros(N), np.zeros(N)
         self._q, self._dq = np.zeros(N), np.zeros(N)
@@ -195,6 +197,8 @@ class PdBridgeNode(Node):
                 return SetParametersResult(successful=False, reason=str(exc))
             if "input_timeout" in v:
                 self._timeout = int(v["input_timeout"] * 1e9)
+            if "gravity_compensation" in v:
+                self._gravity = bool(v["gravity_compensation"])
         return SetParametersResult(successful=True)
 
     def _on_reference(self, msg: JointState) -> None:
@@ -227,6 +231,9 @@ class PdBridgeNode(Node):
                                               throttle_duration_sec=1.0)
             self.holding = True
             torque = self.hold.torque(self._hold_at, self._zero, self._q, self._dq)
+        if self._gravity:  # the weight on top, within the drive's limit
+            limit = self.pd.torque_limit
+            torque = np.clip(torque + self.arm.gravity(self._q), -limit, limit)
         out = self._msg
         out.header.stamp = msg.header.stamp
         out.effort = torque.tolist()

@@ -12,6 +12,14 @@ import numpy as np
 from .admittance import AdmittanceError, _positive_vector
 
 
+#: Default PD gains of the bridge [N·m/rad], [N·m·s/rad] (about 25 rad/s and
+#: damping ratios 0.6-1 on the simulated drives' reflected inertia).
+DEFAULT_STIFFNESS = (200.0, 200.0, 150.0, 150.0, 40.0, 30.0, 30.0)
+DEFAULT_DAMPING = (10.0, 10.0, 8.0, 8.0, 2.0, 1.5, 1.5)
+#: Torque bound [N·m] while holding on stale input.
+DEFAULT_HOLD_TORQUE_LIMIT = (10.0, 10.0, 8.0, 8.0, 3.0, 2.0, 2.0)
+
+
 class PDController:
     """Joint PD with a symmetric torque saturation.
 
@@ -42,4 +50,5 @@ class PDController:
         return np.clip(u, -self.torque_limit, self.torque_limit, out=u)
 
 
-__all__ = ["AdmittanceError", "PDController"]
+__all__ = ["AdmittanceError", "DEFAULT_DAMPING", "DEFAULT_HOLD_TORQUE_LIMIT", "DEFAULT_STIFFNESS",
+           "PDController"]

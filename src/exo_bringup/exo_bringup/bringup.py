@@ -110,7 +110,9 @@ class ArmGraph:
         age = [Parameter("max_wrench_age", value=5 * self.period)] if emulate else []
         self.nodes.append(FusionNode(parameter_overrides=loop + age, **ns))
         self.nodes.append(AdmittanceNode(parameter_overrides=loop, **ns))
-        stale = [Parameter("input_timeout", value=10 * self.period)] if emulate else []
+        # The emulated JointPlant is weightless: no gravity feed-forward.
+        stale = [Parameter("input_timeout", value=10 * self.period),
+                 Parameter("gravity_compensation", value=False)] if emulate else []
         self.nodes.append(PdBridgeNode(parameter_overrides=stale, **ns))
 
     def node(self, name: str) -> Node:

@@ -54,6 +54,7 @@ class ArmKinematics:
         self.urdf = Path(urdf)
         self.model = pin.buildModelFromUrdf(str(self.urdf))
         self.data = self.model.createData()
+        self._gravity_data = self.model.createData()  # gravity() must not clobber data
         if self.model.nq != N_JOINTS or self.model.nv != N_JOINTS:
             raise FusionError(f"{self.urdf}: expected {N_JOINTS} joints, found {self.model.nq}")
         for j in range(1, N_JOINTS + 1):
@@ -76,6 +77,13 @@ class ArmKinematics:
         self.upper_limits = np.array(self.model.upperPositionLimit)
         self.effort_limits = np.array(self.model.effortLimit)
         self.velocity_limits = np.array(self.model.velocityLimit)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """g(θ) [N·m]: the joint torques that hold the arm's own weight (URDF masses).
+
+        :returns: a buffer of the model (copy to keep).
+        """
+        return pin.computeGeneralizedGravity(self.model, self._gravity_data, q)
 
     def frame_id(self, name: str) -> int:
         """Frame index of a sensor (``upper``...) or of any URDF frame name."""

@@ -8,6 +8,11 @@ Subcommands:
   and a one-line reason on stderr.
 * ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--seconds S]``:
   one arm's whole graph in one process (with the device emulators).
+* ``exo sim PARAMS_FILE [--no-compensate] [--seed N] [--json]``: one trial
+  of the paper's task on the simulated arm and operator; its metrics.
+* ``exo experiment [--trials N] [--out DIR] [--json]``: the paper's
+  experiment (cases A, B and C compensated and uncompensated), with a
+  report, figures and ``results.json``.
 """
 
 from __future__ import annotations
@@ -55,6 +60,61 @@ def _bringup(args: argparse.Namespace) -> int:
         return EXIT_INVALID
 
 
+def _sim(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from exo_fusion.params import load_config
+    from exo_fusion.sensors import FusionError
+    from exo_sim.trial import Models, run_trial
+
+    try:
+        config = load_config(args.params)
+        if args.no_compensate:
+            config = dataclasses.replace(config, compensate=False)
+            config.build()
+    except FusionError as exc:
+        print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+    result = run_trial(Models(), config, args.seed)
+    if args.json:
+        print(json.dumps(result.summary()))
+        return 0
+    print(f"exo sim: {args.params}: sensors {', '.join(config.sensors)}, "
+          f"{'compensated' if config.compensate else 'uncompensated'}, seed {args.seed}, "
+          f"{result.duration:.1f} s simulated")
+    for sensor, power in result.power_exchange.items():
+        print(f"  power exchange {sensor:5s} {power * 1e3:8.3f} mW")
+    print("  actuation stress [%] " + " ".join(f"J{j + 1} {v:.2f}"
+                                             for j, v in enumerate(result.actuation_stress)))
+    print(f"  pointer path error {result.path_error * 1e3:.1f} mm; operator at a Table I "
+          f"limit {result.saturation * 100:.1f} % of the time")
+    return 0
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from exo_sim.experiment import progress_bar, run_experiment, summary, write_outputs
+
+    if args.trials < 1:
+        print("exo experiment: --trials must be >= 1", file=sys.stderr)
+        return EXIT_INVALID
+    results = run_experiment(args.trials, seed=args.seed, workers=args.workers,
+                             progress=None if args.json else progress_bar)
+    if args.out:
+        data = write_outputs(results, Path(args.out))
+    else:
+        data = summary(results)
+    if args.json:
+        print(json.dumps(data))
+    else:
+        for key, p in data["ttests"].items():
+            print(f"t-test {key}: p = {p if p is None else f'{p:.3g}'}")
+        if args.out:
+            print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exo", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -69,6 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
     bringup.add_argument("--namespace", default="right", help="arm namespace (default right)")
     bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
     bringup.set_defaults(func=_bringup)
+    sim = sub.add_parser("sim", help="one trial of the paper's task on the simulated arm")
+    sim.add_argument("params", help="ROS 2 parameter file (sensor set, filter)")
+    sim.add_argument("--no-compensate", action="store_true",
+                     help="the uncompensated filter (full-set R, missing rows removed)")
+    sim.add_argument("--seed", type=int, default=1, help="trial seed (default 1)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.set_defaults(func=_sim)
+    exp = sub.add_parser("experiment", help="the paper's experiment on the simulated arm")
+    exp.add_argument("--trials", type=int, default=10, help="trials per case (default 10)")
+    exp.add_argument("--out", default=None, help="directory for report.md, figures, results.json")
+    exp.add_argument("--seed", type=int, default=1, help="seed of the first trial (default 1)")
+    exp.add_argument("--workers", type=int, default=None, help="processes (default: up to 2)")
+    exp.add_argument("--json", action="store_true", help="print one JSON object")
+    exp.set_defaults(func=_experiment)
     return parser
 
 

@@ -1,0 +1,218 @@
+"""The simulated exoskeleton arm, operator arm, cuffs and F/T sensors (pure: numpy, pinocchio).
+
+Exoskeleton. The URDF's rigid-body dynamics (pinocchio ABA) plus the
+reflected inertia of the motors (``armature``, rotor inertia × gear ratio²)
+and viscous plus Coulomb joint friction, driven by the drives' torques. Its
+joints are not back-drivable (paper §I: high-ratio gearing for payload), so
+the cuff wrenches do not enter its dynamics: the arm moves only when its
+motors move it, and the PD bridge's gravity feed-forward carries its weight.
+
+Operator. The same 7 joints (an exoskeleton aligned to its wearer) with
+segment inertias from de Leva (1996, male; ``../shared/REFERENCE.md``) for a
+75 kg body on the exoskeleton's segment lengths: upper arm on the
+``upper_arm_link``, forearm on the ``forearm_ring_link``, hand on the
+``gripper_link``; the other links are massless (1 g). Motor control: an
+impedance law about the desired posture q_d(t) of :mod:`exo_sim.task`, a
+slow integral correction (the operator sees the pointer miss), and
+compensation of the arm's own weight, limited by Table I of the paper.
+
+Cuffs. A 6-axis spring-damper between the operator's segment and the
+exoskeleton's cuff frame (the sensor frame), with soft-tissue values of the
+order reported for arm cuffs and a gripped handle (assumptions, documented
+in :data:`CUFFS`). The wrench the operator applies to the exoskeleton, in
+the sensor frame, is what the sensor measures.
+
+F/T sensors. ATI Mini40 (SI-40-2): resolution 1/100 N (Fx, Fy), 1/50 N
+(Fz), 1/4000 N·m; white noise of 1.2-2.2 resolutions at rest; a bias per
+trial (removed by the tare at rest before the task); the range clips.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
+
+#: Reflected motor inertia [kg·m²] per joint (assumption: rotor ~1e-5 kg·m² at
+#: ratios of 100-160 proximally, smaller drives distally).
+ARMATURE = np.array([0.25, 0.25, 0.12, 0.12, 0.02, 0.015, 0.015])
+#: Viscous [N·m·s/rad] and Coulomb [N·m] friction of the non-back-drivable drives (assumption).
+VISCOUS = np.array([2.0, 2.0, 1.2, 1.0, 0.2, 0.15, 0.15])
+COULOMB = np.array([0.5, 0.5, 0.3, 0.3, 0.08, 0.05, 0.05])
+COULOMB_VELOCITY = 0.01  # [rad/s] smoothing of the Coulomb term (tanh)
+
+BODY_MASS = 75.0  # [kg] a mean adult male (the paper's subject: healthy male, 25)
+#: de Leva (1996), male: mass fraction, CoM from the proximal joint (fraction of
+#: length), radii of gyration sagittal / transverse / longitudinal (fraction of length).
+DE_LEVA = {
+    "upper_arm": (0.0271, 0.5772, (0.285, 0.269, 0.158)),
+    "forearm": (0.0162, 0.4574, (0.276, 0.265, 0.121)),
+    "hand": (0.0061, 0.7900, (0.628, 0.513, 0.401)),
+}
+HAND_LENGTH = 0.09  # [m] mean male hand (REFERENCE.md, unverified)
+#: Operator joint impedance about the desired posture: stiffness [N·m/rad] and
+#: damping [N·m·s/rad] (assumption: the order of a co-contracted human arm
+#: during slow reaching, tens of N·m/rad at shoulder and elbow).
+HUMAN_STIFFNESS = np.array([60.0, 60.0, 30.0, 40.0, 4.0, 4.0, 4.0])
+HUMAN_DAMPING = np.array([6.0, 6.0, 3.0, 4.0, 0.4, 0.4, 0.4])
+#: The operator sees the pointer miss and corrects a steady error: integral
+#: action on the posture error with this time [s] (assumption).
+HUMAN_INTEGRAL_TIME = 0.5
+
+@dataclass(frozen=True)
+class CuffParameters:
+    """Soft-tissue coupling of one cuff: stiffness and damping, translation then rotation."""
+
+    stiffness: tuple[float, float]  # [N/m], [N·m/rad]
+    damping: tuple[float, float]  # [N·s/m], [N·m·s/rad]
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        k = np.repeat(self.stiffness, 3).astype(float)
+        d = np.repeat(self.damping, 3).astype(float)
+        return k, d
+
+
+#: Assumed: arm cuffs on soft tissue 1-3 kN/m (the order reported for
+#: exoskeleton cuffs), softer in rotation; the wrist sensor's handle is gripped.
+CUFFS = {
+    "upper": CuffParameters((1500.0, 10.0), (30.0, 0.2)),
+    "lower": CuffParameters((2000.0, 8.0), (30.0, 0.15)),
+    "wrist": CuffParameters((3000.0, 6.0), (40.0, 0.1)),
+}
+
+#: Mini40 (SI-40-2): resolution [N, N·m] per axis, range [N, N·m] per axis.
+MINI40_RESOLUTION = np.array([0.01, 0.01, 0.02, 0.00025, 0.00025, 0.00025])
+MINI40_RANGE = np.array([40.0, 40.0, 120.0, 2.0, 2.0, 2.0])
+
+
+def exo_model(arm: ArmKinematics) -> pin.Model:
+    """The exoskeleton's dynamics model: the URDF with the motors' reflected inertia."""
+    model = pin.Model(arm.model)
+    model.armature = ARMATURE.copy()
+    return model
+
+
+def _segment(mass: float, com_z: float, radii: tuple[float, float, float],
+             length: float) -> pin.Inertia:
+    """A de Leva segment along the link's z axis (the arm hangs along −z at zero posture)."""
+    r = np.array(radii) * length
+    return pin.Inertia(mass, np.array([0.0, 0.0, com_z]), np.diag(mass * r * r))
+
+
+def human_model(arm: ArmKinematics, body_mass: float = BODY_MASS) -> pin.Model:
+    """The operator's arm: the exoskeleton's joints with de Leva segments.
+
+    Link frames are world-aligned at zero posture, at the joint origins
+    (z = −0.3023 m for J3-J4, −0.5799 m for J5-J6, −0.58 m for J7).
+    """
+    model = pin.Model(arm.model)
+    placements = [model.jointPlacements[j].translation[2] for j in range(model.njoints)]
+    z = np.cumsum(placements)  # joint origins on the world z axis at zero posture [m]
+    upper_len = -z[4]  # shoulder to elbow (J4 origin)
+    fore_len = z[4] - z[6]  # elbow to wrist (J6 origin)
+    for j in range(1, model.njoints):
+        model.inertias[j] = pin.Inertia(1e-3, np.zeros(3), np.eye(3) * 1e-7)
+    segments = {3: ("upper_arm", 0.0, upper_len), 5: ("forearm", z[4], fore_len),
+                7: ("hand", z[6], HAND_LENGTH)}
+    for j, (name, proximal_z, length) in segments.items():
+        fraction, com, radii = DE_LEVA[name]
+        com_world = proximal_z - com * length
+        model.inertias[j] = _segment(fraction * body_mass, com_world - z[j], radii, length)
+    return model
+
+
+class Cuff:
+    """A 6-axis spring-damper between an operator segment and an exoskeleton cuff frame.
+
+    :param frame: the sensor frame's name (``upper_ft``...), in both models.
+    """
+
+    def __init__(self, exo: pin.Model, human: pin.Model, frame: str,
+                 parameters: CuffParameters) -> None:
+        self.exo_frame = exo.getFrameId(frame)
+        self.human_frame = human.getFrameId(frame)
+        self.human_joint = human.frames[self.human_frame].parentJoint
+        self.human_placement = human.frames[self.human_frame].placement
+        self.stiffness, self.damping = parameters.matrices()
+        self.attached = True
+
+    def wrench(self, exo_data: pin.Data, human_data: pin.Data, exo: pin.Model,
+               human: pin.Model) -> np.ndarray:
+        """The wrench [N, N·m] the operator applies to the exoskeleton, in its cuff frame.
+
+        Needs both models' frame placements and joint velocities (forwardKinematics
+        with v, updateFramePlacements).
+        """
+        if not self.attached:
+            return np.zeros(6)
+        relative = exo_data.oMf[self.exo_frame].actInv(human_data.oMf[self.human_frame])
+        displacement = pin.log6(relative).vector  # operator's cuff in the exo's cuff frame
+        v_exo = pin.getFrameVelocity(exo, exo_data, self.exo_frame, pin.LOCAL).vector
+        v_human = relative.act(pin.getFrameVelocity(human, human_data, self.human_frame,
+                                                    pin.LOCAL)).vector
+        return self.stiffness * displacement + self.damping * (v_human - v_exo)
+
+    def human_force(self, exo_data: pin.Data, human_data: pin.Data,
+                    wrench_on_exo: np.ndarray) -> pin.Force:
+        """The reaction on the operator, in the frame of the operator's parent joint (for ABA)."""
+        relative = exo_data.oMf[self.exo_frame].actInv(human_data.oMf[self.human_frame])
+        local = relative.actInv(pin.Force(-wrench_on_exo))
+        return self.human_placement.act(local)
+
+
+class ForceSensor:
+    """Mini40 readings of a true wrench: bias, white noise, quantisation, range.
+
+    :param noise_factor: noise s.d. in resolutions (1.2-2.2 measured at rest).
+    :param bias: [N, N·m] per axis (removed by the tare).
+    """
+
+    def __init__(self, rng: np.random.Generator, noise_factor: float,
+                 bias: np.ndarray) -> None:
+        self.rng = rng
+        self.sd = noise_factor * MINI40_RESOLUTION
+        self.bias = np.asarray(bias, dtype=float)
+
+    def read(self, wrench: np.ndarray) -> np.ndarray:
+        """What the sensor reports [N, N·m] (before the tare)."""
+        raw = wrench + self.bias + self.rng.normal(0.0, 1.0, 6) * self.sd
+        raw = np.clip(raw, -MINI40_RANGE, MINI40_RANGE)
+        return np.round(raw / MINI40_RESOLUTION) * MINI40_RESOLUTION
+
+
+def friction(velocity: np.ndarray) -> np.ndarray:
+    """Joint friction torque [N·m] opposing the motion."""
+    return VISCOUS * velocity + COULOMB * np.tanh(velocity / COULOMB_VELOCITY)
+
+
+class Operator:
+    """The operator's motor control: impedance about q_d, integral correction, own gravity.
+
+    τ_h = K (q_d − q) + D (q̇_d − q̇) + (K / T_i) ∫ (q_d − q) dt + g_h(q), each
+    joint within Table I's direction-dependent limits (the integral stops
+    growing while a joint is at its limit).
+    """
+
+    def __init__(self, dt: float, stiffness: np.ndarray = HUMAN_STIFFNESS,
+                 damping: np.ndarray = HUMAN_DAMPING,
+                 integral_time: float = HUMAN_INTEGRAL_TIME) -> None:
+        self.dt = dt
+        self.stiffness, self.damping = np.asarray(stiffness), np.asarray(damping)
+        self.integral_gain = self.stiffness / integral_time
+        self.integral = np.zeros(self.stiffness.size)  # ∫ (q_d − q) dt [rad·s]
+        self.saturated = False  # a joint at its Table I limit in the last period
+
+    def torque(self, q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray,
+               gravity: np.ndarray) -> np.ndarray:
+        """The operator's joint torques [N·m] for one period."""
+        error = q_d - q
+        tau = (self.stiffness * error + self.damping * (dq_d - dq)
+               + self.integral_gain * self.integral + gravity)
+        limited = np.clip(tau, -NEGATIVE_LIMITS, POSITIVE_LIMITS)
+        self.saturated = bool(np.any(limited != tau))
+        self.integral += np.where(limited == tau, error * self.dt, 0.0)  # anti-windup
+        return limited

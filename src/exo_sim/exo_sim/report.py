@@ -1,0 +1,227 @@
+"""The experiment's report: Markdown tables, the paper's figures as PNG (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exo_fusion.compensation import contributions
+from exo_fusion.metrics import TORQUE_LIMITS
+from exo_fusion.sensors import SENSOR_NAMES
+
+from .task import markers
+from .trial import TrialResult
+
+JOINTS = [lim.joint for lim in TORQUE_LIMITS]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display on a robot's PC or in CI
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _contributions(case: str) -> dict[str, list[float | None]]:
+    from .experiment import case_config
+
+    model, _, _ = case_config(case).build()
+    return contributions(model.measurement_noise, model.sensors)
+
+
+def figure_contributions(out: Path) -> str:
+    """Fig. 3: each sensor's share of each joint's estimate, A and the compensated B, C."""
+    plt = _plt()
+    cases = ("A", "B_compensated", "C_compensated")
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.2), sharey=True)
+    for ax, case in zip(axes, cases):
+        share = _contributions(case)
+        bottom = np.zeros(7)
+        for s in SENSOR_NAMES:
+            v = np.array([x or 0.0 for x in share[s]])
+            ax.bar(np.arange(1, 8), v, bottom=bottom, label=s)
+            bottom += v
+        ax.set_title(case.replace("_", " "))
+        ax.set_xlabel("joint")
+    axes[0].set_ylabel("contribution")
+    axes[-1].legend(loc="lower right")
+    fig.tight_layout()
+    name = "fig3_contributions.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def joint1_error(result: TrialResult, case: str) -> float:
+    """RMS [N·m] of Γ̂_1 against the contribution-weighted sum of the sensors' Γ_s,1 (Fig. 5)."""
+    share = _contributions(case)
+    weights = np.array([share[s][0] for s in result.sensors])
+    weighted = result.trace["gamma_sensors"][:, :, 0] @ weights
+    return float(np.sqrt(np.mean((result.trace["gamma_hat"][:, 0] - weighted) ** 2)))
+
+
+def figure_joint1(results: dict[str, list[TrialResult]], out: Path) -> str:
+    """Fig. 5: joint-1 torques of each sensor, the fused Γ̂_1 and the weighted sum."""
+    plt = _plt()
+    cases = list(results)
+    fig, axes = plt.subplots(len(cases), 1, figsize=(10, 2.2 * len(cases)), sharex=True)
+    for ax, case in zip(axes, cases):
+        r = results[case][0]
+        t = r.trace["t"]
+        share = _contributions(case)
+        weights = np.array([share[s][0] for s in r.sensors])
+        for i, s in enumerate(r.sensors):
+            ax.plot(t, r.trace["gamma_sensors"][:, i, 0], lw=0.6, label=f"Γ_{s},1")
+        ax.plot(t, r.trace["gamma_sensors"][:, :, 0] @ weights, "k--", lw=0.8,
+                label="weighted sum")
+        ax.plot(t, r.trace["gamma_hat"][:, 0], "k", lw=1.0, label="Γ̂_1")
+        ax.set_title(f"{case.replace('_', ' ')}: error RMS {joint1_error(r, case):.4f} N·m",
+                     fontsize=9)
+        ax.set_ylabel("N·m")
+    axes[0].legend(fontsize=7, ncol=5, loc="upper right")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    name = "fig5_joint1_torques.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def figure_paths(results: dict[str, list[TrialResult]], out: Path) -> str:
+    """Fig. 6: pointer paths in the target plane over the markers."""
+    plt = _plt()
+    cases = list(results)
+    fig, axes = plt.subplots(1, len(cases), figsize=(3.0 * len(cases), 3.2), sharey=True)
+    m = markers()
+    for ax, case in zip(axes, cases):
+        p = results[case][0].trace["pointer_exo"]
+        ax.plot(p[:, 0], p[:, 2], lw=0.8)
+        ax.plot(m[:, 0], m[:, 2], "ro", ms=4)
+        ax.set_title(case.replace("_", " "), fontsize=9)
+        ax.set_xlabel("x [m]")
+        ax.set_aspect("equal")
+    axes[0].set_ylabel("z [m]")
+    fig.tight_layout()
+    name = "fig6_paths.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def figure_power(results: dict[str, list[TrialResult]], out: Path) -> str:
+    """Fig. 7: power exchange per sensor, box plots, A / compensated / uncompensated."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    groups = {"A": ["A"], "B": ["B_compensated", "B_uncompensated"],
+              "C": ["C_compensated", "C_uncompensated"]}
+    for ax, (title, cases) in zip(axes, groups.items()):
+        data, labels = [], []
+        for case in cases:
+            for s in results[case][0].power_exchange:
+                data.append([r.power_exchange[s] * 1e3 for r in results[case]])
+                tag = {"A": "", "B_compensated": " Cp.", "B_uncompensated": " UnCp.",
+                       "C_compensated": " Cp.", "C_uncompensated": " UnCp."}[case]
+                labels.append(f"{s}{tag}")
+        ax.boxplot(data, tick_labels=labels)
+        ax.set_title(f"configuration {title}")
+        ax.set_ylabel("mean power exchange [mW]")
+        ax.tick_params(axis="x", labelsize=7)
+    fig.tight_layout()
+    name = "fig7_power_exchange.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def figure_stress(results: dict[str, list[TrialResult]], out: Path) -> str:
+    """Fig. 8: actuation stress per joint, mean over trials, every case."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    cases = list(results)
+    width = 0.8 / len(cases)
+    for i, case in enumerate(cases):
+        mean = np.mean([r.actuation_stress for r in results[case]], axis=0)
+        ax.bar(np.arange(1, 8) + (i - len(cases) / 2 + 0.5) * width, mean, width,
+               label=case.replace("_", " "))
+    ax.set_xlabel("joint")
+    ax.set_ylabel("actuation stress [%]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    name = "fig8_actuation_stress.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def _fmt_p(p: float | None) -> str:
+    return "n/a" if p is None else f"{p:.2g}"
+
+
+def findings(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> list[str]:
+    """Case-by-case comparison with the paper's findings (computed, not written by hand)."""
+    lines = []
+    for key, p in data["ttests"].items():
+        config, sensor = key.split("/")
+        comp = np.mean([r.power_exchange[sensor] for r in results[f"{config}_compensated"]])
+        unc = np.mean([r.power_exchange[sensor] for r in results[f"{config}_uncompensated"]])
+        lower = comp < unc
+        significant = p is not None and p < 0.01
+        verdict = "agrees" if lower and significant else (
+            "same direction, not significant at p < 0.01" if lower else "disagrees")
+        lines.append(f"- {key}: compensated {comp * 1e3:.2f} mW, uncompensated {unc * 1e3:.2f} mW"
+                     f" (p = {_fmt_p(p)}): {verdict} with the paper (compensated lower, p < 0.01).")
+    stress_a = np.mean([r.actuation_stress for r in results["A"]], axis=0)
+    for config in ("B", "C"):
+        dc = np.abs(np.mean([r.actuation_stress for r in results[f"{config}_compensated"]], axis=0)
+                    - stress_a)
+        du = np.abs(np.mean([r.actuation_stress for r in results[f"{config}_uncompensated"]],
+                            axis=0) - stress_a)
+        closer = int(np.sum(dc < du))
+        lines.append(f"- {config} actuation stress: compensated closer to A on {closer} of 7 joints "
+                     f"(mean distance {dc.mean():.2f} % against {du.mean():.2f} % uncompensated); "
+                     f"the paper: closer on all joints but J2.")
+    return lines
+
+
+def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], out: Path) -> None:
+    figures = [figure_contributions(out), figure_joint1(results, out), figure_paths(results, out),
+               figure_power(results, out), figure_stress(results, out)]
+    n = data["trials"]
+    lines = ["# Simulated experiment (paper §IV)", "",
+             f"{n} trials per case; the same seeds (operator intent, sensor noise) in every case. "
+             "Simulation: `exo_sim` (pinocchio exoskeleton with non-back-drivable drives, de Leva "
+             "operator arm with impedance control, soft-tissue cuffs, Mini40 noise), controller: "
+             "the stack's fusion, admittance and PD step logic at 1 kHz.", "",
+             "## Power exchange (eq. 27), mean ± s.d. over trials [mW]", "",
+             "| case | " + " | ".join(SENSOR_NAMES) + " |", "|---|" + "---|" * len(SENSOR_NAMES)]
+    for case, rs in results.items():
+        cells = []
+        for s in SENSOR_NAMES:
+            if s in rs[0].power_exchange:
+                v = np.array([r.power_exchange[s] for r in rs]) * 1e3
+                cells.append(f"{v.mean():.2f} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2f}")
+            else:
+                cells.append("detached")
+        lines.append(f"| {case} | " + " | ".join(cells) + " |")
+    lines += ["", "## Two-sample t-tests (Welch), compensated against uncompensated", "",
+              "| test | p |", "|---|---|"]
+    lines += [f"| {k} | {_fmt_p(p)} |" for k, p in data["ttests"].items()]
+    lines += ["", "## Actuation stress (eq. 28), mean over trials [%]", "",
+              "| case | " + " | ".join(f"J{j}" for j in range(1, 8)) + " |", "|---|" + "---|" * 7]
+    for case, rs in results.items():
+        mean = np.mean([r.actuation_stress for r in rs], axis=0)
+        lines.append(f"| {case} | " + " | ".join(f"{v:.2f}" for v in mean) + " |")
+    lines += ["", "## Task performance", "",
+              "| case | pointer path error [mm] | operator at a Table I limit [% of time] | "
+              "joint-1 error RMS, trial 1 [N·m] |", "|---|---|---|---|"]
+    for case, rs in results.items():
+        lines.append(f"| {case} | {np.mean([r.path_error for r in rs]) * 1e3:.1f} | "
+                     f"{np.mean([r.saturation for r in rs]) * 100:.1f} | "
+                     f"{joint1_error(rs[0], case):.4f} |")
+    lines += ["", "## Against the paper", ""] + findings(results, data)
+    lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
+    (out / "report.md").write_text("\n".join(lines) + "\n")

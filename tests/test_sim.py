@@ -1,0 +1,221 @@
+"""The simulated arm, operator and task (exo_sim), checked against independent references."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from conftest import CONFIG, REPO
+from exo_fusion.metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
+from exo_fusion.params import load_config
+from exo_sim import plant, task
+from exo_sim.trial import Models, run_trial
+
+
+@pytest.fixture(scope="module")
+def models() -> Models:
+    return Models()
+
+
+# --- the task -------------------------------------------------------------
+def test_minimum_jerk_against_finite_differences():
+    s = np.linspace(0.0, 1.0, 20001)
+    p, dp, ddp = task.minimum_jerk(s)
+    assert p[0] == 0.0 and p[-1] == pytest.approx(1.0)
+    np.testing.assert_allclose(np.gradient(p, s)[1:-1], dp[1:-1], atol=1e-6)
+    np.testing.assert_allclose(np.gradient(dp, s)[1:-1], ddp[1:-1], atol=1e-5)
+    assert dp[0] == dp[-1] == 0.0 and abs(ddp[-1]) < 1e-9  # rest to rest
+
+
+def test_markers_follow_the_paper():
+    m = task.markers()
+    assert m.shape == (9, 3)
+    np.testing.assert_allclose(m[:, 1], task.PLANE_Y)
+    assert m[:, 2].max() == pytest.approx(0.0)  # top row at shoulder height
+    steps = np.linalg.norm(np.diff(m, axis=0), axis=1)
+    np.testing.assert_allclose(steps, task.SPACING)  # serpentine: neighbours 15 cm apart
+
+
+def test_hand_path_lands_on_the_waypoints_on_the_beat():
+    hand = task.hand_path(np.random.default_rng(3))
+    assert hand.starts.size == 16 and hand.duration == pytest.approx(16 * 2.0 + 2 * task.REST_TIME)
+    ends = hand.starts + hand.durations
+    np.testing.assert_allclose(ends, task.REST_TIME + 2.0 * np.arange(1, 17))  # metronome
+    np.testing.assert_allclose(hand.position(ends), hand.waypoints[1:], atol=1e-12)
+    assert np.all(hand.durations <= 2.0) and np.all(hand.durations >= 1.8)
+    ideal = task.hand_path(None)
+    assert np.max(np.abs(hand.waypoints - ideal.waypoints)) < 0.03  # variation, not a new task
+
+
+def test_inverse_kinematics_reaches_every_marker_inside_the_limits(arm):
+    ik = task.InverseKinematics(arm)
+    data = arm.model.createData()
+    frame = arm.model.getFrameId("pointer_tip")
+    q = task.NOMINAL
+    for target in task.markers():
+        q = ik.solve(target, q, iterations=500)
+        pin.framesForwardKinematics(arm.model, data, q)
+        assert np.linalg.norm(data.oMf[frame].translation - target) < 1e-3
+        assert np.all(q >= arm.lower_limits) and np.all(q <= arm.upper_limits)
+
+
+def test_inverse_kinematics_refuses_an_unreachable_target(arm):
+    with pytest.raises(task.TaskError, match="not reached"):
+        task.InverseKinematics(arm).solve(np.array([0.0, 1.5, 0.0]), task.NOMINAL)
+
+
+# --- the plant ---------------------------------------------------------------
+def test_operator_arm_has_de_leva_masses_and_centres(arm):
+    human = plant.human_model(arm)
+    data = human.createData()
+    q = np.zeros(7)
+    segments = sum(f for f, _, _ in plant.DE_LEVA.values()) * plant.BODY_MASS
+    assert pin.computeTotalMass(human) == pytest.approx(segments + 4 * 1e-3)  # 4 massless links
+    pin.centerOfMass(human, data, q, True)  # per-subtree centres of mass (joint frames)
+    com = {j: data.oMi[j].act(data.com[j]) for j in (5, 7)}  # in the world frame
+    hand_mass = plant.DE_LEVA["hand"][0] * plant.BODY_MASS
+    wrist_z = -0.5799
+    assert com[7][2] == pytest.approx(wrist_z - 0.79 * plant.HAND_LENGTH, abs=2e-4)
+    assert data.mass[7] == pytest.approx(hand_mass)  # the hand link alone
+    # Forearm (elbow at -0.3023 m, 0.2776 m long) plus hand: the subtree of J5.
+    fore = plant.DE_LEVA["forearm"][0] * plant.BODY_MASS
+    fore_z = -0.3023 - 0.4574 * (-0.3023 - wrist_z)
+    expected = (fore * fore_z + hand_mass * (wrist_z - 0.79 * plant.HAND_LENGTH)) / (fore + hand_mass)
+    assert com[5][2] == pytest.approx(expected, abs=5e-4)
+
+
+def test_gravity_feed_forward_is_the_gradient_of_potential_energy(arm, rng):
+    model, data = arm.model, arm.model.createData()
+    for _ in range(5):
+        q = rng.uniform(arm.lower_limits, arm.upper_limits)
+        g = arm.gravity(q).copy()
+        fd = np.empty(7)
+        for j in range(7):
+            e = np.zeros(7)
+            e[j] = 1e-6
+            fd[j] = (pin.computePotentialEnergy(model, data, q + e)
+                     - pin.computePotentialEnergy(model, data, q - e)) / 2e-6
+        np.testing.assert_allclose(g, fd, atol=1e-5)
+
+
+def _aligned_pair(arm, q_exo, q_human, v_exo=None, v_human=None):
+    exo, human = plant.exo_model(arm), plant.human_model(arm)
+    ed, hd = exo.createData(), human.createData()
+    pin.forwardKinematics(exo, ed, q_exo, np.zeros(7) if v_exo is None else v_exo)
+    pin.updateFramePlacements(exo, ed)
+    pin.forwardKinematics(human, hd, q_human, np.zeros(7) if v_human is None else v_human)
+    pin.updateFramePlacements(human, hd)
+    return exo, human, ed, hd
+
+
+def test_cuff_is_slack_when_aligned_and_springs_back_otherwise(arm):
+    q = task.NOMINAL.copy()
+    exo, human, ed, hd = _aligned_pair(arm, q, q)
+    cuff = plant.Cuff(exo, human, "lower_ft", plant.CUFFS["lower"])
+    np.testing.assert_allclose(cuff.wrench(ed, hd, exo, human), 0.0, atol=1e-9)
+    q_h = q.copy()
+    q_h[3] += 0.01  # the operator bends the elbow ahead of the exoskeleton
+    exo, human, ed, hd = _aligned_pair(arm, q, q_h)
+    w = cuff.wrench(ed, hd, exo, human)
+    # The operator pulls the cuff along its own motion: positive work on the exo's
+    # joint 4 (the sensor frame's Γ = Jᵀ F maps it onto a positive elbow torque).
+    gamma = arm.sensor_torque(q, "lower", w)
+    assert gamma[3] > 0.01
+    # Newton's third law: the reaction on the operator, moved to the world frame,
+    # cancels the action on the exoskeleton.
+    action = ed.oMf[cuff.exo_frame].act(pin.Force(w))
+    reaction = hd.oMi[cuff.human_joint].act(cuff.human_force(ed, hd, w))
+    np.testing.assert_allclose(action.vector + reaction.vector, 0.0, atol=1e-9)
+
+
+def test_detached_cuff_transmits_nothing(arm):
+    q = task.NOMINAL.copy()
+    exo, human, ed, hd = _aligned_pair(arm, q, q + 0.05)
+    cuff = plant.Cuff(exo, human, "upper_ft", plant.CUFFS["upper"])
+    cuff.attached = False
+    assert not np.any(cuff.wrench(ed, hd, exo, human))
+
+
+def test_mini40_readings_are_quantised_noisy_and_clipped():
+    rng = np.random.default_rng(5)
+    sensor = plant.ForceSensor(rng, 1.7, np.zeros(6))
+    wrench = np.array([1.234, -0.5, 3.0, 0.01, 0.0, -0.02])
+    reads = np.array([sensor.read(wrench) for _ in range(4000)])
+    counts = reads / plant.MINI40_RESOLUTION
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    assert np.all(np.abs(reads.mean(axis=0) - wrench) <= 3 * plant.MINI40_RESOLUTION)
+    sd = reads.std(axis=0) / plant.MINI40_RESOLUTION
+    assert np.all((sd > 1.4) & (sd < 2.0))  # 1.7 resolutions, plus quantisation
+    big = sensor.read(np.array([100.0, 0, -500.0, 5.0, 0, 0]))
+    assert big[0] == pytest.approx(40.0) and big[2] == pytest.approx(-120.0)
+
+
+def test_operator_torques_stay_within_table_one():
+    op = plant.Operator(0.001)
+    q = np.zeros(7)
+    for _ in range(2000):  # a large error the arm cannot close
+        tau = op.torque(q, np.zeros(7), np.full(7, 2.0), np.zeros(7), np.zeros(7))
+        assert np.all(tau <= POSITIVE_LIMITS + 1e-12) and np.all(tau >= -NEGATIVE_LIMITS - 1e-12)
+    assert op.saturated
+    integral = op.integral.copy()
+    op.torque(q, np.zeros(7), np.full(7, 2.0), np.zeros(7), np.zeros(7))
+    np.testing.assert_array_equal(op.integral, integral)  # anti-windup
+
+
+# --- trials ------------------------------------------------------------------
+def test_trial_is_deterministic_and_the_exoskeleton_follows_the_operator(models):
+    config = load_config(CONFIG / "config_b.yaml")
+    a = run_trial(models, config, seed=4, record=True, segments=2)
+    b = run_trial(models, config, seed=4, record=False, segments=2)
+    assert a.summary() == b.summary()
+    assert set(a.power_exchange) == {"lower", "wrist"}  # the upper cuff is detached
+    assert all(np.isfinite(v) for v in a.power_exchange.values())
+    gap = np.linalg.norm(a.trace["pointer_exo"] - a.trace["pointer_human"], axis=1)
+    assert gap.mean() < 0.01  # the admittance loop keeps the arm with its wearer
+    assert a.path_error < 0.03  # and the operator does the task
+    moved = np.ptp(a.trace["pointer_exo"], axis=0)
+    assert np.max(moved) > 0.2  # two 15 cm moves
+
+
+def test_compensation_changes_the_filter_not_the_operator(models):
+    config = load_config(CONFIG / "config_c.yaml")
+    comp = run_trial(models, config, seed=4, segments=1)
+    unc = run_trial(models, dataclasses.replace(config, compensate=False), seed=4, segments=1)
+    assert comp.power_exchange != unc.power_exchange
+    assert comp.duration == unc.duration
+
+
+def test_exo_sim_cli_prints_the_metrics_as_json():
+    exo = REPO / ".venv" / "bin" / "exo"
+    cmd = [str(exo)] if exo.exists() else [sys.executable, "-m", "exo_tools.cli"]
+    out = subprocess.run(cmd + ["sim", str(CONFIG / "config_a.yaml"), "--seed", "2", "--json"],
+                         capture_output=True, text=True, timeout=240, check=True)
+    data = json.loads(out.stdout)
+    assert set(data["power_exchange"]) == {"upper", "lower", "wrist"}
+    assert len(data["actuation_stress"]) == 7
+    bad = subprocess.run(cmd + ["sim", str(CONFIG / "missing.yaml")], capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and "missing.yaml" in bad.stderr
+
+
+def test_experiment_writes_report_figures_and_results(tmp_path):
+    from exo_sim.experiment import CASES, run_experiment, write_outputs
+
+    results = run_experiment(trials=2, segments=1, workers=1)
+    data = write_outputs(results, tmp_path)
+    assert data["trials"] == 2 and set(data["cases"]) == set(CASES)
+    assert set(data["ttests"]) == {"B/lower", "B/wrist", "C/upper", "C/wrist"}
+    assert all(0.0 <= p <= 1.0 for p in data["ttests"].values())
+    assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(data))
+    report = (tmp_path / "report.md").read_text()
+    for figure in ("fig3_contributions", "fig5_joint1_torques", "fig6_paths",
+                   "fig7_power_exchange", "fig8_actuation_stress"):
+        png = tmp_path / f"{figure}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure in report
+    assert "- B/lower: compensated" in report and "with the paper" in report
