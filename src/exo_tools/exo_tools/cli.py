@@ -13,6 +13,9 @@ Subcommands:
 * ``exo experiment [--trials N] [--out DIR] [--json]``: the paper's
   experiment (cases A, B and C compensated and uncompensated), with a
   report, figures and ``results.json``.
+* ``exo record --out DIR [--namespace NS]... [--topics ...]`` and
+  ``exo play DIR [--rate R] [--loop] [--clock] [--topics ...]``: rosbag2
+  MCAP bags (:mod:`exo_tools.bag_cli`).
 """
 
 from __future__ import annotations
@@ -143,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--workers", type=int, default=None, help="processes (default: up to 2)")
     exp.add_argument("--json", action="store_true", help="print one JSON object")
     exp.set_defaults(func=_experiment)
+    from .bag_cli import register
+
+    register(sub)  # exo record, exo play
     return parser
 
 
