@@ -107,10 +107,13 @@ def test_admittance_clamps_to_the_joint_and_velocity_limits(adm):
 def test_pd_bridge_tracks_a_fresh_reference(pd):
     q = START
     ref = START + 0.01
-    pd.send(pd.refs, position=ref, velocity=[0] * 7)
-    assert pd.wait(lambda: pd.node._ref_time is not None)
-    pd.send(pd.js, position=q, velocity=[0] * 7)
+    pd.send(pd.js, position=q, velocity=[0] * 7)  # no reference yet: it holds
     assert pd.wait(lambda: pd.received)
+    np.testing.assert_allclose(pd.received[-1].effort, _weight(pd, q), atol=1e-9)
+    assert pd.node.holding
+    pd.send(pd.refs, position=ref, velocity=[0] * 7)  # this cycle's reference: a command
+    assert pd.wait(lambda: len(pd.received) > 1)
+    assert not pd.node.holding
     kp = np.array(pd.node.get_parameter("stiffness").value)
     np.testing.assert_allclose(pd.received[-1].effort, kp * 0.01 + _weight(pd, q), rtol=1e-9)
 
@@ -124,10 +127,10 @@ def _weight(pd, q) -> np.ndarray:
 
 def test_pd_bridge_gravity_feed_forward_can_be_switched_off(pd):
     assert pd.node.set_parameters([Parameter("gravity_compensation", value=False)])[0].successful
-    pd.send(pd.refs, position=START + 0.01, velocity=[0] * 7)
-    assert pd.wait(lambda: pd.node._ref_time is not None)
     pd.send(pd.js, position=START, velocity=[0] * 7)
     assert pd.wait(lambda: pd.received)
+    pd.send(pd.refs, position=START + 0.01, velocity=[0] * 7)
+    assert pd.wait(lambda: len(pd.received) > 1)
     kp = np.array(pd.node.get_parameter("stiffness").value)
     np.testing.assert_allclose(pd.received[-1].effort, kp * 0.01, rtol=1e-9)
 

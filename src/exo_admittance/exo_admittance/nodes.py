@@ -6,7 +6,9 @@
   velocity limit. It starts from the first measured posture (``joint_states``).
 * ``pd_bridge`` subscribes ``admittance/reference`` and ``joint_states`` and
   publishes ``joint_commands`` (effort = torque [N·m]): the saturated PD law,
-  plus the arm's own gravity torque g(θ) (``gravity_compensation``).
+  plus the arm's own gravity torque g(θ) (``gravity_compensation``),
+  computed when the reference of the newest joint state arrives (so the
+  command goes out in the same cycle as its joint state).
   With a reference or joint state older than ``input_timeout`` it holds the
   last measured posture with at most ``hold_torque_limit``, never a jump.
 """
@@ -170,6 +172,7 @@ class PdBridgeNode(Node):
         self._hold_at = np.zeros(N)
         self._zero = np.zeros(N)
         self._ref_time: int | None = None
+        self._js_time: int | None = None  # arrival of the newest valid joint state [ns]
         self.holding = True
         self._hold_set = False
         self.rejected = 0
@@ -210,32 +213,40 @@ class PdBridgeNode(Node):
                                       throttle_duration_sec=1.0)
             return
         self._ref_pos, self._ref_vel = pos, vel
-        self._ref_time = self.get_clock().now().nanoseconds
+        now = self.get_clock().now().nanoseconds
+        self._ref_time = now
+        # The reference of this cycle's joint state: command now (one hop, not a cycle, later).
+        if self._js_time is not None and now - self._js_time <= self._timeout:
+            self.holding = self._hold_set = False
+            self._publish(self.pd.torque(self._ref_pos, self._ref_vel, self._q, self._dq),
+                          msg.header.stamp)
 
     def _on_joint_state(self, msg: JointState) -> None:
         if not (_positions(msg, self._index, self._q, "position")
                 and _positions(msg, self._index, self._dq, "velocity")):
             self.rejected += 1
+            self._js_time = None  # never command from a bad joint state
             return
         now = self.get_clock().now().nanoseconds
-        fresh = self._ref_time is not None and now - self._ref_time <= self._timeout
-        if fresh:
-            self.holding = self._hold_set = False
-            torque = self.pd.torque(self._ref_pos, self._ref_vel, self._q, self._dq)
-        else:
-            if not self._hold_set:  # hold where the arm is when the input went stale
-                self._hold_at[:] = self._q
-                self._hold_set = True
-                if self._ref_time is not None:
-                    self.get_logger().warning("stale admittance reference: holding position",
-                                              throttle_duration_sec=1.0)
-            self.holding = True
-            torque = self.hold.torque(self._hold_at, self._zero, self._q, self._dq)
+        self._js_time = now
+        if self._ref_time is not None and now - self._ref_time <= self._timeout:
+            return  # the reference computed from this joint state brings the command
+        if not self._hold_set:  # hold where the arm is when the input went stale
+            self._hold_at[:] = self._q
+            self._hold_set = True
+            if self._ref_time is not None:
+                self.get_logger().warning("stale admittance reference: holding position",
+                                          throttle_duration_sec=1.0)
+        self.holding = True
+        self._publish(self.hold.torque(self._hold_at, self._zero, self._q, self._dq),
+                      msg.header.stamp)
+
+    def _publish(self, torque: np.ndarray, stamp: Any) -> None:
         if self._gravity:  # the weight on top, within the drive's limit
             limit = self.pd.torque_limit
             torque = np.clip(torque + self.arm.gravity(self._q), -limit, limit)
         out = self._msg
-        out.header.stamp = msg.header.stamp
+        out.header.stamp = stamp
         out.effort = torque.tolist()
         self._pub.publish(out)
 

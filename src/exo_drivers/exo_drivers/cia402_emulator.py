@@ -76,6 +76,7 @@ class EmulatedDrive:
         self._rpdo: tuple[int, PdoLayout] | None = None
         self._rpdo_cob = 0
         self.syncs = 0
+        self.rpdos = 0  # RPDOs of the right length received
         self.muted = False  # a drive that stops sending TPDOs (e.g. cable loss)
         self._layout_dirty = True
         network.subscribe(cia402.SYNC_COB, self._on_sync)
@@ -172,6 +173,7 @@ class EmulatedDrive:
         if rpdo is None or len(data) != rpdo[1].size:
             return  # a real drive ignores (or EMCYs) a PDO of the wrong length
         values = rpdo[1].unpack(data)
+        self.rpdos += 1
         # Synchronous RPDO: takes effect at the next SYNC.
         self._pending = (values[0], values[1]) if len(values) > 1 else (values[0], 0)
 

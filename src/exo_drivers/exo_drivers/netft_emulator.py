@@ -83,6 +83,9 @@ class NetFTEmulator:
     :param counts_per_force: counts per N, > 0.
     :param counts_per_torque: counts per N·m, > 0.
     :param sensor_range: saturation limits Fx..Tz [N, N·m] (Mini40 by default).
+    :param lockstep: no schedule of its own: once a client has started the
+        stream, each :meth:`emit` sends one datagram (a simulation's clock
+        paces the box; ``rate`` only sets the RDT sample counter's step).
     :raises ValueError: for a parameter out of range.
     :raises DriverInitializationError: when the socket cannot be bound.
     """
@@ -92,7 +95,7 @@ class NetFTEmulator:
                  records_per_packet: int = 10,
                  counts_per_force: float = 1_000_000.0, counts_per_torque: float = 1_000_000.0,
                  sensor_range: Sequence[float] = MINI40_RANGE,
-                 host: str = "127.0.0.1", port: int = 0) -> None:
+                 host: str = "127.0.0.1", port: int = 0, lockstep: bool = False) -> None:
         if not (math.isfinite(rate) and 0 < rate <= 10_000):
             raise ValueError(f"rate must be in (0, 10000] Hz, not {rate!r}")
         if not 1 <= records_per_packet <= MAX_RECORDS_PER_DATAGRAM:
@@ -136,6 +139,8 @@ class NetFTEmulator:
         self._packet_view = memoryview(self._packet)
 
         self._client: tuple[str, int] | None = None
+        self._lockstep = bool(lockstep)
+        self._emit_lock = threading.Lock()  # emit() against the request thread
         self._streaming = False
         self._remaining: int | None = None  # records left; None = endless
         self._per_packet = 1
@@ -262,6 +267,20 @@ class NetFTEmulator:
         with self._lock:
             self._reorder = True
 
+    def emit(self) -> None:
+        """Send the next datagram now (``lockstep`` boxes only).
+
+        :raises DriverOperationError: when the box is not lock-step or no
+            client is streaming.
+        """
+        if not self._lockstep:
+            raise DriverOperationError("emit() needs a lockstep emulator")
+        with self._emit_lock:
+            if not self._streaming:
+                raise DriverOperationError("emit(): no client has started the stream")
+            self._send_packet()
+            self._slot += 1
+
     def send_raw(self, data: bytes, to: tuple[str, int] | None = None) -> None:
         """Send ``data`` as it is from the box's socket (to the client by default).
 
@@ -288,7 +307,7 @@ class NetFTEmulator:
         sock = self._sock
         monotonic = time.monotonic
         while not self._closing:
-            if self._streaming:
+            if self._streaming and not self._lockstep:
                 period = self._packet_period
                 now = monotonic()
                 due = self._t0 + self._slot * period
@@ -317,7 +336,8 @@ class NetFTEmulator:
             except DecodeError:
                 self.bad_requests += 1
                 continue
-            self._apply(request, sender)
+            with self._emit_lock:
+                self._apply(request, sender)
 
     def _apply(self, request: RdtRequest, sender: tuple[str, int]) -> None:
         self.command_counts[request.command] += 1

@@ -8,8 +8,9 @@ Subcommands:
   and a one-line reason on stderr.
 * ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--seconds S]``:
   one arm's whole graph in one process (with the device emulators).
-* ``exo sim PARAMS_FILE [--no-compensate] [--seed N] [--json]``: one trial
-  of the paper's task on the simulated arm and operator; its metrics.
+* ``exo sim PARAMS_FILE [--no-compensate] [--seed N] [--bag DIR] [--fast]
+  [--segments N] [--json]``: one trial of the paper's task on the simulated
+  arm and operator, through the node graph lock-step (or the fast path).
 * ``exo experiment [--trials N] [--out DIR] [--json]``: the paper's
   experiment (cases A, B and C compensated and uncompensated), with a
   report, figures and ``results.json``.
@@ -65,9 +66,11 @@ def _bringup(args: argparse.Namespace) -> int:
 
 def _sim(args: argparse.Namespace) -> int:
     import dataclasses
+    import os
 
     from exo_fusion.params import load_config
     from exo_fusion.sensors import FusionError
+    from exo_sim.task import TaskError
     from exo_sim.trial import Models, run_trial
 
     try:
@@ -75,22 +78,40 @@ def _sim(args: argparse.Namespace) -> int:
         if args.no_compensate:
             config = dataclasses.replace(config, compensate=False)
             config.build()
-    except FusionError as exc:
+        if args.fast and args.bag:
+            raise FusionError("--bag records the node graph's topics: not with --fast")
+        if not 1 <= args.segments <= 16:
+            raise TaskError(f"--segments must be 1-16, not {args.segments}")
+    except (FusionError, TaskError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
-    result = run_trial(Models(), config, args.seed)
+    models = Models()
+    if args.fast:
+        result = run_trial(models, config, args.seed, segments=args.segments)
+    else:
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        from exo_sim.graph import LockstepError, run_graph_trial
+
+        try:
+            result = run_graph_trial(models, args.params, config, args.seed,
+                                     segments=args.segments, bag=args.bag)
+        except LockstepError as exc:
+            print(f"exo sim: {exc}", file=sys.stderr)
+            return 1
     if args.json:
         print(json.dumps(result.summary()))
         return 0
     print(f"exo sim: {args.params}: sensors {', '.join(config.sensors)}, "
           f"{'compensated' if config.compensate else 'uncompensated'}, seed {args.seed}, "
-          f"{result.duration:.1f} s simulated")
+          f"{result.duration:.1f} s simulated {'(fast path)' if args.fast else '(node graph)'}")
     for sensor, power in result.power_exchange.items():
         print(f"  power exchange {sensor:5s} {power * 1e3:8.3f} mW")
     print("  actuation stress [%] " + " ".join(f"J{j + 1} {v:.2f}"
                                              for j, v in enumerate(result.actuation_stress)))
     print(f"  pointer path error {result.path_error * 1e3:.1f} mm; operator at a Table I "
           f"limit {result.saturation * 100:.1f} % of the time")
+    if args.bag:
+        print(f"  bag: {args.bag}")
     return 0
 
 
@@ -137,6 +158,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-compensate", action="store_true",
                      help="the uncompensated filter (full-set R, missing rows removed)")
     sim.add_argument("--seed", type=int, default=1, help="trial seed (default 1)")
+    sim.add_argument("--fast", action="store_true",
+                     help="the fast path (the nodes' step logic without the middleware)")
+    sim.add_argument("--segments", type=int, default=16,
+                     help="only the first N of the task's 16 moves (default 16)")
+    sim.add_argument("--bag", default=None, help="record the graph's topics into this new bag")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.set_defaults(func=_sim)
     exp = sub.add_parser("experiment", help="the paper's experiment on the simulated arm")
