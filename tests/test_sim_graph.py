@@ -1,51 +1,137 @@
-"""The simulated trial through the real node graph, lock-step on /clock, against the fast path."""
+"""The simulated trial through the real node graph (lock-step on /clock), its bag, and
+the offline tools on that bag (exo replay, exo report)."""
 
 from __future__ import annotations
 
-import dataclasses
+import json
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import JointState
 
-from conftest import CONFIG
+from conftest import CONFIG, REPO
 from exo_fusion.params import load_config
 from exo_sim.graph import run_graph_trial
 from exo_sim.trial import Models, run_trial
+from exo_tools.bag import BagWriter, MissingTopicsError, TypeMismatchError
+from exo_tools.replay import bag_metrics, replay
 
 
-def test_lockstep_graph_equals_the_fast_path_to_round_off(tmp_path):
-    """Same seed, same outputs: every node, DDS hop, RDT datagram and CAN frame of the
-    graph leaves the trial as the fast path computes it (so the experiment may use it)."""
+@pytest.fixture(scope="module")
+def trial(tmp_path_factory):
+    """One short trial of configuration A through the graph, recorded, and the fast path's."""
     models = Models()
-    params = CONFIG / "config_c.yaml"
-    config = dataclasses.replace(load_config(params), compensate=False)
-    bag = tmp_path / "trial"
+    params = CONFIG / "config_a.yaml"
+    config = load_config(params)
+    bag = tmp_path_factory.mktemp("graph") / "trial"
     graph = run_graph_trial(models, params, config, seed=6, segments=1, record=True, bag=bag)
     fast = run_trial(models, config, seed=6, segments=1, record=True)
-    assert graph.trace["t"].size == fast.trace["t"].size > 3000  # every control period
-    np.testing.assert_allclose(graph.trace["gamma_hat"], fast.trace["gamma_hat"],
-                               rtol=0, atol=1e-9)
-    np.testing.assert_allclose(graph.trace["gamma_sensors"], fast.trace["gamma_sensors"],
-                               rtol=0, atol=1e-9)
-    np.testing.assert_allclose(graph.trace["pointer_exo"], fast.trace["pointer_exo"],
-                               rtol=0, atol=1e-9)
-    for sensor, power in fast.power_exchange.items():
-        assert graph.power_exchange[sensor] == np.float64(power) or \
-            abs(graph.power_exchange[sensor] - power) <= 1e-9 * abs(power)
-    np.testing.assert_allclose(graph.actuation_stress, fast.actuation_stress, rtol=1e-9)
-    # ...and the loop did something: the arm moved a marker's distance.
-    assert np.ptp(fast.trace["pointer_exo"], axis=0).max() > 0.1
+    return graph, fast, bag
 
-    # The trial's bag: every period of the arm's topics, on the simulated clock.
+
+def test_lockstep_graph_equals_the_fast_path_to_round_off(trial):
+    """Same seed, same outputs: every node, DDS hop, RDT datagram and CAN frame of the
+    graph leaves the trial as the fast path computes it (so the experiment may use it)."""
+    graph, fast, _ = trial
+    assert graph.trace["t"].size == fast.trace["t"].size > 3000  # every control period
+    for key in ("gamma_hat", "gamma_sensors", "pointer_exo"):
+        np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)
+    for sensor, power in fast.power_exchange.items():
+        assert abs(graph.power_exchange[sensor] - power) <= 1e-9 * abs(power)
+    np.testing.assert_allclose(graph.actuation_stress, fast.actuation_stress, rtol=1e-9)
+    assert np.ptp(fast.trace["pointer_exo"], axis=0).max() > 0.1  # the arm moved a marker
+
+
+def test_trial_bag_holds_every_period_on_the_simulated_clock(trial):
+    _, fast, bag = trial
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         steps = int(round(fast.duration / 1e-3))
         assert counts["/sim/joint_states"] == steps
-        assert counts["/sim/ft/upper/wrench"] == counts["/sim/ft/wrist/wrench"] == steps
+        for s in ("upper", "lower", "wrist"):
+            assert counts[f"/sim/ft/{s}/wrench"] == steps
         assert counts["/sim/fusion/joint_torques"] == fast.trace["t"].size
         conn = next(c for c in reader.connections if c.topic == "/sim/fusion/joint_torques")
-        efforts = [reader.deserialize(raw, conn.msgtype).effort
-                   for _, _, raw in reader.messages(connections=[conn])]
+        messages = list(reader.messages(connections=[conn]))
+        efforts = [reader.deserialize(raw, conn.msgtype).effort for _, _, raw in messages]
         np.testing.assert_allclose(efforts, fast.trace["gamma_hat"], rtol=0, atol=1e-9)
-        stamps = [t for _, t, _ in reader.messages(connections=[conn])]
-        assert stamps[0] == int(round(fast.trace["t"][0] * 1e9))  # sim time, not wall time
+        assert messages[0][1] == int(round(fast.trace["t"][0] * 1e9))  # sim time, not wall
+
+
+def test_replay_with_the_recorded_parameters_reproduces_the_recording(trial, tmp_path):
+    _, _, bag = trial
+    result = replay(bag, load_config(CONFIG / "config_a.yaml"), tmp_path / "again")
+    assert result.compared == result.cycles > 3000
+    assert max(result.rms) < 1e-9
+
+
+def test_replay_with_configuration_c_and_report(trial, tmp_path):
+    _, fast, bag = trial
+    exo = REPO / ".venv" / "bin" / "exo"
+    cmd = [str(exo)] if exo.exists() else [sys.executable, "-m", "exo_tools.cli"]
+    out = tmp_path / "c"
+    run = subprocess.run(cmd + ["replay", str(bag), "--params", str(CONFIG / "config_c.yaml"),
+                                "--out", str(out), "--json"], capture_output=True, text=True,
+                         timeout=120, check=True)
+    summary = json.loads(run.stdout)
+    rms = np.array(summary["fused_torque_rms"])
+    assert rms[:5].max() > 1e-3  # without the lower sensor, J1-J5 are estimated otherwise
+    assert rms[5:].max() < 1e-9  # the wrist joints are the wrist sensor's alone in A and C
+    with AnyReader([out]) as reader:  # the new bag: inputs and the new outputs
+        topics = {c.topic for c in reader.connections}
+        assert {"/sim/joint_states", "/sim/ft/upper/wrench", "/sim/fusion/joint_torques",
+                "/sim/joint_commands", "/sim/fusion/sensor_torques/upper"} <= topics
+        assert "/sim/ft/lower/wrench" not in topics
+    report = subprocess.run(cmd + ["report", str(bag), str(out), "--out", str(tmp_path / "r"),
+                                   "--json"], capture_output=True, text=True, timeout=120,
+                            check=True)
+    metrics = json.loads(report.stdout)
+    assert set(metrics[str(bag)]["power_exchange"]) == {"upper", "lower", "wrist"}
+    assert set(metrics[str(out)]["power_exchange"]) == {"upper", "wrist"}
+    assert (tmp_path / "r" / "power_exchange.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_report_power_is_the_joint_space_power_of_the_sensor_torques(trial):
+    """Eq. 27 from the wrench and the sensor frame's twist J θ̇, checked against
+    ⟨Γ_s, θ̇⟩ with the Γ_s the fusion node published (power is frame-invariant)."""
+    _, _, bag = trial
+    metrics = bag_metrics(bag)
+    with AnyReader([bag]) as reader:
+        by_topic = {c.topic: c for c in reader.connections}
+        js = {}
+        for _, _, raw in reader.messages(connections=[by_topic["/sim/joint_states"]]):
+            m = reader.deserialize(raw, "sensor_msgs/msg/JointState")
+            js[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = np.array(m.velocity)
+        for s in ("upper", "lower", "wrist"):
+            conn = by_topic[f"/sim/fusion/sensor_torques/{s}"]
+            t, p = [], []
+            for _, _, raw in reader.messages(connections=[conn]):
+                m = reader.deserialize(raw, "sensor_msgs/msg/JointState")
+                stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                t.append(stamp * 1e-9)
+                p.append(float(np.dot(m.effort, js[stamp][:len(m.effort)])))
+            # The report spans the whole bag (rest included: no motion, no power there).
+            expected = np.trapezoid(p, t) / metrics.duration
+            assert metrics.power_exchange[s] == pytest.approx(expected, rel=1e-6, abs=1e-9)
+
+
+def test_replay_refuses_bags_without_what_it_needs(tmp_path):
+    only_states = tmp_path / "states"
+    with BagWriter(only_states) as writer:
+        msg = JointState(name=["a"] * 7, position=[0.0] * 7, velocity=[0.0] * 7)
+        writer.write_message("/right/joint_states", msg, 1)
+    config = load_config(CONFIG / "config_b.yaml")
+    with pytest.raises(MissingTopicsError, match="/right/ft/lower/wrench"):
+        replay(only_states, config, tmp_path / "out1")
+    wrong = tmp_path / "wrong"
+    with BagWriter(wrong) as writer:
+        writer.write_message("/right/joint_states", msg, 1)
+        writer.write_message("/right/ft/lower/wrench", msg, 1)  # a JointState on a wrench topic
+        writer.write_message("/right/ft/wrist/wrench", msg, 1)
+    with pytest.raises(TypeMismatchError, match="ft/lower/wrench"):
+        replay(wrong, config, tmp_path / "out2")
+    with pytest.raises(MissingTopicsError, match="wrench"):
+        bag_metrics(only_states)

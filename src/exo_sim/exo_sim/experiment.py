@@ -49,6 +49,7 @@ def config_dir() -> Path:
 
 
 def case_config(case: str, directory: Path | None = None) -> FusionConfig:
+    """The config of a case: its file from ``directory``, with ``compensate`` set."""
     name, compensate = CASES[case]
     config = load_config((directory or config_dir()) / name)
     return dataclasses.replace(config, compensate=compensate)
@@ -57,24 +58,28 @@ def case_config(case: str, directory: Path | None = None) -> FusionConfig:
 _MODELS: Models | None = None
 
 
-def _run(job: tuple[str, FusionConfig, int, bool, int]) -> tuple[str, TrialResult]:
+def _run(job: tuple[str, FusionConfig, int, bool, int, float]) -> tuple[str, TrialResult]:
     global _MODELS
-    if _MODELS is None:  # once per worker process
-        _MODELS = Models()
-    case, config, seed, record, segments = job
+    case, config, seed, record, segments, strength = job
+    if _MODELS is None or _MODELS.operator_strength != strength:  # once per worker process
+        _MODELS = Models(operator_strength=strength)
     return case, run_trial(_MODELS, config, seed, record, segments)
 
 
 def run_experiment(trials: int = 10, seed: int = 1, workers: int | None = None,
                    progress: Callable[[int, int], None] | None = None,
-                   segments: int = 16) -> dict[str, list[TrialResult]]:
+                   segments: int = 16, config_dir: Path | None = None,
+                   operator_strength: float = 1.0) -> dict[str, list[TrialResult]]:
     """All cases × ``trials``; trial 0 of each case keeps its time series.
 
     :param workers: processes (default: the CPUs, at most 2 per the shared machine).
+    :param config_dir: where ``config_a/b/c.yaml`` are (default: the shipped ones).
+    :param operator_strength: the operator's torque limits as a multiple of Table I.
+    :raises FusionError: for a refused parameter file.
     """
-    configs = {case: case_config(case) for case in CASES}
+    configs = {case: case_config(case, config_dir) for case in CASES}
     # Trial-major order: each worker builds a trial's path once and reuses it.
-    jobs = [(case, configs[case], seed + i, i == 0, segments)
+    jobs = [(case, configs[case], seed + i, i == 0, segments, operator_strength)
             for i in range(trials) for case in CASES]
     results: dict[str, list[TrialResult]] = {case: [] for case in CASES}
     workers = workers or min(2, os.cpu_count() or 1)
@@ -133,12 +138,18 @@ def progress_bar(done: int, total: int) -> None:
     sys.stderr.flush()
 
 
-def write_outputs(results: dict[str, list[TrialResult]], out: Path) -> dict[str, Any]:
-    """``results.json``, the figures (PNG) and ``report.md`` in ``out``."""
+def write_outputs(results: dict[str, list[TrialResult]], out: Path,
+                  directory: Path | None = None, **settings: Any) -> dict[str, Any]:
+    """``results.json``, the figures (PNG) and ``report.md`` in ``out``.
+
+    :param settings: recorded in the report and under ``settings`` in the JSON.
+    """
     from .report import write_report
 
     out.mkdir(parents=True, exist_ok=True)
     data = summary(results)
+    data["settings"] = {"config_dir": str(directory or config_dir()), **settings}
     (out / "results.json").write_text(json.dumps(data, indent=1))
-    write_report(results, data, out)
+    write_report(results, data, out, directory)
     return data
+

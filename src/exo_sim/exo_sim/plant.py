@@ -193,14 +193,19 @@ class Operator:
     """The operator's motor control: impedance about q_d, integral correction, own gravity.
 
     τ_h = K (q_d − q) + D (q̇_d − q̇) + (K / T_i) ∫ (q_d − q) dt + g_h(q), each
-    joint within Table I's direction-dependent limits (the integral stops
-    growing while a joint is at its limit).
+    joint within Table I's direction-dependent limits times ``strength`` (the
+    integral stops growing while a joint is at its limit).
     """
 
     def __init__(self, dt: float, stiffness: np.ndarray = HUMAN_STIFFNESS,
                  damping: np.ndarray = HUMAN_DAMPING,
-                 integral_time: float = HUMAN_INTEGRAL_TIME) -> None:
+                 integral_time: float = HUMAN_INTEGRAL_TIME, strength: float = 1.0) -> None:
+        if not strength > 0:
+            raise ValueError(f"strength must be > 0, not {strength}")
         self.dt = dt
+        # Table I's limits, scaled (strength 1: the paper's typical arm).
+        self.positive_limits, self.negative_limits = POSITIVE_LIMITS * strength, \
+            NEGATIVE_LIMITS * strength
         self.stiffness, self.damping = np.asarray(stiffness), np.asarray(damping)
         self.integral_gain = self.stiffness / integral_time
         self.integral = np.zeros(self.stiffness.size)  # ∫ (q_d − q) dt [rad·s]
@@ -212,7 +217,7 @@ class Operator:
         error = q_d - q
         tau = (self.stiffness * error + self.damping * (dq_d - dq)
                + self.integral_gain * self.integral + gravity)
-        limited = np.clip(tau, -NEGATIVE_LIMITS, POSITIVE_LIMITS)
+        limited = np.clip(tau, -self.negative_limits, self.positive_limits)
         self.saturated = bool(np.any(limited != tau))
         self.integral += np.where(limited == tau, error * self.dt, 0.0)  # anti-windup
         return limited

@@ -26,10 +26,13 @@ def _plt():
     return plt
 
 
+CONFIG_DIR: Path | None = None  # the config files of the run being reported (None: shipped)
+
+
 def _contributions(case: str) -> dict[str, list[float | None]]:
     from .experiment import case_config
 
-    model, _, _ = case_config(case).build()
+    model, _, _ = case_config(case, CONFIG_DIR).build()
     return contributions(model.measurement_noise, model.sensors)
 
 
@@ -187,7 +190,10 @@ def findings(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> lis
     return lines
 
 
-def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], out: Path) -> None:
+def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], out: Path,
+                 config_dir: Path | None = None) -> None:
+    global CONFIG_DIR
+    CONFIG_DIR = config_dir
     figures = [figure_contributions(out), figure_joint1(results, out), figure_paths(results, out),
                figure_power(results, out), figure_stress(results, out)]
     n = data["trials"]
@@ -196,6 +202,8 @@ def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], ou
              "Simulation: `exo_sim` (pinocchio exoskeleton with non-back-drivable drives, de Leva "
              "operator arm with impedance control, soft-tissue cuffs, Mini40 noise), controller: "
              "the stack's fusion, admittance and PD step logic at 1 kHz.", "",
+             f"Settings: {', '.join(f'{k} {v}' for k, v in data.get('settings', {}).items())}.",
+             "",
              "## Power exchange (eq. 27), mean ± s.d. over trials [mW]", "",
              "| case | " + " | ".join(SENSOR_NAMES) + " |", "|---|" + "---|" * len(SENSOR_NAMES)]
     for case, rs in results.items():

@@ -71,12 +71,16 @@ class TrialResult:
 
 
 class Models:
-    """The arm models, built once per process and shared by trials."""
+    """The arm models, built once per process and shared by trials.
 
-    def __init__(self, side: str = "right") -> None:
+    :param operator_strength: the operator's torque limits as a multiple of Table I.
+    """
+
+    def __init__(self, side: str = "right", operator_strength: float = 1.0) -> None:
         self.arm = ArmKinematics(side=side)
         self.exo = plant.exo_model(self.arm)
         self.human = plant.human_model(self.arm)
+        self.operator_strength = operator_strength
         self._paths: dict[tuple[int, int], JointPath] = {}
 
     def path(self, seed: int, segments: int = 16) -> JointPath:
@@ -124,7 +128,7 @@ class Plant:
         noise = {s: (rng.uniform(1.2, 2.2), rng.normal(0.0, 1.0, 6)
                      * np.array([0.5, 0.5, 1.0, 0.02, 0.02, 0.02])) for s in SENSOR_NAMES}
         self.ft = {s: plant.ForceSensor(rng, *noise[s]) for s in self.sensors}
-        self.operator = plant.Operator(self.dt)
+        self.operator = plant.Operator(self.dt, strength=models.operator_strength)
         q0, _ = self.path(0.0)
         self.q_e, self.v_e = np.array(q0), np.zeros(7)
         self.q_h, self.v_h = np.array(q0), np.zeros(7)
@@ -261,6 +265,7 @@ class FastStack:
         self.bias = {s: np.zeros(6) for s in self.sensors}
         self._tare = {s: [] for s in self.sensors}  # the ft nodes' tare buffers
         self.gamma = np.zeros(7)
+        self.reference: tuple[np.ndarray, np.ndarray] = (np.zeros(7), np.zeros(7))
 
     def rest(self, readings: dict[str, np.ndarray]) -> None:
         """A period before release: the ft nodes stream (their tare buffers fill)."""
@@ -281,6 +286,18 @@ class FastStack:
         q = counts[0] * self.rad_per_count
         dq = counts[1] * self.rad_per_count
         wrenches = [readings[s] - self.bias[s] for s in self.sensors]
+        self.step(q, dq, wrenches, first)
+        return applied, wrenches
+
+    def step(self, q: np.ndarray, dq: np.ndarray, wrenches: list[np.ndarray],
+             first: bool) -> np.ndarray:
+        """fusion, admittance, pd_bridge and joint_can on one joint state [rad, rad/s] and
+        the active sensors' tared wrenches [N, N·m].
+
+        :returns: the command [N·m] after joint_can's clip (before the ‰ rounding);
+            Γ̂, the sensors' Γ_s and the reference are in :attr:`gamma`,
+            :attr:`padded` and :attr:`reference`.
+        """
         arm = self.arm
         # fusion (eqs. 1-2, 8-14), then admittance (eq. 16) on the joint state.
         arm.sensor_torques_padded(q, self.sensors, wrenches, self.padded)
@@ -296,10 +313,11 @@ class FastStack:
         # pd_bridge on that reference and joint state, with the gravity feed-forward.
         torque = self.pd.torque(position, self.admittance.velocity, q, dq)
         torque = np.clip(torque + arm.gravity(q), -self.pd.torque_limit, self.pd.torque_limit)
+        self.reference = (position, self.admittance.velocity)
         # joint_can: clip, then ‰ of rated torque for the next SYNC.
         torque = np.clip(torque, -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)
         self.pending = np.clip(np.rint(torque / self.nm_per_permille), -32768, 32767)
-        return applied, wrenches
+        return torque
 
 
 def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = False,

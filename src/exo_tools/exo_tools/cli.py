@@ -17,6 +17,9 @@ Subcommands:
 * ``exo record --out DIR [--namespace NS]... [--topics ...]`` and
   ``exo play DIR [--rate R] [--loop] [--clock] [--topics ...]``: rosbag2
   MCAP bags (:mod:`exo_tools.bag_cli`).
+* ``exo replay BAG --params PARAMS --out DIR [--no-compensate]``: offline
+  re-fusion of a recorded session; ``exo report BAG... [--out DIR]``: its
+  power exchange and actuation stress (:mod:`exo_tools.replay`).
 """
 
 from __future__ import annotations
@@ -120,15 +123,27 @@ def _experiment(args: argparse.Namespace) -> int:
 
     from exo_sim.experiment import progress_bar, run_experiment, summary, write_outputs
 
-    if args.trials < 1:
-        print("exo experiment: --trials must be >= 1", file=sys.stderr)
+    if args.trials < 1 or not args.operator_strength > 0:
+        print("exo experiment: --trials must be >= 1 and --operator-strength > 0",
+              file=sys.stderr)
         return EXIT_INVALID
-    results = run_experiment(args.trials, seed=args.seed, workers=args.workers,
-                             progress=None if args.json else progress_bar)
+    from exo_fusion.sensors import FusionError
+
+    try:
+        results = run_experiment(args.trials, seed=args.seed, workers=args.workers,
+                                 progress=None if args.json else progress_bar,
+                                 config_dir=Path(args.config_dir) if args.config_dir else None,
+                                 operator_strength=args.operator_strength)
+    except FusionError as exc:
+        print("exo experiment: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+    settings = {"seed": args.seed, "operator_strength": args.operator_strength}
     if args.out:
-        data = write_outputs(results, Path(args.out))
+        data = write_outputs(results, Path(args.out),
+                             Path(args.config_dir) if args.config_dir else None, **settings)
     else:
         data = summary(results)
+        data["settings"] = settings
     if args.json:
         print(json.dumps(data))
     else:
@@ -136,6 +151,65 @@ def _experiment(args: argparse.Namespace) -> int:
             print(f"t-test {key}: p = {p if p is None else f'{p:.3g}'}")
         if args.out:
             print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from exo_fusion.params import load_config
+    from exo_fusion.sensors import FusionError
+
+    from .bag import BagError
+    from .replay import replay
+
+    try:
+        config = load_config(args.params)
+        if args.no_compensate:
+            config = dataclasses.replace(config, compensate=False)
+            config.build()
+        result = replay(args.bag, config, args.out, args.namespace)
+    except (FusionError, BagError) as exc:
+        print("exo replay: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+    if args.json:
+        print(json.dumps(result.summary()))
+        return 0
+    print(f"exo replay: {args.bag} ({result.namespace}) with {args.params}: {result.cycles} "
+          f"cycles ({result.skipped} joint states before the recorded loop started or every "
+          f"wrench was in) -> {args.out}")
+    if result.compared:
+        print(f"  fused torque RMS against the recorded one ({result.compared} cycles) [N·m]: "
+              + " ".join(f"J{j + 1} {v:.4f}" for j, v in enumerate(result.rms)))
+    else:
+        print("  the bag has no recorded fusion/joint_torques to compare with")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .bag import BagError
+    from .replay import bag_metrics, write_report
+
+    try:
+        metrics = [bag_metrics(bag, args.namespace) for bag in args.bags]
+    except BagError as exc:
+        print("exo report: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+    if args.out:
+        write_report(metrics, Path(args.out))
+    if args.json:
+        print(json.dumps({m.path: m.summary() for m in metrics}))
+        return 0
+    for m in metrics:
+        print(f"{m.path} ({m.namespace}, {m.duration:.1f} s): power exchange "
+              + ", ".join(f"{s} {p * 1e3:.3f} mW" for s, p in m.power_exchange.items())
+              + ("; actuation stress [%] " + " ".join(f"J{j + 1} {v:.2f}"
+                                                     for j, v in enumerate(m.actuation_stress))
+                 if m.actuation_stress else "; no fusion/joint_torques"))
+    if args.out:
+        print(f"report: {Path(args.out) / 'report.md'}")
     return 0
 
 
@@ -170,11 +244,29 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", default=None, help="directory for report.md, figures, results.json")
     exp.add_argument("--seed", type=int, default=1, help="seed of the first trial (default 1)")
     exp.add_argument("--workers", type=int, default=None, help="processes (default: up to 2)")
+    exp.add_argument("--config-dir", default=None,
+                     help="directory of config_a/b/c.yaml to use (default: the shipped ones)")
+    exp.add_argument("--operator-strength", type=float, default=1.0,
+                     help="the operator's torque limits as a multiple of Table I (default 1)")
     exp.add_argument("--json", action="store_true", help="print one JSON object")
     exp.set_defaults(func=_experiment)
     from .bag_cli import register
 
     register(sub)  # exo record, exo play
+    rep = sub.add_parser("replay", help="re-run fusion/admittance/PD on a bag with other params")
+    rep.add_argument("bag", help="bag directory (rosbag2 MCAP) with joint_states and wrenches")
+    rep.add_argument("--params", required=True, help="ROS 2 parameter file to replay with")
+    rep.add_argument("--out", required=True, help="new bag directory for inputs and new outputs")
+    rep.add_argument("--namespace", default=None, help="the arm (default: the bag's only one)")
+    rep.add_argument("--no-compensate", action="store_true", help="the uncompensated filter")
+    rep.add_argument("--json", action="store_true", help="print one JSON object")
+    rep.set_defaults(func=_replay)
+    report = sub.add_parser("report", help="power exchange and actuation stress of bags")
+    report.add_argument("bags", nargs="+", help="bag directories")
+    report.add_argument("--namespace", default=None, help="the arm (default: the only one)")
+    report.add_argument("--out", default=None, help="directory for report.md and PNG figures")
+    report.add_argument("--json", action="store_true", help="print one JSON object")
+    report.set_defaults(func=_report)
     return parser
 
 

@@ -1,0 +1,290 @@
+"""Offline re-fusion of a recorded session (``exo replay``) and bag metrics (``exo report``).
+
+``exo replay DIR --params PARAMS --out DIR2``: the recorded joint states and
+wrenches of one arm go, message by message, through the stack's cycle logic
+(:class:`exo_sim.trial.FastStack`: fusion, admittance, PD bridge, joint_can's
+clip) with another parameter file; the new bag holds the inputs and the new
+outputs, with the recorded times. The replay is open loop: the arm's motion
+is the recorded one, so what changes is what the stack would have estimated
+and commanded ("what would configuration C have done here?").
+
+``exo report DIR...``: power exchange per sensor (eq. 27, from the wrenches and
+the sensor frames' twists J(θ) θ̇ of the joint states) and actuation stress per
+joint (eq. 28, from ``fusion/joint_torques``) of any bag with those topics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from geometry_msgs.msg import WrenchStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+
+from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.metrics import actuation_stress, mean_power
+from exo_fusion.params import FusionConfig
+from exo_fusion.sensors import SENSOR_NAMES
+
+from .bag import (BagError, BagReader, BagWriter, CorruptBagError, MissingTopicsError,
+                  cdr_bytes, type_name_of)
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
+
+
+def _stamp(msg: Any) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _wrench(msg: WrenchStamped) -> np.ndarray:
+    f, t = msg.wrench.force, msg.wrench.torque
+    return np.array([f.x, f.y, f.z, t.x, t.y, t.z])
+
+
+def find_namespace(reader: BagReader, namespace: str | None) -> str:
+    """The arm's namespace in the bag (``/right``...): the given one, or the only one.
+
+    :raises MissingTopicsError: when there is no ``joint_states``, or several and none given.
+    """
+    if namespace is not None:
+        ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        reader.require({f"{ns}/joint_states": JOINT_STATE})
+        return ns
+    found = sorted(t[:-len("/joint_states")] for t, info in reader.topics.items()
+                   if t.endswith("/joint_states") and info.type == JOINT_STATE)
+    if len(found) != 1:
+        raise MissingTopicsError(reader.path, "no single arm to replay: joint_states topics "
+                                 f"{found or 'none'} (give --namespace)")
+    return found[0]
+
+
+@dataclass
+class ReplayResult:
+    """What ``exo replay`` did: messages, and the re-fused Γ̂ against the recorded one."""
+
+    namespace: str
+    cycles: int = 0
+    skipped: int = 0  # joint states before the recorded loop ran, or before every wrench
+    rms: list[float] = field(default_factory=list)  # [N·m] per joint, re-fused − recorded
+    compared: int = 0  # cycles with a recorded Γ̂ of the same stamp
+
+    def summary(self) -> dict[str, Any]:
+        return {"namespace": self.namespace, "cycles": self.cycles, "skipped": self.skipped,
+                "compared": self.compared, "fused_torque_rms": self.rms}
+
+
+def replay(bag: str | Path, config: FusionConfig, out: str | Path,
+           namespace: str | None = None) -> ReplayResult:
+    """Re-run the stack's cycle logic of ``config`` on a bag's joint states and wrenches.
+
+    :raises BagError: for a missing or unreadable bag, missing topics (the
+        joint states, a wrench of a sensor ``config`` uses) or wrong types, or
+        an output directory that exists.
+    """
+    from exo_sim.trial import FastStack
+
+    arm = ArmKinematics()
+    stack = FastStack(arm, config)
+    with BagReader(bag) as reader:
+        ns = find_namespace(reader, namespace)
+        inputs = {f"{ns}/joint_states": JOINT_STATE}
+        inputs.update({f"{ns}/ft/{s}/wrench": WRENCH for s in config.sensors})
+        reader.require(inputs)
+        recorded_topic = f"{ns}/fusion/joint_torques"
+        has_recorded = recorded_topic in reader.topics
+        if has_recorded:
+            reader.require({recorded_topic: JOINT_STATE})
+        result = ReplayResult(ns)
+        recorded: dict[int, np.ndarray] = {}
+        if has_recorded:  # the recorded loop's outputs; replay from its first cycle on
+            for _, msg, _ in reader.messages([recorded_topic]):
+                recorded[_stamp(msg)] = np.array(msg.effort)
+        start = min(recorded) if recorded else None
+        new: dict[int, np.ndarray] = {}
+        wrenches: dict[str, np.ndarray] = {}
+        index = {n: j for j, n in enumerate(arm.joint_names)}
+        q, dq = np.zeros(7), np.zeros(7)
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        with BagWriter(out) as writer:
+            ch = {t: writer.add_topic(t, k, [qos_profile_sensor_data]) for t, k in inputs.items()}
+            outs = {name: writer.add_topic(f"{ns}/{name}", JOINT_STATE, [reliable])
+                    for name in ["fusion/joint_torques", "admittance/reference",
+                                 "joint_commands"]
+                    + [f"fusion/sensor_torques/{s}" for s in config.sensors]}
+            topics = list(inputs)
+            classes = {JOINT_STATE: JointState, WRENCH: WrenchStamped}
+            for raw in reader.raw_messages(topics):
+                topic, log_time = raw.topic, raw.log_time
+                try:
+                    msg = deserialize_message(raw.data, classes[raw.type])
+                except Exception as exc:  # noqa: BLE001 - rclpy raises RMWError and others
+                    raise CorruptBagError(Path(bag), f"message on {topic} at {log_time} ns does "
+                                          f"not deserialise: {exc}") from None
+                writer.write(ch[topic], log_time, raw.data)
+                if topic.endswith("/wrench"):
+                    wrenches[topic.split("/")[-2]] = _wrench(msg)
+                    continue
+                try:
+                    order = [index[n] for n in msg.name]
+                    q[order], dq[order] = msg.position, msg.velocity
+                except (KeyError, ValueError):
+                    raise BagError(Path(bag), f"{topic} at {log_time} ns does not name the "
+                                   f"arm's 7 joints with positions and velocities") from None
+                if any(s not in wrenches for s in config.sensors) or \
+                        (start is not None and _stamp(msg) < start):
+                    result.skipped += 1
+                    continue
+                torque = stack.step(q, dq, [wrenches[s] for s in config.sensors],
+                                    first=result.cycles == 0)
+                result.cycles += 1
+                stamp = _stamp(msg)
+                new[stamp] = stack.gamma.copy()
+                _write_state(writer, outs["fusion/joint_torques"], log_time, msg, arm,
+                             effort=stack.gamma)
+                _write_state(writer, outs["admittance/reference"], log_time, msg, arm,
+                             position=stack.reference[0], velocity=stack.reference[1])
+                _write_state(writer, outs["joint_commands"], log_time, msg, arm, effort=torque)
+                for i, s in enumerate(config.sensors):
+                    _write_state(writer, outs[f"fusion/sensor_torques/{s}"], log_time, msg, arm,
+                                 effort=stack.padded[i, :arm.sensor_dofs[s]])
+    common = sorted(set(new) & set(recorded))
+    result.compared = len(common)
+    if common:
+        diff = np.array([new[t] - recorded[t] for t in common])
+        result.rms = np.sqrt(np.mean(diff ** 2, axis=0)).tolist()
+    return result
+
+
+def _write_state(writer: BagWriter, channel: int, log_time: int, source: JointState,
+                 arm: ArmKinematics, **fields: np.ndarray) -> None:
+    msg = JointState()
+    msg.header.stamp = source.header.stamp
+    n = len(fields.get("effort", fields.get("position", [])))
+    msg.name = list(arm.joint_names[:n])
+    for name, values in fields.items():
+        setattr(msg, name, [float(v) for v in values])
+    writer.write(channel, log_time, cdr_bytes(msg))
+
+
+@dataclass
+class BagMetrics:
+    """Eqs. 27-28 of one bag (one arm)."""
+
+    path: str
+    namespace: str
+    duration: float  # [s] of joint states
+    power_exchange: dict[str, float]  # [W] per sensor with a wrench topic
+    actuation_stress: list[float] | None  # [%] per joint, mean; None without fusion output
+
+    def summary(self) -> dict[str, Any]:
+        return {"namespace": self.namespace, "duration_s": self.duration,
+                "power_exchange": self.power_exchange, "actuation_stress": self.actuation_stress}
+
+
+def bag_metrics(bag: str | Path, namespace: str | None = None) -> BagMetrics:
+    """Power exchange per sensor and actuation stress per joint of a bag.
+
+    :raises BagError: for a missing or unreadable bag, no joint states, or no wrench topic.
+    """
+    arm = ArmKinematics()
+    model, data = arm.model, arm.model.createData()
+    with BagReader(bag) as reader:
+        ns = find_namespace(reader, namespace)
+        sensors = [s for s in SENSOR_NAMES if f"{ns}/ft/{s}/wrench" in reader.topics]
+        if not sensors:
+            raise MissingTopicsError(reader.path, f"no {ns}/ft/<sensor>/wrench topic")
+        reader.require({f"{ns}/ft/{s}/wrench": WRENCH for s in sensors})
+        fused = f"{ns}/fusion/joint_torques"
+        topics = [f"{ns}/joint_states"] + [f"{ns}/ft/{s}/wrench" for s in sensors]
+        if fused in reader.topics:
+            reader.require({fused: JOINT_STATE})
+            topics.append(fused)
+        index = {n: j for j, n in enumerate(arm.joint_names)}
+        wrenches: dict[str, np.ndarray] = {}
+        times: list[float] = []
+        power: dict[str, list[float]] = {s: [] for s in sensors}
+        stress: list[np.ndarray] = []
+        q, dq = np.zeros(7), np.zeros(7)
+        for topic, msg, _ in reader.messages(topics):
+            if topic == fused:
+                stress.append(actuation_stress(np.array(msg.effort)))
+            elif topic.endswith("/wrench"):
+                wrenches[topic.split("/")[-2]] = _wrench(msg)
+            elif all(s in wrenches for s in sensors):
+                try:
+                    order = [index[n] for n in msg.name]
+                    q[order], dq[order] = msg.position, msg.velocity
+                except (KeyError, ValueError):
+                    raise BagError(Path(bag), f"{topic} does not name the arm's 7 joints "
+                                   "with positions and velocities") from None
+                pin.computeJointJacobians(model, data, q)
+                t = _stamp(msg) * 1e-9
+                if times and t <= times[-1]:
+                    continue  # a repeated stamp: eq. 27 integrates over time
+                times.append(t)
+                for s in sensors:  # ⟨F, v⟩ in the sensor frame (eq. 27 is frame-invariant)
+                    jac = pin.getFrameJacobian(model, data, arm.frame_ids[s], pin.LOCAL)
+                    power[s].append(float(wrenches[s] @ (jac @ dq)))
+    if len(times) < 2:
+        raise BagError(Path(bag), "fewer than two joint states with wrenches of every sensor")
+    t = np.array(times)
+    return BagMetrics(str(bag), ns, float(t[-1] - t[0]),
+                      {s: mean_power(t, np.array(v)) for s, v in power.items()},
+                      np.mean(stress, axis=0).tolist() if stress else None)
+
+
+def write_report(metrics: list[BagMetrics], out: Path) -> None:
+    """``report.md`` with the tables and two PNG figures (power, stress) side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    labels = [Path(m.path).name for m in metrics]
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    width = 0.8 / len(metrics)
+    for i, m in enumerate(metrics):
+        x = np.arange(len(SENSOR_NAMES)) + (i - len(metrics) / 2 + 0.5) * width
+        ax.bar(x, [m.power_exchange.get(s, np.nan) * 1e3 for s in SENSOR_NAMES], width,
+               label=labels[i])
+    ax.set_xticks(range(len(SENSOR_NAMES)), SENSOR_NAMES)
+    ax.set_ylabel("mean power exchange [mW]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "power_exchange.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i, m in enumerate(metrics):
+        if m.actuation_stress is not None:
+            ax.bar(np.arange(1, 8) + (i - len(metrics) / 2 + 0.5) * width, m.actuation_stress,
+                   width, label=labels[i])
+    ax.set_xlabel("joint")
+    ax.set_ylabel("actuation stress [%]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "actuation_stress.png", dpi=110)
+    plt.close(fig)
+    lines = ["# Bag report (eqs. 27-28)", "", "| bag | namespace | duration [s] | "
+             + " | ".join(f"P {s} [mW]" for s in SENSOR_NAMES) + " | "
+             + " | ".join(f"S J{j} [%]" for j in range(1, 8)) + " |",
+             "|---" * (3 + len(SENSOR_NAMES) + 7) + "|"]
+    for label, m in zip(labels, metrics):
+        p = [f"{m.power_exchange[s] * 1e3:.3f}" if s in m.power_exchange else "-"
+             for s in SENSOR_NAMES]
+        st = [f"{v:.2f}" for v in m.actuation_stress] if m.actuation_stress else ["-"] * 7
+        lines.append(f"| {label} | {m.namespace} | {m.duration:.1f} | " + " | ".join(p + st)
+                     + " |")
+    lines += ["", "![power exchange](power_exchange.png)",
+              "![actuation stress](actuation_stress.png)"]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+__all__ = ["BagMetrics", "ReplayResult", "bag_metrics", "find_namespace", "replay",
+           "type_name_of", "write_report"]
