@@ -119,8 +119,36 @@ class DriveStatus:
     emcy: list[tuple[int, int]] = field(default_factory=list)
 
 
+class _CanopenFrames(canopen.network.MessageListener):
+    """canopen's listener of one network, minus what CANopen CC does not carry.
+
+    canopen dispatches on the bare arbitration id, so a 29-bit frame with id
+    0x181 would be taken for drive 1's TPDO1: 29-bit frames are counted as
+    foreign and dropped (this master's COB-IDs are all 11-bit). Error frames
+    are counted; remote frames are ignored, as by canopen.
+    """
+
+    def __init__(self, network: canopen.Network, master: CiA402Master) -> None:
+        super().__init__(network)
+        self._master = master
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self._master._count("error_frames")
+        elif msg.is_extended_id:
+            self._master._count("foreign_frames")
+        else:
+            super().on_message_received(msg)
+
+
 class CiA402Master:
     """The drives of one arm, in joint order.
+
+    Counters (read them any time): ``cycles``, ``stale_commands``,
+    ``rejected_frames`` (frames on a drive's TPDO, EMCY or heartbeat COB-ID
+    that do not decode: wrong length, a statusword of no CiA 402 state),
+    ``error_frames`` (CAN error frames) and ``foreign_frames`` (29-bit frames,
+    dropped).
 
     :param node_ids: node id of each joint's drive.
     :param scalings: each joint's unit conversion.
@@ -138,7 +166,8 @@ class CiA402Master:
                  eds: str | Path | None = None,
                  sdo_timeout: float = 0.5, bus_options: Mapping[str, object] | None = None,
                  on_cycle: Callable[[JointFeedback], None] | None = None,
-                 on_fault: Callable[[str], None] | None = None) -> None:
+                 on_fault: Callable[[str], None] | None = None,
+                 sync_producer: bool = True) -> None:
         if len(node_ids) != len(scalings):
             raise DriverInitializationError("one scaling per joint is needed")
         on_buses = [nid for b in buses for nid in b.node_ids]
@@ -151,6 +180,8 @@ class CiA402Master:
         self.interface = interface
         self.bitrate = bitrate
         self.sync_period = sync_period
+        # False: another node (a simulator's clock, a second master) sends the SYNC.
+        self.sync_producer = sync_producer
         self.heartbeat_period = heartbeat_period
         self.heartbeat_timeout = heartbeat_timeout
         self.command_timeout = command_timeout
@@ -193,10 +224,18 @@ class CiA402Master:
         self.fault: str | None = None
         self._reset_until = -np.inf
         self._operational = False  # every drive reached Operation Enabled since (re)start
+        # Drives whose torque the master took off and that have not been seen out
+        # of Operation Enabled since: a report of Operation Enabled from them may
+        # predate the torque-off, so they are not walked up (nor count as up)
+        # until they have dropped, whatever reset() does meanwhile.
+        self._disabling = [False] * n
         self._tx_lock = threading.RLock()  # decisions + RPDO sends
         self.cycles = 0
         self.stale_commands = 0
         self.rejected_frames = 0
+        self.error_frames = 0
+        self.foreign_frames = 0
+        self._count_lock = threading.Lock()  # one receive thread per bus
 
     # --- lifecycle ------------------------------------------------------------
     def __enter__(self) -> CiA402Master:
@@ -215,6 +254,7 @@ class CiA402Master:
         try:
             for bus in self.buses:
                 net = canopen.Network()
+                net.listeners = [_CanopenFrames(net, self)]
                 net.connect(interface=self.interface, channel=bus.channel, bitrate=self.bitrate,
                             **self.bus_options)
                 self._networks[bus.channel] = net
@@ -229,6 +269,13 @@ class CiA402Master:
             now = time.monotonic()
             for nid, net in self._network_of.items():
                 self.status[nid].last_heartbeat = now
+                # The master handles EMCY and heartbeats itself; canopen's own
+                # consumers raise on a frame that is not 8 (EMCY) or 1+ (heartbeat)
+                # bytes, which keeps the master's handler from running at all
+                # (and log every EMCY in an unbounded list).
+                node = net[nid]
+                net.unsubscribe(cia402.emcy_cob(nid), node.emcy.on_emcy)
+                net.unsubscribe(cia402.heartbeat_cob(nid), node.nmt.on_heartbeat)
                 net.subscribe(cia402.tpdo_cob(1, nid), self._on_tpdo1)
                 net.subscribe(cia402.tpdo_cob(2, nid), self._on_tpdo2)
                 net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
@@ -236,7 +283,8 @@ class CiA402Master:
             self.enabled = True
             for net in self._networks.values():
                 net.nmt.send_command(0x01)  # start remote nodes (broadcast)
-                net.sync.start(self.sync_period)
+                if self.sync_producer:
+                    net.sync.start(self.sync_period)
         except DriverInitializationError:
             self.close()
             raise
@@ -284,13 +332,22 @@ class CiA402Master:
                 pass
         for net in self._networks.values():
             try:
-                net.sync.stop()
+                if self.sync_producer:
+                    net.sync.stop()
                 net.nmt.send_command(0x80)
             except (can.CanError, OSError):
                 pass
             net.disconnect()
         self._networks.clear()
         self._network_of.clear()
+
+    @property
+    def receiving(self) -> bool:
+        """True while every bus's receive thread runs (none was stopped or
+        ended by an exception)."""
+        return bool(self._networks) and all(
+            net.notifier is not None and not net.notifier.stopped
+            and net.notifier.exception is None for net in self._networks.values())
 
     # --- commands ---------------------------------------------------------
     def command(self, torque: np.ndarray) -> bool:
@@ -311,7 +368,7 @@ class CiA402Master:
         with self._tx_lock:
             if not (self.enabled and self.fault is None):
                 return False
-            if not all(s == State.OPERATION_ENABLED for s in states):
+            if not all(s == State.OPERATION_ENABLED for s in states) or any(self._disabling):
                 self._zero_enabled()
                 return False
             self._command_time = time.monotonic()
@@ -320,9 +377,10 @@ class CiA402Master:
         return True
 
     def _zero_enabled(self) -> None:
-        """Zero torque to every drive in Operation Enabled (hold the transmit lock)."""
+        """Zero torque to every drive in Operation Enabled, except those still
+        being disabled (hold the transmit lock)."""
         for j, nid in enumerate(self.node_ids):
-            if self.feedback.states[j] == State.OPERATION_ENABLED:
+            if self.feedback.states[j] == State.OPERATION_ENABLED and not self._disabling[j]:
                 self._send(nid, cia402.CW_ENABLE_OPERATION, 0)
 
     def _send(self, nid: int, controlword: int, permille: int) -> None:
@@ -337,7 +395,8 @@ class CiA402Master:
                 return
             self.fault = reason
             self._operational = False
-            for nid in self.node_ids:
+            for j, nid in enumerate(self.node_ids):
+                self._disabling[j] = True
                 self._send(nid, cia402.CW_DISABLE_OPERATION, 0)
         logger.error("torque off: %s", reason)
         if self.on_fault is not None:
@@ -371,6 +430,11 @@ class CiA402Master:
                                 f"({now - st.last_heartbeat:.3f} s > {self.heartbeat_timeout} s)")
 
     # --- receive threads --------------------------------------------------
+    def _count(self, counter: str) -> None:
+        """Add one to a frame counter (from any bus's receive thread)."""
+        with self._count_lock:
+            setattr(self, counter, getattr(self, counter) + 1)
+
     def _on_tpdo1(self, can_id: int, data: bytearray, timestamp: float) -> None:
         nid = can_id - 0x180
         j = self._joint_of[nid]
@@ -378,7 +442,7 @@ class CiA402Master:
             word, counts, permille = self._tpdo1.decode(data)
             state = cia402.state_from_statusword(word)
         except DecodeError:
-            self.rejected_frames += 1
+            self._count("rejected_frames")
             return
         with self._lock:
             self._counts[j] = counts
@@ -395,7 +459,9 @@ class CiA402Master:
             # (After reset() a drive gets RESET_GRACE to leave Fault before it latches again.)
             self.torque_off(f"drive {nid} is in {state.value}")
         with self._tx_lock:
-            enable = self.enabled and self.fault is None
+            if state != State.OPERATION_ENABLED:
+                self._disabling[j] = False
+            enable = self.enabled and self.fault is None and not self._disabling[j]
             if state != State.OPERATION_ENABLED or not enable:
                 word_out = cia402.next_controlword(state, enable, self._controlword[j])
                 self._controlword[j] = word_out
@@ -408,7 +474,7 @@ class CiA402Master:
         try:
             (speed,) = self._tpdo2.decode(data)
         except DecodeError:
-            self.rejected_frames += 1
+            self._count("rejected_frames")
             return
         j = self._joint_of[can_id - 0x280]
         with self._lock:
@@ -435,7 +501,7 @@ class CiA402Master:
             np.multiply(self._permille, self._nm_per_permille, out=fb.effort)
             fb.timestamp = now = time.monotonic()
             self.cycles += 1
-        if not self._operational and self.fault is None and \
+        if not self._operational and self.fault is None and not any(self._disabling) and \
                 all(s == State.OPERATION_ENABLED for s in fb.states):
             self._operational = True
         with self._tx_lock:
@@ -449,8 +515,8 @@ class CiA402Master:
 
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         nid = can_id - 0x80
-        if len(data) < 3:
-            self.rejected_frames += 1
+        if len(data) < 3:  # code and error register at least (CiA 301 sends 8 bytes)
+            self._count("rejected_frames")
             return
         code = int.from_bytes(data[:2], "little")
         register = data[2]
@@ -462,7 +528,10 @@ class CiA402Master:
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         nid = can_id - 0x700
         st = self.status.get(nid)
-        if st is None or not data:
+        if st is None:
+            return
+        if not data:
+            self._count("rejected_frames")
             return
         st.last_heartbeat = time.monotonic()
         st.nmt_state = data[0]

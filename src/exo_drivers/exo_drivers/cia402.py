@@ -172,11 +172,11 @@ def drive_transition(state: State, controlword: int, previous: int = 0) -> State
     if not controlword & 0x08:
         # Switch on / disable operation (0111): transitions 3, 5.
         return State.SWITCHED_ON if state != State.SWITCH_ON_DISABLED else state
-    # Enable operation (1111): transition 4; from ready to switch on, switch on first (3).
-    if state in (State.SWITCHED_ON, State.OPERATION_ENABLED):
+    # Enable operation (1111): transition 4; from ready to switch on, transitions 3
+    # and 4 at once, as drives do (one step at a time would leave the drive in
+    # Switched On for good: the emulator acts on a controlword when it changes).
+    if state in (State.SWITCHED_ON, State.OPERATION_ENABLED, State.READY_TO_SWITCH_ON):
         return State.OPERATION_ENABLED
-    if state == State.READY_TO_SWITCH_ON:
-        return State.SWITCHED_ON
     return state
 
 

@@ -167,6 +167,12 @@ class EmulatedDrive:
         self.network.send_message(cia402.heartbeat_cob(self.node_id), [self.node.nmt._state])
         return True
 
+    @property
+    def pending_torque(self) -> int | None:
+        """Target torque [‰] of the RPDO that takes effect at the next SYNC (None: none yet)."""
+        pending = self._pending
+        return None if pending is None else pending[1]
+
     # --- cyclic path (the network's receive thread) ----------------------
     def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         rpdo = self._rpdo

@@ -57,6 +57,8 @@ PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = {
                       True, None),
     "can_bitrate": (1_000_000, "CAN bitrate [bit/s].", True, (10_000, 1_000_000)),
     "sync_period": (0.001, "SYNC period [s]: the control cycle.", True, (0.0002, 0.1)),
+    "sync_producer": (True, "Send the SYNC every sync_period; false when another node "
+                      "produces it (a simulator's lock-step clock, another master).", True, None),
     "heartbeat_period": (0.1, "Drives' producer heartbeat time [s] (object 0x1017).",
                          True, (0.01, 10.0)),
     "heartbeat_timeout": (0.35, "A drive whose heartbeat is older than this [s] takes the "
@@ -155,7 +157,8 @@ class JointCanNode(Node):
             sync_period=p["sync_period"], heartbeat_period=p["heartbeat_period"],
             heartbeat_timeout=p["heartbeat_timeout"], command_timeout=p["command_timeout"],
             cycle_timeout=p["cycle_timeout"],
-            eds=p["eds_file"] or None, on_cycle=self._on_cycle, on_fault=self._on_fault)
+            eds=p["eds_file"] or None, on_cycle=self._on_cycle, on_fault=self._on_fault,
+            sync_producer=bool(p["sync_producer"]))
         for channel, load in self.master.bus_loads.items():
             self.get_logger().info(f"bus {channel}: load {load:.0%} at "
                                    f"{p['sync_period'] * 1e3:g} ms")
@@ -269,7 +272,9 @@ class JointCanNode(Node):
         arm.values = [KeyValue(key="cycles", value=str(m.cycles)),
                       KeyValue(key="stale_command_cycles", value=str(m.stale_commands)),
                       KeyValue(key="rejected_commands", value=str(self.rejected_commands)),
-                      KeyValue(key="rejected_frames", value=str(m.rejected_frames))]
+                      KeyValue(key="rejected_frames", value=str(m.rejected_frames)),
+                      KeyValue(key="error_frames", value=str(m.error_frames)),
+                      KeyValue(key="foreign_frames", value=str(m.foreign_frames))]
         arm.values += [KeyValue(key=f"bus_load/{c}", value=f"{v:.3f}")
                        for c, v in m.bus_loads.items()]
         array.status.append(arm)

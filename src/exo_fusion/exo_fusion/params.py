@@ -24,10 +24,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from .compensation import TAKEOVER_RULES, build_model
-from .kalman import FILTER_MODES, FilterModel, SteadyState
+from .kalman import FILTER_MODES, FilterModel, SteadyState, steady_state
 from .sensors import DEFAULT_SENSOR_DOFS, N_JOINTS, SENSOR_NAMES, FusionError, canonical_sensor_set
 
 
@@ -100,6 +101,28 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
 
 SPECS: Mapping[str, ParameterSpec] = {p.name: p for p in PARAMETERS}
 
+RECURSION_RANGE = 1e12
+"""Largest ratio of the state covariance (max of P∞ and 2 (Δt)² Q_Γ, times the
+number of sensors) to the smallest measurement variance that a
+``time_varying`` configuration may have. Beyond it the innovation covariance
+H P Hᵀ + R of eqs. 10-13 is not positive definite in double precision and
+the recursion fails mid-cycle (the fuzz run found failures from a ratio of
+about 4e16 on, never below 1e14)."""
+
+_SHOW_MAX = 80  # [characters] of a refused value quoted in a message
+
+
+def _show(value: Any) -> str:
+    """A refused value for a message: its repr, shortened; never an error itself
+    (an int of more than ``sys.get_int_max_str_digits()`` digits has no repr)."""
+    try:
+        text = repr(value)
+    except ValueError:
+        if isinstance(value, int):
+            return f"an integer of {value.bit_length()} bits"
+        return f"a {type(value).__name__} holding an integer too long to print"
+    return text if len(text) <= _SHOW_MAX else text[:_SHOW_MAX - 3] + "..."
+
 
 def defaults() -> dict[str, Any]:
     """The embedded default value of every parameter (fresh copies)."""
@@ -115,24 +138,24 @@ def check_value(spec: ParameterSpec, value: Any) -> Any:
     name = spec.name
     if spec.kind == "bool":
         if not isinstance(value, bool):
-            raise ParameterError(f"{name} must be true or false, not {value!r}")
+            raise ParameterError(f"{name} must be true or false, not {_show(value)}")
         return value
     if spec.kind == "string":
         if not isinstance(value, str):
-            raise ParameterError(f"{name} must be a string, not {value!r}")
+            raise ParameterError(f"{name} must be a string, not {_show(value)}")
         if spec.choices and value not in spec.choices:
-            raise ParameterError(f"{name} must be one of {', '.join(spec.choices)}, not {value!r}")
+            raise ParameterError(f"{name} must be one of {', '.join(spec.choices)}, not {_show(value)}")
         return value
     if spec.kind == "string_array":
         if isinstance(value, str) or not isinstance(value, Sequence) \
                 or not all(isinstance(v, str) for v in value):
-            raise ParameterError(f"{name} must be a list of strings, not {value!r}")
+            raise ParameterError(f"{name} must be a list of strings, not {_show(value)}")
         return list(value)
     if spec.kind == "double":
         return _check_number(spec, value, name)
     if spec.kind == "double_array":
         if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
-            raise ParameterError(f"{name} must be a list of numbers, not {value!r}")
+            raise ParameterError(f"{name} must be a list of numbers, not {_show(value)}")
         if spec.length is not None and len(value) != spec.length:
             raise ParameterError(f"{name} must have {spec.length} values, not {len(value)}")
         return [_check_number(spec, v, f"{name}[{i}]") for i, v in enumerate(value)]
@@ -143,9 +166,12 @@ def _check_number(spec: ParameterSpec, value: Any, label: str) -> float:
     if isinstance(value, int) and not isinstance(value, bool):
         # ROS 2 types parameters by their YAML form: 40 is an integer and would be
         # refused by a double parameter of the node, so it is refused here too.
-        raise ParameterError(f"{label} must be a double: write {value}.0, not {value}")
+        shown = _show(value)
+        if shown.isdigit() or shown[1:].isdigit():
+            raise ParameterError(f"{label} must be a double: write {value}.0, not {value}")
+        raise ParameterError(f"{label} must be a double, not {shown}")
     if not isinstance(value, float):
-        raise ParameterError(f"{label} must be a number, not {value!r}")
+        raise ParameterError(f"{label} must be a number, not {_show(value)}")
     v = float(value)
     if not math.isfinite(v):
         raise ParameterError(f"{label} must be finite, not {value!r}")
@@ -173,9 +199,36 @@ class FusionConfig:
     gain: tuple[float, ...]
 
     def build(self) -> tuple[FilterModel, FilterModel, SteadyState]:
-        """(model of this set, full-set model, full-set steady state)."""
-        return build_model(self.sensors, self.noise, self.process_noise, self.sample_period,
-                           self.compensate, self.takeover)  # type: ignore[arg-type]
+        """(model of this set, full-set model, full-set steady state).
+
+        Everything the fusion node needs of the model at a (re)configuration is
+        checked here, so that a refused set is refused before it is taken in,
+        not mid-cycle: the model's own steady state (the node's filter needs
+        it) and, for ``time_varying``, :data:`RECURSION_RANGE`.
+
+        :raises FusionError: for an infeasible compensation, a model without a
+            steady state, or variances the recursion cannot resolve.
+        """
+        model, full, baseline = build_model(
+            self.sensors, self.noise, self.process_noise, self.sample_period, self.compensate,
+            self.takeover)  # type: ignore[arg-type]
+        steady = baseline if model is full else steady_state(model)
+        if self.filter == "time_varying":
+            _check_recursion_range(model, steady)
+        return model, full, baseline
+
+
+def _check_recursion_range(model: FilterModel, steady: SteadyState) -> None:
+    """:raises ParameterError: when the model is outside :data:`RECURSION_RANGE`."""
+    state = len(model.sensors) * max(float(np.max(np.diag(steady.prior_covariance))),
+                                     2.0 * float(np.max(np.diag(model.discrete_process_noise))))
+    floor = float(np.min(np.linalg.eigvalsh(model.measurement_noise)))
+    if not state <= RECURSION_RANGE * floor:
+        raise ParameterError(
+            f"noise.* and process_noise: the smallest measurement variance ({floor:.3g} N²·m²) "
+            f"is too small next to the state covariance ({state:.3g} N²·m²) for the "
+            f"time_varying filter in double precision (ratio above {RECURSION_RANGE:.0e}): "
+            "raise the variances, lower process_noise, or use filter: steady_state")
 
 
 def validate(values: Mapping[str, Any]) -> FusionConfig:
@@ -230,12 +283,21 @@ def near_misses(values: Mapping[str, Any]) -> dict[str, str]:
     return misses
 
 
-def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+def _flatten(tree: Mapping[str, Any], prefix: str = "",
+             _path: frozenset[int] = frozenset()) -> dict[str, Any]:
+    """Dotted names of a nested mapping.
+
+    :raises ParameterError: for a mapping that contains itself (a YAML alias
+        such as ``a: &x {b: *x}``).
+    """
+    path = _path | {id(tree)}
     flat: dict[str, Any] = {}
     for key, value in tree.items():
         name = f"{prefix}{key}"
         if isinstance(value, Mapping):
-            flat.update(_flatten(value, name + "."))
+            if id(value) in path:
+                raise ParameterError(f"parameter {name} contains itself (a recursive YAML alias)")
+            flat.update(_flatten(value, name + ".", path))
         else:
             flat[name] = value
     return flat
@@ -265,6 +327,10 @@ def read_parameter_file(path: str | Path, node: str = "fusion") -> dict[str, Any
         at = f" at line {where.line + 1}, column {where.column + 1}" if where else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ParameterError(f"{path}: not valid YAML{at}: {problem}") from exc
+    except ValueError as exc:  # a number PyYAML cannot convert (e.g. over 4300 digits)
+        raise ParameterError(f"{path}: not valid YAML: {str(exc).split(';')[0]}") from exc
+    except RecursionError as exc:
+        raise ParameterError(f"{path}: YAML nested too deeply") from exc
     if not isinstance(doc, Mapping):
         raise ParameterError(f"{path}: expected a mapping of node names to ros__parameters")
     found = False
@@ -277,7 +343,12 @@ def read_parameter_file(path: str | Path, node: str = "fusion") -> dict[str, Any
         if not isinstance(entry, Mapping) or not isinstance(entry.get("ros__parameters"), Mapping):
             raise ParameterError(f"{path}: entry {key!r} has no ros__parameters mapping")
         found = True
-        params.update(_flatten(entry["ros__parameters"]))
+        try:
+            params.update(_flatten(entry["ros__parameters"]))
+        except ParameterError as exc:
+            raise ParameterError(f"{path}: {exc}") from exc
+        except RecursionError as exc:
+            raise ParameterError(f"{path}: entry {key!r} is nested too deeply") from exc
     if not found:
         raise ParameterError(f"{path}: no ros__parameters for '/**' or node {node!r}")
     return params
