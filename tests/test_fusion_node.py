@@ -68,7 +68,7 @@ class Harness:
 
 @pytest.fixture
 def h():
-    harness = Harness()
+    harness = Harness(freeze_samples=0)  # the harness repeats exact wrenches
     yield harness
     harness.close()
 

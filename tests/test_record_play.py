@@ -32,7 +32,10 @@ from exo_tools.bag import BagReader, BagWriter, TruncatedBagError, cdr_bytes, re
 from exo_tools.play import Player
 from exo_tools.record import Recorder, run_record
 
-JS, FT = "/right/joint_states", "/right/ft/wrist/wrench"
+# A namespace of this test's own: nodes of earlier tests (other contexts of this
+# process) may linger in the DDS graph for a while under /right.
+NS = f"rec{os.getpid()}"
+JS, FT = f"/{NS}/joint_states", f"/{NS}/ft/wrist/wrench"
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 EXO = ("import argparse, sys\nfrom exo_tools import bag_cli\n"
        "p = argparse.ArgumentParser(prog='exo')\n"
@@ -97,7 +100,7 @@ def test_recorder_writes_the_received_bytes_for_both_readers(peer, tmp_path):
         started.set()
 
     thread = threading.Thread(target=lambda: holder.update(stats=run_record(
-        tmp_path / "rec", namespaces=["right"], stop=stop, on_start=on_start,
+        tmp_path / "rec", namespaces=[NS], stop=stop, on_start=on_start,
         flush_period=0.2)))
     thread.start()
     try:

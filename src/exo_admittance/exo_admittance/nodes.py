@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import array
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -23,8 +24,9 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 
 from exo_drivers.executor import run_node
 from exo_fusion.kinematics import ArmKinematics
@@ -35,15 +37,21 @@ from .pd import DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS, P
 
 N = 7
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+#: ``safety/stop`` (std_msgs/Bool) as the fusion node latches it.
+SAFETY = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _vector_check(name: str, value: Any, positive: bool = True) -> str | None:
-    """Why a 7-vector parameter is refused, or None (pure)."""
+    """Why a 7-vector parameter is refused, or None (pure; never raises)."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, array.array)):
+        return f"{name} needs a list of {N} numbers, not a {type(value).__name__}"
     if len(value) != N:
         return f"{name} needs {N} values, not {len(value)}"
     for v in value:
         if not isinstance(v, float) or not math.isfinite(v) or (v <= 0 if positive else v < 0):
-            return f"{name} values must be finite and {'> 0' if positive else '>= 0'}: {v!r}"
+            shown = f"a {type(v).__name__}" if not isinstance(v, float) else repr(v)
+            return f"{name} values must be finite doubles {'> 0' if positive else '>= 0'}: {shown}"
     return None
 
 
@@ -94,6 +102,15 @@ class AdmittanceNode(Node):
         self.create_subscription(JointState, "fusion/joint_torques", self._on_torque, RELIABLE)
         self.create_subscription(JointState, "joint_states", self._on_joint_state,
                                  qos_profile_sensor_data)
+        self.stopped = False  # safety/stop: no integration until it is lifted
+        self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+
+    def _on_safety(self, msg: Bool) -> None:
+        if msg.data and not self.stopped:
+            self.get_logger().error("safety stop: the admittance model stops")
+        elif not msg.data and self.stopped:
+            self._started = False  # start again from the measured posture (bumpless)
+        self.stopped = bool(msg.data)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         values = {p.name: p.value for p in params}
@@ -124,7 +141,7 @@ class AdmittanceNode(Node):
             self._started = True
 
     def _on_torque(self, msg: JointState) -> None:
-        if not self._started:
+        if not self._started or self.stopped:
             return
         if not _positions(msg, self._index, self._torque, "effort"):
             self.rejected += 1
@@ -173,6 +190,7 @@ class PdBridgeNode(Node):
         self._zero = np.zeros(N)
         self._ref_time: int | None = None
         self._js_time: int | None = None  # arrival of the newest valid joint state [ns]
+        self._js_stamp: Any = None
         self.holding = True
         self._hold_set = False
         self.rejected = 0
@@ -181,6 +199,8 @@ class PdBridgeNode(Node):
         self.create_subscription(JointState, "admittance/reference", self._on_reference, RELIABLE)
         self.create_subscription(JointState, "joint_states", self._on_joint_state,
                                  qos_profile_sensor_data)
+        self.stopped = False  # safety/stop: hold where the arm is, whatever the references say
+        self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
@@ -204,7 +224,23 @@ class PdBridgeNode(Node):
                 self._gravity = bool(v["gravity_compensation"])
         return SetParametersResult(successful=True)
 
+    def _on_safety(self, msg: Bool) -> None:
+        stop = bool(msg.data)
+        if stop and not self.stopped:
+            self.stopped = True
+            self._hold_at[:] = self._q  # hold here, with bounded torque, from now on
+            self._hold_set = self.holding = True
+            self.get_logger().error("safety stop: holding position")
+            if self._js_time is not None:  # this cycle's command, not the next one's
+                self._publish(self.hold.torque(self._hold_at, self._zero, self._q, self._dq),
+                              self._js_stamp)
+        elif not stop and self.stopped:
+            self.stopped = False
+            self._ref_time = None  # only a reference computed after the reset commands
+
     def _on_reference(self, msg: JointState) -> None:
+        if self.stopped:
+            return
         pos, vel = self._ref_pos.copy(), self._ref_vel.copy()
         if not (_positions(msg, self._index, pos, "position")
                 and _positions(msg, self._index, vel, "velocity")):
@@ -228,10 +264,10 @@ class PdBridgeNode(Node):
             self._js_time = None  # never command from a bad joint state
             return
         now = self.get_clock().now().nanoseconds
-        self._js_time = now
-        if self._ref_time is not None and now - self._ref_time <= self._timeout:
+        self._js_time, self._js_stamp = now, msg.header.stamp
+        if not self.stopped and self._ref_time is not None and now - self._ref_time <= self._timeout:
             return  # the reference computed from this joint state brings the command
-        if not self._hold_set:  # hold where the arm is when the input went stale
+        if not self._hold_set and not self.stopped:  # hold where the arm is when input went stale
             self._hold_at[:] = self._q
             self._hold_set = True
             if self._ref_time is not None:

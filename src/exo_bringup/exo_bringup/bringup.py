@@ -107,7 +107,10 @@ class ArmGraph:
         for s in self.config.sensors:
             self.nodes.append(FtSensorNode(s, parameter_overrides=ft_overrides[s], **ns))
         self.nodes.append(JointCanNode(parameter_overrides=can_overrides, **ns))
-        age = [Parameter("max_wrench_age", value=5 * self.period)] if emulate else []
+        # One shared process: samples may be late without a sensor being faulty; the
+        # emulators stream exact constants (no noise), which is not a frozen sensor here.
+        age = [Parameter("sensor_timeout", value=max(0.25, 25 * self.period)),
+               Parameter("freeze_samples", value=0)] if emulate else []
         self.nodes.append(FusionNode(parameter_overrides=loop + age, **ns))
         self.nodes.append(AdmittanceNode(parameter_overrides=loop, **ns))
         # The emulated JointPlant is weightless: no gravity feed-forward.

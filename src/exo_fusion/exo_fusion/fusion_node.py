@@ -9,11 +9,20 @@ the newest valid wrench of each active sensor, maps them to joint torques
 ``diagnostics``. It loads the parameter contract of :mod:`exo_fusion.params`
 unchanged; a new sensor set or noise takes effect at the start of the next
 cycle, with Γ̂ and P carried over.
+
+Fault tolerance (:class:`~exo_fusion.health.FaultTolerantFusion`): a sensor
+with no sample for ``sensor_timeout``, a NaN or saturated sample, or a frozen
+value leaves the set at the start of the next cycle and the filter runs the
+remaining set's compensated R̃ (eq. 24, precomputed), with no jump in Γ̂; it
+comes back after ``recovery_time`` of good samples. Each switch goes to
+``fusion/events`` (std_msgs/String) and the log. When the rest is infeasible
+(no wrist sensor, or neither upper nor lower) the node publishes
+``safety/stop`` = true (latched, transient local) and no more torques until
+``~/reset`` (std_srvs/Trigger) finds a feasible set again.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -21,24 +30,32 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
+from std_msgs.msg import Bool, String
+from std_srvs.srv import Trigger
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
 from exo_drivers.executor import run_node
 
-from .kalman import KalmanFusion, steady_state
+from .health import FaultTolerantFusion, HealthLimits
 from .kinematics import ArmKinematics
 from .params import PARAMETERS, SPECS, FusionConfig, ParameterSpec, check_value, validate
 from .sensors import SENSOR_NAMES, FusionError
 
 #: Node parameters besides the contract: name -> (default, description, read_only, range).
 NODE_PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = {
-    "max_wrench_age": (0.01, "A wrench further than this [s] from the joint state is not used.",
+    "sensor_timeout": (HealthLimits.timeout, "A sensor whose newest sample is older than this [s] at a joint "
+                       "state is faulty: it leaves the set (compensated R̃ for the rest).",
                        False, (1e-4, 10.0)),
+    "recovery_time": (HealthLimits.recovery_time, "A faulty sensor comes back after this long [s] of good samples.",
+                      False, (0.0, 600.0)),
+    "freeze_samples": (HealthLimits.freeze_samples, "This many identical samples in a row: the sensor is frozen "
+                       "(faulty); 0 turns the check off.", False, None),
     "side": ("right", "Arm (right or left): the shipped URDF to load.", True, None),
     "urdf": ("", "URDF file of the arm (default: the shipped one of `side`).", True, None),
     "diagnostics_period": (1.0, "Period of the diagnostics message [s].", True, (0.01, 60.0)),
@@ -75,6 +92,7 @@ class FusionNode(Node):
         super().__init__("fusion", **kwargs)
         self._contract: dict[str, Any] = {}
         self._pending: FusionConfig | None = None
+        self._pending_limits: HealthLimits | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default, descriptor(spec))
@@ -88,16 +106,11 @@ class FusionNode(Node):
         config, reason = check_update({}, self._contract)
         if config is None:
             raise FusionError(f"refused parameters: {reason}")
-        self.config = config
         urdf = self.get_parameter("urdf").value or None
         self.arm = ArmKinematics(urdf, side=self.get_parameter("side").value)
-        self._max_age = self.get_parameter("max_wrench_age").value
-        model, _, _ = config.build()
-        self.filter = KalmanFusion(model, config.filter)  # type: ignore[arg-type]
-        self._apply(config, first=True)
+        self.fusion = FaultTolerantFusion(config, self._limits())
+        self._seen_events = 0
         self._index = {name: j for j, name in enumerate(self.arm.joint_names)}
-        self._wrench: dict[str, np.ndarray] = {s: np.zeros(6) for s in SENSOR_NAMES}
-        self._wrench_time: dict[str, int | None] = {s: None for s in SENSOR_NAMES}
         self.rejected: dict[str, int] = {"joint_states": 0, "frame_id": 0, "not_finite": 0,
                                          "stale_wrench": 0}
         self.cycles = 0
@@ -112,15 +125,56 @@ class FusionNode(Node):
         self._sensor_pubs = {s: self.create_publisher(JointState, f"fusion/sensor_torques/{s}", 10)
                              for s in SENSOR_NAMES}
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        # Sensor-set switches and safe states, for people and bags (reliable, kept).
+        self._event_pub = self.create_publisher(String, "fusion/events", QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        # The safe state, latched: late joiners (the PD bridge restarting) see it too.
+        self._safety_pub = self.create_publisher(Bool, "safety/stop", QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._safety_pub.publish(Bool(data=False))
+        self.create_service(Trigger, "~/reset", self._on_reset)
         self._out = JointState(name=list(self.arm.joint_names))
+        self._sensor_msgs = {s: JointState(name=list(self.arm.joint_names[:self.arm.sensor_dofs[s]]))
+                             for s in SENSOR_NAMES}
         self._q = np.zeros(7)
+        self._last_stamp = 0
         self.create_timer(self.get_parameter("diagnostics_period").value, self._diagnostics)
+
+    @property
+    def config(self) -> FusionConfig:
+        return self.fusion.config
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The sensors in use now (the configured ones minus the faulty)."""
+        return self.fusion.active
+
+    @property
+    def filter(self) -> Any:
+        return self.fusion.filter
+
+    def _limits(self) -> HealthLimits:
+        return HealthLimits(timeout=self.get_parameter("sensor_timeout").value,
+                            recovery_time=self.get_parameter("recovery_time").value,
+                            freeze_samples=self.get_parameter("freeze_samples").value)
 
     # --- parameters -------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
-        if "max_wrench_age" in changes:
-            self._max_age = changes["max_wrench_age"]
+        health = {k: v for k, v in changes.items()
+                  if k in ("sensor_timeout", "recovery_time", "freeze_samples")}
+        if "freeze_samples" in health and (isinstance(health["freeze_samples"], bool) or
+                                           not isinstance(health["freeze_samples"], int) or
+                                           health["freeze_samples"] < 0):
+            return SetParametersResult(successful=False,
+                                       reason="freeze_samples must be an integer >= 0")
+        if health and hasattr(self, "fusion"):
+            limits = self.fusion.limits
+            self._pending_limits = HealthLimits(
+                timeout=health.get("sensor_timeout", limits.timeout),
+                recovery_time=health.get("recovery_time", limits.recovery_time),
+                freeze_samples=health.get("freeze_samples", limits.freeze_samples))
         if not any(name in SPECS for name in changes):
             return SetParametersResult(successful=True)
         if not self._contract:  # declaring: checked once all are declared
@@ -138,17 +192,9 @@ class FusionNode(Node):
         self._pending = config  # taken in at the start of the next cycle
         return SetParametersResult(successful=True)
 
-    def _apply(self, config: FusionConfig, first: bool = False) -> None:
+    def _apply(self, config: FusionConfig) -> None:
         """Switch to a config between two cycles; Γ̂ and P carry over."""
-        model, _, _ = config.build()
-        if not first:
-            self.filter.configure(model, config.filter, steady_state(model))  # type: ignore
-        self.config = config
-        self.sensors = config.sensors
-        self._padded = np.zeros((len(config.sensors), 7))
-        self._wrench_rows = [np.zeros(6) for _ in config.sensors]
-        self._sensor_msgs = {s: JointState(name=list(self.arm.joint_names[:self.arm.sensor_dofs[s]]))
-                             for s in config.sensors}
+        self.fusion.reconfigure(config)
 
     # --- inputs -------------------------------------------------------------
     def _on_wrench(self, sensor: str, msg: WrenchStamped) -> None:
@@ -157,12 +203,11 @@ class FusionNode(Node):
                          f"{msg.header.frame_id!r}, expected {self.arm.frame_names[sensor]!r}")
             return
         f, t = msg.wrench.force, msg.wrench.torque
-        values = (f.x, f.y, f.z, t.x, t.y, t.z)
-        if not all(math.isfinite(v) for v in values):
+        values = np.array((f.x, f.y, f.z, t.x, t.y, t.z))
+        if not np.all(np.isfinite(values)):
             self._reject("not_finite", f"ft/{sensor}/wrench is not finite")
-            return
-        self._wrench[sensor][:] = values
-        self._wrench_time[sensor] = Time.from_msg(msg.header.stamp).nanoseconds
+        # The health monitor sees every sample (a NaN makes the sensor faulty).
+        self.fusion.sample(sensor, Time.from_msg(msg.header.stamp).nanoseconds, values)
 
     def _reject(self, key: str, why: str) -> None:
         self.rejected[key] += 1
@@ -175,6 +220,11 @@ class FusionNode(Node):
         if self._pending is not None:  # new parameters between two cycles only
             pending, self._pending = self._pending, None
             self._apply(pending)
+        if self._pending_limits is not None:
+            self.fusion.limits = self._pending_limits
+            for monitor in self.fusion.monitors.values():
+                monitor.__init__(self._pending_limits)  # restart the watch with the new limits
+            self._pending_limits = None
         q = self._q
         try:
             if list(msg.name) == self.arm.joint_names:
@@ -188,25 +238,51 @@ class FusionNode(Node):
             self._reject("joint_states", "joint_states needs 7 finite positions")
             return
         stamp = Time.from_msg(msg.header.stamp).nanoseconds
-        limit = self._max_age * 1e9
-        for i, sensor in enumerate(self.sensors):
-            t = self._wrench_time[sensor]
-            if t is None or abs(stamp - t) > limit:
-                self._reject("stale_wrench", f"no wrench of {sensor} within max_wrench_age")
-                return
-            self._wrench_rows[i] = self._wrench[sensor]
-        padded = self.arm.sensor_torques_padded(q, self.sensors, self._wrench_rows, self._padded)
-        gamma = self.filter.update_padded(padded)
+        self._last_stamp = stamp
+        state = self.fusion.cycle(stamp)
+        self._publish_events()
+        if state != "run":
+            if state == "wait":
+                self._reject("stale_wrench", "not every sensor has sent a wrench yet")
+            return
+        gamma, padded = self.fusion.update(self.arm, q)
+        if gamma is None:  # the filter failed: the safe state is latched
+            self._publish_events()
+            return
         out = self._out
         out.header.stamp = msg.header.stamp
         out.effort = gamma.tolist()
         self._out_pub.publish(out)
-        for i, sensor in enumerate(self.sensors):
+        for i, sensor in enumerate(self.fusion.active):
             m = self._sensor_msgs[sensor]
             m.header.stamp = msg.header.stamp
             m.effort = padded[i, :self.arm.sensor_dofs[sensor]].tolist()
             self._sensor_pubs[sensor].publish(m)
         self.cycles += 1
+
+    def _publish_events(self) -> None:
+        events = self.fusion.events
+        while self._seen_events < len(events):
+            stamp, text = events[self._seen_events]
+            self._seen_events += 1
+            self._event_pub.publish(String(data=f"{stamp * 1e-9:.3f} s: {text}"))
+            self.get_logger().warning(text)
+            if text.startswith("safe state"):
+                self.rejected["stale_wrench"] += 1
+                self._safety_pub.publish(Bool(data=True))  # admittance stops, PD holds
+            elif text.startswith("reset"):
+                self._safety_pub.publish(Bool(data=False))
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """``~/reset``: leave the safe state, if the healthy sensors allow it (an operator's call)."""
+        if not self.fusion.safe:
+            response.success, response.message = True, "not in the safe state"
+            return response
+        why = self.fusion.reset(self._last_stamp)
+        self._publish_events()
+        response.success = not why
+        response.message = why or f"running with sensors {', '.join(self.fusion.active)}"
+        return response
 
     def _diagnostics(self) -> None:
         array = DiagnosticArray()
@@ -215,9 +291,13 @@ class FusionNode(Node):
         status = DiagnosticStatus(name=f"{self.get_name()}: fusion", hardware_id="fusion")
         status.level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
         status.message = f"sensors {', '.join(self.sensors)}; {self.config.filter}" + (
-            "" if self.config.sensors == SENSOR_NAMES else
+            "" if self.sensors == SENSOR_NAMES else
             f"; {'compensated' if self.config.compensate else 'uncompensated'}")
-        status.values = [KeyValue(key="cycles", value=str(self.cycles))] + [
+        if self.fusion.safe:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f"SAFE STATE: {self.fusion.safe}"
+        status.values = [KeyValue(key="cycles", value=str(self.cycles)),
+                         KeyValue(key="switches", value=str(len(self.fusion.events)))] + [
             KeyValue(key=f"rejected/{k}", value=str(v)) for k, v in self.rejected.items()]
         array.status.append(status)
         self._diag_pub.publish(array)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,9 +41,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
-from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
+from exo_admittance.nodes import SAFETY, AdmittanceNode, PdBridgeNode
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 from exo_drivers.ft_sensor_node import FtSensorNode
 from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
@@ -52,9 +53,10 @@ from exo_drivers.netft_emulator import NetFTEmulator
 from exo_fusion.fusion_node import FusionNode
 from exo_fusion.params import FusionConfig
 
-from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, tare_steps
+from .trial import CAN_TORQUE_LIMIT, SCALINGS, Fault, Metrics, Models, Plant, TrialResult, tare_steps
 
 SYNC_COB_ID = 0x080  # CiA 301
+NM_PER_PERMILLE = np.array([sc.nm_per_permille for sc in SCALINGS])
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -76,9 +78,10 @@ class LockstepGraph:
 
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
                  segments: int = 16, record: bool = False, namespace: str = "sim",
-                 bag: str | Path | None = None) -> None:
+                 bag: str | Path | None = None, faults: Sequence[Fault] = (),
+                 detach: bool = False) -> None:
         self.models, self.config, self.seed = models, config, seed
-        self.plant = Plant(models, config, seed, segments)
+        self.plant = Plant(models, config, seed, segments, faults, detach)
         self.metrics = Metrics(self.plant, record)
         self.dt_ns = int(round(config.sample_period * 1e9))
         self.context = rclpy.Context()
@@ -136,16 +139,21 @@ class LockstepGraph:
             node.create_subscription(WrenchStamped, f"ft/{s}/wrench",
                                      lambda m, s=s: self._on_wrench(s, m), qos_profile_sensor_data)
         self.last: dict[str, JointState | None] = {"gamma": None, "reference": None,
-                                                   "command": None}
+                                                   "command": None, "js": None}
         self.sensor_rows: dict[str, JointState | None] = {s: None for s in self.config.sensors}
         node.create_subscription(JointState, "fusion/joint_torques",
                                  lambda m: self.last.__setitem__("gamma", m), RELIABLE)
         node.create_subscription(JointState, "admittance/reference",
                                  lambda m: self.last.__setitem__("reference", m),
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-        node.create_subscription(JointState, "joint_commands",
-                                 lambda m: self.last.__setitem__("command", m),
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(JointState, "joint_states",
+                                 lambda m: self.last.__setitem__("js", m), qos_profile_sensor_data)
+        node.create_subscription(JointState, "joint_commands", self._on_command,
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.stopped = False
+        self._commands, self._after = 0, False
+        self._expected: list[int] = []
+        node.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
         for s in self.config.sensors:
             node.create_subscription(JointState, f"fusion/sensor_torques/{s}",
                                      lambda m, s=s: self.sensor_rows.__setitem__(s, m), RELIABLE)
@@ -162,6 +170,8 @@ class LockstepGraph:
                   (f"{ns}/fusion/joint_torques", JointState, reliable),
                   (f"{ns}/admittance/reference", JointState, reliable),
                   (f"{ns}/joint_commands", JointState, reliable),
+                  (f"{ns}/fusion/events", String, reliable),
+                  (f"{ns}/safety/stop", Bool, SAFETY),
                   ("/clock", Clock, reliable)]
         for s in self.config.sensors:
             topics += [(f"{ns}/ft/{s}/wrench", WrenchStamped, sensor),
@@ -261,39 +271,68 @@ class LockstepGraph:
                 self._tare()
                 self._start_control()
                 p.released = True
-            # 1. the F/T boxes send this period's sample
-            counts = {s: self.wrench_count[s] for s in self.boxes}
-            for s, box in self.boxes.items():
-                box.set_wrench(p.readings[s])
-                box.emit()
-            self.wait(lambda: all(self.wrench_count[s] > counts[s] for s in self.boxes),
-                      "wrench from every F/T node")
+            now = self._now
+            # 1. the F/T boxes that are plugged in send this period's sample
+            sending = [s for s in self.boxes if p.streaming(s, k * p.dt)]
+            counts = {s: self.wrench_count[s] for s in sending}
+            for s in sending:
+                self.boxes[s].set_wrench(p.readings[s])
+                self.boxes[s].emit()
+            self.wait(lambda: all(self.wrench_count[s] > counts[s] for s in sending),
+                      "wrench from every F/T node that sends")
             # 2. SYNC; the drives answer; the graph commands
             self._counts = p.encoder_counts()
             syncs = [d.syncs for d in self.drives]
             rpdos = [d.rpdos for d in self.drives]
+            self._commands = 0
+            self._after = False
             self.sync_bus.send(self._sync_frame)
-            self.wait(lambda: all(d.syncs > n for d, n in zip(self.drives, syncs)), "SYNC")
+            # Every drive took the SYNC and joint_can published this period's joint state.
+            self.wait(lambda: all(d.syncs > n for d, n in zip(self.drives, syncs))
+                      and self._fresh("js", now), "joint state after the SYNC")
             if p.released:
-                now = self._now
-                self.wait(lambda: all(d.rpdos > n for d, n in zip(self.drives, rpdos))
-                          and self._fresh("command", now) and self._fresh("reference", now)
-                          and self._fresh("gamma", now)
-                          and all(self.sensor_rows[s] is not None
-                                  and _stamp_ns(self.sensor_rows[s]) == now
-                                  for s in self.config.sensors),
+                self.wait(lambda: self._cycle_done(now, rpdos),
                           "command for this period's joint state")
-                wrenches = [self._wrench(s) for s in self.config.sensors]
-                gamma = np.array(self.last["gamma"].effort)
+                wrenches = {s: self._wrench(s) for s in sending}
+                fresh = not self.stopped and self._fresh("gamma", now)
+                gamma = np.array(self.last["gamma"].effort) if fresh else np.zeros(7)
                 padded = np.zeros((len(self.config.sensors), 7))
                 for i, s in enumerate(self.config.sensors):
-                    row = self.sensor_rows[s].effort
-                    padded[i, :len(row)] = row
+                    row = self.sensor_rows[s]
+                    if row is not None and _stamp_ns(row) == now:
+                        padded[i, :len(row.effort)] = row.effort
                 metrics.add(p, wrenches, gamma, padded)
             # 3. the plant advances; the clock too
             p.advance(self._applied.copy())
             self._publish_clock(self._now + self.dt_ns)
-        return metrics.result(p, self.config, self.seed)
+        events = self.node("fusion").fusion.events if p.released else []
+        return metrics.result(p, self.config, self.seed, events)
+
+    def _cycle_done(self, now: int, rpdos: list[int]) -> bool:
+        """This period's command is at every drive: the PD bridge's command that
+        followed the reference (or, in the safe state, its hold) is what each
+        drive will apply at the next SYNC (``joint_can`` may skip an older one)."""
+        if not self._after:
+            return False
+        expected = self._expected
+        return all(d.rpdos > n and d.pending_torque == expected[j]
+                   for j, (d, n) in enumerate(zip(self.drives, rpdos)))
+
+    def _on_command(self, msg: JointState) -> None:
+        self.last["command"] = msg
+        if _stamp_ns(msg) == self._now:
+            self._commands += 1
+            # Delivery is in publication order: a command after this period's
+            # reference (or after safety/stop) is the PD bridge's last word.
+            if (self._fresh("reference", self._now) and not self.stopped) or self.stopped:
+                self._after = True
+                # What joint_can makes of it: clip, then ‰ of rated torque (its RPDO).
+                torque = np.clip(np.array(msg.effort), -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)
+                self._expected = [int(v) for v in np.clip(np.rint(torque / NM_PER_PERMILLE),
+                                                          -32768, 32767)]
+
+    def _on_safety(self, msg: Bool) -> None:
+        self.stopped = bool(msg.data)
 
     def _fresh(self, key: str, now: int) -> bool:
         msg = self.last[key]
@@ -324,13 +363,15 @@ class LockstepGraph:
 
 
 def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, seed: int,
-                    segments: int = 16, record: bool = False,
-                    bag: str | Path | None = None) -> TrialResult:
+                    segments: int = 16, record: bool = False, bag: str | Path | None = None,
+                    faults: Sequence[Fault] = (), detach: bool = False) -> TrialResult:
     """One trial through the node graph, lock-step (see the module docstring).
 
     :param bag: record the arm's topics (and ``/clock``) into this new bag directory.
+    :param faults: sensors unplugged for a while: their boxes stop sending.
     """
-    graph = LockstepGraph(models, params, config, seed, segments, record, bag=bag)
+    graph = LockstepGraph(models, params, config, seed, segments, record, bag=bag,
+                          faults=faults, detach=detach)
     try:
         return graph.run()
     finally:

@@ -27,17 +27,19 @@ pure classes the nodes wrap, in the graph's order and with its delays:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
 from exo_admittance.admittance import FirstOrderAdmittance, limit_reference
-from exo_admittance.pd import DEFAULT_DAMPING, DEFAULT_STIFFNESS, PDController
+from exo_admittance.pd import (DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS,
+                                PDController)
 from exo_drivers.cia402 import JointScaling
 from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
-from exo_fusion.kalman import KalmanFusion
+from exo_fusion.health import FaultTolerantFusion, HealthLimits
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
@@ -47,6 +49,37 @@ from . import plant
 from .task import JointPath, hand_path, joint_path
 
 TARE_TIME = 0.5  # [s] at rest, controller holding, before the admittance starts
+
+
+class Fault(NamedTuple):
+    """A sensor unplugged from ``start`` [s] to ``end`` [s] (None: for good)."""
+
+    sensor: str
+    start: float
+    end: float | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """``SENSOR@SECONDS`` or ``SENSOR@SECONDS-SECONDS``.
+
+        :raises ValueError: naming what is wrong.
+        """
+        sensor, _, when = text.partition("@")
+        if sensor not in SENSOR_NAMES or not when:
+            raise ValueError(f"fault {text!r}: expected SENSOR@SECONDS[-SECONDS] with a sensor "
+                             f"of {', '.join(SENSOR_NAMES)}")
+        start, _, end = when.partition("-")
+        try:
+            fault = cls(sensor, float(start), float(end) if end else None)
+        except ValueError:
+            raise ValueError(f"fault {text!r}: times must be numbers [s]") from None
+        if not (math.isfinite(fault.start) and fault.start >= 0) or \
+                (fault.end is not None and not fault.end > fault.start):
+            raise ValueError(f"fault {text!r}: need 0 <= start < end")
+        return fault
+
+    def active(self, t: float) -> bool:
+        return t >= self.start and (self.end is None or t < self.end)
 
 
 @dataclass
@@ -62,12 +95,14 @@ class TrialResult:
     path_error: float  # [m] mean distance of the operator's pointer from the intended path
     saturation: float  # share of the task's periods with an operator joint at its Table I limit
     trace: dict[str, np.ndarray] = field(default_factory=dict)
+    events: list[tuple[float, str]] = field(default_factory=list)  # [s], the fusion's switches
 
     def summary(self) -> dict[str, Any]:
         return {"sensors": list(self.sensors), "compensate": self.compensate, "seed": self.seed,
                 "power_exchange": self.power_exchange,
                 "actuation_stress": self.actuation_stress, "simulated_s": self.duration,
-                "path_error_m": self.path_error, "operator_saturation": self.saturation}
+                "path_error_m": self.path_error, "operator_saturation": self.saturation,
+                "switches": [{"t": t, "event": e} for t, e in self.events]}
 
 
 class Models:
@@ -112,8 +147,10 @@ class Plant:
     yet enabled): the operator rests at the start posture and the sensors are tared.
     """
 
-    def __init__(self, models: Models, config: FusionConfig, seed: int, segments: int) -> None:
+    def __init__(self, models: Models, config: FusionConfig, seed: int, segments: int,
+                 faults: Sequence[Fault] = (), detach: bool = False) -> None:
         arm, exo, human = models.arm, models.exo, models.human
+        self.faults, self.detach = list(faults), detach
         self.arm, self.exo, self.human = arm, exo, human
         self.path = models.path(seed, segments)
         rng = np.random.default_rng([seed, 1])  # sensor noise, independent of the path
@@ -135,6 +172,7 @@ class Plant:
         self.k = 0
         self.released = False
         self.readings = {s: np.zeros(6) for s in self.sensors}
+        self.true_wrench = {s: np.zeros(6) for s in self.sensors}
         self._fext = pin.StdVec_Force()
         for _ in range(human.njoints):
             self._fext.append(pin.Force.Zero())
@@ -153,11 +191,27 @@ class Plant:
         fext = self._fext
         for j in range(human.njoints):
             fext[j] = pin.Force.Zero()
+        t = self.k * self.dt
         for s, cuff in self.cuffs.items():
+            cuff.attached = not (self.detach and not self.streaming(s, t))
             w = cuff.wrench(self.exo_data, self.human_data, exo, human)
+            self.true_wrench[s] = w
             fext[cuff.human_joint] = fext[cuff.human_joint] + cuff.human_force(
                 self.exo_data, self.human_data, w)
             self.readings[s] = self.ft[s].read(w)
+
+    def streaming(self, sensor: str, t: float) -> bool:
+        """Whether a sensor's box sends at ``t`` [s] (not unplugged)."""
+        return not any(f.sensor == sensor and f.active(t) for f in self.faults)
+
+    def delivered(self) -> dict[str, np.ndarray]:
+        """This period's readings of the boxes that send."""
+        t = self.k * self.dt
+        return {s: r for s, r in self.readings.items() if self.streaming(s, t)}
+
+    def stamp(self) -> int:
+        """This period's time [ns] (the simulated clock)."""
+        return int(round(self.k * self.dt * 1e9))
 
     def encoder_counts(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions and velocities as the drives report them (counts, as integers)."""
@@ -203,14 +257,18 @@ class Metrics:
             "t": [], "gamma_hat": [], "gamma_sensors": [], "pointer_exo": [],
             "pointer_human": []} if record else {}
 
-    def add(self, p: Plant, wrenches: list[np.ndarray], gamma: np.ndarray,
+    def add(self, p: Plant, wrenches: dict[str, np.ndarray], gamma: np.ndarray,
             padded: np.ndarray) -> None:
-        """Step k's share: the tared wrenches and Γ̂ the stack used."""
+        """Step k's share: the tared wrenches the stack got, and its Γ̂ and Γ_s.
+
+        An unplugged sensor's cuff still exchanges power: its true wrench counts.
+        """
         k = p.k
         if self.k0 <= k < self.k1:
             i = k - self.k0
             for j, s in enumerate(p.sensors):  # eq. 27 integrand: pairing in the sensor frame
-                self.power[j, i] = float(wrenches[j] @ p.sensor_twist(s))
+                w = wrenches[s] if s in wrenches else p.true_wrench[s]
+                self.power[j, i] = float(w @ p.sensor_twist(s))
             self.stress += actuation_stress(gamma)  # eq. 28
             self.path_error += float(np.linalg.norm(
                 p.human_data.oMf[p.pointer_human].translation - self.intended[i]))
@@ -223,14 +281,16 @@ class Metrics:
             tr["pointer_exo"].append(p.exo_data.oMf[p.pointer_exo].translation.copy())
             tr["pointer_human"].append(p.human_data.oMf[p.pointer_human].translation.copy())
 
-    def result(self, p: Plant, config: FusionConfig, seed: int) -> TrialResult:
+    def result(self, p: Plant, config: FusionConfig, seed: int,
+               events: Sequence[tuple[int, str]] = ()) -> TrialResult:
         n = self.k1 - self.k0
         times = (self.k0 + np.arange(n)) * p.dt
         out = TrialResult(
             sensors=p.sensors, compensate=config.compensate, seed=seed,
             power_exchange={s: mean_power(times, self.power[j]) for j, s in enumerate(p.sensors)},
             actuation_stress=(self.stress / n).tolist(), duration=p.steps * p.dt,
-            path_error=self.path_error / n, saturation=self.saturated / n)
+            path_error=self.path_error / n, saturation=self.saturated / n,
+            events=[(t * 1e-9, e) for t, e in events])
         if self.record:
             out.trace = {k: np.array(v) for k, v in self.trace.items()}
         return out
@@ -245,33 +305,40 @@ class FastStack:
     """The nodes' cycle logic without the middleware, in the graph's order and timing.
 
     Per SYNC: the drives apply the torque of the previous cycle's RPDO
-    (synchronous PDOs) and report the state; ``fusion`` and ``admittance`` run
-    on that joint state; ``pd_bridge`` runs on the reference it produces;
-    ``joint_can`` clips and sends the command for the next SYNC.
+    (synchronous PDOs) and report the state; ``fusion`` (with its sensor
+    health: :class:`~exo_fusion.health.FaultTolerantFusion`, as the node) and
+    ``admittance`` run on that joint state; ``pd_bridge`` runs on the
+    reference it produces, or holds on ``safety/stop``; ``joint_can`` clips and
+    sends the command for the next SYNC.
     """
 
-    def __init__(self, arm: ArmKinematics, config: FusionConfig) -> None:
+    def __init__(self, arm: ArmKinematics, config: FusionConfig,
+                 limits: HealthLimits | None = None) -> None:
         self.arm, self.sensors, dt = arm, config.sensors, config.sample_period
-        model, _, _ = config.build()
-        self.fusion = KalmanFusion(model, config.filter)  # type: ignore[arg-type]
+        self.fusion = FaultTolerantFusion(config, limits or HealthLimits())
         self.admittance = FirstOrderAdmittance(config.time_constant, config.gain, dt)
         self.max_step = arm.velocity_limits * dt
         self.pd = PDController(DEFAULT_STIFFNESS, DEFAULT_DAMPING, arm.effort_limits)
+        self.hold = PDController(DEFAULT_STIFFNESS, DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT)
         self.rad_per_count = np.array([sc.rad_per_count for sc in SCALINGS])
         self.nm_per_permille = np.array([sc.nm_per_permille for sc in SCALINGS])
-        self.padded = np.zeros((len(self.sensors), 7))
+        self.padded = np.zeros((len(self.sensors), 7))  # Γ_s rows of the configured sensors
         self.previous = np.zeros(7)
         self.pending = np.zeros(7)  # the drives' target torque [‰], for the next SYNC
         self.bias = {s: np.zeros(6) for s in self.sensors}
         self._tare = {s: [] for s in self.sensors}  # the ft nodes' tare buffers
         self.gamma = np.zeros(7)
         self.reference: tuple[np.ndarray, np.ndarray] = (np.zeros(7), np.zeros(7))
+        self.stopped = False  # safety/stop seen: the PD bridge holds
+        self._hold_at = np.zeros(7)
+        self._holding = False
+        self._started = False
 
     def rest(self, readings: dict[str, np.ndarray]) -> None:
         """A period before release: the ft nodes stream (their tare buffers fill)."""
-        for s in self.sensors:
+        for s, reading in readings.items():
             buffer = self._tare[s]
-            buffer.append(readings[s].copy())
+            buffer.append(reading.copy())
             del buffer[:-TARE_SAMPLES]
 
     def tare(self) -> None:
@@ -279,41 +346,63 @@ class FastStack:
         for s in self.sensors:
             self.bias[s] = np.mean(self._tare[s], axis=0)
 
+    def sample(self, sensor: str, stamp: int, wrench: np.ndarray) -> None:
+        """A published (tared) wrench [N, N·m] reaches the fusion node."""
+        self.fusion.sample(sensor, stamp, wrench)
+
     def cycle(self, counts: tuple[np.ndarray, np.ndarray], readings: dict[str, np.ndarray],
-              first: bool) -> tuple[np.ndarray, list[np.ndarray]]:
-        """One SYNC: returns the torque the drives apply now [N·m] and the tared wrenches."""
+              stamp: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """One SYNC with the samples the ft nodes published this period (a sensor
+        that is unplugged sends none).
+
+        :returns: the torque the drives apply now [N·m] and the tared wrenches.
+        """
         applied = self.pending * self.nm_per_permille
         q = counts[0] * self.rad_per_count
         dq = counts[1] * self.rad_per_count
-        wrenches = [readings[s] - self.bias[s] for s in self.sensors]
-        self.step(q, dq, wrenches, first)
+        wrenches = {s: r - self.bias[s] for s, r in readings.items()}
+        for s, w in wrenches.items():
+            self.sample(s, stamp, w)
+        self.step(q, dq, stamp)
         return applied, wrenches
 
-    def step(self, q: np.ndarray, dq: np.ndarray, wrenches: list[np.ndarray],
-             first: bool) -> np.ndarray:
-        """fusion, admittance, pd_bridge and joint_can on one joint state [rad, rad/s] and
-        the active sensors' tared wrenches [N, N·m].
+    def step(self, q: np.ndarray, dq: np.ndarray, stamp: int) -> np.ndarray:
+        """fusion, admittance, pd_bridge and joint_can on one joint state [rad, rad/s]
+        stamped ``stamp`` [ns] (the wrenches came in through :meth:`sample`).
 
         :returns: the command [N·m] after joint_can's clip (before the ‰ rounding);
             Γ̂, the sensors' Γ_s and the reference are in :attr:`gamma`,
             :attr:`padded` and :attr:`reference`.
         """
         arm = self.arm
-        # fusion (eqs. 1-2, 8-14), then admittance (eq. 16) on the joint state.
-        arm.sensor_torques_padded(q, self.sensors, wrenches, self.padded)
-        self.gamma = self.fusion.update_padded(self.padded)
-        if first:  # the admittance node starts from the first measured posture
-            start = np.clip(q, arm.lower_limits, arm.upper_limits)
-            self.admittance.reset(start)
-            self.previous[:] = start
-        position = self.admittance.step(self.gamma)
-        limit_reference(position, self.previous, arm.lower_limits, arm.upper_limits,
-                        self.max_step)
-        self.previous[:] = position
-        # pd_bridge on that reference and joint state, with the gravity feed-forward.
-        torque = self.pd.torque(position, self.admittance.velocity, q, dq)
+        state = self.fusion.cycle(stamp)
+        self.padded[:] = 0.0
+        gamma, padded = self.fusion.update(arm, q) if state == "run" else (None, None)
+        if gamma is None:  # no torques: the PD bridge holds where it is (latched on a stop)
+            if not self.stopped and (state != "wait" or not self._holding):
+                self._hold_at[:] = q
+            self.stopped = self.stopped or state != "wait"
+            self._holding = True
+            self.gamma = np.zeros(7)
+            torque = self.hold.torque(self._hold_at, np.zeros(7), q, dq)
+        else:
+            # fusion (eqs. 1-2, 8-14) above, then admittance (eq. 16) on the joint state.
+            self.gamma = gamma
+            for i, s in enumerate(self.fusion.active):
+                self.padded[self.sensors.index(s)] = padded[i]
+            if not self._started:  # the admittance node starts from the first posture
+                start = np.clip(q, arm.lower_limits, arm.upper_limits)
+                self.admittance.reset(start)
+                self.previous[:] = start
+                self._started = True
+            position = self.admittance.step(gamma)
+            limit_reference(position, self.previous, arm.lower_limits, arm.upper_limits,
+                            self.max_step)
+            self.previous[:] = position
+            self.reference = (position, self.admittance.velocity)
+            # pd_bridge on that reference and joint state.
+            torque = self.pd.torque(position, self.admittance.velocity, q, dq)
         torque = np.clip(torque + arm.gravity(q), -self.pd.torque_limit, self.pd.torque_limit)
-        self.reference = (position, self.admittance.velocity)
         # joint_can: clip, then ‰ of rated torque for the next SYNC.
         torque = np.clip(torque, -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)
         self.pending = np.clip(np.rint(torque / self.nm_per_permille), -32768, 32767)
@@ -321,29 +410,33 @@ class FastStack:
 
 
 def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = False,
-              segments: int = 16) -> TrialResult:
+              segments: int = 16, faults: Sequence[Fault] = (), detach: bool = False
+              ) -> TrialResult:
     """Simulate one trial of the task with ``config``'s sensors and filter (fast path).
 
     :param seed: the trial's seed: the operator's path variation, the sensors'
         noise and bias (the same seed gives the same trial in every configuration).
     :param record: keep the time series (for the report's figures).
     :param segments: moves of the task (16 in the paper; fewer for short tests).
+    :param faults: sensors unplugged for a while (they stop streaming).
+    :param detach: an unplugged sensor's cuff comes off too.
     """
-    p = Plant(models, config, seed, segments)
+    p = Plant(models, config, seed, segments, faults, detach)
     stack = FastStack(models.arm, config)
     metrics = Metrics(p, record)
     rest = tare_steps(p.dt)
     zero = np.zeros(7)
     for k in range(p.steps):
         p.measure()
+        readings = p.delivered()
         if k < rest:
-            stack.rest(p.readings)
+            stack.rest(readings)
             p.advance(zero)
             continue
         if k == rest:
             stack.tare()
             p.released = True
-        applied, wrenches = stack.cycle(p.encoder_counts(), p.readings, first=k == rest)
+        applied, wrenches = stack.cycle(p.encoder_counts(), readings, p.stamp())
         metrics.add(p, wrenches, stack.gamma, stack.padded)
         p.advance(applied)
-    return metrics.result(p, config, seed)
+    return metrics.result(p, config, seed, stack.fusion.events)

@@ -73,10 +73,12 @@ class ReplayResult:
     skipped: int = 0  # joint states before the recorded loop ran, or before every wrench
     rms: list[float] = field(default_factory=list)  # [N·m] per joint, re-fused − recorded
     compared: int = 0  # cycles with a recorded Γ̂ of the same stamp
+    events: list[tuple[float, str]] = field(default_factory=list)  # the fusion's switches [s]
 
     def summary(self) -> dict[str, Any]:
         return {"namespace": self.namespace, "cycles": self.cycles, "skipped": self.skipped,
-                "compared": self.compared, "fused_torque_rms": self.rms}
+                "compared": self.compared, "fused_torque_rms": self.rms,
+                "switches": [{"t": t, "event": e} for t, e in self.events]}
 
 
 def replay(bag: str | Path, config: FusionConfig, out: str | Path,
@@ -128,7 +130,9 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                                           f"not deserialise: {exc}") from None
                 writer.write(ch[topic], log_time, raw.data)
                 if topic.endswith("/wrench"):
-                    wrenches[topic.split("/")[-2]] = _wrench(msg)
+                    sensor = topic.split("/")[-2]
+                    wrenches[sensor] = _wrench(msg)
+                    stack.sample(sensor, _stamp(msg), wrenches[sensor])
                     continue
                 try:
                     order = [index[n] for n in msg.name]
@@ -140,19 +144,21 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                         (start is not None and _stamp(msg) < start):
                     result.skipped += 1
                     continue
-                torque = stack.step(q, dq, [wrenches[s] for s in config.sensors],
-                                    first=result.cycles == 0)
+                torque = stack.step(q, dq, _stamp(msg))
                 result.cycles += 1
-                stamp = _stamp(msg)
-                new[stamp] = stack.gamma.copy()
+                _write_state(writer, outs["joint_commands"], log_time, msg, arm, effort=torque)
+                if stack.fusion.safe:
+                    continue  # the replayed loop is in its safe state: no fused output
+                new[_stamp(msg)] = stack.gamma.copy()
                 _write_state(writer, outs["fusion/joint_torques"], log_time, msg, arm,
                              effort=stack.gamma)
                 _write_state(writer, outs["admittance/reference"], log_time, msg, arm,
                              position=stack.reference[0], velocity=stack.reference[1])
-                _write_state(writer, outs["joint_commands"], log_time, msg, arm, effort=torque)
                 for i, s in enumerate(config.sensors):
-                    _write_state(writer, outs[f"fusion/sensor_torques/{s}"], log_time, msg, arm,
-                                 effort=stack.padded[i, :arm.sensor_dofs[s]])
+                    if s in stack.fusion.active:
+                        _write_state(writer, outs[f"fusion/sensor_torques/{s}"], log_time, msg,
+                                     arm, effort=stack.padded[i, :arm.sensor_dofs[s]])
+        result.events = [(t * 1e-9, e) for t, e in stack.fusion.events]
     common = sorted(set(new) & set(recorded))
     result.compared = len(common)
     if common:

@@ -1,0 +1,268 @@
+"""Sensor health and graceful degradation of the fusion (pure: numpy only).
+
+A sensor is faulty when its newest sample is older than ``timeout``, when a
+sample is not finite or beyond the sensor's range (saturation), or when it
+repeats the same value ``freeze_samples`` times in a row (a live Mini40
+always shows a few counts of noise: a frozen value is a dead box or cable
+replaying its last datagram). It is healthy again after ``recovery_time``
+of good samples (hysteresis: no flapping).
+
+:class:`SubsetBank` holds the filter model and steady state of every
+feasible subset of the configured set, precomputed, so that a switch costs
+nothing on the 1 kHz path: the configured set with its own ``compensate``
+choice, every degraded subset with the compensated R̃ (eq. 24) so that
+the admittance dynamics stay those of the full set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .compensation import build_model
+from .kalman import FilterModel, SteadyState
+from .sensors import FusionError, canonical_sensor_set
+
+if TYPE_CHECKING:
+    from .kinematics import ArmKinematics
+    from .params import FusionConfig
+
+#: ATI Mini40 (SI-40-2) range Fx, Fy, Fz [N], Tx, Ty, Tz [N·m] (REFERENCE.md).
+MINI40_RANGE = np.array([40.0, 40.0, 120.0, 2.0, 2.0, 2.0])
+
+
+@dataclass(frozen=True)
+class HealthLimits:
+    """When a sensor is faulty and when it is back.
+
+    :param timeout: [s] no fresh sample for longer than this: faulty.
+    :param recovery_time: [s] of good samples before a faulty sensor is back.
+    :param freeze_samples: this many identical samples in a row: frozen (0: never).
+    :param sensor_range: per axis [N, N·m]; a sample at or beyond it is saturated.
+    """
+
+    timeout: float = 0.005
+    recovery_time: float = 0.5
+    freeze_samples: int = 50
+    sensor_range: tuple[float, ...] = tuple(MINI40_RANGE)
+
+    def __post_init__(self) -> None:
+        if not (self.timeout > 0 and self.recovery_time >= 0 and self.freeze_samples >= 0):
+            raise FusionError("health limits: timeout > 0, recovery_time >= 0 and "
+                              "freeze_samples >= 0 are needed")
+        if len(self.sensor_range) != 6 or not all(v > 0 for v in self.sensor_range):
+            raise FusionError("health limits: sensor_range needs 6 positive values")
+
+
+class SensorMonitor:
+    """The health of one sensor, from its samples' stamps [ns] and values."""
+
+    def __init__(self, limits: HealthLimits) -> None:
+        self.limits = limits
+        self._timeout = int(limits.timeout * 1e9)
+        self._recovery = int(limits.recovery_time * 1e9)
+        self._range = np.asarray(limits.sensor_range, dtype=float)
+        self.last_sample: int | None = None  # stamp of the newest good sample [ns]
+        self.healthy = True
+        self.reason = ""  # why it is (or last was) faulty
+        self._good_since: int | None = None  # first good sample since the last bad one
+        self._last_value: np.ndarray | None = None
+        self._repeats = 0
+        self._bad = ""  # a problem of the newest sample, not yet taken in
+
+    def sample(self, stamp: int, wrench: np.ndarray) -> bool:
+        """Take one sample [N, N·m] stamped ``stamp`` [ns].
+
+        :returns: whether it is good (to be used).
+        """
+        if not np.all(np.isfinite(wrench)):
+            self._bad = "a sample is not finite"
+        elif np.any(np.abs(wrench) >= self._range):
+            self._bad = "a sample is at the sensor's range (saturated)"
+        else:
+            if self._last_value is not None and np.array_equal(wrench, self._last_value):
+                self._repeats += 1
+            else:
+                self._repeats = 0
+                self._last_value = np.array(wrench, dtype=float)
+            n = self.limits.freeze_samples
+            if n and self._repeats + 1 >= n:
+                self._bad = f"the same value {n} times in a row (frozen)"
+            else:
+                self.last_sample = stamp
+                if self._good_since is None:
+                    self._good_since = stamp
+                return True
+        self._good_since = None
+        return False
+
+    def check(self, now: int) -> bool:
+        """Health at ``now`` [ns] (the cycle's joint-state stamp); updates :attr:`healthy`."""
+        if self._bad:
+            self.healthy, self.reason, self._bad = False, self._bad, ""
+            self._good_since = None
+        elif self.last_sample is None or now - self.last_sample > self._timeout:
+            if self.healthy:
+                self.reason = (f"no sample for more than {self.limits.timeout * 1e3:g} ms"
+                               if self.last_sample is not None else "no sample yet")
+            self.healthy = False
+            self._good_since = None
+        elif not self.healthy and self._good_since is not None and \
+                now - self._good_since >= self._recovery:
+            self.healthy = True
+        return self.healthy
+
+
+class SubsetBank:
+    """Filter models of every feasible subset of ``sensors``, computed once.
+
+    :param compensate: the configured set's own choice (eq. 24 or the plain rows of R);
+        the degraded subsets are always compensated.
+    :raises FusionError: when the configured set itself is infeasible.
+    """
+
+    def __init__(self, sensors: tuple[str, ...], noise: dict[str, tuple[float, ...]],
+                 process_noise: tuple[float, ...], sample_period: float, compensate: bool,
+                 takeover: str = "proximal") -> None:
+        self.sensors = canonical_sensor_set(sensors)
+        self.models: dict[tuple[str, ...], tuple[FilterModel, SteadyState]] = {}
+        self.reasons: dict[tuple[str, ...], str] = {}
+        from .kalman import steady_state
+
+        for n in range(len(self.sensors), 0, -1):
+            for subset in combinations(self.sensors, n):
+                own = subset == self.sensors
+                try:
+                    model, _, _ = build_model(subset, noise, process_noise, sample_period,
+                                              compensate if own else True, takeover)  # type: ignore[arg-type]
+                except FusionError as exc:
+                    if own:
+                        raise
+                    self.reasons[subset] = str(exc)
+                    continue
+                self.models[subset] = (model, steady_state(model))
+
+    def get(self, subset: tuple[str, ...]) -> tuple[FilterModel, SteadyState] | None:
+        """The precomputed model of a subset, or None when it is infeasible."""
+        return self.models.get(tuple(subset))
+
+    def why_not(self, subset: tuple[str, ...]) -> str:
+        """Why a subset has no model (its feasibility error)."""
+        if not subset:
+            return "no sensor left"
+        return self.reasons.get(tuple(subset), "not a subset of the configured sensors")
+
+
+class FaultTolerantFusion:
+    """The Kalman fusion over the healthy subset of the configured sensors (pure).
+
+    Per cycle (:meth:`cycle` with the joint state's stamp): a sensor that turned
+    faulty leaves the set, one that is healthy again for ``recovery_time``
+    comes back; the filter takes the subset's precomputed model with Γ̂ and P
+    carried over (no jump). When the remaining set is infeasible (the wrist
+    sensor lost, or both upper and lower) the fusion latches a safe state that
+    only :meth:`reset` clears. :attr:`events` lists every switch as
+    ``(stamp [ns], text)``.
+
+    :raises FusionError: for an infeasible configured set.
+    """
+
+    def __init__(self, config: "FusionConfig", limits: HealthLimits) -> None:
+        from .kalman import KalmanFusion
+        from .sensors import SENSOR_NAMES
+
+        self.limits = limits
+        self.monitors = {s: SensorMonitor(limits) for s in SENSOR_NAMES}
+        self.wrenches = {s: np.zeros(6) for s in SENSOR_NAMES}  # newest good sample each
+        self.events: list[tuple[int, str]] = []
+        self.safe = ""  # why the safe state is latched ("" when it is not)
+        self._started = False
+        self._stamp = 0  # of the current cycle [ns]
+        self._build(config)
+        model, steady = self.bank.models[self.active]
+        self.filter = KalmanFusion(model, config.filter)  # type: ignore[arg-type]
+
+    def _build(self, config: "FusionConfig") -> None:
+        self.config = config
+        self.bank = SubsetBank(config.sensors, dict(config.noise), config.process_noise,
+                               config.sample_period, config.compensate, config.takeover)
+        self.active = config.sensors
+        self._buffers = {subset: np.zeros((len(subset), 7)) for subset in self.bank.models}
+
+    def reconfigure(self, config: "FusionConfig") -> None:
+        """New parameters between two cycles; Γ̂ and P carry over, health is kept."""
+        self._build(config)
+        model, steady = self.bank.models[self.active]
+        self.filter.configure(model, config.filter, steady)  # type: ignore[arg-type]
+
+    def sample(self, sensor: str, stamp: int, wrench: np.ndarray) -> None:
+        """A sensor's sample [N, N·m] at ``stamp`` [ns]; only good values are kept."""
+        if self.monitors[sensor].sample(stamp, wrench):
+            self.wrenches[sensor][:] = wrench
+
+    def cycle(self, stamp: int) -> str:
+        """Health at the start of a cycle: ``"run"``, ``"wait"`` (not every sensor has
+        sent yet; start-up) or ``"safe"`` (latched)."""
+        self._stamp = stamp
+        if self.safe:
+            return "safe"
+        sensors = self.config.sensors
+        if not self._started:
+            if any(self.monitors[s].last_sample is None for s in sensors):
+                return "wait"
+            self._started = True
+        healthy = tuple(s for s in sensors if self.monitors[s].check(stamp))
+        if healthy == self.active:
+            return "run"
+        lost = [s for s in self.active if s not in healthy]
+        back = [s for s in healthy if s not in self.active]
+        what = "; ".join([f"{s} lost ({self.monitors[s].reason})" for s in lost]
+                         + [f"{s} back" for s in back])
+        entry = self.bank.get(healthy)
+        if entry is None:
+            self.safe = f"{what}: {self.bank.why_not(healthy)}"
+            self.events.append((stamp, f"safe state: {self.safe}"))
+            return "safe"
+        self.filter.configure(entry[0], self.config.filter, entry[1])  # type: ignore[arg-type]
+        self.active = healthy
+        tuning = "compensated" if (healthy != sensors or self.config.compensate) else \
+            "uncompensated"
+        self.events.append((stamp, f"{what}: sensors {', '.join(healthy)} ({tuning})"))
+        return "run"
+
+    def update(self, arm: "ArmKinematics", q: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """Eqs. 1-2 and 8-14 on the active sensors' newest good wrenches.
+
+        :returns: (Γ̂ [N·m], the padded Γ_s rows of the active sensors), the filter's
+            and this object's buffers; Γ̂ is None when the filter failed (the safe
+            state is then latched).
+        """
+        padded = self._buffers[self.active]
+        arm.sensor_torques_padded(q, self.active, [self.wrenches[s] for s in self.active], padded)
+        try:
+            return self.filter.update_padded(padded), padded
+        except FusionError as exc:  # numerically lost: stop safely rather than fuse garbage
+            self.safe = f"the filter failed: {exc}"
+            self.events.append((self._stamp, f"safe state: {self.safe}"))
+            return None, padded
+
+    def reset(self, stamp: int) -> str:
+        """Leave the safe state if the healthy sensors make a feasible set.
+
+        :returns: "" when done, else why not.
+        """
+        if not self.safe:
+            return ""
+        healthy = tuple(s for s in self.config.sensors if self.monitors[s].check(stamp))
+        entry = self.bank.get(healthy)
+        if entry is None:
+            return f"still unsafe: {self.bank.why_not(healthy)}"
+        self.filter.configure(entry[0], self.config.filter, entry[1])  # type: ignore[arg-type]
+        self.filter.reset()
+        self.active = healthy
+        self.safe = ""
+        self.events.append((stamp, f"reset: sensors {', '.join(healthy)}"))
+        return ""
