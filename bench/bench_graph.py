@@ -1,73 +1,193 @@
 """One arm's graph in one process against the emulators (``exo bringup --emulate``).
 
-For each control period: the share of SYNC cycles without a complete set of
-joint states ("missed"), and the latency from a joint state's stamp (taken
-by ``joint_can`` when the cycle's TPDOs are in) to the arrival of the
-admittance reference computed from it (fusion + admittance) and to the
-arrival of the torque command (PD bridge), in the same process [ms]. The
-one-process-per-node variant is not measured (the emulated drives would
-need python-can-remote between processes). The last line printed is JSON.
+For each control period, measured by a probe node in the same process:
+
+* ``missed_cycles``: share of the SYNC cycles (``elapsed / period``) whose
+  joint state never reached the probe (joint-state arrival rate against the
+  SYNC rate); ``drive_missed_cycles``: the same from the master's count of
+  complete CAN cycles;
+* ``missed_slots``: share of the SYNC cycles without a torque command back
+  within one period of the cycle's joint state (the loop missed its slot);
+* ``ft_missed_samples``: share of the F/T node's polls (one per period) that
+  published no wrench, for the worst sensor (from the nodes' counters);
+* the latency from a joint state's stamp (taken by ``joint_can`` when the
+  cycle's TPDOs are in) to the arrival of the admittance reference computed
+  from it (fusion + admittance) and of the torque command (PD bridge) [ms];
+* ``cpu_cores``: CPU time of the process over the window / wall time.
+
+The one-process-per-node variant is ``bench_graph_procs.py``, which shares
+:class:`Probe`. The last line printed is JSON.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from exo_bringup.bringup import ArmGraph
-
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "config_a.yaml"
+WRENCH = (2.0, 0.0, 0.0, 0.0, 0.03, 0.0)  # [N, N·m] on the wrist sensor: the arm moves
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int | str = "self") -> float:
+    """utime + stime of a process [s] (``/proc/<pid>/stat``; psutil is not installed)."""
+    with open(f"/proc/{pid}/stat") as f:
+        stat = f.read()
+    fields = stat[stat.rindex(")") + 2:].split()  # the command name may hold spaces
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+class Probe:
+    """A node that counts joint states and times references and commands.
+
+    Arrival is taken in the probe's callback (``time.time()``, the clock the
+    stamps come from), so the probe's own executor delay is included.
+    """
+
+    def __init__(self, context: rclpy.Context, namespace: str, period: float) -> None:
+        self.node = Node("probe", context=context, namespace=namespace)
+        self.period = period
+        self.latency: dict[str, list[float]] = {"reference": [], "command": []}
+        self.joint_states = 0
+        self.drive_cycles: list[tuple[float, int]] = []  # (monotonic [s], master cycles)
+        self.ft_published: dict[str, list[tuple[float, int]]] = {}  # sensor -> (t, count)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # Sensor-data QoS with a deep history: a late probe does not drop joint states.
+        deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(JointState, "joint_states", self._on_joint_state, deep)
+        self.node.create_subscription(JointState, "admittance/reference",
+                                      self._recorder("reference"), reliable)
+        self.node.create_subscription(JointState, "joint_commands",
+                                      self._recorder("command"), reliable)
+        self.node.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics,
+                                      reliable)
+        self.t0 = time.monotonic()
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        self.joint_states += 1
+
+    def _recorder(self, kind: str):
+        values = self.latency[kind]
+
+        def callback(msg: JointState) -> None:
+            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            values.append(time.time() - stamp)
+        return callback
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        # joint_can reports its master's complete cycles, each ft_<sensor> its published
+        # wrenches, once per diagnostics_period.
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if status.name.endswith("joint_can: arm") and "cycles" in values:
+                self.drive_cycles.append((time.monotonic(), int(values["cycles"])))
+            elif status.name.endswith(": Net F/T") and "published" in values:
+                sensor = status.name.split(":")[0].removeprefix("ft_")
+                self.ft_published.setdefault(sensor, []).append(
+                    (time.monotonic(), int(values["published"])))
+
+    def reset(self) -> None:
+        """Start the measurement window."""
+        for values in self.latency.values():
+            values.clear()
+        self.joint_states = 0
+        self.drive_cycles.clear()
+        self.ft_published.clear()
+        self.t0 = time.monotonic()
+
+    def figures(self, elapsed: float) -> dict[str, float]:
+        """The window's figures (see the module docstring)."""
+        slots = elapsed / self.period
+        out = {"period_ms": self.period * 1e3,
+               "joint_states_per_s": self.joint_states / elapsed,
+               "missed_cycles": max(0.0, 1 - self.joint_states / slots)}
+        # From the diagnostics, where there are two reports in the window.
+        if len(self.drive_cycles) >= 2:
+            out["drive_missed_cycles"] = self._missed(self.drive_cycles)
+        ft = [self._missed(reports) for reports in self.ft_published.values() if len(reports) >= 2]
+        if ft:
+            out["ft_missed_samples"] = max(ft)
+        in_time = sum(1 for v in self.latency["command"] if v <= self.period)
+        out["missed_slots"] = max(0.0, 1 - in_time / slots)
+        for kind, values in self.latency.items():
+            ms = np.array(values) * 1e3
+            nan = float("nan")
+            out[f"{kind}s_per_s"] = ms.size / elapsed
+            out[f"{kind}_latency_ms_median"] = float(np.median(ms)) if ms.size else nan
+            out[f"{kind}_latency_ms_p99"] = float(np.percentile(ms, 99)) if ms.size else nan
+        return out
+
+    def _missed(self, reports: list[tuple[float, int]]) -> float:
+        """1 - (counted per period) between the first and the last report."""
+        (t0, c0), (t1, c1) = reports[0], reports[-1]
+        return max(0.0, 1 - (c1 - c0) * self.period / (t1 - t0))
+
+    def destroy(self) -> None:
+        self.node.destroy_node()
 
 
 def measure(period: float, seconds: float) -> dict[str, float]:
+    """One period: warm up 1 s, apply :data:`WRENCH`, measure for ``seconds``."""
+    from exo_bringup.bringup import ArmGraph  # heavy import, only where it runs
+
     graph = ArmGraph(CONFIG, namespace="bench", period=period)
-    latency: dict[str, list[float]] = {"reference": [], "command": []}
-    probe = Node("probe", context=graph.context, namespace="bench")
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-
-    def record(kind: str):
-        def callback(msg: JointState) -> None:
-            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            latency[kind].append(time.time() - stamp)
-        return callback
-
-    probe.create_subscription(JointState, "admittance/reference", record("reference"), qos)
-    probe.create_subscription(JointState, "joint_commands", record("command"), qos)
-    graph.executor.add_node(probe)
+    probe = Probe(graph.context, "bench", period)
+    graph.executor.add_node(probe.node)
     try:
         graph.spin_for(1.0)
-        graph.apply_wrench("wrist", [2.0, 0.0, 0.0, 0.0, 0.03, 0.0])
+        graph.apply_wrench("wrist", WRENCH)
         master = graph.node("joint_can").master
-        c0, t0 = master.cycles, time.monotonic()
-        for v in latency.values():
-            v.clear()
+        ft = [graph.node(f"ft_{s}") for s in graph.config.sensors]
+        probe.reset()
+        c0, cpu0, p0 = master.cycles, cpu_seconds(), [n.published for n in ft]
         graph.spin_for(seconds)
-        cycles, elapsed = master.cycles - c0, time.monotonic() - t0
+        cycles, elapsed = master.cycles - c0, time.monotonic() - probe.t0
+        cpu = cpu_seconds() - cpu0
+        published = [n.published - p for n, p in zip(ft, p0)]
     finally:
-        graph.executor.remove_node(probe)
-        probe.destroy_node()
+        graph.executor.remove_node(probe.node)
+        probe.destroy()
         graph.close()
-    out = {"period_ms": period * 1e3, "missed_cycles": max(0.0, 1 - cycles * period / elapsed)}
-    for kind, values in latency.items():
-        ms = np.array(values) * 1e3
-        out[f"{kind}s_per_s"] = ms.size / elapsed
-        out[f"{kind}_latency_ms_median"] = float(np.median(ms)) if ms.size else float("nan")
-        out[f"{kind}_latency_ms_p99"] = float(np.percentile(ms, 99)) if ms.size else float("nan")
+    out = probe.figures(elapsed)
+    # The nodes' own counters (their diagnostics timers starve at 1 ms in one process).
+    out["drive_missed_cycles"] = max(0.0, 1 - cycles * period / elapsed)
+    out["ft_missed_samples"] = max(0.0, 1 - min(published) * period / elapsed)
+    out["cpu_cores"] = cpu / elapsed
     return out
 
 
-def run(seconds: float = 10.0) -> dict:
-    figures = {f"single_process_{int(p * 1e3)}ms": measure(p, seconds) for p in (0.001, 0.004)}
+def print_figures(figures: dict[str, dict]) -> None:
     for name, value in figures.items():
-        print(f"{name}: " + ", ".join(f"{k} {v:.3g}" for k, v in value.items()))
+        print(f"{name}: " + ", ".join(f"{k} {v:.3g}" for k, v in value.items()
+                                      if isinstance(v, float)), flush=True)
+
+
+def run(seconds: float = 30.0, periods: Sequence[float] = (0.001, 0.004)) -> dict:
+    figures = {f"single_process_{p * 1e3:g}ms": measure(p, seconds) for p in periods}
+    print_figures(figures)
     return figures
 
 
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=30.0, help="window per period [s]")
+    parser.add_argument("--periods", default="1,4", help="control periods [ms], comma-separated")
+    args = parser.parse_args(argv)
+    periods = [float(p) * 1e-3 for p in args.periods.split(",")]
+    print(json.dumps(run(args.seconds, periods)))
+    return 0
+
+
 if __name__ == "__main__":
-    print(json.dumps(run()))
+    raise SystemExit(main())

@@ -2,13 +2,16 @@
 
 The fusion figures sit at the top level (``fusion_step_*_us``,
 ``filterpy_update_us``, ...), the drivers' under ``drivers``, the one-arm
-graph's under ``graph``.
+graph's in one process under ``graph`` and with one process per node under
+``graph_procs`` (``--graph-seconds`` per period, 30 s by default).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -16,14 +19,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_drivers  # noqa: E402
 import bench_fusion  # noqa: E402
 import bench_graph  # noqa: E402
+import bench_graph_procs  # noqa: E402
 
 
-def main() -> int:
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--graph-seconds", type=float, default=30.0,
+                        help="measurement window of each graph benchmark and period [s]")
+    args = parser.parse_args(argv)
     drivers = bench_drivers.run([])
-    graph = bench_graph.run()
+    # The two graph variants back to back, so they see the same machine state.
+    graph = bench_graph.run(args.graph_seconds)
+    graph_procs = bench_graph_procs.run(args.graph_seconds)
     figures = bench_fusion.run([])
     figures["drivers"] = drivers
     figures["graph"] = graph
+    figures["graph_procs"] = graph_procs
     print(json.dumps(figures))
     return 0
 
