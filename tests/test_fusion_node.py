@@ -137,3 +137,45 @@ def test_check_update_is_pure_and_names_the_problem():
     assert config is None and "7 values" in reason
     config, reason = check_update(current, {"filter": "steady_state"})
     assert config is not None and config.filter == "steady_state" and reason == ""
+
+
+def test_losing_the_wrist_stops_safely_until_reset():
+    """The wrist sensor goes quiet: safety/stop (latched) goes true and no torque comes
+    out; ~/reset is refused while it is quiet and accepted once it is back."""
+    from std_msgs.msg import Bool
+    from std_srvs.srv import Trigger
+
+    from exo_admittance.nodes import SAFETY
+
+    h = Harness(freeze_samples=0, recovery_time=0.0)
+    try:
+        stops: list[bool] = []
+        h.peer.create_subscription(Bool, "safety/stop", lambda m: stops.append(m.data), SAFETY)
+        client = h.peer.create_client(Trigger, "fusion/reset")
+        for k in range(3):
+            h.cycle()
+            assert h.wait(lambda: len(h.out) > k)
+        h.cycle(wrench={s: WRENCH[s] for s in ("upper", "lower")})  # no wrist sample...
+        h.wait(lambda: False, timeout=0.02)
+        h.cycle(wrench={s: WRENCH[s] for s in ("upper", "lower")})  # ...for > 5 ms
+        assert h.wait(lambda: stops and stops[-1] is True)
+        assert "wrist" in h.node.fusion.safe and len(h.out) == 3
+
+        def call() -> Trigger.Response:
+            assert h.wait(client.service_is_ready)
+            future = client.call_async(Trigger.Request())
+            assert h.wait(future.done)
+            return future.result()
+
+        refused = call()
+        assert not refused.success and "wrist" in refused.message
+        h.cycle()  # every sensor again: still stopped until someone resets
+        h.wait(lambda: False, timeout=0.05)
+        assert len(h.out) == 3
+        accepted = call()
+        assert accepted.success, accepted.message
+        assert h.wait(lambda: stops[-1] is False)
+        h.cycle()
+        assert h.wait(lambda: len(h.out) == 4)
+    finally:
+        h.close()

@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from conftest import CONFIG, REPO
 from exo_fusion.params import load_config
 from exo_sim.graph import run_graph_trial
-from exo_sim.trial import Models, run_trial
+from exo_sim.trial import Fault, Models, run_trial
 from exo_tools.bag import BagWriter, MissingTopicsError, TypeMismatchError
 from exo_tools.replay import bag_metrics, replay
 
@@ -135,3 +135,19 @@ def test_replay_refuses_bags_without_what_it_needs(tmp_path):
         replay(wrong, config, tmp_path / "out2")
     with pytest.raises(MissingTopicsError, match="wrench"):
         bag_metrics(only_states)
+
+
+def test_a_sensor_fault_through_the_graph_equals_the_fast_path():
+    """The lower box goes quiet for 0.6 s: the fusion node drops it and takes it back
+    exactly when the fast path's pure fault logic does, with the same outputs."""
+    models = Models()
+    params = CONFIG / "config_a.yaml"
+    config = load_config(params)
+    faults = [Fault("lower", 2.0, 2.6)]
+    graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
+                            faults=faults)
+    fast = run_trial(models, config, seed=8, segments=1, record=True, faults=faults)
+    assert [e for _, e in graph.events] == [e for _, e in fast.events]
+    assert [t for t, _ in graph.events] == pytest.approx([2.005, 3.1])
+    for key in ("gamma_hat", "gamma_sensors", "pointer_exo", "torque"):
+        np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)

@@ -54,6 +54,8 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = 
                        False, (1e-4, 10.0)),
     "recovery_time": (HealthLimits.recovery_time, "A faulty sensor comes back after this long [s] of good samples.",
                       False, (0.0, 600.0)),
+    "fault_compensation": (True, "A degraded set runs the compensated R̃ of eq. 24 (false: "
+                           "the lost rows are only dropped, for comparison).", True, None),
     "freeze_samples": (HealthLimits.freeze_samples, "This many identical samples in a row: the sensor is frozen "
                        "(faulty); 0 turns the check off.", False, None),
     "side": ("right", "Arm (right or left): the shipped URDF to load.", True, None),
@@ -108,7 +110,8 @@ class FusionNode(Node):
             raise FusionError(f"refused parameters: {reason}")
         urdf = self.get_parameter("urdf").value or None
         self.arm = ArmKinematics(urdf, side=self.get_parameter("side").value)
-        self.fusion = FaultTolerantFusion(config, self._limits())
+        self.fusion = FaultTolerantFusion(config, self._limits(),
+                                          self.get_parameter("fault_compensation").value)
         self._seen_events = 0
         self._index = {name: j for j, name in enumerate(self.arm.joint_names)}
         self.rejected: dict[str, int] = {"joint_states": 0, "frame_id": 0, "not_finite": 0,

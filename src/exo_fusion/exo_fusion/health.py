@@ -119,14 +119,15 @@ class SensorMonitor:
 class SubsetBank:
     """Filter models of every feasible subset of ``sensors``, computed once.
 
-    :param compensate: the configured set's own choice (eq. 24 or the plain rows of R);
-        the degraded subsets are always compensated.
+    :param compensate: the configured set's own choice (eq. 24 or the plain rows of R).
+    :param degrade_compensated: the degraded subsets' (default: compensated, the point
+        of the method; False only to compare with a plain drop of the lost rows).
     :raises FusionError: when the configured set itself is infeasible.
     """
 
     def __init__(self, sensors: tuple[str, ...], noise: dict[str, tuple[float, ...]],
                  process_noise: tuple[float, ...], sample_period: float, compensate: bool,
-                 takeover: str = "proximal") -> None:
+                 takeover: str = "proximal", degrade_compensated: bool = True) -> None:
         self.sensors = canonical_sensor_set(sensors)
         self.models: dict[tuple[str, ...], tuple[FilterModel, SteadyState]] = {}
         self.reasons: dict[tuple[str, ...], str] = {}
@@ -137,7 +138,8 @@ class SubsetBank:
                 own = subset == self.sensors
                 try:
                     model, _, _ = build_model(subset, noise, process_noise, sample_period,
-                                              compensate if own else True, takeover)  # type: ignore[arg-type]
+                                              compensate if own else degrade_compensated,
+                                              takeover)  # type: ignore[arg-type]
                 except FusionError as exc:
                     if own:
                         raise
@@ -170,11 +172,13 @@ class FaultTolerantFusion:
     :raises FusionError: for an infeasible configured set.
     """
 
-    def __init__(self, config: "FusionConfig", limits: HealthLimits) -> None:
+    def __init__(self, config: "FusionConfig", limits: HealthLimits,
+                 degrade_compensated: bool = True) -> None:
         from .kalman import KalmanFusion
         from .sensors import SENSOR_NAMES
 
         self.limits = limits
+        self.degrade_compensated = degrade_compensated
         self.monitors = {s: SensorMonitor(limits) for s in SENSOR_NAMES}
         self.wrenches = {s: np.zeros(6) for s in SENSOR_NAMES}  # newest good sample each
         self.events: list[tuple[int, str]] = []
@@ -188,7 +192,8 @@ class FaultTolerantFusion:
     def _build(self, config: "FusionConfig") -> None:
         self.config = config
         self.bank = SubsetBank(config.sensors, dict(config.noise), config.process_noise,
-                               config.sample_period, config.compensate, config.takeover)
+                               config.sample_period, config.compensate, config.takeover,
+                               self.degrade_compensated)
         self.active = config.sensors
         self._buffers = {subset: np.zeros((len(subset), 7)) for subset in self.bank.models}
 
@@ -228,8 +233,8 @@ class FaultTolerantFusion:
             return "safe"
         self.filter.configure(entry[0], self.config.filter, entry[1])  # type: ignore[arg-type]
         self.active = healthy
-        tuning = "compensated" if (healthy != sensors or self.config.compensate) else \
-            "uncompensated"
+        compensated = self.degrade_compensated if healthy != sensors else self.config.compensate
+        tuning = "compensated" if compensated else "uncompensated"
         self.events.append((stamp, f"{what}: sensors {', '.join(healthy)} ({tuning})"))
         return "run"
 

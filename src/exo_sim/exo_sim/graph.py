@@ -79,7 +79,8 @@ class LockstepGraph:
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
                  segments: int = 16, record: bool = False, namespace: str = "sim",
                  bag: str | Path | None = None, faults: Sequence[Fault] = (),
-                 detach: bool = False) -> None:
+                 detach: bool = False, fault_compensation: bool = True) -> None:
+        self.fault_compensation = fault_compensation
         self.models, self.config, self.seed = models, config, seed
         self.plant = Plant(models, config, seed, segments, faults, detach)
         self.metrics = Metrics(self.plant, record)
@@ -214,7 +215,9 @@ class LockstepGraph:
 
     def _start_control(self) -> None:
         ns = {"context": self.context, "namespace": self.namespace}
-        overrides = self._sim_time() + [Parameter("compensate", value=self.config.compensate)]
+        overrides = self._sim_time() + [
+            Parameter("compensate", value=self.config.compensate),
+            Parameter("fault_compensation", value=self.fault_compensation)]
         fusion = self._add(FusionNode(parameter_overrides=overrides, **ns))
         admittance = self._add(AdmittanceNode(parameter_overrides=self._sim_time(), **ns))
         pd = self._add(PdBridgeNode(parameter_overrides=self._sim_time(), **ns))
@@ -301,7 +304,7 @@ class LockstepGraph:
                     row = self.sensor_rows[s]
                     if row is not None and _stamp_ns(row) == now:
                         padded[i, :len(row.effort)] = row.effort
-                metrics.add(p, wrenches, gamma, padded)
+                metrics.add(p, wrenches, gamma, padded, self._applied)
             # 3. the plant advances; the clock too
             p.advance(self._applied.copy())
             self._publish_clock(self._now + self.dt_ns)
@@ -364,14 +367,15 @@ class LockstepGraph:
 
 def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, seed: int,
                     segments: int = 16, record: bool = False, bag: str | Path | None = None,
-                    faults: Sequence[Fault] = (), detach: bool = False) -> TrialResult:
+                    faults: Sequence[Fault] = (), detach: bool = False,
+                    fault_compensation: bool = True) -> TrialResult:
     """One trial through the node graph, lock-step (see the module docstring).
 
     :param bag: record the arm's topics (and ``/clock``) into this new bag directory.
     :param faults: sensors unplugged for a while: their boxes stop sending.
     """
     graph = LockstepGraph(models, params, config, seed, segments, record, bag=bag,
-                          faults=faults, detach=detach)
+                          faults=faults, detach=detach, fault_compensation=fault_compensation)
     try:
         return graph.run()
     finally:

@@ -255,10 +255,10 @@ class Metrics:
         self.record = record
         self.trace: dict[str, list[np.ndarray]] = {
             "t": [], "gamma_hat": [], "gamma_sensors": [], "pointer_exo": [],
-            "pointer_human": []} if record else {}
+            "pointer_human": [], "torque": []} if record else {}
 
     def add(self, p: Plant, wrenches: dict[str, np.ndarray], gamma: np.ndarray,
-            padded: np.ndarray) -> None:
+            padded: np.ndarray, applied: np.ndarray) -> None:
         """Step k's share: the tared wrenches the stack got, and its Γ̂ and Γ_s.
 
         An unplugged sensor's cuff still exchanges power: its true wrench counts.
@@ -276,6 +276,7 @@ class Metrics:
         if self.record:
             tr = self.trace
             tr["t"].append(k * p.dt)
+            tr["torque"].append(np.array(applied, dtype=float))
             tr["gamma_hat"].append(np.array(gamma, dtype=float))
             tr["gamma_sensors"].append(np.array(padded, dtype=float))
             tr["pointer_exo"].append(p.exo_data.oMf[p.pointer_exo].translation.copy())
@@ -293,6 +294,8 @@ class Metrics:
             events=[(t * 1e-9, e) for t, e in events])
         if self.record:
             out.trace = {k: np.array(v) for k, v in self.trace.items()}
+            out.trace["power_t"] = times  # [s] eq. 27's integrand per sensor [W], task only
+            out.trace["power"] = self.power.T.copy()
         return out
 
 
@@ -313,9 +316,9 @@ class FastStack:
     """
 
     def __init__(self, arm: ArmKinematics, config: FusionConfig,
-                 limits: HealthLimits | None = None) -> None:
+                 limits: HealthLimits | None = None, fault_compensation: bool = True) -> None:
         self.arm, self.sensors, dt = arm, config.sensors, config.sample_period
-        self.fusion = FaultTolerantFusion(config, limits or HealthLimits())
+        self.fusion = FaultTolerantFusion(config, limits or HealthLimits(), fault_compensation)
         self.admittance = FirstOrderAdmittance(config.time_constant, config.gain, dt)
         self.max_step = arm.velocity_limits * dt
         self.pd = PDController(DEFAULT_STIFFNESS, DEFAULT_DAMPING, arm.effort_limits)
@@ -410,8 +413,8 @@ class FastStack:
 
 
 def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = False,
-              segments: int = 16, faults: Sequence[Fault] = (), detach: bool = False
-              ) -> TrialResult:
+              segments: int = 16, faults: Sequence[Fault] = (), detach: bool = False,
+              fault_compensation: bool = True) -> TrialResult:
     """Simulate one trial of the task with ``config``'s sensors and filter (fast path).
 
     :param seed: the trial's seed: the operator's path variation, the sensors'
@@ -420,9 +423,10 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
     :param segments: moves of the task (16 in the paper; fewer for short tests).
     :param faults: sensors unplugged for a while (they stop streaming).
     :param detach: an unplugged sensor's cuff comes off too.
+    :param fault_compensation: the fusion's degraded sets compensated (eq. 24), or not.
     """
     p = Plant(models, config, seed, segments, faults, detach)
-    stack = FastStack(models.arm, config)
+    stack = FastStack(models.arm, config, fault_compensation=fault_compensation)
     metrics = Metrics(p, record)
     rest = tare_steps(p.dt)
     zero = np.zeros(7)
@@ -437,6 +441,6 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
             stack.tare()
             p.released = True
         applied, wrenches = stack.cycle(p.encoder_counts(), readings, p.stamp())
-        metrics.add(p, wrenches, stack.gamma, stack.padded)
+        metrics.add(p, wrenches, stack.gamma, stack.padded, applied)
         p.advance(applied)
     return metrics.result(p, config, seed, stack.fusion.events)

@@ -9,8 +9,9 @@ Subcommands:
 * ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--seconds S]``:
   one arm's whole graph in one process (with the device emulators).
 * ``exo sim PARAMS_FILE [--no-compensate] [--seed N] [--bag DIR] [--fast]
-  [--segments N] [--json]``: one trial of the paper's task on the simulated
-  arm and operator, through the node graph lock-step (or the fast path).
+  [--segments N] [--fault SENSOR@S[-S]]... [--detach] [--json]``: one trial
+  of the paper's task on the simulated arm and operator, through the node
+  graph lock-step (or the fast path), with sensors unplugged on the way.
 * ``exo experiment [--trials N] [--out DIR] [--json]``: the paper's
   experiment (cases A, B and C compensated and uncompensated), with a
   report, figures and ``results.json``.
@@ -74,7 +75,7 @@ def _sim(args: argparse.Namespace) -> int:
     from exo_fusion.params import load_config
     from exo_fusion.sensors import FusionError
     from exo_sim.task import TaskError
-    from exo_sim.trial import Models, run_trial
+    from exo_sim.trial import Fault, Models, run_trial
 
     try:
         config = load_config(args.params)
@@ -85,19 +86,22 @@ def _sim(args: argparse.Namespace) -> int:
             raise FusionError("--bag records the node graph's topics: not with --fast")
         if not 1 <= args.segments <= 16:
             raise TaskError(f"--segments must be 1-16, not {args.segments}")
-    except (FusionError, TaskError) as exc:
+        faults = [Fault.parse(text) for text in args.fault]
+    except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
     models = Models()
+    faulty = {"faults": faults, "detach": args.detach,
+              "fault_compensation": not args.drop_uncompensated}
     if args.fast:
-        result = run_trial(models, config, args.seed, segments=args.segments)
+        result = run_trial(models, config, args.seed, segments=args.segments, **faulty)
     else:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from exo_sim.graph import LockstepError, run_graph_trial
 
         try:
             result = run_graph_trial(models, args.params, config, args.seed,
-                                     segments=args.segments, bag=args.bag)
+                                     segments=args.segments, bag=args.bag, **faulty)
         except LockstepError as exc:
             print(f"exo sim: {exc}", file=sys.stderr)
             return 1
@@ -113,6 +117,8 @@ def _sim(args: argparse.Namespace) -> int:
                                              for j, v in enumerate(result.actuation_stress)))
     print(f"  pointer path error {result.path_error * 1e3:.1f} mm; operator at a Table I "
           f"limit {result.saturation * 100:.1f} % of the time")
+    for t, event in result.events:
+        print(f"  {t:7.3f} s  {event}")
     if args.bag:
         print(f"  bag: {args.bag}")
     return 0
@@ -237,6 +243,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--segments", type=int, default=16,
                      help="only the first N of the task's 16 moves (default 16)")
     sim.add_argument("--bag", default=None, help="record the graph's topics into this new bag")
+    sim.add_argument("--fault", action="append", default=[], metavar="SENSOR@S[-S]",
+                     help="unplug a sensor at S seconds (until the second S); repeatable")
+    sim.add_argument("--detach", action="store_true",
+                     help="an unplugged sensor's cuff comes off too")
+    sim.add_argument("--drop-uncompensated", action="store_true",
+                     help="degraded sets without eq. 24 (to compare with the method)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.set_defaults(func=_sim)
     exp = sub.add_parser("experiment", help="the paper's experiment on the simulated arm")
