@@ -206,3 +206,33 @@ def test_fault_parsing():
     for bad in ("elbow@1", "upper", "upper@x", "upper@3-2"):
         with pytest.raises(ValueError, match="fault"):
             Fault.parse(bad)
+
+
+def test_stress_above_table_one_is_clamped_then_stops_safely(arm):
+    """Eq. 28's limit: Γ̂ is clamped at stress_limit % of Table I (in the joint's
+    direction), reported once, and the fusion stops after stress_time of it."""
+    from exo_fusion.metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS, actuation_stress
+
+    config = load_config(CONFIG / "config_a.yaml")
+    fusion = FaultTolerantFusion(config, HealthLimits(stress_limit=50.0, stress_time=0.01,
+                                                      freeze_samples=0))
+    q = np.zeros(7)
+    push = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    wrist = np.array([40.0 - 1e-3, 0.0, 0.0, 0.0, 0.0, 0.0])  # a hard push on the grip
+    for k in range(40):
+        for s in config.sensors:
+            fusion.sample(s, k * MS, wrist if s == "wrist" else push)
+        state = fusion.cycle(k * MS)
+        if state != "run":
+            break
+        gamma, _ = fusion.update(arm, q)
+        if gamma is None:
+            break
+        assert np.all(actuation_stress(gamma) <= 50.0 + 1e-9)
+    assert fusion.safe.startswith("actuation stress above 50 %")
+    assert fusion.clamped >= 10
+    clamps = [e for _, e in fusion.events if "clamped" in e]
+    assert len(clamps) == 1  # reported once, not every cycle
+    at_limit = np.isclose(fusion._clamped, 0.5 * POSITIVE_LIMITS) | np.isclose(
+        fusion._clamped, -0.5 * NEGATIVE_LIMITS)
+    assert at_limit.any()  # the last clamped Γ̂ sits on the limit

@@ -179,3 +179,26 @@ def test_losing_the_wrist_stops_safely_until_reset():
         assert h.wait(lambda: len(h.out) == 4)
     finally:
         h.close()
+
+
+def test_an_emergency_stop_from_any_node_latches_the_safe_state():
+    from std_msgs.msg import Bool, String
+
+    from exo_admittance.nodes import SAFETY
+
+    h = Harness(freeze_samples=0)
+    try:
+        stops: list[bool] = []
+        h.peer.create_subscription(Bool, "safety/stop", lambda m: stops.append(m.data), SAFETY)
+        estop = h.peer.create_publisher(String, "safety/emergency_stop", 10)
+        h.cycle()
+        assert h.wait(lambda: len(h.out) == 1)
+        assert h.wait(lambda: estop.get_subscription_count() > 0)
+        estop.publish(String(data="therapist pressed the button"))
+        assert h.wait(lambda: stops and stops[-1] is True)
+        assert "therapist" in h.node.fusion.safe
+        h.cycle()
+        h.wait(lambda: False, timeout=0.05)
+        assert len(h.out) == 1  # nothing fused after the stop
+    finally:
+        h.close()

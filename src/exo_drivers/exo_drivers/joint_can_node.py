@@ -30,6 +30,7 @@ from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from .canopen_master import CiA402Master, JointFeedback, parse_buses
@@ -164,6 +165,8 @@ class JointCanNode(Node):
                                    f"{p['sync_period'] * 1e3:g} ms")
         self._state_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self._estop_pub = self.create_publisher(String, "safety/emergency_stop", QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE))
         # Reliable, depth 1: a backlog of old commands is never replayed.
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(JointState, "joint_commands", self._on_command, reliable)
@@ -252,6 +255,8 @@ class JointCanNode(Node):
 
     def _on_fault(self, reason: str) -> None:
         self.get_logger().error(f"torque off: {reason}")
+        # The whole arm's safe state (the fusion node latches it until ~/reset).
+        self._estop_pub.publish(String(data=f"joint_can: {reason}"))
         self._publish_diagnostics()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -18,7 +18,12 @@ comes back after ``recovery_time`` of good samples. Each switch goes to
 ``fusion/events`` (std_msgs/String) and the log. When the rest is infeasible
 (no wrist sensor, or neither upper nor lower) the node publishes
 ``safety/stop`` = true (latched, transient local) and no more torques until
-``~/reset`` (std_srvs/Trigger) finds a feasible set again.
+``~/reset`` (std_srvs/Trigger) finds a feasible set again. The same safe
+state follows an emergency stop (``safety/emergency_stop``, std_msgs/String
+with the reason, from any node or person, or ``~/emergency_stop``), a
+failure of the filter, and an actuation stress (eq. 28) above
+``stress_limit`` for longer than ``stress_time`` (Γ̂ is clamped at the limit
+meanwhile).
 """
 
 from __future__ import annotations
@@ -56,12 +61,22 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = 
                       False, (0.0, 600.0)),
     "fault_compensation": (True, "A degraded set runs the compensated R̃ of eq. 24 (false: "
                            "the lost rows are only dropped, for comparison).", True, None),
+    "stress_limit": (HealthLimits.stress_limit, "Actuation stress (eq. 28) [% of Table I] at "
+                     "which the fused torque is clamped and reported.", False, (1.0, 1000.0)),
+    "stress_time": (HealthLimits.stress_time, "Clamped for longer than this [s] in a row: "
+                    "the safe state.", False, (0.0, 60.0)),
     "freeze_samples": (HealthLimits.freeze_samples, "This many identical samples in a row: the sensor is frozen "
                        "(faulty); 0 turns the check off.", False, None),
     "side": ("right", "Arm (right or left): the shipped URDF to load.", True, None),
     "urdf": ("", "URDF file of the arm (default: the shipped one of `side`).", True, None),
     "diagnostics_period": (1.0, "Period of the diagnostics message [s].", True, (0.01, 60.0)),
 }
+
+
+#: Node parameters of the sensor watch -> the HealthLimits field they set.
+HEALTH_PARAMETERS = {"sensor_timeout": "timeout", "recovery_time": "recovery_time",
+                     "freeze_samples": "freeze_samples", "stress_limit": "stress_limit",
+                     "stress_time": "stress_time"}
 
 
 def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -137,6 +152,11 @@ class FusionNode(Node):
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._safety_pub.publish(Bool(data=False))
         self.create_service(Trigger, "~/reset", self._on_reset)
+        # Any node or person: a reason on safety/emergency_stop, or this service.
+        self.create_subscription(String, "safety/emergency_stop",
+                                 lambda msg: self._emergency_stop(msg.data or "no reason given"),
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self._out = JointState(name=list(self.arm.joint_names))
         self._sensor_msgs = {s: JointState(name=list(self.arm.joint_names[:self.arm.sensor_dofs[s]]))
                              for s in SENSOR_NAMES}
@@ -158,26 +178,26 @@ class FusionNode(Node):
         return self.fusion.filter
 
     def _limits(self) -> HealthLimits:
-        return HealthLimits(timeout=self.get_parameter("sensor_timeout").value,
-                            recovery_time=self.get_parameter("recovery_time").value,
-                            freeze_samples=self.get_parameter("freeze_samples").value)
+        return HealthLimits(**{field: self.get_parameter(name).value
+                               for name, field in HEALTH_PARAMETERS.items()})
 
     # --- parameters -------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
-        health = {k: v for k, v in changes.items()
-                  if k in ("sensor_timeout", "recovery_time", "freeze_samples")}
+        health = {k: v for k, v in changes.items() if k in HEALTH_PARAMETERS}
         if "freeze_samples" in health and (isinstance(health["freeze_samples"], bool) or
                                            not isinstance(health["freeze_samples"], int) or
                                            health["freeze_samples"] < 0):
             return SetParametersResult(successful=False,
                                        reason="freeze_samples must be an integer >= 0")
         if health and hasattr(self, "fusion"):
-            limits = self.fusion.limits
-            self._pending_limits = HealthLimits(
-                timeout=health.get("sensor_timeout", limits.timeout),
-                recovery_time=health.get("recovery_time", limits.recovery_time),
-                freeze_samples=health.get("freeze_samples", limits.freeze_samples))
+            current = {name: getattr(self.fusion.limits, field)
+                       for name, field in HEALTH_PARAMETERS.items()}
+            values = {HEALTH_PARAMETERS[k]: v for k, v in {**current, **health}.items()}
+            try:
+                self._pending_limits = HealthLimits(**values)
+            except FusionError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
         if not any(name in SPECS for name in changes):
             return SetParametersResult(successful=True)
         if not self._contract:  # declaring: checked once all are declared
@@ -224,9 +244,7 @@ class FusionNode(Node):
             pending, self._pending = self._pending, None
             self._apply(pending)
         if self._pending_limits is not None:
-            self.fusion.limits = self._pending_limits
-            for monitor in self.fusion.monitors.values():
-                monitor.__init__(self._pending_limits)  # restart the watch with the new limits
+            self.fusion.set_limits(self._pending_limits)
             self._pending_limits = None
         q = self._q
         try:
@@ -275,6 +293,16 @@ class FusionNode(Node):
                 self._safety_pub.publish(Bool(data=True))  # admittance stops, PD holds
             elif text.startswith("reset"):
                 self._safety_pub.publish(Bool(data=False))
+
+    def _emergency_stop(self, reason: str) -> None:
+        self.fusion.stop(f"emergency stop: {reason}")
+        self._publish_events()
+
+    def _on_emergency_stop(self, request: Trigger.Request,
+                           response: Trigger.Response) -> Trigger.Response:
+        self._emergency_stop("~/emergency_stop called")
+        response.success, response.message = True, f"safe state: {self.fusion.safe}"
+        return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """``~/reset``: leave the safe state, if the healthy sensors allow it (an operator's call)."""

@@ -42,12 +42,16 @@ class HealthLimits:
     :param recovery_time: [s] of good samples before a faulty sensor is back.
     :param freeze_samples: this many identical samples in a row: frozen (0: never).
     :param sensor_range: per axis [N, N·m]; a sample at or beyond it is saturated.
+    :param stress_limit: actuation stress (eq. 28) [%] at which Γ̂ is clamped (and reported).
+    :param stress_time: [s] of clamping in a row after which the fusion stops safely.
     """
 
     timeout: float = 0.005
     recovery_time: float = 0.5
     freeze_samples: int = 50
     sensor_range: tuple[float, ...] = tuple(MINI40_RANGE)
+    stress_limit: float = 100.0  # [%] of Table I (eq. 28): Γ̂ is clamped there
+    stress_time: float = 0.5  # [s] clamped longer than this: the safe state
 
     def __post_init__(self) -> None:
         if not (self.timeout > 0 and self.recovery_time >= 0 and self.freeze_samples >= 0):
@@ -55,6 +59,8 @@ class HealthLimits:
                               "freeze_samples >= 0 are needed")
         if len(self.sensor_range) != 6 or not all(v > 0 for v in self.sensor_range):
             raise FusionError("health limits: sensor_range needs 6 positive values")
+        if not (self.stress_limit > 0 and self.stress_time >= 0):
+            raise FusionError("health limits: stress_limit > 0 and stress_time >= 0 are needed")
 
 
 class SensorMonitor:
@@ -185,6 +191,13 @@ class FaultTolerantFusion:
         self.safe = ""  # why the safe state is latched ("" when it is not)
         self._started = False
         self._stamp = 0  # of the current cycle [ns]
+        from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
+
+        self._high = POSITIVE_LIMITS * limits.stress_limit / 100.0
+        self._low = -NEGATIVE_LIMITS * limits.stress_limit / 100.0
+        self._clamped = np.zeros(7)
+        self._clamped_since: int | None = None
+        self.clamped = 0  # cycles with Γ̂ clamped
         self._build(config)
         model, steady = self.bank.models[self.active]
         self.filter = KalmanFusion(model, config.filter)  # type: ignore[arg-type]
@@ -248,11 +261,30 @@ class FaultTolerantFusion:
         padded = self._buffers[self.active]
         arm.sensor_torques_padded(q, self.active, [self.wrenches[s] for s in self.active], padded)
         try:
-            return self.filter.update_padded(padded), padded
+            gamma = self.filter.update_padded(padded)
         except FusionError as exc:  # numerically lost: stop safely rather than fuse garbage
-            self.safe = f"the filter failed: {exc}"
-            self.events.append((self._stamp, f"safe state: {self.safe}"))
-            return None, padded
+            return self.stop(f"the filter failed: {exc}"), padded
+        # Eq. 28's limit: the admittance never gets more than stress_limit % of Table I.
+        np.clip(gamma, self._low, self._high, out=self._clamped)
+        if np.array_equal(self._clamped, gamma):
+            self._clamped_since = None
+            return gamma, padded
+        self.clamped += 1
+        if self._clamped_since is None:
+            self._clamped_since = self._stamp
+            joints = np.flatnonzero(self._clamped != gamma) + 1
+            self.events.append((self._stamp, f"actuation stress above {self.limits.stress_limit:g} %"
+                                f" on joint(s) {', '.join(map(str, joints))}: clamped"))
+        elif self._stamp - self._clamped_since > self.limits.stress_time * 1e9:
+            return self.stop(f"actuation stress above {self.limits.stress_limit:g} % for more "
+                             f"than {self.limits.stress_time:g} s"), padded
+        return self._clamped, padded
+
+    def stop(self, reason: str) -> None:
+        """Latch the safe state (an emergency stop, a failure) with ``reason``."""
+        if not self.safe:
+            self.safe = reason
+            self.events.append((self._stamp, f"safe state: {reason}"))
 
     def reset(self, stamp: int) -> str:
         """Leave the safe state if the healthy sensors make a feasible set.
@@ -269,5 +301,16 @@ class FaultTolerantFusion:
         self.filter.reset()
         self.active = healthy
         self.safe = ""
+        self._clamped_since = None
         self.events.append((stamp, f"reset: sensors {', '.join(healthy)}"))
         return ""
+
+    def set_limits(self, limits: HealthLimits) -> None:
+        """New health limits between two cycles (the sensors' watch starts over)."""
+        from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
+
+        self.limits = limits
+        for monitor in self.monitors.values():
+            monitor.__init__(limits)  # type: ignore[misc]
+        self._high = POSITIVE_LIMITS * limits.stress_limit / 100.0
+        self._low = -NEGATIVE_LIMITS * limits.stress_limit / 100.0
