@@ -3,7 +3,9 @@
 The fusion figures sit at the top level (``fusion_step_*_us``,
 ``filterpy_update_us``, ...), the drivers' under ``drivers``, the one-arm
 graph's in one process under ``graph`` and with one process per node under
-``graph_procs`` (``--graph-seconds`` per period, 30 s by default).
+``graph_procs`` (``--graph-seconds`` per period, 30 s by default), the
+simulation's (fast path and lock-step graph, simulated seconds per wall
+second) under ``sim``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import bench_drivers  # noqa: E402
 import bench_fusion  # noqa: E402
 import bench_graph  # noqa: E402
 import bench_graph_procs  # noqa: E402
+import bench_sim  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -31,10 +34,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     # The two graph variants back to back, so they see the same machine state.
     graph = bench_graph.run(args.graph_seconds)
     graph_procs = bench_graph_procs.run(args.graph_seconds)
+    sim = bench_sim.run()
     figures = bench_fusion.run([])
     figures["drivers"] = drivers
     figures["graph"] = graph
     figures["graph_procs"] = graph_procs
+    figures["sim"] = sim
     print(json.dumps(figures))
     return 0
 

@@ -219,4 +219,4 @@ def test_experiment_writes_report_figures_and_results(tmp_path):
                    "fig7_power_exchange", "fig8_actuation_stress"):
         png = tmp_path / f"{figure}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure in report
-    assert "- B/lower: compensated" in report and "with the paper" in report
+    assert "- B/lower: compensated" in report and "the paper" in report

@@ -173,10 +173,11 @@ def findings(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> lis
         unc = np.mean([r.power_exchange[sensor] for r in results[f"{config}_uncompensated"]])
         lower = comp < unc
         significant = p is not None and p < 0.01
-        verdict = "agrees" if lower and significant else (
-            "same direction, not significant at p < 0.01" if lower else "disagrees")
+        verdict = "agrees with the paper" if lower and significant else (
+            "lower as in the paper, but not significant at p < 0.01" if lower else
+            "disagrees with the paper")
         lines.append(f"- {key}: compensated {comp * 1e3:.2f} mW, uncompensated {unc * 1e3:.2f} mW"
-                     f" (p = {_fmt_p(p)}): {verdict} with the paper (compensated lower, p < 0.01).")
+                     f" (p = {_fmt_p(p)}): {verdict} (compensated lower, p < 0.01).")
     stress_a = np.mean([r.actuation_stress for r in results["A"]], axis=0)
     for config in ("B", "C"):
         dc = np.abs(np.mean([r.actuation_stress for r in results[f"{config}_compensated"]], axis=0)
@@ -230,6 +231,8 @@ def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], ou
         lines.append(f"| {case} | {np.mean([r.path_error for r in rs]) * 1e3:.1f} | "
                      f"{np.mean([r.saturation for r in rs]) * 100:.1f} | "
                      f"{joint1_error(rs[0], case):.4f} |")
-    lines += ["", "## Against the paper", ""] + findings(results, data)
+    lines += ["", "## Against the paper", ""] + findings(results, data) + [
+        "", "Why the simulation differs where it does, with sensitivity runs "
+        "(`--operator-strength`, `--config-dir`): README, section 'The experiment'."]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     (out / "report.md").write_text("\n".join(lines) + "\n")
