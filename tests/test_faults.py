@@ -236,3 +236,11 @@ def test_stress_above_table_one_is_clamped_then_stops_safely(arm):
     at_limit = np.isclose(fusion._clamped, 0.5 * POSITIVE_LIMITS) | np.isclose(
         fusion._clamped, -0.5 * NEGATIVE_LIMITS)
     assert at_limit.any()  # the last clamped Γ̂ sits on the limit
+
+
+def test_a_frozen_sensor_is_dropped_after_freeze_samples(models):
+    """The lower box repeats its last sample from 2 s on: the 50th repeat (2.049 s) drops it."""
+    config = load_config(CONFIG / "config_a.yaml")
+    r = run_trial(models, config, 3, segments=2, faults=[Fault("lower", 2.0, kind="freeze")])
+    (t, event), = r.events
+    assert t == pytest.approx(2.049) and "lower lost" in event and "frozen" in event

@@ -18,6 +18,9 @@ Each period k the simulation
 3. advances the plant one period with the applied torques and publishes
    ``/clock`` = (k+1)·Δt.
 
+With ``realtime`` the periods are paced to the wall clock (never faster
+than 1 kHz), for a person watching the topics; the results are the same.
+
 Nothing depends on wall time, so results do not depend on machine load: the
 same seed gives the same trial, equal to the fast path's (:mod:`exo_sim.trial`)
 to round-off (tests/test_sim_graph.py).
@@ -79,8 +82,10 @@ class LockstepGraph:
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
                  segments: int = 16, record: bool = False, namespace: str = "sim",
                  bag: str | Path | None = None, faults: Sequence[Fault] = (),
-                 detach: bool = False, fault_compensation: bool = True) -> None:
+                 detach: bool = False, fault_compensation: bool = True,
+                 realtime: bool = False) -> None:
         self.fault_compensation = fault_compensation
+        self.realtime = realtime
         self.models, self.config, self.seed = models, config, seed
         self.plant = Plant(models, config, seed, segments, faults, detach)
         self.metrics = Metrics(self.plant, record)
@@ -268,7 +273,12 @@ class LockstepGraph:
         """The whole trial; the same metrics as :func:`exo_sim.trial.run_trial`."""
         p, metrics = self.plant, self.metrics
         rest = tare_steps(p.dt)
+        start = time.monotonic()
         for k in range(p.steps):
+            if self.realtime:  # never ahead of the wall clock (for a person watching)
+                ahead = start + k * p.dt - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)
             p.measure()
             if k == rest:
                 self._tare()
@@ -368,14 +378,17 @@ class LockstepGraph:
 def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, seed: int,
                     segments: int = 16, record: bool = False, bag: str | Path | None = None,
                     faults: Sequence[Fault] = (), detach: bool = False,
-                    fault_compensation: bool = True) -> TrialResult:
+                    fault_compensation: bool = True, realtime: bool = False) -> TrialResult:
     """One trial through the node graph, lock-step (see the module docstring).
 
     :param bag: record the arm's topics (and ``/clock``) into this new bag directory.
     :param faults: sensors unplugged for a while: their boxes stop sending.
+    :param realtime: pace the periods to the wall clock (1 kHz at most; the
+        results are the same, the graph only waits).
     """
     graph = LockstepGraph(models, params, config, seed, segments, record, bag=bag,
-                          faults=faults, detach=detach, fault_compensation=fault_compensation)
+                          faults=faults, detach=detach, fault_compensation=fault_compensation,
+                          realtime=realtime)
     try:
         return graph.run()
     finally:

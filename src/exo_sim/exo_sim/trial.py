@@ -52,14 +52,16 @@ TARE_TIME = 0.5  # [s] at rest, controller holding, before the admittance starts
 
 
 class Fault(NamedTuple):
-    """A sensor unplugged from ``start`` [s] to ``end`` [s] (None: for good)."""
+    """A sensor fault from ``start`` [s] to ``end`` [s] (None: for good): ``unplug``
+    (the box stops sending) or ``freeze`` (it keeps sending its last sample)."""
 
     sensor: str
     start: float
     end: float | None = None
+    kind: str = "unplug"
 
     @classmethod
-    def parse(cls, text: str) -> Fault:
+    def parse(cls, text: str, kind: str = "unplug") -> Fault:
         """``SENSOR@SECONDS`` or ``SENSOR@SECONDS-SECONDS``.
 
         :raises ValueError: naming what is wrong.
@@ -70,7 +72,7 @@ class Fault(NamedTuple):
                              f"of {', '.join(SENSOR_NAMES)}")
         start, _, end = when.partition("-")
         try:
-            fault = cls(sensor, float(start), float(end) if end else None)
+            fault = cls(sensor, float(start), float(end) if end else None, kind)
         except ValueError:
             raise ValueError(f"fault {text!r}: times must be numbers [s]") from None
         if not (math.isfinite(fault.start) and fault.start >= 0) or \
@@ -173,6 +175,7 @@ class Plant:
         self.released = False
         self.readings = {s: np.zeros(6) for s in self.sensors}
         self.true_wrench = {s: np.zeros(6) for s in self.sensors}
+        self._frozen_at: dict[str, np.ndarray] = {}
         self._fext = pin.StdVec_Force()
         for _ in range(human.njoints):
             self._fext.append(pin.Force.Zero())
@@ -198,11 +201,21 @@ class Plant:
             self.true_wrench[s] = w
             fext[cuff.human_joint] = fext[cuff.human_joint] + cuff.human_force(
                 self.exo_data, self.human_data, w)
-            self.readings[s] = self.ft[s].read(w)
+            reading = self.ft[s].read(w)
+            if self._frozen(s, t):  # the box repeats the sample it had when it froze
+                reading = self._frozen_at.setdefault(s, reading)
+            else:
+                self._frozen_at.pop(s, None)
+            self.readings[s] = reading
 
     def streaming(self, sensor: str, t: float) -> bool:
         """Whether a sensor's box sends at ``t`` [s] (not unplugged)."""
-        return not any(f.sensor == sensor and f.active(t) for f in self.faults)
+        return not any(f.sensor == sensor and f.kind == "unplug" and f.active(t)
+                       for f in self.faults)
+
+    def _frozen(self, sensor: str, t: float) -> bool:
+        return any(f.sensor == sensor and f.kind == "freeze" and f.active(t)
+                   for f in self.faults)
 
     def delivered(self) -> dict[str, np.ndarray]:
         """This period's readings of the boxes that send."""

@@ -71,6 +71,7 @@ def _bringup(args: argparse.Namespace) -> int:
 def _sim(args: argparse.Namespace) -> int:
     import dataclasses
     import os
+    import time
 
     from exo_fusion.params import load_config
     from exo_fusion.sensors import FusionError
@@ -86,7 +87,8 @@ def _sim(args: argparse.Namespace) -> int:
             raise FusionError("--bag records the node graph's topics: not with --fast")
         if not 1 <= args.segments <= 16:
             raise TaskError(f"--segments must be 1-16, not {args.segments}")
-        faults = [Fault.parse(text) for text in args.fault]
+        faults = [Fault.parse(text) for text in args.fault] + [
+            Fault.parse(text, "freeze") for text in args.freeze]
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
@@ -94,14 +96,19 @@ def _sim(args: argparse.Namespace) -> int:
     faulty = {"faults": faults, "detach": args.detach,
               "fault_compensation": not args.drop_uncompensated}
     if args.fast:
+        wall = time.monotonic()
         result = run_trial(models, config, args.seed, segments=args.segments, **faulty)
+        wall = time.monotonic() - wall
     else:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         from exo_sim.graph import LockstepError, run_graph_trial
 
         try:
+            wall = time.monotonic()
             result = run_graph_trial(models, args.params, config, args.seed,
-                                     segments=args.segments, bag=args.bag, **faulty)
+                                     segments=args.segments, bag=args.bag,
+                                     realtime=args.realtime, **faulty)
+            wall = time.monotonic() - wall
         except LockstepError as exc:
             print(f"exo sim: {exc}", file=sys.stderr)
             return 1
@@ -110,7 +117,8 @@ def _sim(args: argparse.Namespace) -> int:
         return 0
     print(f"exo sim: {args.params}: sensors {', '.join(config.sensors)}, "
           f"{'compensated' if config.compensate else 'uncompensated'}, seed {args.seed}, "
-          f"{result.duration:.1f} s simulated {'(fast path)' if args.fast else '(node graph)'}")
+          f"{result.duration:.1f} s simulated {'(fast path)' if args.fast else '(node graph)'}"
+          f" in {wall:.1f} s ({result.duration / wall:.2f}× real time)")
     for sensor, power in result.power_exchange.items():
         print(f"  power exchange {sensor:5s} {power * 1e3:8.3f} mW")
     print("  actuation stress [%] " + " ".join(f"J{j + 1} {v:.2f}"
@@ -243,8 +251,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--segments", type=int, default=16,
                      help="only the first N of the task's 16 moves (default 16)")
     sim.add_argument("--bag", default=None, help="record the graph's topics into this new bag")
+    sim.add_argument("--realtime", action="store_true",
+                     help="pace the graph to the wall clock (never faster than real time)")
     sim.add_argument("--fault", action="append", default=[], metavar="SENSOR@S[-S]",
                      help="unplug a sensor at S seconds (until the second S); repeatable")
+    sim.add_argument("--freeze", action="append", default=[], metavar="SENSOR@S[-S]",
+                     help="a sensor's box repeats its last sample from S seconds on; repeatable")
     sim.add_argument("--detach", action="store_true",
                      help="an unplugged sensor's cuff comes off too")
     sim.add_argument("--drop-uncompensated", action="store_true",
