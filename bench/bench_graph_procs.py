@@ -313,11 +313,9 @@ def start_graph(children: Children, period: float, buses: int,
         "joint_can": ["joint_can_node", ("can_interface", "remote"), ("buses", bus_specs),
                       ("cycle_timeout", 1.0), ("heartbeat_timeout", 2.0),
                       ("sync_period", period), ("command_timeout", 10 * period)],
-        # As ArmGraph: late samples are not sensor faults, exact constants not frozen ones
-        # (max_wrench_age for the fusion node before the health checks; rclpy ignores
-        # an override the node does not declare).
+        # As ArmGraph: late samples are not sensor faults, exact constants not frozen ones.
         "fusion": ["fusion_node", *loop, ("sensor_timeout", max(0.25, 25 * period)),
-                   ("freeze_samples", 0), ("max_wrench_age", 5 * period)],
+                   ("freeze_samples", 0)],
         "admittance": ["admittance_node", *loop],
         # The emulated JointPlant is weightless: no gravity feed-forward (as ArmGraph).
         "pd_bridge": ["pd_bridge_node", ("input_timeout", 10 * period),

@@ -85,3 +85,15 @@ def test_pd_law_properties(rng):
     assert np.all(np.sign(pd.torque(e, zero, zero, zero)) == np.sign(e))
     with pytest.raises(AdmittanceError, match="torque_limit"):
         PDController(np.ones(7), np.ones(7), np.zeros(7))
+
+
+def test_stop_at_limits_zeroes_only_the_velocity_past_a_limit():
+    from exo_admittance.admittance import stop_at_limits
+
+    lower, upper = np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
+    position = np.array([0.0, 1.0, 0.5])
+    velocity = np.array([-0.3, 0.4, -0.2])
+    stop_at_limits(velocity, position, lower, upper)
+    np.testing.assert_array_equal(velocity, [0.0, 0.0, -0.2])
+    velocity = np.array([0.3, -0.4, 0.2])  # away from the limits: kept
+    np.testing.assert_array_equal(stop_at_limits(velocity, position, lower, upper), [0.3, -0.4, 0.2])

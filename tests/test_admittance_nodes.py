@@ -66,7 +66,9 @@ def adm():
 
 @pytest.fixture
 def pd():
-    h = Harness(PdBridgeNode)
+    # Messages here are hand-sent over DDS on a shared machine: a timeout of 0.5 s (the
+    # default, 5 ms, is for a 1 kHz loop) keeps "fresh" independent of machine load.
+    h = Harness(PdBridgeNode, input_timeout=0.5)
     yield h
     h.close()
 
@@ -138,7 +140,7 @@ def test_pd_bridge_gravity_feed_forward_can_be_switched_off(pd):
 def test_pd_bridge_holds_with_bounded_torque_on_a_stale_reference(pd):
     pd.send(pd.refs, position=START + 0.5, velocity=[0] * 7)  # far away, then it goes stale
     assert pd.wait(lambda: pd.node._ref_time is not None)
-    time.sleep(0.05)  # older than input_timeout (20 ms)
+    time.sleep(0.6)  # older than input_timeout (0.5 s)
     for k, offset in enumerate((0.0, 0.02, 0.04)):  # the arm drifts; the bridge pulls back
         pd.send(pd.js, position=START + offset, velocity=[0] * 7)
         assert pd.wait(lambda: len(pd.received) > k)
@@ -157,3 +159,23 @@ def test_bad_parameters_are_refused(adm, pd):
     assert not result.successful and "7 values" in result.reason
     assert pd.node.set_parameters([Parameter("stiffness", value=[100.0] * 7)])[0].successful
     np.testing.assert_array_equal(pd.node.pd.stiffness, np.full(7, 100.0))
+
+
+def test_pd_bridge_restarted_into_a_stop_holds_where_the_arm_is():
+    """safety/stop is latched: a PD bridge that starts after it gets it before any joint
+    state and must hold the first measured posture, not the zero one."""
+    from std_msgs.msg import Bool
+
+    from exo_admittance.nodes import SAFETY
+
+    h = Harness(PdBridgeNode, input_timeout=0.5)
+    try:
+        stop = h.peer.create_publisher(Bool, "safety/stop", SAFETY)
+        stop.publish(Bool(data=True))
+        assert h.wait(lambda: h.node.stopped)
+        h.send(h.js, position=START, velocity=[0] * 7)
+        assert h.wait(lambda: h.received)
+        np.testing.assert_allclose(h.node._hold_at, START)
+        np.testing.assert_allclose(h.received[-1].effort, _weight(h, START), atol=1e-9)
+    finally:
+        h.close()

@@ -151,3 +151,20 @@ def test_a_sensor_fault_through_the_graph_equals_the_fast_path():
     assert [t for t, _ in graph.events] == pytest.approx([2.005, 3.1])
     for key in ("gamma_hat", "gamma_sensors", "pointer_exo", "torque"):
         np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)
+
+
+def test_the_safe_state_through_the_graph_equals_the_fast_path():
+    """The wrist box goes quiet in configuration B: safety/stop stops the admittance and
+    the PD bridge holds, in the graph exactly as in the fast path."""
+    models = Models()
+    params = CONFIG / "config_b.yaml"
+    config = load_config(params)
+    faults = [Fault("wrist", 2.0)]
+    graph = run_graph_trial(models, params, config, seed=9, segments=1, record=True,
+                            faults=faults)
+    fast = run_trial(models, config, seed=9, segments=1, record=True, faults=faults)
+    assert [e for _, e in graph.events] == [e for _, e in fast.events]
+    (t, event), = fast.events
+    assert t == pytest.approx(2.005) and event.startswith("safe state")
+    for key in ("gamma_hat", "pointer_exo", "torque"):
+        np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)

@@ -112,3 +112,14 @@ def limit_reference(position: np.ndarray, previous: np.ndarray, lower: np.ndarra
     np.clip(position, previous - max_step, previous + max_step, out=position)
     np.clip(position, lower, upper, out=position)
     return bool(np.any(position != before))
+
+
+def stop_at_limits(velocity: np.ndarray, position: np.ndarray, lower: np.ndarray,
+                   upper: np.ndarray) -> np.ndarray:
+    """Zero, in place, a reference velocity [rad/s] that points past a joint limit the
+    (clamped) reference position [rad] sits on, so the PD damping does not push there.
+
+    :returns: ``velocity``.
+    """
+    velocity[((position <= lower) & (velocity < 0)) | ((position >= upper) & (velocity > 0))] = 0.0
+    return velocity

@@ -10,7 +10,8 @@
   computed when the reference of the newest joint state arrives (so the
   command goes out in the same cycle as its joint state).
   With a reference or joint state older than ``input_timeout`` it holds the
-  last measured posture with at most ``hold_torque_limit``, never a jump.
+  last measured posture with at most ``hold_torque_limit`` (plus the arm's
+  weight, within the effort limits), never a jump.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from exo_drivers.executor import run_node
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.params import SPECS, ParameterError, check_value
 
-from .admittance import AdmittanceError, FirstOrderAdmittance, limit_reference
+from .admittance import AdmittanceError, FirstOrderAdmittance, limit_reference, stop_at_limits
 from .pd import DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS, PDController
 
 N = 7
@@ -153,10 +154,12 @@ class AdmittanceNode(Node):
                            self.arm.upper_limits, self._max_step):
             self.clamped += 1
         self._previous[:] = position
+        velocity = stop_at_limits(self.model.velocity, position, self.arm.lower_limits,
+                                  self.arm.upper_limits)
         out = self._msg
         out.header.stamp = msg.header.stamp
         out.position = position.tolist()
-        out.velocity = self.model.velocity.tolist()
+        out.velocity = velocity.tolist()
         self._pub.publish(out)
 
 
@@ -175,7 +178,9 @@ class PdBridgeNode(Node):
                  "Torque bound [N·m] while holding on stale input.")
         _declare(self, "gravity_compensation", True, "Add the arm's own gravity torque g(θ) "
                  "(URDF masses) to the PD torque: the non-back-drivable joints still lift the arm.")
-        _declare(self, "input_timeout", 0.02, "A reference or joint state older than this [s] "
+        # Shorter than joint_can's command_timeout (10 ms): the hold (with the arm's
+        # weight) goes out before the drives would fall back to zero torque.
+        _declare(self, "input_timeout", 0.005, "A reference or joint state older than this [s] "
                  "is stale: hold position.", bounds=(0.001, 1.0))
         g = {n: self.get_parameter(n).value for n in ("stiffness", "damping", "torque_limit",
                                                       "hold_torque_limit")}
@@ -228,8 +233,11 @@ class PdBridgeNode(Node):
         stop = bool(msg.data)
         if stop and not self.stopped:
             self.stopped = True
-            self._hold_at[:] = self._q  # hold here, with bounded torque, from now on
-            self._hold_set = self.holding = True
+            # Hold here from now on (or, before any joint state, where the first one says).
+            self._hold_set = self._js_time is not None
+            if self._hold_set:
+                self._hold_at[:] = self._q
+            self.holding = True
             self.get_logger().error("safety stop: holding position")
             if self._js_time is not None:  # this cycle's command, not the next one's
                 self._publish(self.hold.torque(self._hold_at, self._zero, self._q, self._dq),
@@ -267,7 +275,7 @@ class PdBridgeNode(Node):
         self._js_time, self._js_stamp = now, msg.header.stamp
         if not self.stopped and self._ref_time is not None and now - self._ref_time <= self._timeout:
             return  # the reference computed from this joint state brings the command
-        if not self._hold_set and not self.stopped:  # hold where the arm is when input went stale
+        if not self._hold_set:  # hold where the arm is when the input went stale (or stopped)
             self._hold_at[:] = self._q
             self._hold_set = True
             if self._ref_time is not None:

@@ -114,7 +114,7 @@ class ArmGraph:
         self.nodes.append(FusionNode(parameter_overrides=loop + age, **ns))
         self.nodes.append(AdmittanceNode(parameter_overrides=loop, **ns))
         # The emulated JointPlant is weightless: no gravity feed-forward.
-        stale = [Parameter("input_timeout", value=10 * self.period),
+        stale = [Parameter("input_timeout", value=5 * self.period),  # < command_timeout
                  Parameter("gravity_compensation", value=False)] if emulate else []
         self.nodes.append(PdBridgeNode(parameter_overrides=stale, **ns))
 

@@ -47,7 +47,7 @@ from sensor_msgs.msg import JointState
 
 from exo_drivers.executor import run_node
 
-from .health import FaultTolerantFusion, HealthLimits
+from .health import HEALTH_PARAMETERS, FaultTolerantFusion, HealthLimits
 from .kinematics import ArmKinematics
 from .params import PARAMETERS, SPECS, FusionConfig, ParameterSpec, check_value, validate
 from .sensors import SENSOR_NAMES, FusionError
@@ -71,12 +71,6 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = 
     "urdf": ("", "URDF file of the arm (default: the shipped one of `side`).", True, None),
     "diagnostics_period": (1.0, "Period of the diagnostics message [s].", True, (0.01, 60.0)),
 }
-
-
-#: Node parameters of the sensor watch -> the HealthLimits field they set.
-HEALTH_PARAMETERS = {"sensor_timeout": "timeout", "recovery_time": "recovery_time",
-                     "freeze_samples": "freeze_samples", "stress_limit": "stress_limit",
-                     "stress_time": "stress_time"}
 
 
 def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -150,7 +144,8 @@ class FusionNode(Node):
         self._safety_pub = self.create_publisher(Bool, "safety/stop", QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self._safety_pub.publish(Bool(data=False))
+        # Nothing is published at start: a stop latched before a restart of this node
+        # stays in force at the admittance and PD nodes until an operator's ~/reset.
         self.create_service(Trigger, "~/reset", self._on_reset)
         # Any node or person: a reason on safety/emergency_stop, or this service.
         self.create_subscription(String, "safety/emergency_stop",
@@ -190,15 +185,18 @@ class FusionNode(Node):
                                            health["freeze_samples"] < 0):
             return SetParametersResult(successful=False,
                                        reason="freeze_samples must be an integer >= 0")
+        limits = None
         if health and hasattr(self, "fusion"):
-            current = {name: getattr(self.fusion.limits, field)
-                       for name, field in HEALTH_PARAMETERS.items()}
+            base = self._pending_limits or self.fusion.limits  # an earlier change not yet in
+            current = {name: getattr(base, field) for name, field in HEALTH_PARAMETERS.items()}
             values = {HEALTH_PARAMETERS[k]: v for k, v in {**current, **health}.items()}
             try:
-                self._pending_limits = HealthLimits(**values)
+                limits = HealthLimits(**values)
             except FusionError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
         if not any(name in SPECS for name in changes):
+            if limits is not None:
+                self._pending_limits = limits
             return SetParametersResult(successful=True)
         if not self._contract:  # declaring: checked once all are declared
             spec_changes = {k: v for k, v in changes.items() if k in SPECS}
@@ -213,6 +211,8 @@ class FusionNode(Node):
             return SetParametersResult(successful=False, reason=reason)
         self._contract.update({k: v for k, v in changes.items() if k in SPECS})
         self._pending = config  # taken in at the start of the next cycle
+        if limits is not None:  # only with the rest of the accepted change
+            self._pending_limits = limits
         return SetParametersResult(successful=True)
 
     def _apply(self, config: FusionConfig) -> None:
@@ -306,8 +306,9 @@ class FusionNode(Node):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """``~/reset``: leave the safe state, if the healthy sensors allow it (an operator's call)."""
-        if not self.fusion.safe:
-            response.success, response.message = True, "not in the safe state"
+        if not self.fusion.safe:  # (e.g. after a restart of this node): lift any stop
+            self._safety_pub.publish(Bool(data=False))
+            response.success, response.message = True, "not in the safe state; stop lifted"
             return response
         why = self.fusion.reset(self._last_stamp)
         self._publish_events()

@@ -1,7 +1,9 @@
 """Sensor health and graceful degradation of the fusion (pure: numpy only).
 
 A sensor is faulty when its newest sample is older than ``timeout``, when a
-sample is not finite or beyond the sensor's range (saturation), or when it
+sample is not finite or beyond the sensor's range (a second line of defence:
+the samples are tared, and the F/T node already drops those the box flags
+as saturated), or when it
 repeats the same value ``freeze_samples`` times in a row (a live Mini40
 always shows a few counts of noise: a frozen value is a dead box or cable
 replaying its last datagram). It is healthy again after ``recovery_time``
@@ -18,7 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from itertools import combinations
-from typing import TYPE_CHECKING
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -63,14 +66,29 @@ class HealthLimits:
             raise FusionError("health limits: stress_limit > 0 and stress_time >= 0 are needed")
 
 
+#: Node parameters of the sensor watch -> the HealthLimits field they set.
+HEALTH_PARAMETERS = {"sensor_timeout": "timeout", "recovery_time": "recovery_time",
+                     "freeze_samples": "freeze_samples", "stress_limit": "stress_limit",
+                     "stress_time": "stress_time"}
+
+
+def limits_from(values: Mapping[str, Any]) -> HealthLimits:
+    """HealthLimits from node parameter values (a parameter file's), defaults for the rest.
+
+    :raises FusionError: for values HealthLimits refuses.
+    """
+    try:
+        return HealthLimits(**{field: values[name] for name, field in HEALTH_PARAMETERS.items()
+                               if name in values})
+    except TypeError as exc:
+        raise FusionError(f"health parameters: {exc}") from None
+
+
 class SensorMonitor:
     """The health of one sensor, from its samples' stamps [ns] and values."""
 
     def __init__(self, limits: HealthLimits) -> None:
-        self.limits = limits
-        self._timeout = int(limits.timeout * 1e9)
-        self._recovery = int(limits.recovery_time * 1e9)
-        self._range = np.asarray(limits.sensor_range, dtype=float)
+        self.set_limits(limits)
         self.last_sample: int | None = None  # stamp of the newest good sample [ns]
         self.healthy = True
         self.reason = ""  # why it is (or last was) faulty
@@ -78,6 +96,13 @@ class SensorMonitor:
         self._last_value: np.ndarray | None = None
         self._repeats = 0
         self._bad = ""  # a problem of the newest sample, not yet taken in
+
+    def set_limits(self, limits: HealthLimits) -> None:
+        """New limits from the next check on; the sensor's state is kept."""
+        self.limits = limits
+        self._timeout = int(limits.timeout * 1e9)
+        self._recovery = int(limits.recovery_time * 1e9)
+        self._range = np.asarray(limits.sensor_range, dtype=float)
 
     def sample(self, stamp: int, wrench: np.ndarray) -> bool:
         """Take one sample [N, N·m] stamped ``stamp`` [ns].
@@ -101,6 +126,8 @@ class SensorMonitor:
                 self.last_sample = stamp
                 if self._good_since is None:
                     self._good_since = stamp
+                if not self.healthy:
+                    self._bad = ""  # already taken in: good samples count toward recovery
                 return True
         self._good_since = None
         return False
@@ -191,6 +218,7 @@ class FaultTolerantFusion:
         self.safe = ""  # why the safe state is latched ("" when it is not)
         self._started = False
         self._stamp = 0  # of the current cycle [ns]
+        self.state = ""  # of the last cycle: run, wait or safe
         from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
 
         self._high = POSITIVE_LIMITS * limits.stress_limit / 100.0
@@ -225,6 +253,10 @@ class FaultTolerantFusion:
         """Health at the start of a cycle: ``"run"``, ``"wait"`` (not every sensor has
         sent yet; start-up) or ``"safe"`` (latched)."""
         self._stamp = stamp
+        self.state = self._cycle(stamp)
+        return self.state
+
+    def _cycle(self, stamp: int) -> str:
         if self.safe:
             return "safe"
         sensors = self.config.sensors
@@ -311,6 +343,6 @@ class FaultTolerantFusion:
 
         self.limits = limits
         for monitor in self.monitors.values():
-            monitor.__init__(limits)  # type: ignore[misc]
+            monitor.set_limits(limits)
         self._high = POSITIVE_LIMITS * limits.stress_limit / 100.0
         self._low = -NEGATIVE_LIMITS * limits.stress_limit / 100.0

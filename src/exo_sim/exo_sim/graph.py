@@ -360,6 +360,12 @@ class LockstepGraph:
             self.executor.remove_node(node)
             node.destroy_node()
         self.nodes.clear()
+        sim = getattr(self, "sim", None)
+        if sim is not None:
+            self.executor.remove_node(sim)
+            sim.destroy_node()
+            self.sim = None
+        self.executor.shutdown()
         if self.drive_bus is not None:
             self.drive_bus.close()
             self.drive_bus = None

@@ -29,6 +29,16 @@ def _plt():
 CONFIG_DIR: Path | None = None  # the config files of the run being reported (None: shipped)
 
 
+def _save(fig, out: Path, name: str) -> str:
+    """Write a figure as ``out/name`` (PNG) and release it; returns the name."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def _contributions(case: str) -> dict[str, list[float | None]]:
     from .experiment import case_config
 
@@ -52,11 +62,7 @@ def figure_contributions(out: Path) -> str:
         ax.set_xlabel("joint")
     axes[0].set_ylabel("contribution")
     axes[-1].legend(loc="lower right")
-    fig.tight_layout()
-    name = "fig3_contributions.png"
-    fig.savefig(out / name, dpi=110)
-    plt.close(fig)
-    return name
+    return _save(fig, out, "fig3_contributions.png")
 
 
 def joint1_error(result: TrialResult, case: str) -> float:
@@ -87,11 +93,7 @@ def figure_joint1(results: dict[str, list[TrialResult]], out: Path) -> str:
         ax.set_ylabel("N·m")
     axes[0].legend(fontsize=7, ncol=5, loc="upper right")
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    name = "fig5_joint1_torques.png"
-    fig.savefig(out / name, dpi=110)
-    plt.close(fig)
-    return name
+    return _save(fig, out, "fig5_joint1_torques.png")
 
 
 def figure_paths(results: dict[str, list[TrialResult]], out: Path) -> str:
@@ -108,11 +110,7 @@ def figure_paths(results: dict[str, list[TrialResult]], out: Path) -> str:
         ax.set_xlabel("x [m]")
         ax.set_aspect("equal")
     axes[0].set_ylabel("z [m]")
-    fig.tight_layout()
-    name = "fig6_paths.png"
-    fig.savefig(out / name, dpi=110)
-    plt.close(fig)
-    return name
+    return _save(fig, out, "fig6_paths.png")
 
 
 def figure_power(results: dict[str, list[TrialResult]], out: Path) -> str:
@@ -133,11 +131,7 @@ def figure_power(results: dict[str, list[TrialResult]], out: Path) -> str:
         ax.set_title(f"configuration {title}")
         ax.set_ylabel("mean power exchange [mW]")
         ax.tick_params(axis="x", labelsize=7)
-    fig.tight_layout()
-    name = "fig7_power_exchange.png"
-    fig.savefig(out / name, dpi=110)
-    plt.close(fig)
-    return name
+    return _save(fig, out, "fig7_power_exchange.png")
 
 
 def figure_stress(results: dict[str, list[TrialResult]], out: Path) -> str:
@@ -153,11 +147,7 @@ def figure_stress(results: dict[str, list[TrialResult]], out: Path) -> str:
     ax.set_xlabel("joint")
     ax.set_ylabel("actuation stress [%]")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    name = "fig8_actuation_stress.png"
-    fig.savefig(out / name, dpi=110)
-    plt.close(fig)
-    return name
+    return _save(fig, out, "fig8_actuation_stress.png")
 
 
 def _fmt_p(p: float | None) -> str:

@@ -27,6 +27,7 @@ pure classes the nodes wrap, in the graph's order and with its delays:
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -34,7 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from exo_admittance.admittance import FirstOrderAdmittance, limit_reference
+from exo_admittance.admittance import FirstOrderAdmittance, limit_reference, stop_at_limits
 from exo_admittance.pd import (DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS,
                                 PDController)
 from exo_drivers.cia402 import JointScaling
@@ -70,7 +71,8 @@ class Fault(NamedTuple):
         if sensor not in SENSOR_NAMES or not when:
             raise ValueError(f"fault {text!r}: expected SENSOR@SECONDS[-SECONDS] with a sensor "
                              f"of {', '.join(SENSOR_NAMES)}")
-        start, _, end = when.partition("-")
+        # START-END, where a '-' after an exponent's 'e' is the exponent's sign.
+        start, end = (re.split(r"(?<![eE])-", when, maxsplit=1) + [""])[:2]
         try:
             fault = cls(sensor, float(start), float(end) if end else None, kind)
         except ValueError:
@@ -153,9 +155,12 @@ class Plant:
                  faults: Sequence[Fault] = (), detach: bool = False) -> None:
         arm, exo, human = models.arm, models.exo, models.human
         self.faults, self.detach = list(faults), detach
+        for f in self.faults:  # the tare needs every box before the brakes release
+            if f.start < TARE_TIME:
+                raise ValueError(f"fault {f.sensor}@{f.start:g}: faults start after the tare "
+                                 f"and release at {TARE_TIME:g} s")
         self.arm, self.exo, self.human = arm, exo, human
         self.path = models.path(seed, segments)
-        rng = np.random.default_rng([seed, 1])  # sensor noise, independent of the path
         self.dt = config.sample_period
         self.steps = int(round(self.path.hand.duration / self.dt))
         self.sensors = config.sensors
@@ -164,9 +169,15 @@ class Plant:
         # Cuffs of the sensors in use; the others are detached (paper §IV-B).
         self.cuffs = {s: plant.Cuff(exo, human, arm.frame_names[s], plant.CUFFS[s])
                       for s in self.sensors}
-        noise = {s: (rng.uniform(1.2, 2.2), rng.normal(0.0, 1.0, 6)
-                     * np.array([0.5, 0.5, 1.0, 0.02, 0.02, 0.02])) for s in SENSOR_NAMES}
-        self.ft = {s: plant.ForceSensor(rng, *noise[s]) for s in self.sensors}
+        # One random stream per box, independent of the path and of the other boxes: a
+        # seed gives each sensor the same noise level, bias and noise in every configuration.
+        self.ft = {}
+        for i, s in enumerate(SENSOR_NAMES):
+            rng = np.random.default_rng([seed, 1, i])
+            level, bias = rng.uniform(1.2, 2.2), rng.normal(0.0, 1.0, 6) * np.array(
+                [0.5, 0.5, 1.0, 0.02, 0.02, 0.02])
+            if s in self.sensors:
+                self.ft[s] = plant.ForceSensor(rng, level, bias)
         self.operator = plant.Operator(self.dt, strength=models.operator_strength)
         q0, _ = self.path(0.0)
         self.q_e, self.v_e = np.array(q0), np.zeros(7)
@@ -243,8 +254,9 @@ class Plant:
             a_e = pin.aba(self.exo, self.exo_data, self.q_e, self.v_e,
                           torque - plant.friction(self.v_e))
             self.v_e = self.v_e + dt * a_e
-            self.q_e = np.clip(self.q_e + dt * self.v_e, self.arm.lower_limits,
-                               self.arm.upper_limits)
+            q = self.q_e + dt * self.v_e
+            self.q_e = np.clip(q, self.arm.lower_limits, self.arm.upper_limits)
+            self.v_e = np.where(q == self.q_e, self.v_e, 0.0)  # a hard stop stops the joint
         g_h = pin.computeGeneralizedGravity(self.human, self._human_gravity, self.q_h)
         tau_h = self.operator.torque(self.q_h, self.v_h, self._q_d[k], self._dq_d[k], g_h)
         a_h = pin.aba(self.human, self.human_data, self.q_h, self.v_h, tau_h, self._fext)
@@ -268,7 +280,7 @@ class Metrics:
         self.record = record
         self.trace: dict[str, list[np.ndarray]] = {
             "t": [], "gamma_hat": [], "gamma_sensors": [], "pointer_exo": [],
-            "pointer_human": [], "torque": []} if record else {}
+            "pointer_human": [], "torque": [], "q": []} if record else {}
 
     def add(self, p: Plant, wrenches: dict[str, np.ndarray], gamma: np.ndarray,
             padded: np.ndarray, applied: np.ndarray) -> None:
@@ -290,6 +302,7 @@ class Metrics:
             tr = self.trace
             tr["t"].append(k * p.dt)
             tr["torque"].append(np.array(applied, dtype=float))
+            tr["q"].append(p.q_e.copy())
             tr["gamma_hat"].append(np.array(gamma, dtype=float))
             tr["gamma_sensors"].append(np.array(padded, dtype=float))
             tr["pointer_exo"].append(p.exo_data.oMf[p.pointer_exo].translation.copy())
@@ -415,9 +428,11 @@ class FastStack:
             limit_reference(position, self.previous, arm.lower_limits, arm.upper_limits,
                             self.max_step)
             self.previous[:] = position
-            self.reference = (position, self.admittance.velocity)
+            velocity = stop_at_limits(self.admittance.velocity, position, arm.lower_limits,
+                                      arm.upper_limits)
+            self.reference = (position, velocity)
             # pd_bridge on that reference and joint state.
-            torque = self.pd.torque(position, self.admittance.velocity, q, dq)
+            torque = self.pd.torque(position, velocity, q, dq)
         torque = np.clip(torque + arm.gravity(q), -self.pd.torque_limit, self.pd.torque_limit)
         # joint_can: clip, then ‰ of rated torque for the next SYNC.
         torque = np.clip(torque, -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)

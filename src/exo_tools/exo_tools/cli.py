@@ -29,6 +29,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 EXIT_INVALID = 2
 
@@ -68,27 +69,42 @@ def _bringup(args: argparse.Namespace) -> int:
         return EXIT_INVALID
 
 
-def _sim(args: argparse.Namespace) -> int:
+def _config(args: argparse.Namespace) -> Any:
+    """The parameter file's FusionConfig, uncompensated with ``--no-compensate``.
+
+    :raises FusionError: for a refused file or an infeasible compensation.
+    """
     import dataclasses
+
+    from exo_fusion.params import load_config
+
+    config = load_config(args.params)
+    if args.no_compensate:
+        config = dataclasses.replace(config, compensate=False)
+        config.build()
+    return config
+
+
+def _sim(args: argparse.Namespace) -> int:
     import os
     import time
 
-    from exo_fusion.params import load_config
     from exo_fusion.sensors import FusionError
     from exo_sim.task import TaskError
-    from exo_sim.trial import Fault, Models, run_trial
+    from exo_sim.trial import TARE_TIME, Fault, Models, run_trial
 
     try:
-        config = load_config(args.params)
-        if args.no_compensate:
-            config = dataclasses.replace(config, compensate=False)
-            config.build()
+        config = _config(args)
         if args.fast and args.bag:
             raise FusionError("--bag records the node graph's topics: not with --fast")
         if not 1 <= args.segments <= 16:
             raise TaskError(f"--segments must be 1-16, not {args.segments}")
         faults = [Fault.parse(text) for text in args.fault] + [
             Fault.parse(text, "freeze") for text in args.freeze]
+        for f in faults:
+            if f.start < TARE_TIME:
+                raise TaskError(f"fault {f.sensor}@{f.start:g}: faults start after the tare "
+                                f"and release at {TARE_TIME:g} s")
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
@@ -169,20 +185,19 @@ def _experiment(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    import dataclasses
-
-    from exo_fusion.params import load_config
     from exo_fusion.sensors import FusionError
 
     from .bag import BagError
     from .replay import replay
 
+    from exo_fusion.health import limits_from
+    from exo_fusion.params import read_parameter_file
+
     try:
-        config = load_config(args.params)
-        if args.no_compensate:
-            config = dataclasses.replace(config, compensate=False)
-            config.build()
-        result = replay(args.bag, config, args.out, args.namespace)
+        config = _config(args)
+        node = read_parameter_file(args.params)  # the fusion node's own parameters too
+        result = replay(args.bag, config, args.out, args.namespace, limits_from(node),
+                        bool(node.get("fault_compensation", True)))
     except (FusionError, BagError) as exc:
         print("exo replay: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID

@@ -26,6 +26,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
+from exo_fusion.health import HealthLimits
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
@@ -82,8 +83,12 @@ class ReplayResult:
 
 
 def replay(bag: str | Path, config: FusionConfig, out: str | Path,
-           namespace: str | None = None) -> ReplayResult:
+           namespace: str | None = None, limits: HealthLimits | None = None,
+           fault_compensation: bool = True) -> ReplayResult:
     """Re-run the stack's cycle logic of ``config`` on a bag's joint states and wrenches.
+
+    :param limits: the fusion node's sensor watch (``sensor_timeout``...; default: its
+        defaults). The PD bridge's gains are its defaults.
 
     :raises BagError: for a missing or unreadable bag, missing topics (the
         joint states, a wrench of a sensor ``config`` uses) or wrong types, or
@@ -92,7 +97,7 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
     from exo_sim.trial import FastStack
 
     arm = ArmKinematics()
-    stack = FastStack(arm, config)
+    stack = FastStack(arm, config, limits, fault_compensation)
     with BagReader(bag) as reader:
         ns = find_namespace(reader, namespace)
         inputs = {f"{ns}/joint_states": JOINT_STATE}
