@@ -5,7 +5,7 @@ The fusion figures sit at the top level (``fusion_step_*_us``,
 graph's in one process under ``graph`` and with one process per node under
 ``graph_procs`` (``--graph-seconds`` per period, 30 s by default), the
 simulation's (fast path and lock-step graph, simulated seconds per wall
-second) under ``sim``.
+second) under ``sim``, the upper sensor unplugged mid-trial under ``faults``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_drivers  # noqa: E402
+import bench_faults  # noqa: E402
 import bench_fusion  # noqa: E402
 import bench_graph  # noqa: E402
 import bench_graph_procs  # noqa: E402
@@ -35,11 +36,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     graph = bench_graph.run(args.graph_seconds)
     graph_procs = bench_graph_procs.run(args.graph_seconds)
     sim = bench_sim.run()
+    faults = bench_faults.run()
     figures = bench_fusion.run([])
     figures["drivers"] = drivers
     figures["graph"] = graph
     figures["graph_procs"] = graph_procs
     figures["sim"] = sim
+    figures["faults"] = faults
     print(json.dumps(figures))
     return 0
 

@@ -254,3 +254,30 @@ def test_a_fault_before_the_tare_is_refused(models):
     config = load_config(CONFIG / "config_a.yaml")
     with pytest.raises(ValueError, match="after the tare"):
         run_trial(models, config, 3, segments=1, faults=[Fault("upper", 0.2)])
+
+
+def test_new_limits_keep_the_sensors_state(arm, rng):
+    """A parameter change of the watch (ros2 param set sensor_timeout) is not a fault."""
+    config = load_config(CONFIG / "config_a.yaml")
+    fusion = FaultTolerantFusion(config, HealthLimits())
+    for k in range(20):
+        for s in config.sensors:
+            fusion.sample(s, k * MS, _noisy(rng))
+        assert fusion.cycle(k * MS) == "run"
+    fusion.set_limits(HealthLimits(timeout=0.01))
+    for s in config.sensors:
+        fusion.sample(s, 20 * MS, _noisy(rng))
+    assert fusion.cycle(20 * MS) == "run" and fusion.active == config.sensors
+    assert fusion.monitors["upper"].limits.timeout == 0.01
+
+
+def test_reset_after_a_nan_fault_succeeds_once_the_sensor_is_good_again(arm, rng):
+    config = load_config(CONFIG / "config_b.yaml")
+    fusion = FaultTolerantFusion(config, HealthLimits(recovery_time=0.1))
+    for k in range(300):
+        for s in config.sensors:
+            bad = s == "wrist" and 100 <= k < 200
+            fusion.sample(s, k * MS, np.full(6, np.nan) if bad else _noisy(rng))
+        fusion.cycle(k * MS)
+    assert "wrist" in fusion.safe  # lost at 100 ms, good again from 200 ms
+    assert fusion.reset(300 * MS) == ""  # 100 ms of good samples: the first reset works
