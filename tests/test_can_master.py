@@ -122,6 +122,11 @@ def test_a_silent_drive_takes_the_torque_off(arm):
     by_id[6].muted = True  # still on the bus (heartbeat), but no more TPDOs
     assert wait_for(lambda: (master.check_heartbeats(), master.fault)[1] is not None)
     assert "no complete cycle" in master.fault and "[6]" in master.fault
+    # The master no longer hears the arm: Quick Stop, the drives brake and hold.
+    assert wait_for(lambda: all(by_id[n].state == State.QUICK_STOP_ACTIVE for n in NODE_IDS))
+    by_id[6].muted = False
+    master.reset()  # quick stop active -> disable voltage -> walked back up
+    assert wait_for(lambda: master.command(np.ones(7)) and by_id[6].applied_torque == 10)
 
 
 def test_runs_at_the_default_one_millisecond_cycle():

@@ -388,8 +388,14 @@ class CiA402Master:
         if net is not None:
             net.send_message(self._cob[nid], self._rpdo1.pack(controlword, permille))
 
-    def torque_off(self, reason: str) -> None:
-        """Take the torque off the arm (latched until :meth:`reset`)."""
+    def torque_off(self, reason: str, quick_stop: bool = False) -> None:
+        """Take the torque off the arm (latched until :meth:`reset`).
+
+        :param quick_stop: CiA 402 Quick Stop (the drives brake and hold with their
+            quick-stop option) instead of Disable Operation: when the master no longer
+            hears the arm (no joint states, a lost heartbeat), it cannot hold it itself.
+        """
+        word = cia402.CW_QUICK_STOP if quick_stop else cia402.CW_DISABLE_OPERATION
         with self._tx_lock:
             if self.fault is not None:
                 return
@@ -397,7 +403,7 @@ class CiA402Master:
             self._operational = False
             for j, nid in enumerate(self.node_ids):
                 self._disabling[j] = True
-                self._send(nid, cia402.CW_DISABLE_OPERATION, 0)
+                self._send(nid, word, 0)
         logger.error("torque off: %s", reason)
         if self.on_fault is not None:
             self.on_fault(reason)
@@ -423,11 +429,12 @@ class CiA402Master:
             missing = [self.node_ids[j] for j in range(len(self.node_ids))
                        if not self._last_reported >> j & 1]
             self.torque_off(f"no complete cycle for {silence:.3f} s (missing TPDOs of "
-                            f"drives {missing or 'unknown'})")
+                            f"drives {missing or 'unknown'})", quick_stop=True)
         for nid, st in self.status.items():
             if now - st.last_heartbeat > self.heartbeat_timeout:
                 self.torque_off(f"heartbeat of drive {nid} lost "
-                                f"({now - st.last_heartbeat:.3f} s > {self.heartbeat_timeout} s)")
+                                f"({now - st.last_heartbeat:.3f} s > {self.heartbeat_timeout} s)",
+                                quick_stop=True)
 
     # --- receive threads --------------------------------------------------
     def _count(self, counter: str) -> None:
