@@ -78,7 +78,8 @@ class ArmGraph:
             loop = [Parameter("sample_period", value=self.period)]
         if emulate:
             for s in self.config.sensors:
-                box = NetFTEmulator(rate=1000.0, records_per_packet=1)
+                # At the control rate: a faster box only makes each poll drain stale datagrams.
+                box = NetFTEmulator(rate=1.0 / self.period, records_per_packet=1)
                 self.boxes[s] = box.__enter__()
                 ft_overrides[s] = [Parameter("address", value=box.address[0]),
                                    Parameter("port", value=box.address[1]),

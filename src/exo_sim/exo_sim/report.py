@@ -15,6 +15,7 @@ from .task import markers
 from .trial import TrialResult
 
 JOINTS = [lim.joint for lim in TORQUE_LIMITS]
+SENSOR_COLOURS = {"upper": "C0", "lower": "C1", "wrist": "C2"}
 
 
 def _plt():
@@ -56,7 +57,7 @@ def figure_contributions(out: Path) -> str:
         bottom = np.zeros(7)
         for s in SENSOR_NAMES:
             v = np.array([x or 0.0 for x in share[s]])
-            ax.bar(np.arange(1, 8), v, bottom=bottom, label=s)
+            ax.bar(np.arange(1, 8), v, bottom=bottom, label=s, color=SENSOR_COLOURS[s])
             bottom += v
         ax.set_title(case.replace("_", " "))
         ax.set_xlabel("joint")
@@ -83,15 +84,16 @@ def figure_joint1(results: dict[str, list[TrialResult]], out: Path) -> str:
         t = r.trace["t"]
         share = _contributions(case)
         weights = np.array([share[s][0] for s in r.sensors])
-        for i, s in enumerate(r.sensors):
-            ax.plot(t, r.trace["gamma_sensors"][:, i, 0], lw=0.6, label=f"Γ_{s},1")
+        for i, s in enumerate(r.sensors):  # one colour per sensor in every panel
+            ax.plot(t, r.trace["gamma_sensors"][:, i, 0], lw=0.6, label=f"Γ_{s},1",
+                    color=SENSOR_COLOURS[s])
         ax.plot(t, r.trace["gamma_sensors"][:, :, 0] @ weights, "k--", lw=0.8,
                 label="weighted sum")
         ax.plot(t, r.trace["gamma_hat"][:, 0], "k", lw=1.0, label="Γ̂_1")
         ax.set_title(f"{case.replace('_', ' ')}: error RMS {joint1_error(r, case):.4f} N·m",
                      fontsize=9)
         ax.set_ylabel("N·m")
-    axes[0].legend(fontsize=7, ncol=5, loc="upper right")
+        ax.legend(fontsize=7, ncol=5, loc="upper right")
     axes[-1].set_xlabel("time [s]")
     return _save(fig, out, "fig5_joint1_torques.png")
 
