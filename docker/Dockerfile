@@ -19,6 +19,12 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends can-utils iproute2 \
  && rm -rf /var/lib/apt/lists/*
 
+# What rosdep has no key for (bags, python-can-remote), pinned as in requirements.txt.
+RUN apt-get update && apt-get install -y --no-install-recommends python3-pip \
+ && rm -rf /var/lib/apt/lists/* \
+ && pip3 install --no-cache-dir --break-system-packages \
+      mcap==1.6.0 mcap-ros2-support==0.6.0 rosbags==0.11.9 python-can-remote==0.3.0
+
 RUN source /opt/ros/jazzy/setup.bash && colcon build --event-handlers console_cohesion-
 
 RUN echo 'source /opt/ros/jazzy/setup.bash && source /exo/ros2_ws/install/setup.bash' >> /root/.bashrc
