@@ -87,17 +87,14 @@ def serve_emulators(period: float, channels: Sequence[str], layout: Sequence[Seq
     ids = list(CAN_PARAMETERS["node_ids"][0])
     drives = {}
     with contextlib.ExitStack() as stack:
-        boxes = {s: stack.enter_context(NetFTEmulator(rate=1000.0, records_per_packet=1))
+        boxes = {s: stack.enter_context(NetFTEmulator(rate=1.0 / period, records_per_packet=1))
                  for s in sensors}
         for channel, bus_ids in zip(channels, layout):
             bus = stack.enter_context(EmulatedDriveBus(channel, list(bus_ids), interface="remote"))
             for nid in bus_ids:
                 j = ids.index(nid)
-                drive = drives[nid] = bus.drives[nid]
-                drive.state_source = lambda j=j: (scaling.position_counts(plant.position[j]),
-                                                  scaling.velocity_counts(plant.velocity[j]))
-                drive.torque_sink = lambda permille, j=j: plant.step_joint(
-                    j, scaling.torque(permille))
+                drives[nid] = bus.drives[nid]
+                plant.connect(drives[nid], j, scaling)
         print(json.dumps({"ft": {s: list(b.address) for s, b in boxes.items()}}), flush=True)
         for line in sys.stdin:  # EOF (the benchmark is gone) ends the process
             words = line.split()
@@ -285,6 +282,7 @@ def start_graph(children: Children, period: float, buses: int,
                 nodes: Sequence[str] = NODES) -> subprocess.Popen:
     """Servers, emulators and ``nodes`` (``ft`` = every active sensor's); returns the
     emulator process."""
+    from exo_bringup.bringup import emulated_overrides
     from exo_fusion.params import load_config
 
     config = load_config(CONFIG)
@@ -302,24 +300,18 @@ def start_graph(children: Children, period: float, buses: int,
         "--channels", *channels, "--buses", str(buses)], pipes=True)
     ft = json.loads(read_line(emulator.stdout, emulator, 60.0))["ft"]
 
-    loop = [("sample_period", period)] if period != config.sample_period else []
+    shared = emulated_overrides(period, config.sample_period)  # exactly as ArmGraph
     for sensor in config.sensors if "ft" in nodes else ():
         host, port = ft[sensor]
         children.start(f"ft_{sensor}", [str(BIN / "ft_sensor_node"), *ros_args(
-            ("sensor", sensor), ("address", host), ("port", port),
-            ("publish_rate", 1.0 / period))])
+            ("sensor", sensor), ("address", host), ("port", port), *shared["ft"])])
     bus_specs = [f"{c}=" + ",".join(map(str, ids)) for c, ids in zip(channels, layout)]
     commands = {
         "joint_can": ["joint_can_node", ("can_interface", "remote"), ("buses", bus_specs),
-                      ("cycle_timeout", 1.0), ("heartbeat_timeout", 2.0),
-                      ("sync_period", period), ("command_timeout", 10 * period)],
-        # As ArmGraph: late samples are not sensor faults, exact constants not frozen ones.
-        "fusion": ["fusion_node", *loop, ("sensor_timeout", max(0.25, 25 * period)),
-                   ("freeze_samples", 0)],
-        "admittance": ["admittance_node", *loop],
-        # The emulated JointPlant is weightless: no gravity feed-forward (as ArmGraph).
-        "pd_bridge": ["pd_bridge_node", ("input_timeout", 10 * period),
-                      ("gravity_compensation", False)],
+                      *shared["joint_can"]],
+        "fusion": ["fusion_node", *shared["fusion"]],
+        "admittance": ["admittance_node", *shared["admittance"]],
+        "pd_bridge": ["pd_bridge_node", *shared["pd_bridge"]],
     }
     for name, (script, *overrides) in commands.items():
         if name in nodes:

@@ -9,7 +9,7 @@ from conftest import CONFIG
 from exo_admittance.pd import DEFAULT_HOLD_TORQUE_LIMIT
 from exo_fusion.compensation import contributions, dynamics_error
 from exo_fusion.health import FaultTolerantFusion, HealthLimits, SensorMonitor, SubsetBank
-from exo_fusion.kalman import KalmanFusion, steady_state
+from exo_fusion.kalman import KalmanFusion
 from exo_fusion.params import load_config
 from exo_sim.trial import Fault, Models, run_trial
 

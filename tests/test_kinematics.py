@@ -119,3 +119,18 @@ def test_twist_matches_finite_difference_of_the_pose(arm, rng):
     g1 = arm.data.oMf[fid].copy()
     # Spatial twist: log(g1 g0⁻¹) / h, expressed in the world frame.
     np.testing.assert_allclose(pin.log6(g1 * g0.inverse()).vector / h, v, rtol=1e-4, atol=1e-5)
+
+
+def test_joint_vector_orders_and_keeps_the_last_good_values(arm):
+    from exo_fusion.kinematics import joint_vector
+
+    names = list(arm.joint_names)
+    index = {n: j for j, n in enumerate(names)}
+    out, scratch = np.arange(7.0), np.zeros(7)
+    assert joint_vector(names[::-1], list(range(7)), names, index, out, scratch)
+    np.testing.assert_array_equal(out, np.arange(7.0)[::-1])  # put back in joint order
+    good = out.copy()
+    for bad_names, values in ((names[:6], [0.0] * 6), (names[:6] + names[:1], [0.0] * 7),
+                              (names[:6] + ["elbow"], [0.0] * 7), (names, [float("nan")] * 7)):
+        assert not joint_vector(bad_names, values, names, index, out, scratch)
+        np.testing.assert_array_equal(out, good)  # a bad message changes nothing

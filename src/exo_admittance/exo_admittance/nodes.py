@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from exo_drivers.executor import run_node
-from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.kinematics import ArmKinematics, joint_vector
 from exo_fusion.params import SPECS, ParameterError, check_value
 
 from .admittance import AdmittanceError, FirstOrderAdmittance, limit_reference, stop_at_limits
@@ -64,16 +64,10 @@ def _declare(node: Node, name: str, default: Any, text: str, read_only: bool = F
     node.declare_parameter(name, default, d)
 
 
-def _positions(msg: JointState, index: dict[str, int], out: np.ndarray, field: str) -> bool:
-    """Copy a JointState field into ``out`` in joint order; False if names or values are bad."""
-    values = getattr(msg, field)
-    if len(msg.name) != N or len(values) != N or len(set(msg.name)) != N:
-        return False
-    try:
-        out[[index[n] for n in msg.name]] = values
-    except KeyError:
-        return False
-    return bool(np.all(np.isfinite(out)))
+def _positions(node: Any, msg: JointState, out: np.ndarray, field: str) -> bool:
+    """A JointState field into ``out`` in joint order, only if names and values are good."""
+    return joint_vector(msg.name, getattr(msg, field), node.arm.joint_names, node._index, out,
+                        node._scratch)
 
 
 class AdmittanceNode(Node):
@@ -92,6 +86,7 @@ class AdmittanceNode(Node):
         self.model = FirstOrderAdmittance(p["time_constant"], p["gain"], p["sample_period"])
         self._max_step = np.array(self.get_parameter("velocity_limit").value) * p["sample_period"]
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
+        self._scratch = np.zeros(N)
         self._started = False
         self._previous = np.zeros(N)
         self._torque = np.zeros(N)
@@ -135,7 +130,7 @@ class AdmittanceNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_joint_state(self, msg: JointState) -> None:
-        if not self._started and _positions(msg, self._index, self._measured, "position"):
+        if not self._started and _positions(self, msg, self._measured, "position"):
             start = np.clip(self._measured, self.arm.lower_limits, self.arm.upper_limits)
             self.model.reset(start)  # bumpless start from the measured posture
             self._previous[:] = start
@@ -144,7 +139,7 @@ class AdmittanceNode(Node):
     def _on_torque(self, msg: JointState) -> None:
         if not self._started or self.stopped:
             return
-        if not _positions(msg, self._index, self._torque, "effort"):
+        if not _positions(self, msg, self._torque, "effort"):
             self.rejected += 1
             self.get_logger().warning("fusion/joint_torques: bad names or values",
                                       throttle_duration_sec=1.0)
@@ -170,7 +165,8 @@ class PdBridgeNode(Node):
         super().__init__("pd_bridge", **kwargs)
         self.add_on_set_parameters_callback(self._on_set)
         self.arm = ArmKinematics()
-        _declare(self, "stiffness", list(DEFAULT_STIFFNESS), "PD stiffness K_p [N·m/rad] per joint.")
+        _declare(self, "stiffness", list(DEFAULT_STIFFNESS),
+                 "PD stiffness K_p [N·m/rad] per joint.")
         _declare(self, "damping", list(DEFAULT_DAMPING), "PD damping K_d [N·m·s/rad] per joint.")
         _declare(self, "torque_limit", self.arm.effort_limits.tolist(),
                  "PD torque saturation [N·m] per joint (URDF effort limits).")
@@ -189,7 +185,9 @@ class PdBridgeNode(Node):
         self._timeout = int(self.get_parameter("input_timeout").value * 1e9)
         self._gravity = bool(self.get_parameter("gravity_compensation").value)
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
+        self._scratch = np.zeros(N)
         self._ref_pos, self._ref_vel = np.zeros(N), np.zeros(N)
+        self._next_pos, self._next_vel = np.zeros(N), np.zeros(N)
         self._q, self._dq = np.zeros(N), np.zeros(N)
         self._hold_at = np.zeros(N)
         self._zero = np.zeros(N)
@@ -249,14 +247,15 @@ class PdBridgeNode(Node):
     def _on_reference(self, msg: JointState) -> None:
         if self.stopped:
             return
-        pos, vel = self._ref_pos.copy(), self._ref_vel.copy()
-        if not (_positions(msg, self._index, pos, "position")
-                and _positions(msg, self._index, vel, "velocity")):
+        pos, vel = self._next_pos, self._next_vel  # both fields, or neither, are taken
+        if not (_positions(self, msg, pos, "position")
+                and _positions(self, msg, vel, "velocity")):
             self.rejected += 1
             self.get_logger().warning("admittance/reference: bad names or values",
                                       throttle_duration_sec=1.0)
             return
-        self._ref_pos, self._ref_vel = pos, vel
+        self._ref_pos, self._next_pos = pos, self._ref_pos  # swap the buffers
+        self._ref_vel, self._next_vel = vel, self._ref_vel
         now = self.get_clock().now().nanoseconds
         self._ref_time = now
         # The reference of this cycle's joint state: command now (one hop, not a cycle, later).
@@ -266,14 +265,15 @@ class PdBridgeNode(Node):
                           msg.header.stamp)
 
     def _on_joint_state(self, msg: JointState) -> None:
-        if not (_positions(msg, self._index, self._q, "position")
-                and _positions(msg, self._index, self._dq, "velocity")):
+        if not (_positions(self, msg, self._q, "position")
+                and _positions(self, msg, self._dq, "velocity")):
             self.rejected += 1
             self._js_time = None  # never command from a bad joint state
             return
         now = self.get_clock().now().nanoseconds
         self._js_time, self._js_stamp = now, msg.header.stamp
-        if not self.stopped and self._ref_time is not None and now - self._ref_time <= self._timeout:
+        fresh = self._ref_time is not None and now - self._ref_time <= self._timeout
+        if fresh and not self.stopped:
             return  # the reference computed from this joint state brings the command
         if not self._hold_set:  # hold where the arm is when the input went stale (or stopped)
             self._hold_at[:] = self._q

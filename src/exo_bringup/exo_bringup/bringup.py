@@ -14,6 +14,7 @@ import time
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from rclpy.experimental import EventsExecutor
@@ -35,6 +36,30 @@ from .plant import JointPlant
 
 SENSORS = ("upper", "lower", "wrist")
 EMULATED_PERIOD = 0.004  # [s] control period of an emulated arm (all in one process)
+
+
+def emulated_overrides(period: float, sample_period: float) -> dict[str, list[tuple[str, Any]]]:
+    """Parameter overrides of an emulated arm's nodes (``ft``, ``joint_can``, ``fusion``,
+    ``admittance``, ``pd_bridge``), device addresses and channels aside; shared by
+    :class:`ArmGraph` and the one-process-per-node benchmark.
+
+    :param period: the emulated arm's control period [s].
+    :param sample_period: the parameter file's (the loop's period is overridden when they differ).
+    """
+    loop = [("sample_period", period)] if period != sample_period else []
+    return {
+        "ft": [("publish_rate", 1.0 / period)],
+        # In-process timing stalls of a shared machine are not hardware faults.
+        "joint_can": [("cycle_timeout", 1.0), ("heartbeat_timeout", 2.0),
+                      ("sync_period", period), ("command_timeout", 10 * period)],
+        # Samples may be late without a sensor being faulty; the emulators stream exact
+        # constants (no noise), which is not a frozen sensor here.
+        "fusion": loop + [("sensor_timeout", max(0.25, 25 * period)), ("freeze_samples", 0)],
+        "admittance": loop,
+        # The emulated JointPlant is weightless: no gravity feed-forward; the hold goes
+        # out before joint_can's command_timeout.
+        "pd_bridge": [("input_timeout", 5 * period), ("gravity_compensation", False)],
+    }
 
 
 class ArmGraph:
@@ -71,19 +96,18 @@ class ArmGraph:
 
     def _start(self, emulate: bool) -> None:
         ns = {"context": self.context, "namespace": self.namespace}
-        can_overrides: list[Parameter] = []
-        ft_overrides: dict[str, list[Parameter]] = {s: [] for s in SENSORS}
-        loop: list[Parameter] = []  # overrides of the control loop's period
-        if emulate and self.period != self.config.sample_period:
-            loop = [Parameter("sample_period", value=self.period)]
+        shared = emulated_overrides(self.period, self.config.sample_period) if emulate else {}
+        over = {name: [Parameter(k, value=v) for k, v in shared.get(name, [])]
+                for name in ("ft", "joint_can", "fusion", "admittance", "pd_bridge")}
+        can_overrides = over["joint_can"]
+        ft_overrides: dict[str, list[Parameter]] = {s: list(over["ft"]) for s in SENSORS}
         if emulate:
             for s in self.config.sensors:
                 # At the control rate: a faster box only makes each poll drain stale datagrams.
                 box = NetFTEmulator(rate=1.0 / self.period, records_per_packet=1)
                 self.boxes[s] = box.__enter__()
-                ft_overrides[s] = [Parameter("address", value=box.address[0]),
-                                   Parameter("port", value=box.address[1]),
-                                   Parameter("publish_rate", value=1.0 / self.period)]
+                ft_overrides[s] += [Parameter("address", value=box.address[0]),
+                                    Parameter("port", value=box.address[1])]
             channel = f"exo-bringup-{uuid.uuid4().hex[:8]}"
             ids = CAN_PARAMETERS["node_ids"][0]
             self.drive_bus = EmulatedDriveBus(channel, list(ids))
@@ -92,32 +116,16 @@ class ArmGraph:
             arm = ArmKinematics()
             self.plant = JointPlant(self.period, lower=arm.lower_limits, upper=arm.upper_limits)
             for j, nid in enumerate(ids):
-                drive = self.drive_bus.drives[nid]
-                drive.state_source = lambda j=j: (scaling.position_counts(self.plant.position[j]),
-                                                  scaling.velocity_counts(self.plant.velocity[j]))
-                drive.torque_sink = lambda permille, j=j: self.plant.step_joint(
-                    j, scaling.torque(permille))
-            # One virtual bus (no wire: its load is only reported); in-process
-            # timing stalls of a shared machine are not hardware faults.
-            can_overrides = [Parameter("can_interface", value="virtual"),
-                             Parameter("can_channel", value=channel),
-                             Parameter("cycle_timeout", value=1.0),
-                             Parameter("heartbeat_timeout", value=2.0),
-                             Parameter("sync_period", value=self.period),
-                             Parameter("command_timeout", value=10 * self.period)]
+                self.plant.connect(self.drive_bus.drives[nid], j, scaling)
+            # One virtual bus (no wire: its load is only reported).
+            can_overrides += [Parameter("can_interface", value="virtual"),
+                              Parameter("can_channel", value=channel)]
         for s in self.config.sensors:
             self.nodes.append(FtSensorNode(s, parameter_overrides=ft_overrides[s], **ns))
         self.nodes.append(JointCanNode(parameter_overrides=can_overrides, **ns))
-        # One shared process: samples may be late without a sensor being faulty; the
-        # emulators stream exact constants (no noise), which is not a frozen sensor here.
-        age = [Parameter("sensor_timeout", value=max(0.25, 25 * self.period)),
-               Parameter("freeze_samples", value=0)] if emulate else []
-        self.nodes.append(FusionNode(parameter_overrides=loop + age, **ns))
-        self.nodes.append(AdmittanceNode(parameter_overrides=loop, **ns))
-        # The emulated JointPlant is weightless: no gravity feed-forward.
-        stale = [Parameter("input_timeout", value=5 * self.period),  # < command_timeout
-                 Parameter("gravity_compensation", value=False)] if emulate else []
-        self.nodes.append(PdBridgeNode(parameter_overrides=stale, **ns))
+        self.nodes.append(FusionNode(parameter_overrides=over["fusion"], **ns))
+        self.nodes.append(AdmittanceNode(parameter_overrides=over["admittance"], **ns))
+        self.nodes.append(PdBridgeNode(parameter_overrides=over["pd_bridge"], **ns))
 
     def node(self, name: str) -> Node:
         return next(n for n in self.nodes if n.get_name() == name)

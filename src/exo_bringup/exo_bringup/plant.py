@@ -10,6 +10,7 @@ the full pinocchio dynamics instead.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -39,6 +40,14 @@ class JointPlant:
         self.velocity = np.zeros(n)
         self.lower = np.full(n, -np.inf) if lower is None else np.asarray(lower, dtype=float)
         self.upper = np.full(n, np.inf) if upper is None else np.asarray(upper, dtype=float)
+
+    def connect(self, drive: Any, j: int, scaling: Any) -> None:
+        """Wire an emulated CiA 402 drive (:class:`~exo_drivers.cia402_emulator.EmulatedDrive`)
+        to joint j: it reports the joint's state in counts and applies its torque here
+        (``scaling``: the joint's :class:`~exo_drivers.cia402.JointScaling`)."""
+        drive.state_source = lambda: (scaling.position_counts(self.position[j]),
+                                      scaling.velocity_counts(self.velocity[j]))
+        drive.torque_sink = lambda permille: self.step_joint(j, scaling.torque(permille))
 
     def step_joint(self, j: int, torque: float) -> None:
         """Advance joint j by one period under ``torque`` [N·m]."""

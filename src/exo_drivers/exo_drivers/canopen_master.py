@@ -363,7 +363,7 @@ class CiA402Master:
         """
         if not np.all(np.isfinite(torque)):
             raise DriverOperationError("torque command is not finite")
-        permille = np.clip(np.rint(torque / self._nm_per_permille), -32768, 32767)
+        permille = cia402.permille_of(torque, self._nm_per_permille)
         states = self.feedback.states
         with self._tx_lock:
             if not (self.enabled and self.fault is None):

@@ -9,8 +9,10 @@ from __future__ import annotations
 import enum
 import math
 import struct
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from .errors import DecodeError, DriverInitializationError
 
@@ -335,3 +337,22 @@ class JointScaling:
         """Target torque in ‰ of the rated torque, clipped to the int16 range."""
         value = round(nm / self.nm_per_permille)
         return max(-32768, min(32767, int(value)))
+
+
+def permille_of(torque: np.ndarray, nm_per_permille: np.ndarray) -> np.ndarray:
+    """Joint torques [N·m] as the drives' target torque [‰ of rated torque]: rounded,
+    clipped to int16 (the RPDO's type). The one conversion of the master, and of the
+    simulations that must give what it sends.
+    """
+    return np.clip(np.rint(torque / nm_per_permille), -32768, 32767)
+
+
+def joint_scalings(values: Mapping[str, Sequence[float]], n: int) -> list[JointScaling]:
+    """Each joint's :class:`JointScaling` from per-joint parameter lists
+    (``counts_per_rad``, ``rated_torque``, ``gear_ratio``, ``direction``, ``offset``).
+
+    :raises DriverInitializationError: for a value JointScaling refuses.
+    """
+    return [JointScaling(values["counts_per_rad"][j], values["rated_torque"][j],
+                         values["gear_ratio"][j], int(values["direction"][j]),
+                         values["offset"][j]) for j in range(n)]

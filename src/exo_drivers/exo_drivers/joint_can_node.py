@@ -34,7 +34,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from .canopen_master import CiA402Master, JointFeedback, parse_buses
-from .cia402 import JointScaling, State
+from .cia402 import State, joint_scalings
 from .errors import DriverError, DriverInitializationError
 from .executor import run_node
 
@@ -148,8 +148,7 @@ class JointCanNode(Node):
         self.joint_names: list[str] = list(p["joint_names"])
         self._name_index = {n: i for i, n in enumerate(self.joint_names)}
         self._torque_limit = np.array(p["torque_limit"], dtype=float)
-        scalings = [JointScaling(p["counts_per_rad"][j], p["rated_torque"][j], p["gear_ratio"][j],
-                                 int(p["direction"][j]), p["offset"][j]) for j in range(N)]
+        scalings = joint_scalings(p, N)
         buses = [f"{p['can_channel']}=" + ",".join(str(n) for n in p["node_ids"])] \
             if p["can_channel"] else p["buses"]
         self.master = CiA402Master(

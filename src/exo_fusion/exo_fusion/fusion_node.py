@@ -28,6 +28,7 @@ meanwhile).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -48,7 +49,7 @@ from sensor_msgs.msg import JointState
 from exo_drivers.executor import run_node
 
 from .health import HEALTH_PARAMETERS, FaultTolerantFusion, HealthLimits
-from .kinematics import ArmKinematics
+from .kinematics import ArmKinematics, joint_vector
 from .params import PARAMETERS, SPECS, FusionConfig, ParameterSpec, check_value, validate
 from .sensors import SENSOR_NAMES, FusionError
 
@@ -122,8 +123,9 @@ class FusionNode(Node):
         self.fusion = FaultTolerantFusion(config, self._limits(),
                                           self.get_parameter("fault_compensation").value)
         self._seen_events = 0
+        self._stop_published = False  # what safety/stop last said
         self._index = {name: j for j, name in enumerate(self.arm.joint_names)}
-        self.rejected: dict[str, int] = {"joint_states": 0, "frame_id": 0, "not_finite": 0,
+        self._rejected: dict[str, int] = {"joint_states": 0, "frame_id": 0, "not_finite": 0,
                                          "stale_wrench": 0}
         self.cycles = 0
         self._last_log = -1.0
@@ -156,6 +158,8 @@ class FusionNode(Node):
         self._sensor_msgs = {s: JointState(name=list(self.arm.joint_names[:self.arm.sensor_dofs[s]]))
                              for s in SENSOR_NAMES}
         self._q = np.zeros(7)
+        self._sample = np.zeros(6)
+        self._scratch = np.zeros(7)
         self._last_stamp = 0
         self.create_timer(self.get_parameter("diagnostics_period").value, self._diagnostics)
 
@@ -226,18 +230,28 @@ class FusionNode(Node):
                          f"{msg.header.frame_id!r}, expected {self.arm.frame_names[sensor]!r}")
             return
         f, t = msg.wrench.force, msg.wrench.torque
-        values = np.array((f.x, f.y, f.z, t.x, t.y, t.z))
-        if not np.all(np.isfinite(values)):
+        values = self._sample  # the fusion copies what it keeps
+        values[:] = (f.x, f.y, f.z, t.x, t.y, t.z)
+        if not (math.isfinite(f.x) and math.isfinite(f.y) and math.isfinite(f.z)
+                and math.isfinite(t.x) and math.isfinite(t.y) and math.isfinite(t.z)):
             self._reject("not_finite", f"ft/{sensor}/wrench is not finite")
         # The health monitor sees every sample (a NaN makes the sensor faulty).
         self.fusion.sample(sensor, Time.from_msg(msg.header.stamp).nanoseconds, values)
 
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Inputs not used, per cause; a sensor dropped for want of a fresh sample counts
+        as a stale wrench."""
+        counts = dict(self._rejected)
+        counts["stale_wrench"] += self.fusion.timeouts
+        return counts
+
     def _reject(self, key: str, why: str) -> None:
-        self.rejected[key] += 1
+        self._rejected[key] += 1
         now = time.monotonic()
         if now - self._last_log >= 1.0:  # one line a second (rclpy's throttle is costly at 1 kHz)
             self._last_log = now
-            self.get_logger().warning(f"not used: {why} ({self.rejected[key]} so far)")
+            self.get_logger().warning(f"not used: {why} ({self._rejected[key]} so far)")
 
     def _on_joint_state(self, msg: JointState) -> None:
         if self._pending is not None:  # new parameters between two cycles only
@@ -247,16 +261,10 @@ class FusionNode(Node):
             self.fusion.set_limits(self._pending_limits)
             self._pending_limits = None
         q = self._q
-        try:
-            if list(msg.name) == self.arm.joint_names:
-                q[:] = msg.position
-            else:
-                q[[self._index[n] for n in msg.name]] = msg.position
-        except (KeyError, ValueError) as exc:
-            self._reject("joint_states", f"joint_states does not name the arm's 7 joints ({exc})")
-            return
-        if len(msg.name) != 7 or not np.all(np.isfinite(q)):
-            self._reject("joint_states", "joint_states needs 7 finite positions")
+        if not joint_vector(msg.name, msg.position, self.arm.joint_names, self._index, q,
+                            self._scratch):
+            self._reject("joint_states", "joint_states needs the arm's 7 joints, each once, "
+                         "with finite positions")
             return
         stamp = Time.from_msg(msg.header.stamp).nanoseconds
         self._last_stamp = stamp
@@ -264,7 +272,9 @@ class FusionNode(Node):
         self._publish_events()
         if state != "run":
             if state == "wait":
-                self._reject("stale_wrench", "not every sensor has sent a wrench yet")
+                missing = [s for s in self.config.sensors
+                           if self.fusion.monitors[s].last_sample is None]
+                self._reject("stale_wrench", f"no good wrench yet from {', '.join(missing)}")
             return
         gamma, padded = self.fusion.update(self.arm, q)
         if gamma is None:  # the filter failed: the safe state is latched
@@ -288,11 +298,10 @@ class FusionNode(Node):
             self._seen_events += 1
             self._event_pub.publish(String(data=f"{stamp * 1e-9:.3f} s: {text}"))
             self.get_logger().warning(text)
-            if text.startswith("safe state"):
-                self.rejected["stale_wrench"] += 1
-                self._safety_pub.publish(Bool(data=True))  # admittance stops, PD holds
-            elif text.startswith("reset"):
-                self._safety_pub.publish(Bool(data=False))
+        stop = bool(self.fusion.safe)
+        if stop != self._stop_published:  # the safe state changed: tell the others
+            self._safety_pub.publish(Bool(data=stop))  # true: admittance stops, PD holds
+            self._stop_published = stop
 
     def _emergency_stop(self, reason: str) -> None:
         self.fusion.stop(f"emergency stop: {reason}")

@@ -18,16 +18,17 @@ the admittance dynamics stay those of the full set.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from itertools import combinations
-from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .compensation import build_model
-from .kalman import FilterModel, SteadyState
-from .sensors import FusionError, canonical_sensor_set
+from .kalman import FilterModel, KalmanFusion, SteadyState, steady_state
+from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
+from .sensors import SENSOR_NAMES, FusionError, canonical_sensor_set
 
 if TYPE_CHECKING:
     from .kinematics import ArmKinematics
@@ -92,8 +93,9 @@ class SensorMonitor:
         self.last_sample: int | None = None  # stamp of the newest good sample [ns]
         self.healthy = True
         self.reason = ""  # why it is (or last was) faulty
+        self.timed_out = False  # that reason was the timeout (no fresh sample)
         self._good_since: int | None = None  # first good sample since the last bad one
-        self._last_value: np.ndarray | None = None
+        self._last_value = np.full(6, np.nan)  # never equal to a first sample
         self._repeats = 0
         self._bad = ""  # a problem of the newest sample, not yet taken in
 
@@ -114,11 +116,11 @@ class SensorMonitor:
         elif np.any(np.abs(wrench) >= self._range):
             self._bad = "a sample is at the sensor's range (saturated)"
         else:
-            if self._last_value is not None and np.array_equal(wrench, self._last_value):
+            if np.array_equal(wrench, self._last_value):
                 self._repeats += 1
             else:
                 self._repeats = 0
-                self._last_value = np.array(wrench, dtype=float)
+                self._last_value[:] = wrench
             n = self.limits.freeze_samples
             if n and self._repeats + 1 >= n:
                 self._bad = f"the same value {n} times in a row (frozen)"
@@ -136,11 +138,13 @@ class SensorMonitor:
         """Health at ``now`` [ns] (the cycle's joint-state stamp); updates :attr:`healthy`."""
         if self._bad:
             self.healthy, self.reason, self._bad = False, self._bad, ""
+            self.timed_out = False
             self._good_since = None
         elif self.last_sample is None or now - self.last_sample > self._timeout:
             if self.healthy:
                 self.reason = (f"no sample for more than {self.limits.timeout * 1e3:g} ms"
                                if self.last_sample is not None else "no sample yet")
+                self.timed_out = True
             self.healthy = False
             self._good_since = None
         elif not self.healthy and self._good_since is not None and \
@@ -164,8 +168,6 @@ class SubsetBank:
         self.sensors = canonical_sensor_set(sensors)
         self.models: dict[tuple[str, ...], tuple[FilterModel, SteadyState]] = {}
         self.reasons: dict[tuple[str, ...], str] = {}
-        from .kalman import steady_state
-
         for n in range(len(self.sensors), 0, -1):
             for subset in combinations(self.sensors, n):
                 own = subset == self.sensors
@@ -205,22 +207,18 @@ class FaultTolerantFusion:
     :raises FusionError: for an infeasible configured set.
     """
 
-    def __init__(self, config: "FusionConfig", limits: HealthLimits,
+    def __init__(self, config: FusionConfig, limits: HealthLimits,
                  degrade_compensated: bool = True) -> None:
-        from .kalman import KalmanFusion
-        from .sensors import SENSOR_NAMES
-
         self.limits = limits
         self.degrade_compensated = degrade_compensated
         self.monitors = {s: SensorMonitor(limits) for s in SENSOR_NAMES}
         self.wrenches = {s: np.zeros(6) for s in SENSOR_NAMES}  # newest good sample each
         self.events: list[tuple[int, str]] = []
         self.safe = ""  # why the safe state is latched ("" when it is not)
+        self.timeouts = 0  # sensors lost for want of a fresh sample
         self._started = False
         self._stamp = 0  # of the current cycle [ns]
         self.state = ""  # of the last cycle: run, wait or safe
-        from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
-
         self._high = POSITIVE_LIMITS * limits.stress_limit / 100.0
         self._low = -NEGATIVE_LIMITS * limits.stress_limit / 100.0
         self._clamped = np.zeros(7)
@@ -230,7 +228,7 @@ class FaultTolerantFusion:
         model, steady = self.bank.models[self.active]
         self.filter = KalmanFusion(model, config.filter)  # type: ignore[arg-type]
 
-    def _build(self, config: "FusionConfig") -> None:
+    def _build(self, config: FusionConfig) -> None:
         self.config = config
         self.bank = SubsetBank(config.sensors, dict(config.noise), config.process_noise,
                                config.sample_period, config.compensate, config.takeover,
@@ -238,7 +236,7 @@ class FaultTolerantFusion:
         self.active = config.sensors
         self._buffers = {subset: np.zeros((len(subset), 7)) for subset in self.bank.models}
 
-    def reconfigure(self, config: "FusionConfig") -> None:
+    def reconfigure(self, config: FusionConfig) -> None:
         """New parameters between two cycles; Γ̂ and P carry over, health is kept."""
         self._build(config)
         model, steady = self.bank.models[self.active]
@@ -268,6 +266,7 @@ class FaultTolerantFusion:
         if healthy == self.active:
             return "run"
         lost = [s for s in self.active if s not in healthy]
+        self.timeouts += sum(self.monitors[s].timed_out for s in lost)
         back = [s for s in healthy if s not in self.active]
         what = "; ".join([f"{s} lost ({self.monitors[s].reason})" for s in lost]
                          + [f"{s} back" for s in back])
@@ -283,7 +282,7 @@ class FaultTolerantFusion:
         self.events.append((stamp, f"{what}: sensors {', '.join(healthy)} ({tuning})"))
         return "run"
 
-    def update(self, arm: "ArmKinematics", q: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    def update(self, arm: ArmKinematics, q: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """Eqs. 1-2 and 8-14 on the active sensors' newest good wrenches.
 
         :returns: (Γ̂ [N·m], the padded Γ_s rows of the active sensors), the filter's
@@ -339,8 +338,6 @@ class FaultTolerantFusion:
 
     def set_limits(self, limits: HealthLimits) -> None:
         """New health limits between two cycles (the sensors' watch starts over)."""
-        from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
-
         self.limits = limits
         for monitor in self.monitors.values():
             monitor.set_limits(limits)

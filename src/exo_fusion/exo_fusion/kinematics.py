@@ -11,7 +11,7 @@ Pure module (pinocchio, numpy): no ROS.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,36 @@ def wrench_to_spatial(rotation: np.ndarray, translation: np.ndarray) -> np.ndarr
     ad[3:, 3:] = rotation
     ad[3:, :3] = skew(translation) @ rotation
     return ad
+
+
+def joint_vector(names: Sequence[str], values: Sequence[float], joint_names: list[str],
+                 index: Mapping[str, int], out: np.ndarray, scratch: np.ndarray) -> bool:
+    """Put a message's per-joint ``values`` into ``out`` in the arm's joint order
+    (``joint_names``; ``index`` maps each to its position).
+
+    ``out`` changes only when the names are the arm's joints (each once) and the
+    values are finite, so a bad message leaves the last good state. ``scratch`` is
+    a buffer of the same size (no allocation on the 1 kHz path).
+
+    :returns: whether ``out`` was updated.
+    """
+    n = out.size
+    if len(names) != n or len(values) != n:
+        return False
+    try:
+        if names == joint_names:  # the usual case: already in joint order
+            scratch[:] = values
+        else:
+            order = [index[name] for name in names]
+            if len(set(order)) != n:
+                return False
+            scratch[order] = values
+    except (KeyError, ValueError, TypeError):
+        return False
+    if not np.all(np.isfinite(scratch)):
+        return False
+    out[:] = scratch
+    return True
 
 
 class ArmKinematics:

@@ -20,7 +20,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from scipy import stats
 
 from exo_fusion.params import FusionConfig, load_config

@@ -48,6 +48,7 @@ from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from exo_admittance.nodes import SAFETY, AdmittanceNode, PdBridgeNode
+from exo_drivers.cia402 import permille_of
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 from exo_drivers.ft_sensor_node import FtSensorNode
 from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
@@ -56,10 +57,10 @@ from exo_drivers.netft_emulator import NetFTEmulator
 from exo_fusion.fusion_node import FusionNode
 from exo_fusion.params import FusionConfig
 
-from .trial import CAN_TORQUE_LIMIT, SCALINGS, Fault, Metrics, Models, Plant, TrialResult, tare_steps
+from .trial import (CAN_TORQUE_LIMIT, NM_PER_PERMILLE, SCALINGS, Fault, Metrics, Models, Plant,
+                    TrialResult, tare_steps)
 
 SYNC_COB_ID = 0x080  # CiA 301
-NM_PER_PERMILLE = np.array([sc.nm_per_permille for sc in SCALINGS])
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -341,8 +342,7 @@ class LockstepGraph:
                 self._after = True
                 # What joint_can makes of it: clip, then ‰ of rated torque (its RPDO).
                 torque = np.clip(np.array(msg.effort), -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)
-                self._expected = [int(v) for v in np.clip(np.rint(torque / NM_PER_PERMILLE),
-                                                          -32768, 32767)]
+                self._expected = [int(v) for v in permille_of(torque, NM_PER_PERMILLE)]
 
     def _on_safety(self, msg: Bool) -> None:
         self.stopped = bool(msg.data)

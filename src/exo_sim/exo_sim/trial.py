@@ -38,7 +38,7 @@ import pinocchio as pin
 from exo_admittance.admittance import FirstOrderAdmittance, limit_reference, stop_at_limits
 from exo_admittance.pd import (DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS,
                                 PDController)
-from exo_drivers.cia402 import JointScaling
+from exo_drivers.cia402 import joint_scalings, permille_of
 from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
 from exo_fusion.health import FaultTolerantFusion, HealthLimits
 from exo_fusion.kinematics import ArmKinematics
@@ -131,14 +131,10 @@ class Models:
         return self._paths[key]
 
 
-def _scalings() -> list[JointScaling]:
-    p = {k: CAN_PARAMETERS[k][0] for k in ("counts_per_rad", "rated_torque", "gear_ratio",
-                                            "direction", "offset")}
-    return [JointScaling(p["counts_per_rad"][j], p["rated_torque"][j], p["gear_ratio"][j],
-                         int(p["direction"][j]), p["offset"][j]) for j in range(7)]
-
-
-SCALINGS = _scalings()
+#: The drives' unit conversions, as joint_can builds them from its defaults.
+SCALINGS = joint_scalings({k: v[0] for k, v in CAN_PARAMETERS.items()}, 7)
+RAD_PER_COUNT = np.array([sc.rad_per_count for sc in SCALINGS])
+NM_PER_PERMILLE = np.array([sc.nm_per_permille for sc in SCALINGS])
 TARE_SAMPLES = 100  # ft_sensor_node's default tare_samples
 #: The drives' torque limit [N·m] as joint_can clips commands (its torque_limit parameter).
 CAN_TORQUE_LIMIT = np.array(CAN_PARAMETERS["torque_limit"][0], dtype=float)
@@ -239,8 +235,7 @@ class Plant:
 
     def encoder_counts(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions and velocities as the drives report them (counts, as integers)."""
-        rpc = np.array([sc.rad_per_count for sc in SCALINGS])
-        return np.rint(self.q_e / rpc), np.rint(self.v_e / rpc)
+        return np.rint(self.q_e / RAD_PER_COUNT), np.rint(self.v_e / RAD_PER_COUNT)
 
     def sensor_twist(self, sensor: str) -> np.ndarray:
         """The exoskeleton cuff frame's twist [m/s, rad/s] in that frame (for eq. 27)."""
@@ -349,8 +344,7 @@ class FastStack:
         self.max_step = arm.velocity_limits * dt
         self.pd = PDController(DEFAULT_STIFFNESS, DEFAULT_DAMPING, arm.effort_limits)
         self.hold = PDController(DEFAULT_STIFFNESS, DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT)
-        self.rad_per_count = np.array([sc.rad_per_count for sc in SCALINGS])
-        self.nm_per_permille = np.array([sc.nm_per_permille for sc in SCALINGS])
+        self.rad_per_count, self.nm_per_permille = RAD_PER_COUNT, NM_PER_PERMILLE
         self.padded = np.zeros((len(self.sensors), 7))  # Γ_s rows of the configured sensors
         self.previous = np.zeros(7)
         self.pending = np.zeros(7)  # the drives' target torque [‰], for the next SYNC
@@ -436,7 +430,7 @@ class FastStack:
         torque = np.clip(torque + arm.gravity(q), -self.pd.torque_limit, self.pd.torque_limit)
         # joint_can: clip, then ‰ of rated torque for the next SYNC.
         torque = np.clip(torque, -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)
-        self.pending = np.clip(np.rint(torque / self.nm_per_permille), -32768, 32767)
+        self.pending = permille_of(torque, self.nm_per_permille)
         return torque
 
 
