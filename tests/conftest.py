@@ -65,3 +65,26 @@ def spin_until(executor: Any, condition: Callable[[], Any], timeout: float = WAI
             return True
         executor.spin_once(timeout_sec=0.005)
     return bool(condition())
+
+
+def free_port_base() -> int:
+    """A base whose six twin ports (F/T ``+0..2``, CAN ``+10..12``) are free now, below
+    the ephemeral range (tests run twins on ports of their own)."""
+    import random
+    import socket
+
+    for _ in range(200):
+        base = random.randrange(20000, 32000, 20)
+        socks = []
+        try:
+            for offset in (0, 1, 2, 10, 11, 12):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + offset))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port base")

@@ -1,4 +1,4 @@
-"""The whole graph of one arm in one process against the emulators (real DDS, UDP, CAN)."""
+"""The composed nodes of one arm against its twin in another process (real DDS, UDP, CAN)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import CONFIG
+from conftest import CONFIG, free_port_base
 from exo_bringup.bringup import ArmGraph
 from exo_fusion.params import load_config
 from exo_fusion.sensors import FusionError
@@ -15,7 +15,8 @@ from exo_fusion.sensors import FusionError
 
 @pytest.fixture
 def graph():
-    g = ArmGraph(CONFIG / "config_a.yaml", namespace="right", emulate=True)
+    g = ArmGraph(CONFIG / "config_a.yaml", namespace="right", emulate=True,
+                 port_base=free_port_base())
     yield g
     g.close()
 
@@ -32,12 +33,13 @@ def test_a_wrench_on_the_wrist_sensor_moves_the_arm_as_eq_16_predicts(graph):
     assert can.master.fault is None
     gamma = fusion.filter.estimate.copy()
     config = load_config(CONFIG / "config_a.yaml")
-    predicted = np.clip(np.asarray(config.gain) * gamma, graph.plant.lower, graph.plant.upper)
+    lower, upper = fusion.arm.lower_limits, fusion.arm.upper_limits  # the twin's hard stops
+    predicted = np.clip(np.asarray(config.gain) * gamma, lower, upper)
     moved = can.master.feedback.position
     assert np.max(np.abs(moved - start)) > 0.05  # the arm moved
     # Eq. 16 in steady state: θ = a Γ̂ (within the limits), tracked by the PD loop.
     np.testing.assert_allclose(moved, predicted, atol=0.005)
-    inside = (predicted > graph.plant.lower + 0.01) & (predicted < graph.plant.upper - 0.01) \
+    inside = (predicted > lower + 0.01) & (predicted < upper - 0.01) \
         & (np.abs(predicted) > 0.02)
     assert inside.any()  # at least one joint moved freely, not onto a stop
 
@@ -57,7 +59,8 @@ def test_exo_bringup_command_runs_and_stops():
 
     exo = shutil.which("exo") or str(Path(sys.executable).parent / "exo")
     result = subprocess.run([exo, "bringup", str(CONFIG / "config_c.yaml"), "--emulate",
-                             "--namespace", "left", "--seconds", "1.5"],
+                             "--namespace", "left", "--seconds", "1.5",
+                             "--port-base", str(free_port_base())],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "/left running" in result.stdout and "ft_lower" not in result.stdout
@@ -114,9 +117,9 @@ def test_sensor_set_switch_through_the_parameter_service_has_no_jump(graph):
 
 
 def test_two_arms_side_by_side_do_not_talk_to_each_other():
-    # Two emulated arms in one process: 100 Hz each, so that both keep up.
-    right = ArmGraph(CONFIG / "config_a.yaml", namespace="right", period=0.01)
-    left = ArmGraph(CONFIG / "config_b.yaml", namespace="left", period=0.01)
+    # Two composed arms in one process, each against its own twin.
+    right = ArmGraph(CONFIG / "config_a.yaml", namespace="right", port_base=free_port_base())
+    left = ArmGraph(CONFIG / "config_b.yaml", namespace="left", port_base=free_port_base())
     try:
         def spin(seconds: float) -> None:
             deadline = time.monotonic() + seconds
@@ -132,7 +135,7 @@ def test_two_arms_side_by_side_do_not_talk_to_each_other():
         assert np.max(np.abs(moved_right)) > 0.05
         assert np.max(np.abs(moved_left)) < 1e-3
         assert left.node("fusion").config.sensors == ("lower", "wrist")
-        # Both run (two emulated arms share one process here: liveness, not rate).
+        # Both run (two arms share one process and two cores here: liveness, not rate).
         assert left.node("fusion").cycles > 20 and right.node("fusion").cycles > 20
     finally:
         left.close()

@@ -35,7 +35,9 @@ def test_start_up_configures_every_drive_over_sdo(arm):
     for nid, drive in by_id.items():
         assert drive.mode == cia402.MODE_CYCLIC_SYNC_TORQUE
         assert drive.node.nmt.state == "OPERATIONAL"
-        assert [layout.entries for _, layout in drive._tpdos] == [cia402.TPDO1, cia402.TPDO2]
+        # Only TPDO1 (velocity is derived from position: no TPDO2) and RPDO1.
+        assert [(cob, layout.entries) for cob, layout in drive._tpdos] == \
+            [(cia402.tpdo_cob(1, nid), cia402.TPDO1)]
         assert drive._rpdo[1].entries == cia402.RPDO1
         assert drive.node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw == 50
     # Both buses cycle, and heartbeats arrive from every drive.
@@ -45,15 +47,93 @@ def test_start_up_configures_every_drive_over_sdo(arm):
 
 
 def test_feedback_in_si_units(arm):
+    # Updated: the drives' own velocity (the second value of state_source) is no
+    # longer sent (TPDO2 is gone); standing drives have a derived velocity of 0.
     master, by_id, _ = arm
     for j, nid in enumerate(NODE_IDS):
         counts, speed = 1000 * (j + 1), -500 * (j + 1)
         by_id[nid].state_source = lambda c=counts, v=speed: (c, v)
     expected_position = [SCALING.position(1000 * (j + 1)) for j in range(7)]
-    expected_velocity = [SCALING.velocity(-500 * (j + 1)) for j in range(7)]
     assert wait_for(lambda: np.allclose(master.feedback.position, expected_position)
-                    and np.allclose(master.feedback.velocity, expected_velocity))
+                    and np.all(master.feedback.velocity == 0.0))
     assert master.feedback.position[0] == pytest.approx(0.01)  # 1000 counts / (1000 · 100)
+
+
+class Ramp:
+    """A drive's state source: ``step`` more counts at every SYNC (the k-th TPDO1
+    carries start + k·step), optionally stalling the emulator's receive thread."""
+
+    def __init__(self, start: int, step: int, stall_every: int = 0) -> None:
+        self.counts, self.step, self.stall_every, self.calls = start, step, stall_every, 0
+
+    def __call__(self) -> tuple[int, int]:
+        self.calls += 1
+        self.counts += self.step
+        if self.stall_every and self.calls % self.stall_every == 0:
+            time.sleep(0.012)  # this bus's SYNCs queue up, its TPDO1s come in a burst
+        return self.counts, 123456  # the drive's own velocity: not mapped, never seen
+
+
+def test_velocity_is_derived_from_changing_positions_on_the_default_layout():
+    """Three buses (the default layout), drives turning at constant speeds in both
+    senses: every cycle's velocity is the ramp's, also when one bus lags and a
+    cycle spans several SYNCs of the other buses' drives."""
+    period = 0.002
+    specs = unique_buses(((1, 2, 3), (4, 5, 6), (7,)))
+    emulators = start_emulators(specs)
+    by_id = drives(emulators)
+    scalings = [cia402.JointScaling(1000.0, 1.0, 100.0, direction=(-1) ** j, offset=0.1 * j)
+                for j in range(7)]
+    steps = [3, 5, -7, 0, 11, -13, 2]  # [counts per SYNC]; drive 4 stands (at 0 counts)
+    origins = [1000 * nid if k else 0 for nid, k in zip(NODE_IDS, steps)]
+    ramps = {nid: Ramp(origins[j], steps[j], stall_every=25 if nid == 7 else 0)
+             for j, nid in enumerate(NODE_IDS)}
+    cycles: list[tuple[np.ndarray, np.ndarray]] = []
+    master = CiA402Master(NODE_IDS, scalings, parse_buses(specs), interface="virtual",
+                          sync_period=period, heartbeat_period=0.05, heartbeat_timeout=2.0,
+                          cycle_timeout=2.0,
+                          on_cycle=lambda fb: cycles.append((fb.position.copy(),
+                                                             fb.velocity.copy())))
+    try:
+        with master:
+            for nid, ramp in ramps.items():
+                by_id[nid].state_source = ramp
+            assert wait_for(lambda: min(r.calls for r in ramps.values()) > 150, timeout=30)
+    finally:
+        for e in emulators:
+            e.close()
+    expected = np.array([s.rad_per_count * k / period for s, k in zip(scalings, steps)])
+    # Both senses, with direction -1 on joints 2, 4 and 6.
+    assert expected[0] > 0 > expected[1] and expected[2] < 0 < expected[5]
+    # The cycles in which every drive's previous sample was on its ramp already.
+    counts = np.array([[s.position_counts(q) for s, q in zip(scalings, pos)]
+                       for pos, _ in cycles])
+    start = np.array(origins) + 2 * np.array(steps)
+    on_ramp = [i for i in range(len(cycles))
+               if np.all((counts[i] - start) * np.sign(steps) >= 0)]
+    assert len(on_ramp) > 100
+    for i in on_ramp:
+        np.testing.assert_allclose(cycles[i][1], expected, rtol=1e-9, atol=1e-12)
+    # The stalls of drive 7's bus made some cycles span several SYNCs of drives 1-6
+    # (their positions moved by more than one step from one cycle to the next).
+    moved = np.diff(counts[on_ramp], axis=0)
+    assert np.any(abs(moved[:, 0]) >= 2 * abs(steps[0]))
+
+
+def test_stray_frames_on_the_unmapped_tpdo2_are_not_part_of_the_cycle(arm):
+    import can
+
+    master, _, _ = arm
+    channel = master.buses[0].channel
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        before = master.rejected_frames
+        bus.send(can.Message(arbitration_id=cia402.tpdo_cob(2, 1), data=bytes(4),
+                             is_extended_id=False))  # a velocity layout: ignored
+        bus.send(can.Message(arbitration_id=cia402.tpdo_cob(2, 2), data=bytes(3),
+                             is_extended_id=False))  # malformed: counted
+        assert wait_for(lambda: master.rejected_frames == before + 1)
+    start = master.cycles
+    assert wait_for(lambda: master.cycles > start + 5) and master.fault is None
 
 
 def test_commands_reach_the_drives_and_come_back_as_torque(arm):
@@ -173,3 +253,16 @@ def test_a_real_bus_above_90_percent_is_refused_before_opening():
     with pytest.raises(DriverInitializationError, match="bus load above 90%"):
         CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(["can0=1,2,3,4,5,6,7"]),
                      interface="socketcan")
+    # Four drives on one bus at 1 kHz: 55 + 4 · (135 + 95) µs = 97.5 %.
+    with pytest.raises(DriverInitializationError, match=r"bus load above 90% \(can0 9\d%\)"):
+        CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(["can0=1,2,3,4", "can1=5,6,7"]),
+                     interface="socketcan")
+
+
+def test_the_default_three_bus_layout_is_accepted_on_a_real_interface():
+    from exo_drivers.joint_can_node import PARAMETERS
+
+    # Constructing checks the load only; nothing is opened.
+    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(PARAMETERS["buses"][0]),
+                          interface="socketcan")
+    assert master.bus_loads == pytest.approx({"can0": 0.745, "can1": 0.745, "can2": 0.285})

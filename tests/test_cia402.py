@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import math
 import struct
+import tracemalloc
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from exo_drivers import cia402
 from exo_drivers.canopen_master import check_bus_loads, parse_buses
-from exo_drivers.cia402 import JointScaling, PdoLayout, State
+from exo_drivers.cia402 import FeedbackDecoder, JointScaling, PdoLayout, State
 from exo_drivers.errors import DecodeError, DriverInitializationError
 
 
@@ -107,13 +110,57 @@ def test_frame_times_match_the_reference_ranges():
     assert 47e-6 <= cia402.frame_time(0) <= 55e-6
 
 
+@pytest.mark.parametrize("data_bytes, bits", [(0, 55), (4, 95), (8, 135)])
+def test_frame_time_is_overhead_data_and_worst_case_stuffing(data_bytes, bits):
+    # 47 bits of overhead + 8n data bits + floor((34 + 8n - 1) / 4) stuff bits.
+    assert 47 + 8 * data_bytes + (34 + 8 * data_bytes - 1) // 4 == bits
+    assert cia402.frame_time(data_bytes) == pytest.approx(bits * 1e-6)
+    assert cia402.frame_time(data_bytes, bitrate=500e3) == pytest.approx(2 * bits * 1e-6)
+    with pytest.raises(ValueError):
+        cia402.frame_time(9)
+
+
+def test_bus_load_follows_the_mapping():
+    # Only TPDO1 and RPDO1 are mapped (velocity is derived from position).
+    assert [(kind, n) for kind, n, _ in cia402.MAPPED_PDOS] == [("tpdo", 1), ("rpdo", 1)]
+    assert cia402.mapped_pdo_sizes() == (8, 4)
+    assert cia402.bus_load(1, 1e-3) == pytest.approx((55 + 135 + 95) / 1000)
+    assert cia402.bus_load(3, 1e-3) == pytest.approx(0.745)
+    assert cia402.bus_load(4, 1e-3) == pytest.approx(0.975)
+    # Another mapping's sizes give another load (the old TPDO1 + TPDO2 + RPDO1).
+    assert cia402.bus_load(2, 1e-3, pdo_sizes=(8, 4, 4)) == pytest.approx(0.705)
+    assert cia402.mapped_pdo_sizes([("tpdo", 2, cia402.TPDO2)]) == (4,)
+
+
 def test_bus_load_is_checked_per_bus():
+    # Updated with the mapping: a drive now costs 135 + 95 µs (TPDO2 is gone).
     buses = parse_buses(["can0=1,2", "can1=3,4,5,6,7"])
     loads = check_bus_loads(buses, 1e-3, 1e6, limit=10.0)
-    assert loads["can0"] == pytest.approx((55 + 2 * (135 + 95 + 95)) / 1000)
+    assert loads["can0"] == pytest.approx((55 + 2 * (135 + 95)) / 1000)
+    assert loads["can1"] == pytest.approx((55 + 5 * (135 + 95)) / 1000)
     with pytest.raises(DriverInitializationError, match="can1"):
         check_bus_loads(buses, 1e-3, 1e6)
     assert max(check_bus_loads(buses, 2.5e-3, 1e6).values()) < 0.9
+
+
+def test_default_layout_is_three_buses_within_90_percent_at_1_khz():
+    from exo_drivers.joint_can_node import PARAMETERS
+
+    default = PARAMETERS["buses"][0]
+    assert default == ["can0=1,2,3", "can1=4,5,6", "can2=7"]
+    buses = parse_buses(default)
+    assert sorted(n for b in buses for n in b.node_ids) == [1, 2, 3, 4, 5, 6, 7]
+    loads = check_bus_loads(buses, 1e-3, 1e6)  # not refused
+    assert loads == pytest.approx({"can0": 0.745, "can1": 0.745, "can2": 0.285})
+
+
+def test_four_drives_on_one_bus_are_refused_at_1_khz():
+    buses = parse_buses(["can0=1,2,3,4", "can1=5,6,7"])
+    assert check_bus_loads(buses, 1e-3, 1e6, limit=np.inf)["can0"] == pytest.approx(0.975)
+    with pytest.raises(DriverInitializationError, match=r"bus load above 90% \(can0 9\d%\)"):
+        check_bus_loads(buses, 1e-3, 1e6)
+    # At 500 Hz the same layout fits.
+    assert max(check_bus_loads(buses, 2e-3, 1e6).values()) < 0.9
 
 
 @pytest.mark.parametrize("specs, message", [
@@ -158,3 +205,149 @@ def test_shipped_eds_is_up_to_date_and_loads():
     for index in (cia402.CONTROLWORD, cia402.STATUSWORD, cia402.POSITION_ACTUAL,
                   cia402.VELOCITY_ACTUAL, cia402.TARGET_TORQUE, cia402.TORQUE_ACTUAL):
         assert od[index].pdo_mappable
+
+
+# --- FeedbackDecoder --------------------------------------------------------
+
+scalings_st = st.builds(
+    JointScaling,
+    counts_per_rad=st.floats(1.0, 1e5), rated_torque=st.floats(1e-3, 100.0),
+    gear_ratio=st.floats(0.5, 500.0), direction=st.sampled_from([1, -1]),
+    offset=st.floats(-3.2, 3.2))
+
+
+@st.composite
+def feedback_runs(draw):
+    """Scalings of n joints, a SYNC period, and a run of (counts, ‰, periods) samples."""
+    n = draw(st.integers(1, 7))
+    scalings = draw(st.lists(scalings_st, min_size=n, max_size=n))
+    period = draw(st.sampled_from([1e-3, 2e-3, 2.5e-4, 0.01]))
+    length = draw(st.integers(1, 25))
+    counts = draw(st.lists(st.lists(st.integers(-2**31, 2**31 - 1), min_size=n, max_size=n),
+                           min_size=length, max_size=length))
+    permille = draw(st.lists(st.lists(st.integers(-32768, 32767), min_size=n, max_size=n),
+                             min_size=length, max_size=length))
+    periods = draw(st.lists(st.integers(1, 5), min_size=length, max_size=length))
+    return scalings, period, np.array(counts), np.array(permille), np.array(periods)
+
+
+def expected_feedback(scalings, period, counts, permille, periods):
+    """The same conversion computed independently, from the JointScaling fields, and
+    the size of the terms of each position (for the round-off bounds)."""
+    direction = np.array([s.direction for s in scalings], dtype=float)
+    cpr = np.array([s.counts_per_rad for s in scalings])
+    gear = np.array([s.gear_ratio for s in scalings])
+    offset = np.array([s.offset for s in scalings])
+    rated = np.array([s.rated_torque for s in scalings])
+    position = direction * counts / (cpr * gear) + offset
+    velocity = np.zeros_like(position)
+    velocity[1:] = np.diff(position, axis=0) / (periods[1:, None] * period)
+    effort = direction * gear * (permille / 1000.0) * rated
+    terms = abs(counts / (cpr * gear)) + abs(offset)
+    return position, velocity, effort, terms
+
+
+@given(feedback_runs())
+def test_feedback_decoder_matches_an_independent_computation(run):
+    scalings, period, counts, permille, periods = run
+    decoder = FeedbackDecoder(scalings, period)
+    position, velocity, effort, terms = expected_feedback(*run)
+    eps = np.finfo(float).eps
+    out = np.empty((3, len(scalings)))
+    for k in range(len(counts)):
+        p, v, e = out  # the decoder writes into these very arrays
+        decoder.decode(counts[k], permille[k], p, v, e, periods=int(periods[k]))
+        assert np.all(abs(p - position[k]) <= 4 * eps * terms[k])
+        np.testing.assert_allclose(e, effort[k], rtol=1e-12, atol=0)
+        if k:
+            # np.diff of the positions loses a few ulps of the terms (the decoder
+            # differences the counts, exactly).
+            tol = 8 * eps * (terms[k] + terms[k - 1]) / (periods[k] * period)
+            assert np.all(abs(v - velocity[k]) <= tol + 1e-12 * abs(velocity[k]))
+        else:
+            assert np.all(v == 0.0)  # no previous sample
+
+
+@given(feedback_runs(), st.integers(0, 24))
+def test_feedback_decoder_reset_forgets_the_previous_sample(run, at):
+    scalings, period, counts, permille, periods = run
+    at = min(at, len(counts) - 1)
+    decoder = FeedbackDecoder(scalings, period)
+    p, v, e = np.empty((3, len(scalings)))
+    for k in range(len(counts)):
+        if k == at:
+            decoder.reset()
+        decoder.decode(counts[k], permille[k], p, v, e, periods=int(periods[k]))
+    # After the reset the run is that of a fresh decoder started at sample `at`.
+    fresh = FeedbackDecoder(scalings, period)
+    q, w, f = np.empty((3, len(scalings)))
+    for k in range(at, len(counts)):
+        fresh.decode(counts[k], permille[k], q, w, f, periods=int(periods[k]))
+    assert np.array_equal(p, q) and np.array_equal(v, w) and np.array_equal(e, f)
+
+
+def test_feedback_decoder_keeps_the_joint_scaling_conventions():
+    s = [JointScaling(1000.0, 0.5, 100.0, direction=-1, offset=0.2),
+         JointScaling(1000.0, 0.5, 100.0)]
+    decoder = FeedbackDecoder(s, 1e-3)
+    p, v, e = np.empty((3, 2))
+    decoder.decode(np.array([0, 0]), np.array([0, 0]), p, v, e)
+    decoder.decode(np.array([500, 500]), np.array([1000, -1000]), p, v, e)
+    assert p.tolist() == pytest.approx([s[0].position(500), s[1].position(500)])
+    assert p.tolist() == pytest.approx([0.2 - 0.005, 0.005])
+    # +500 counts in 1 ms: -5 rad/s on the reversed joint, +5 rad/s on the other.
+    assert v.tolist() == pytest.approx([-5.0, 5.0])
+    assert e.tolist() == pytest.approx([s[0].torque(1000), s[1].torque(-1000)])
+    decoder.decode(np.array([1500, 1500]), np.array([0, 0]), p, v, e, periods=4)
+    assert v.tolist() == pytest.approx([-2.5, 2.5])  # 1000 counts over 4 periods
+    # Plain lists and int32 counts (the wire's type) decode the same.
+    decoder.reset()
+    decoder.decode(np.array([1, 2], dtype=np.int32), [1, 2], p, v, e)
+    decoder.decode(np.array([2, 4], dtype=np.int32), [1, 2], p, v, e)
+    assert v.tolist() == pytest.approx([-0.01, 0.02])
+
+
+def test_feedback_decoder_resolution_with_the_default_parameters():
+    # joint_can_node defaults: 16384 counts per motor turn, gear 100, 1 ms SYNC.
+    s = JointScaling(16384 / (2 * math.pi), 1.0, 100.0)
+    decoder = FeedbackDecoder([s], 1e-3)
+    p, v, e = np.empty((3, 1))
+    decoder.decode(np.array([7]), np.array([0]), p, v, e)
+    decoder.decode(np.array([8]), np.array([0]), p, v, e)
+    assert v[0] == pytest.approx(2 * math.pi / (16384 * 100) / 1e-3)
+    assert v[0] == pytest.approx(3.835e-3, rel=1e-3)
+
+
+def test_feedback_decoder_allocates_no_arrays_per_call():
+    n = 20_000  # a temporary array would be 160 kB: unmistakable
+    s = JointScaling(1000.0, 1.0, 100.0, direction=-1, offset=0.1)
+    decoder = FeedbackDecoder([s] * n, 1e-3)
+    counts, permille = np.arange(n, dtype=float), np.ones(n)
+    p, v, e = np.empty((3, n))
+    decoder.decode(counts, permille, p, v, e)  # warm up
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        for periods in (1, 1, 3):
+            counts += 5
+            decoder.decode(counts, permille, p, v, e, periods=periods)
+        decoder.reset()
+        decoder.decode(counts, permille, p, v, e)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak - before < 8 * n // 4
+
+
+def test_feedback_decoder_refuses_bad_arguments():
+    s = [JointScaling(1000.0, 1.0)]
+    for bad in (0.0, -1e-3, math.nan, math.inf):
+        with pytest.raises(DriverInitializationError, match="sync_period"):
+            FeedbackDecoder(s, bad)
+    decoder = FeedbackDecoder(s, 1e-3)
+    p, v, e = np.empty((3, 1))
+    with pytest.raises(ValueError, match="periods"):
+        decoder.decode(np.zeros(1), np.zeros(1), p, v, e, periods=0)
+    with pytest.raises(ValueError):
+        decoder.decode(np.zeros(2), np.zeros(2), p, v, e)

@@ -88,17 +88,22 @@ def arm_status(h: Harness) -> DiagnosticStatus | None:
 
 
 def test_joint_states_in_si_units(h):
+    # Velocity is derived from position (TPDO2 is no longer mapped).
     for j, nid in enumerate(NODE_IDS):
         h.drives[nid].state_source = lambda c=2000 * (j + 1): (c, -c)
     expected = [SCALING.position(2000 * (j + 1)) for j in range(7)]
-    # The buses are not synchronous: wait for a message with every drive's new value.
     assert h.wait(lambda: h.states and all(
         math.isclose(a, b) for a, b in zip(h.states[-1].position, expected)) and all(
-        math.isclose(v, -p) for v, p in zip(h.states[-1].velocity, expected)), timeout=10)
+        v == 0.0 for v in h.states[-1].velocity), timeout=10)
     msg = h.states[-1]
     assert list(msg.name) == JOINT_NAMES
     assert msg.position[0] == pytest.approx(2000 / (COUNTS_PER_RAD * GEAR))
-    assert msg.velocity[1] == pytest.approx(-4000 / (COUNTS_PER_RAD * GEAR))
+    for j, nid in enumerate(NODE_IDS):
+        ramp = iter(range(2000 * (j + 1), -10**9, -(j + 1)))
+        h.drives[nid].state_source = lambda r=ramp: (next(r), 0)
+    speed = [-(j + 1) / (COUNTS_PER_RAD * GEAR) / 0.002 for j in range(7)]
+    assert h.wait(lambda: h.states and all(
+        math.isclose(v, s) for v, s in zip(h.states[-1].velocity, speed)), timeout=10)
 
 
 def test_commands_are_applied_and_a_stale_one_never(h):

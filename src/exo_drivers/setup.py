@@ -24,5 +24,9 @@ setup(
             'ft_sensor_node = exo_drivers.ft_sensor_node:main',
             'joint_can_node = exo_drivers.joint_can_node:main',
         ],
+        # CAN between processes over UDP on 127.0.0.1 (exo twin <-> the stack).
+        'can.interface': [
+            'exo_udp = exo_drivers.udpcan:UdpCanBus',
+        ],
     },
 )

@@ -33,8 +33,9 @@ from exo_drivers.executor import run_node
 from exo_fusion.kinematics import ArmKinematics, joint_vector
 from exo_fusion.params import SPECS, ParameterError, check_value
 
-from .admittance import AdmittanceError, FirstOrderAdmittance, limit_reference, stop_at_limits
-from .pd import DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS, PDController
+from .admittance import AdmittanceError, FirstOrderAdmittance
+from .pd import PDController
+from .stages import AdmittanceStage, PdStage, admittance_parameters, pd_parameters
 
 N = 7
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -71,42 +72,63 @@ def _positions(node: Any, msg: JointState, out: np.ndarray, field: str) -> bool:
 
 
 class AdmittanceNode(Node):
-    """Eq. 16 per joint, one step per fused torque message."""
+    """Eq. 16 per joint (:class:`~exo_admittance.stages.AdmittanceStage`), one step per
+    fused torque message.
 
-    def __init__(self, **kwargs: Any) -> None:
+    :param composed: run by a composed bringup, which calls the stage and
+        :meth:`publish_reference` from the control cycle: no subscriptions.
+    """
+
+    def __init__(self, composed: bool = False, **kwargs: Any) -> None:
         super().__init__("admittance", **kwargs)
         self.add_on_set_parameters_callback(self._on_set)
         for name in ("time_constant", "gain", "sample_period"):
             spec = SPECS[name]
             _declare(self, name, spec.default, spec.description, spec.read_only)
         self.arm = ArmKinematics()
-        _declare(self, "velocity_limit", self.arm.velocity_limits.tolist(),
-                 "Reference velocity limit [rad/s] per joint (URDF velocity limits).")
-        p = {n: self.get_parameter(n).value for n in ("time_constant", "gain", "sample_period")}
-        self.model = FirstOrderAdmittance(p["time_constant"], p["gain"], p["sample_period"])
-        self._max_step = np.array(self.get_parameter("velocity_limit").value) * p["sample_period"]
+        for name, (default, text, read_only, bounds) in admittance_parameters(self.arm).items():
+            _declare(self, name, default, text, read_only, bounds)
+        p = {n: self.get_parameter(n).value
+             for n in ("time_constant", "gain", "sample_period", "velocity_limit")}
+        self.stage = AdmittanceStage(p["time_constant"], p["gain"], p["sample_period"],
+                                     p["velocity_limit"], self.arm.lower_limits,
+                                     self.arm.upper_limits)
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
         self._scratch = np.zeros(N)
-        self._started = False
-        self._previous = np.zeros(N)
         self._torque = np.zeros(N)
         self._measured = np.zeros(N)
-        self.clamped = 0
         self.rejected = 0
         self._pub = self.create_publisher(JointState, "admittance/reference", RELIABLE)
         self._msg = JointState(name=list(self.arm.joint_names))
-        self.create_subscription(JointState, "fusion/joint_torques", self._on_torque, RELIABLE)
-        self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                 qos_profile_sensor_data)
-        self.stopped = False  # safety/stop: no integration until it is lifted
-        self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+        if not composed:
+            self.create_subscription(JointState, "fusion/joint_torques", self._on_torque,
+                                     RELIABLE)
+            self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                     qos_profile_sensor_data)
+            self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+
+    @property
+    def model(self) -> FirstOrderAdmittance:
+        return self.stage.model
+
+    @property
+    def stopped(self) -> bool:
+        return self.stage.stopped
+
+    @property
+    def clamped(self) -> int:
+        return self.stage.clamped
+
+    @property
+    def _started(self) -> bool:
+        return self.stage.started
 
     def _on_safety(self, msg: Bool) -> None:
-        if msg.data and not self.stopped:
+        if msg.data and not self.stage.stopped:
             self.get_logger().error("safety stop: the admittance model stops")
-        elif not msg.data and self.stopped:
-            self._started = False  # start again from the measured posture (bumpless)
-        self.stopped = bool(msg.data)
+            self.stage.stop()
+        elif not msg.data:
+            self.stage.resume()  # start again from the measured posture (bumpless)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         values = {p.name: p.value for p in params}
@@ -118,92 +140,95 @@ class AdmittanceNode(Node):
                     raise ParameterError(why)
             except ParameterError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
-        if hasattr(self, "model"):
-            tau = values.get("time_constant", self.model.time_constant)
-            gain = values.get("gain", self.model.gain)
-            try:
-                self.model.set_parameters(tau, gain, self.model.sample_period)  # next step
+        if hasattr(self, "stage"):
+            try:  # from the next step on
+                self.stage.set_parameters(values.get("time_constant"), values.get("gain"),
+                                          values.get("velocity_limit"))
             except AdmittanceError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
-            if "velocity_limit" in values:
-                self._max_step = np.array(values["velocity_limit"]) * self.model.sample_period
         return SetParametersResult(successful=True)
 
     def _on_joint_state(self, msg: JointState) -> None:
-        if not self._started and _positions(self, msg, self._measured, "position"):
-            start = np.clip(self._measured, self.arm.lower_limits, self.arm.upper_limits)
-            self.model.reset(start)  # bumpless start from the measured posture
-            self._previous[:] = start
-            self._started = True
+        if not self.stage.started and _positions(self, msg, self._measured, "position"):
+            self.stage.observe(self._measured)  # bumpless start from the measured posture
 
     def _on_torque(self, msg: JointState) -> None:
-        if not self._started or self.stopped:
+        if not self.stage.started or self.stage.stopped:
             return
         if not _positions(self, msg, self._torque, "effort"):
             self.rejected += 1
             self.get_logger().warning("fusion/joint_torques: bad names or values",
                                       throttle_duration_sec=1.0)
             return
-        position = self.model.step(self._torque)  # eq. 16
-        if limit_reference(position, self._previous, self.arm.lower_limits,
-                           self.arm.upper_limits, self._max_step):
-            self.clamped += 1
-        self._previous[:] = position
-        velocity = stop_at_limits(self.model.velocity, position, self.arm.lower_limits,
-                                  self.arm.upper_limits)
+        reference = self.stage.step(self._torque)
+        if reference is not None:
+            self.publish_reference(msg.header.stamp, reference)
+
+    def publish_reference(self, stamp: Any, reference: tuple[np.ndarray, np.ndarray]) -> None:
+        """``admittance/reference`` (position [rad], velocity [rad/s]) stamped ``stamp``."""
         out = self._msg
-        out.header.stamp = msg.header.stamp
-        out.position = position.tolist()
-        out.velocity = velocity.tolist()
+        out.header.stamp = stamp
+        out.position = reference[0].tolist()
+        out.velocity = reference[1].tolist()
         self._pub.publish(out)
 
 
 class PdBridgeNode(Node):
-    """PD tracking of the admittance reference, with a bounded hold on stale input."""
+    """PD tracking of the admittance reference, with a bounded hold on stale input
+    (:class:`~exo_admittance.stages.PdStage`).
 
-    def __init__(self, **kwargs: Any) -> None:
+    :param composed: run by a composed bringup, which calls the stage and
+        :meth:`publish_command` from the control cycle: no subscriptions.
+    """
+
+    def __init__(self, composed: bool = False, **kwargs: Any) -> None:
         super().__init__("pd_bridge", **kwargs)
         self.add_on_set_parameters_callback(self._on_set)
         self.arm = ArmKinematics()
-        _declare(self, "stiffness", list(DEFAULT_STIFFNESS),
-                 "PD stiffness K_p [N·m/rad] per joint.")
-        _declare(self, "damping", list(DEFAULT_DAMPING), "PD damping K_d [N·m·s/rad] per joint.")
-        _declare(self, "torque_limit", self.arm.effort_limits.tolist(),
-                 "PD torque saturation [N·m] per joint (URDF effort limits).")
-        _declare(self, "hold_torque_limit", list(DEFAULT_HOLD_TORQUE_LIMIT),
-                 "Torque bound [N·m] while holding on stale input.")
-        _declare(self, "gravity_compensation", True, "Add the arm's own gravity torque g(θ) "
-                 "(URDF masses) to the PD torque: the non-back-drivable joints still lift the arm.")
-        # Shorter than joint_can's command_timeout (10 ms): the hold (with the arm's
-        # weight) goes out before the drives would fall back to zero torque.
-        _declare(self, "input_timeout", 0.005, "A reference or joint state older than this [s] "
-                 "is stale: hold position.", bounds=(0.001, 1.0))
-        g = {n: self.get_parameter(n).value for n in ("stiffness", "damping", "torque_limit",
-                                                      "hold_torque_limit")}
-        self.pd = PDController(g["stiffness"], g["damping"], g["torque_limit"])
-        self.hold = PDController(g["stiffness"], g["damping"], g["hold_torque_limit"])
-        self._timeout = int(self.get_parameter("input_timeout").value * 1e9)
-        self._gravity = bool(self.get_parameter("gravity_compensation").value)
+        table = pd_parameters(self.arm)
+        for name, (default, text, read_only, bounds) in table.items():
+            _declare(self, name, default, text, read_only, bounds)
+        g = {n: self.get_parameter(n).value for n in table}
+        self.stage = PdStage(g["stiffness"], g["damping"], g["torque_limit"],
+                             g["hold_torque_limit"], g["gravity_compensation"], self.arm)
+        self._timeout = int(g["input_timeout"] * 1e9)
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
         self._scratch = np.zeros(N)
         self._ref_pos, self._ref_vel = np.zeros(N), np.zeros(N)
         self._next_pos, self._next_vel = np.zeros(N), np.zeros(N)
         self._q, self._dq = np.zeros(N), np.zeros(N)
-        self._hold_at = np.zeros(N)
-        self._zero = np.zeros(N)
         self._ref_time: int | None = None
         self._js_time: int | None = None  # arrival of the newest valid joint state [ns]
         self._js_stamp: Any = None
-        self.holding = True
-        self._hold_set = False
         self.rejected = 0
         self._pub = self.create_publisher(JointState, "joint_commands", RELIABLE)
         self._msg = JointState(name=list(self.arm.joint_names))
-        self.create_subscription(JointState, "admittance/reference", self._on_reference, RELIABLE)
-        self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                 qos_profile_sensor_data)
-        self.stopped = False  # safety/stop: hold where the arm is, whatever the references say
-        self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+        if not composed:
+            self.create_subscription(JointState, "admittance/reference", self._on_reference,
+                                     RELIABLE)
+            self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                     qos_profile_sensor_data)
+            self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+
+    @property
+    def pd(self) -> PDController:
+        return self.stage.pd
+
+    @property
+    def hold(self) -> PDController:
+        return self.stage.hold_pd
+
+    @property
+    def holding(self) -> bool:
+        return self.stage.holding
+
+    @property
+    def stopped(self) -> bool:
+        return self.stage.stopped
+
+    @property
+    def _hold_at(self) -> np.ndarray:
+        return self.stage.hold_at
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
@@ -211,41 +236,32 @@ class PdBridgeNode(Node):
                 why = _vector_check(p.name, p.value, positive=p.name.endswith("limit"))
                 if why:
                     return SetParametersResult(successful=False, reason=why)
-        if hasattr(self, "pd"):
+        if hasattr(self, "stage"):
             v = {p.name: p.value for p in params}
             try:
-                self.pd = PDController(v.get("stiffness", self.pd.stiffness),
-                                       v.get("damping", self.pd.damping),
-                                       v.get("torque_limit", self.pd.torque_limit))
-                self.hold = PDController(self.pd.stiffness, self.pd.damping,
-                                         v.get("hold_torque_limit", self.hold.torque_limit))
+                self.stage.set_parameters(v.get("stiffness"), v.get("damping"),
+                                          v.get("torque_limit"), v.get("hold_torque_limit"),
+                                          v.get("gravity_compensation"))
             except AdmittanceError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             if "input_timeout" in v:
                 self._timeout = int(v["input_timeout"] * 1e9)
-            if "gravity_compensation" in v:
-                self._gravity = bool(v["gravity_compensation"])
         return SetParametersResult(successful=True)
 
     def _on_safety(self, msg: Bool) -> None:
         stop = bool(msg.data)
-        if stop and not self.stopped:
-            self.stopped = True
+        if stop and not self.stage.stopped:
             # Hold here from now on (or, before any joint state, where the first one says).
-            self._hold_set = self._js_time is not None
-            if self._hold_set:
-                self._hold_at[:] = self._q
-            self.holding = True
+            self.stage.stop(self._q if self._js_time is not None else None)
             self.get_logger().error("safety stop: holding position")
             if self._js_time is not None:  # this cycle's command, not the next one's
-                self._publish(self.hold.torque(self._hold_at, self._zero, self._q, self._dq),
-                              self._js_stamp)
-        elif not stop and self.stopped:
-            self.stopped = False
+                self.publish_command(self._js_stamp, self.stage.hold(self._q, self._dq))
+        elif not stop and self.stage.stopped:
+            self.stage.resume()
             self._ref_time = None  # only a reference computed after the reset commands
 
     def _on_reference(self, msg: JointState) -> None:
-        if self.stopped:
+        if self.stage.stopped:
             return
         pos, vel = self._next_pos, self._next_vel  # both fields, or neither, are taken
         if not (_positions(self, msg, pos, "position")
@@ -260,9 +276,8 @@ class PdBridgeNode(Node):
         self._ref_time = now
         # The reference of this cycle's joint state: command now (one hop, not a cycle, later).
         if self._js_time is not None and now - self._js_time <= self._timeout:
-            self.holding = self._hold_set = False
-            self._publish(self.pd.torque(self._ref_pos, self._ref_vel, self._q, self._dq),
-                          msg.header.stamp)
+            self.publish_command(msg.header.stamp, self.stage.track(
+                self._ref_pos, self._ref_vel, self._q, self._dq))
 
     def _on_joint_state(self, msg: JointState) -> None:
         if not (_positions(self, msg, self._q, "position")
@@ -273,22 +288,15 @@ class PdBridgeNode(Node):
         now = self.get_clock().now().nanoseconds
         self._js_time, self._js_stamp = now, msg.header.stamp
         fresh = self._ref_time is not None and now - self._ref_time <= self._timeout
-        if fresh and not self.stopped:
+        if fresh and not self.stage.stopped:
             return  # the reference computed from this joint state brings the command
-        if not self._hold_set:  # hold where the arm is when the input went stale (or stopped)
-            self._hold_at[:] = self._q
-            self._hold_set = True
-            if self._ref_time is not None:
-                self.get_logger().warning("stale admittance reference: holding position",
-                                          throttle_duration_sec=1.0)
-        self.holding = True
-        self._publish(self.hold.torque(self._hold_at, self._zero, self._q, self._dq),
-                      msg.header.stamp)
+        if not self.stage.holding and self._ref_time is not None:
+            self.get_logger().warning("stale admittance reference: holding position",
+                                      throttle_duration_sec=1.0)
+        self.publish_command(msg.header.stamp, self.stage.hold(self._q, self._dq))
 
-    def _publish(self, torque: np.ndarray, stamp: Any) -> None:
-        if self._gravity:  # the weight on top, within the drive's limit
-            limit = self.pd.torque_limit
-            torque = np.clip(torque + self.arm.gravity(self._q), -limit, limit)
+    def publish_command(self, stamp: Any, torque: np.ndarray) -> None:
+        """``joint_commands`` (effort = torque [N·m]) stamped ``stamp``."""
         out = self._msg
         out.header.stamp = stamp
         out.effort = torque.tolist()

@@ -1,17 +1,19 @@
-"""One arm's whole graph in one process on one EventsExecutor (``exo bringup``).
+"""One arm's composed nodes in one process, and the robot or its twin (``exo bringup``).
 
-Nodes: ``ft_upper``/``ft_lower``/``ft_wrist``, ``joint_can``, ``fusion``,
-``admittance``, ``pd_bridge``, all under one namespace and loaded from one
-parameter file. With ``emulate``, Net F/T emulators on 127.0.0.1 and CiA 402
-drives on one in-process virtual CAN bus stand in for the hardware, with a
-:class:`~exo_bringup.plant.JointPlant` behind the drives, so the arm moves
-when a wrench is applied to an emulated sensor (:meth:`ArmGraph.apply_wrench`).
+Nodes: ``ft_<sensor>`` of the file's sensors, ``joint_can``, ``fusion``,
+``admittance``, ``pd_bridge``, under one namespace, loaded from one
+parameter file, composed (:class:`~exo_bringup.composed.ComposedArm`): the
+control path runs per SYNC in the CAN cycle, the executor serves
+parameters, services and diagnostics. With ``emulate`` the robot's twin
+(:mod:`exo_bringup.twin`: Net F/T boxes on 127.0.0.1, seven CiA 402 drives
+and a joint plant behind a CAN transport) runs as a process of its own and
+is stopped with the bringup; with ``twin`` a twin already running for the
+same namespace is used; otherwise the parameter file's devices.
 """
 
 from __future__ import annotations
 
 import time
-import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -19,143 +21,135 @@ from typing import Any
 import rclpy
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
-from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
-from exo_drivers.cia402 import JointScaling
-from exo_drivers.cia402_emulator import EmulatedDriveBus
-from exo_drivers.ft_sensor_node import FtSensorNode
-from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
-from exo_drivers.joint_can_node import JointCanNode
-from exo_drivers.netft_emulator import NetFTEmulator
-from exo_fusion.fusion_node import FusionNode
-from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.params import load_config
 
-from .plant import JointPlant
+from .composed import ComposedArm
+from .realtime import RealtimeSettings, apply_realtime
+from .twin import TwinProcess, host_overrides, twin_addresses
 
 SENSORS = ("upper", "lower", "wrist")
-EMULATED_PERIOD = 0.004  # [s] control period of an emulated arm (all in one process)
+
+#: Overrides of an arm against the twin, besides the devices' addresses: the twin's
+#: plant is weightless (no gravity feed-forward) and its boxes stream exact constants
+#: (not a frozen sensor). The twin is a Python process on a shared machine, not a
+#: real-time robot: a stall of its clock delays the SYNC and the F/T datagrams alike,
+#: and the first cycle after it may be complete before a box's datagram is in, so the
+#: watchdogs get the margin of such stalls (a robot keeps the defaults: 5 ms, 0.1 s).
+TWIN_OVERRIDES: dict[str, list[tuple[str, Any]]] = {
+    "pd_bridge": [("gravity_compensation", False)],
+    "fusion": [("freeze_samples", 0), ("sensor_timeout", 0.05)],
+    "joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0)],
+}
 
 
-def emulated_overrides(period: float, sample_period: float) -> dict[str, list[tuple[str, Any]]]:
-    """Parameter overrides of an emulated arm's nodes (``ft``, ``joint_can``, ``fusion``,
-    ``admittance``, ``pd_bridge``), device addresses and channels aside; shared by
-    :class:`ArmGraph` and the one-process-per-node benchmark.
-
-    :param period: the emulated arm's control period [s].
-    :param sample_period: the parameter file's (the loop's period is overridden when they differ).
-    """
-    loop = [("sample_period", period)] if period != sample_period else []
-    return {
-        "ft": [("publish_rate", 1.0 / period)],
-        # In-process timing stalls of a shared machine are not hardware faults.
-        "joint_can": [("cycle_timeout", 1.0), ("heartbeat_timeout", 2.0),
-                      ("sync_period", period), ("command_timeout", 10 * period)],
-        # Samples may be late without a sensor being faulty; the emulators stream exact
-        # constants (no noise), which is not a frozen sensor here.
-        "fusion": loop + [("sensor_timeout", max(0.25, 25 * period)), ("freeze_samples", 0)],
-        "admittance": loop,
-        # The emulated JointPlant is weightless: no gravity feed-forward; the hold goes
-        # out before joint_can's command_timeout.
-        "pd_bridge": [("input_timeout", 5 * period), ("gravity_compensation", False)],
-    }
+def twin_overrides(namespace: str, port_base: int | None = None
+                   ) -> dict[str, list[tuple[str, Any]]]:
+    """Every node's overrides to run against the twin of ``namespace``."""
+    out = {k: list(v) for k, v in host_overrides(twin_addresses(namespace, port_base)).items()}
+    for node, values in TWIN_OVERRIDES.items():
+        out.setdefault(node, []).extend(values)
+    return out
 
 
 class ArmGraph:
-    """The nodes (and emulators) of one arm; :meth:`spin_for` runs them.
+    """The composed nodes of one arm (and its twin); :meth:`spin_for` runs the executor.
 
     :param params: ROS 2 parameter file (``config/config_a.yaml``...).
-    :param emulate: start the device emulators and point the drivers at them.
+    :param emulate: start the twin as a process and point the drivers at it.
+    :param twin: use a twin already running for ``namespace`` (and ``port_base``).
     :raises FusionError: for a refused parameter file.
+    :raises TwinError: when the twin does not start.
     """
 
     def __init__(self, params: str | Path, *, namespace: str = "right", emulate: bool = True,
-                 period: float | None = None, context: rclpy.Context | None = None) -> None:
+                 twin: bool = False, port_base: int | None = None,
+                 context: rclpy.Context | None = None,
+                 realtime: RealtimeSettings | None = RealtimeSettings()) -> None:
         self.config = load_config(params)  # refuse a bad file before anything starts
-        # All of an emulated arm shares one Python process (and its GIL): by default it
-        # runs at 250 Hz, with every period-dependent parameter scaled to match.
-        self.period = period if period is not None else (
-            EMULATED_PERIOD if emulate else self.config.sample_period)
-        self.context = context or rclpy.Context()
-        if not self.context.ok():
-            rclpy.init(context=self.context, args=["--ros-args", "--params-file", str(params)])
         self.namespace = namespace
-        self.boxes: dict[str, NetFTEmulator] = {}
-        self.drive_bus: EmulatedDriveBus | None = None
-        self.plant: JointPlant | None = None
-        self.nodes: list[Node] = []
+        self.twin: TwinProcess | None = None
+        self.arm: ComposedArm | None = None
+        self.context = context or rclpy.Context()
+        self.executor: Any = None
         try:
-            self._start(emulate)
+            if emulate:
+                self.twin = TwinProcess(params, namespace, port_base=port_base)
+                self.twin.start()
+            overrides = twin_overrides(namespace, port_base) if emulate or twin else {}
+            if not self.context.ok():
+                rclpy.init(context=self.context,
+                           args=["--ros-args", "--params-file", str(params)])
+            self.arm = ComposedArm(self.context, namespace, overrides)
+            self.realtime = apply_realtime(realtime) if realtime is not None else []
+            self.executor = EventsExecutor(context=self.context)
+            for node in self.arm.nodes:
+                self.executor.add_node(node)
         except BaseException:
             self.close()
             raise
-        self.executor = EventsExecutor(context=self.context)
-        for node in self.nodes:
-            self.executor.add_node(node)
 
-    def _start(self, emulate: bool) -> None:
-        ns = {"context": self.context, "namespace": self.namespace}
-        shared = emulated_overrides(self.period, self.config.sample_period) if emulate else {}
-        over = {name: [Parameter(k, value=v) for k, v in shared.get(name, [])]
-                for name in ("ft", "joint_can", "fusion", "admittance", "pd_bridge")}
-        can_overrides = over["joint_can"]
-        ft_overrides: dict[str, list[Parameter]] = {s: list(over["ft"]) for s in SENSORS}
-        if emulate:
-            for s in self.config.sensors:
-                # At the control rate: a faster box only makes each poll drain stale datagrams.
-                box = NetFTEmulator(rate=1.0 / self.period, records_per_packet=1)
-                self.boxes[s] = box.__enter__()
-                ft_overrides[s] += [Parameter("address", value=box.address[0]),
-                                    Parameter("port", value=box.address[1])]
-            channel = f"exo-bringup-{uuid.uuid4().hex[:8]}"
-            ids = CAN_PARAMETERS["node_ids"][0]
-            self.drive_bus = EmulatedDriveBus(channel, list(ids))
-            scaling = JointScaling(CAN_PARAMETERS["counts_per_rad"][0][0], 1.0,
-                                   CAN_PARAMETERS["gear_ratio"][0][0])
-            arm = ArmKinematics()
-            self.plant = JointPlant(self.period, lower=arm.lower_limits, upper=arm.upper_limits)
-            for j, nid in enumerate(ids):
-                self.plant.connect(self.drive_bus.drives[nid], j, scaling)
-            # One virtual bus (no wire: its load is only reported).
-            can_overrides += [Parameter("can_interface", value="virtual"),
-                              Parameter("can_channel", value=channel)]
-        for s in self.config.sensors:
-            self.nodes.append(FtSensorNode(s, parameter_overrides=ft_overrides[s], **ns))
-        self.nodes.append(JointCanNode(parameter_overrides=can_overrides, **ns))
-        self.nodes.append(FusionNode(parameter_overrides=over["fusion"], **ns))
-        self.nodes.append(AdmittanceNode(parameter_overrides=over["admittance"], **ns))
-        self.nodes.append(PdBridgeNode(parameter_overrides=over["pd_bridge"], **ns))
+    @property
+    def nodes(self) -> list[Node]:
+        return self.arm.nodes if self.arm is not None else []
 
-    def node(self, name: str) -> Node:
+    def node(self, name: str) -> Any:
         return next(n for n in self.nodes if n.get_name() == name)
 
     def apply_wrench(self, sensor: str, wrench: Sequence[float]) -> None:
-        """Set an emulated sensor's wrench [N, N·m] (in its sensor frame)."""
-        self.boxes[sensor].set_wrench(wrench)
+        """Set an emulated sensor's wrench [N, N·m] (in its sensor frame).
+
+        :raises TwinError: without a twin of this bringup's own.
+        """
+        if self.twin is None:
+            from .twin import TwinError
+
+            raise TwinError("apply_wrench needs the bringup's own twin (emulate=True)")
+        self.twin.set_wrench(sensor, wrench)
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while self.context.ok() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(),
+                                                              0.0)))
 
-    def close(self) -> None:
-        for node in reversed(self.nodes):
-            node.destroy_node()
-        self.nodes.clear()
-        if self.drive_bus is not None:
-            self.drive_bus.close()
-        for box in self.boxes.values():
-            box.__exit__(None, None, None)
+    def close(self) -> dict[str, Any] | None:
+        """Stop the nodes (torque off first), then the twin.
+
+        :returns: the twin's summary (its JSON), if it ran one.
+        """
+        if self.executor is not None:
+            self.executor.shutdown()
+            self.executor = None
+        if self.arm is not None:
+            self.arm.close()
+            self.arm = None
         rclpy.try_shutdown(context=self.context)
+        summary = None
+        if self.twin is not None:
+            try:
+                summary = self.twin.stop()
+            finally:
+                self.twin.close()
+                self.twin = None
+        return summary
 
 
-def run(params: str, namespace: str, emulate: bool, seconds: float | None) -> int:
-    """``exo bringup``: run until Ctrl-C (or for ``seconds``)."""
-    graph = ArmGraph(params, namespace=namespace, emulate=emulate)
+def run(params: str, namespace: str, emulate: bool, seconds: float | None,
+        twin: bool = False, port_base: int | None = None) -> int:
+    """``exo bringup``: run until Ctrl-C or SIGTERM (or for ``seconds``)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM: as Ctrl-C
+    graph = ArmGraph(params, namespace=namespace, emulate=emulate, twin=twin,
+                     port_base=port_base)
     try:
+        against = " against its twin (a process of its own)" if emulate else (
+            " against a running twin" if twin else "")
         print(f"exo bringup: /{namespace} running ({', '.join(n.get_name() for n in graph.nodes)})"
-              f"{' against emulators' if emulate else ''}; Ctrl-C stops", flush=True)
+              f"{against}; Ctrl-C stops", flush=True)
+        for line in graph.realtime:
+            print(f"exo bringup: {line}", flush=True)
         if seconds is None:
             while graph.context.ok():
                 graph.spin_for(1.0)
@@ -166,4 +160,3 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None) -> in
     finally:
         graph.close()
     return 0
-

@@ -2,16 +2,18 @@
 
 Start-up goes through the ``canopen`` package: per bus a ``canopen.Network``
 on python-can, per drive a ``RemoteNode`` with the drive's EDS; over SDO the
-master maps the PDOs (TPDO1 statusword/position/torque, TPDO2 velocity, both
-synchronous; RPDO1 controlword/target torque, synchronous), selects cyclic
-synchronous torque (mode 10), sets the heartbeat, checks the rated torque,
-then starts the nodes (NMT) and the SYNC producer.
+master maps the PDOs of :data:`cia402.MAPPED_PDOS` (TPDO1 statusword/position/
+torque and RPDO1 controlword/target torque, both synchronous; every other PDO
+is disabled), selects cyclic synchronous torque (mode 10), sets the heartbeat,
+checks the rated torque, then starts the nodes (NMT) and the SYNC producer.
 
 The cyclic path runs in the networks' receive threads and decodes the PDOs
 with precompiled structs: every TPDO1 walks the drive's state machine
 (fault reset included) toward Operation Enabled, or away from it when torque
-is off; once every drive of the arm has reported in a cycle, ``on_cycle``
-gets the joint states. Commands go out as RPDOs at once; a command older
+is off; once every drive of the arm has sent its TPDO1 in a cycle, the
+counts go through a :class:`cia402.FeedbackDecoder` (velocity = backward
+difference of the positions over the SYNC period) and ``on_cycle`` gets the
+joint states. Commands go out as RPDOs at once; a command older
 than ``command_timeout`` is never applied (zero torque is sent instead).
 EMCY, a lost heartbeat, a drive in Fault or a missing cycle take the torque
 off the whole arm until :meth:`CiA402Master.reset`.
@@ -20,6 +22,7 @@ off the whole arm until :meth:`CiA402Master.reset`.
 from __future__ import annotations
 
 import logging
+import select
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -85,11 +88,15 @@ def parse_buses(specs: Sequence[str]) -> list[BusConfig]:
 
 def check_bus_loads(buses: Sequence[BusConfig], sync_period: float, bitrate: float,
                     limit: float = MAX_BUS_LOAD) -> dict[str, float]:
-    """Bus load per channel [0-1]: one SYNC plus 8 + 4 + 4 PDO bytes per drive.
+    """Bus load per channel [0-1]: one SYNC plus one frame per PDO the master maps
+    on each drive (:data:`cia402.MAPPED_PDOS`: TPDO1 8 bytes + RPDO1 4 bytes),
+    worst-case bit stuffing.
 
     :raises DriverInitializationError: when a bus is above ``limit``.
     """
-    loads = {b.channel: cia402.bus_load(len(b.node_ids), sync_period, bitrate) for b in buses}
+    sizes = cia402.mapped_pdo_sizes()
+    loads = {b.channel: cia402.bus_load(len(b.node_ids), sync_period, bitrate, sizes)
+             for b in buses}
     over = {c: v for c, v in loads.items() if v > limit}
     if over:
         detail = ", ".join(f"{c} {v:.0%}" for c, v in over.items())
@@ -104,7 +111,7 @@ class JointFeedback:
     """One cycle of the arm: SI values in joint order (arrays reused every cycle)."""
 
     position: np.ndarray  # [rad]
-    velocity: np.ndarray  # [rad/s]
+    velocity: np.ndarray  # [rad/s], derived: backward difference of the positions
     effort: np.ndarray  # [N·m]
     states: list[State]
     timestamp: float  # time.monotonic() of the last TPDO of the cycle [s]
@@ -145,8 +152,8 @@ class CiA402Master:
     """The drives of one arm, in joint order.
 
     Counters (read them any time): ``cycles``, ``stale_commands``,
-    ``rejected_frames`` (frames on a drive's TPDO, EMCY or heartbeat COB-ID
-    that do not decode: wrong length, a statusword of no CiA 402 state),
+    ``rejected_frames`` (frames on a drive's TPDO1, TPDO2, EMCY or heartbeat
+    COB-ID that do not decode: wrong length, a statusword of no CiA 402 state),
     ``error_frames`` (CAN error frames) and ``foreign_frames`` (29-bit frames,
     dropped).
 
@@ -199,21 +206,25 @@ class CiA402Master:
         n = len(node_ids)
         self._joint_of = {nid: j for j, nid in enumerate(node_ids)}
         self._tpdo1 = PdoLayout(cia402.TPDO1)
-        self._tpdo2 = PdoLayout(cia402.TPDO2)
+        self._tpdo2 = PdoLayout(cia402.TPDO2)  # not mapped: only to check stray frames
         self._rpdo1 = PdoLayout(cia402.RPDO1)
-        self._rad_per_count = np.array([s.rad_per_count for s in scalings])
-        self._offset = np.array([s.offset for s in scalings])
-        self._nm_per_permille = np.array([s.nm_per_permille for s in scalings])
+        self._decoder = cia402.FeedbackDecoder(scalings, sync_period)
+        self._nm_per_permille = self._decoder.nm_per_permille
         self._counts = np.zeros(n)
-        self._speeds = np.zeros(n)
         self._permille = np.zeros(n)
+        # TPDO1s of each drive since the last complete cycle: the SYNC periods its
+        # newest sample spans (more than 1 when another bus's thread lagged).
+        self._arrivals = [0] * n
+        self._no_arrivals = [0] * n
+        self._late = False  # a drive sent more than one TPDO1 in the cycle
+        self._spans = np.ones(n)
         self.feedback = JointFeedback(np.zeros(n), np.zeros(n), np.zeros(n),
                                       [State.NOT_READY_TO_SWITCH_ON] * n, 0.0)
         self.status = {nid: DriveStatus(nid) for nid in node_ids}
         self._controlword = [0] * n
         self._reported = 0
         self._last_reported = 0
-        self._all = (1 << 2 * n) - 1  # TPDO1 and TPDO2 of every drive
+        self._all = (1 << n) - 1  # the TPDO1 of every drive
         self._lock = threading.Lock()
         self._networks: dict[str, canopen.Network] = {}
         self._network_of: dict[int, canopen.Network] = {}
@@ -236,6 +247,9 @@ class CiA402Master:
         self.error_frames = 0
         self.foreign_frames = 0
         self._count_lock = threading.Lock()  # one receive thread per bus
+        self._io_thread: threading.Thread | None = None  # the one reader of every bus
+        self._io_stop = threading.Event()
+        self.io_error: Exception | None = None
 
     # --- lifecycle ------------------------------------------------------------
     def __enter__(self) -> CiA402Master:
@@ -251,6 +265,11 @@ class CiA402Master:
         :raises DriverInitializationError: when a bus cannot be opened or a
             drive does not answer or does not accept the configuration.
         """
+        with self._lock:  # a fresh start: no velocity across the gap
+            self._decoder.reset()
+            self._reported = 0
+            self._arrivals[:] = self._no_arrivals
+            self._late = False
         try:
             for bus in self.buses:
                 net = canopen.Network()
@@ -277,9 +296,10 @@ class CiA402Master:
                 net.unsubscribe(cia402.emcy_cob(nid), node.emcy.on_emcy)
                 net.unsubscribe(cia402.heartbeat_cob(nid), node.nmt.on_heartbeat)
                 net.subscribe(cia402.tpdo_cob(1, nid), self._on_tpdo1)
-                net.subscribe(cia402.tpdo_cob(2, nid), self._on_tpdo2)
+                net.subscribe(cia402.tpdo_cob(2, nid), self._on_tpdo2)  # unmapped: strays
                 net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
                 net.subscribe(cia402.heartbeat_cob(nid), self._on_heartbeat)
+            self._start_io_thread()
             self.enabled = True
             for net in self._networks.values():
                 net.nmt.send_command(0x01)  # start remote nodes (broadcast)
@@ -309,8 +329,8 @@ class CiA402Master:
         for pdo in list(node.tpdo.map.values()) + list(node.rpdo.map.values()):
             pdo.clear()
             pdo.enabled = False
-        for pdo, entries in ((node.tpdo[1], cia402.TPDO1), (node.tpdo[2], cia402.TPDO2),
-                             (node.rpdo[1], cia402.RPDO1)):
+        for kind, number, entries in cia402.MAPPED_PDOS:
+            pdo = (node.tpdo if kind == "tpdo" else node.rpdo)[number]
             for e in entries:
                 pdo.add_variable(e.index, e.subindex)
             pdo.trans_type = 1  # synchronous, every SYNC
@@ -320,6 +340,55 @@ class CiA402Master:
         node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CYCLIC_SYNC_TORQUE
         node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw = int(round(self.heartbeat_period * 1000))
         node.sdo[cia402.COMMUNICATION_CYCLE_PERIOD].raw = int(round(self.sync_period * 1e6))
+
+    def _start_io_thread(self) -> None:
+        """After the SDO start-up: one thread reads every bus (when every bus can be
+        waited on with ``select``), instead of canopen's notifier thread per bus.
+
+        With a receive thread per bus, the cycle's thread hands the GIL to another
+        bus's thread at each send and waits for it back (up to the switch interval):
+        at 1 kHz with three buses that cost more than the cycle's work. One thread
+        takes each bus's frames in arrival order, so a cycle completes in one place.
+        """
+        nets = list(self._networks.values())
+        try:
+            fds = [net.bus.fileno() for net in nets]
+        except (NotImplementedError, AttributeError, OSError):
+            return  # e.g. python-can's virtual bus: keep canopen's notifier threads
+        for net in nets:
+            net.notifier.stop()
+        self._io_stop.clear()
+        self._io_thread = threading.Thread(
+            target=self._io_loop, args=(dict(zip(fds, nets)),), daemon=True,
+            name="CiA402Master I/O")
+        self._io_thread.start()
+
+    def _io_loop(self, nets: dict[int, canopen.Network]) -> None:
+        listeners = {fd: net.listeners[0] for fd, net in nets.items()}
+        buses = {fd: net.bus for fd, net in nets.items()}
+        fds = list(nets)
+        while not self._io_stop.is_set():
+            try:
+                ready, _, _ = select.select(fds, [], [], 0.05)
+            except (OSError, ValueError):  # a bus closed under us: closing
+                return
+            for fd in ready:
+                bus, listener = buses[fd], listeners[fd]
+                while True:
+                    try:
+                        msg = bus.recv(0)
+                    except can.CanError as exc:
+                        if not self._io_stop.is_set():
+                            self.io_error = exc
+                            logger.error("CAN receive failed: %s", exc)
+                        return
+                    if msg is None:
+                        break
+                    try:
+                        listener.on_message_received(msg)
+                    except Exception:  # noqa: BLE001 - a callback's bug must not stop the bus
+                        logger.exception("CAN frame handler failed")
+                        self._count("rejected_frames")
 
     def close(self) -> None:
         """Torque off, stop SYNC, put the nodes to pre-operational, disconnect."""
@@ -337,6 +406,11 @@ class CiA402Master:
                 net.nmt.send_command(0x80)
             except (can.CanError, OSError):
                 pass
+        self._io_stop.set()
+        if self._io_thread is not None:
+            self._io_thread.join(timeout=1.0)
+            self._io_thread = None
+        for net in self._networks.values():
             net.disconnect()
         self._networks.clear()
         self._network_of.clear()
@@ -345,6 +419,8 @@ class CiA402Master:
     def receiving(self) -> bool:
         """True while every bus's receive thread runs (none was stopped or
         ended by an exception)."""
+        if self._io_thread is not None:
+            return self._io_thread.is_alive()
         return bool(self._networks) and all(
             net.notifier is not None and not net.notifier.stopped
             and net.notifier.exception is None for net in self._networks.values())
@@ -451,9 +527,6 @@ class CiA402Master:
         except DecodeError:
             self._count("rejected_frames")
             return
-        with self._lock:
-            self._counts[j] = counts
-            self._permille[j] = permille
         self.feedback.states[j] = state
         self.status[nid].state = state
         if state != State.OPERATION_ENABLED and self._operational and self.enabled \
@@ -475,37 +548,47 @@ class CiA402Master:
                 self._send(nid, word_out, 0)
             else:
                 self._controlword[j] = cia402.CW_ENABLE_OPERATION
-        self._report(j)
+        self._report(j, counts, permille)
 
     def _on_tpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        try:
-            (speed,) = self._tpdo2.decode(data)
-        except DecodeError:
+        """TPDO2 is not mapped (the drives' velocity is derived from position): a
+        frame on its COB-ID is no part of the cycle. One of the velocity layout's
+        length (e.g. a drive that kept its own mapping) is ignored, any other is
+        counted in ``rejected_frames`` (the model of ``tools/fuzz.py``)."""
+        if len(data) != self._tpdo2.size:
             self._count("rejected_frames")
-            return
-        j = self._joint_of[can_id - 0x280]
-        with self._lock:
-            self._speeds[j] = speed
-        self._report(len(self.node_ids) + j)
 
-    def _report(self, bit: int) -> None:
-        """Mark one TPDO of the cycle; the cycle is complete when all are in.
+    def _report(self, j: int, counts: int, permille: int) -> None:
+        """Take drive j's TPDO1 into the cycle; the cycle is complete when every
+        drive's is in.
 
-        The feedback is converted under the lock, so a second bus's thread
-        cannot write into a cycle being converted.
+        The sample is stored and the feedback converted under the lock, so a
+        second bus's thread cannot write into a cycle being converted. Velocity:
+        each drive's newest sample spans as many SYNC periods as the drive sent
+        TPDO1s since the last complete cycle (1, unless a bus's thread lagged
+        behind another's). A lost TPDO1 is not seen: its drive's next velocity is
+        overstated, for one cycle (twice the true one at worst).
         """
         with self._lock:
-            self._reported |= 1 << bit
-            complete = self._reported == self._all
-            self._last_reported = self._reported | (self._reported >> len(self.node_ids))
-            if not complete:
+            self._counts[j] = counts
+            self._permille[j] = permille
+            arrivals = self._arrivals[j] + 1
+            self._arrivals[j] = arrivals
+            if arrivals > 1:
+                self._late = True
+            self._reported |= 1 << j
+            self._last_reported = self._reported
+            if self._reported != self._all:
                 return
             self._reported = 0
             fb = self.feedback
-            np.multiply(self._counts, self._rad_per_count, out=fb.position)
-            fb.position += self._offset
-            np.multiply(self._speeds, self._rad_per_count, out=fb.velocity)
-            np.multiply(self._permille, self._nm_per_permille, out=fb.effort)
+            self._decoder.decode(self._counts, self._permille, fb.position, fb.velocity,
+                                 fb.effort)
+            if self._late:
+                self._spans[:] = self._arrivals
+                fb.velocity /= self._spans
+                self._late = False
+            self._arrivals[:] = self._no_arrivals
             fb.timestamp = now = time.monotonic()
             self.cycles += 1
         if not self._operational and self.fault is None and not any(self._disabling) and \

@@ -1,4 +1,5 @@
-"""CiA 402 drive profile: state machine, PDO layouts, unit conversion, bus load.
+"""CiA 402 drive profile: state machine, PDO layouts, unit conversion, feedback
+decoding (velocity from positions), bus load.
 
 Pure module (no CAN, no ROS). Facts from CiA 402 as collected in the
 project's ``shared/REFERENCE.md``; object indices below.
@@ -241,11 +242,29 @@ class PdoLayout:
         return self._struct.unpack(data)
 
 
-#: The cyclic PDOs of one drive: TPDO1 statusword/position/torque (8 bytes),
-#: TPDO2 velocity (4 bytes), RPDO1 controlword/target torque (4 bytes).
+#: The cyclic PDOs of one drive: TPDO1 statusword/position/torque (8 bytes) and
+#: RPDO1 controlword/target torque (4 bytes), both synchronous. The joint velocity
+#: is derived from consecutive positions (:class:`FeedbackDecoder`), not sent.
 TPDO1 = (STATUSWORD_ENTRY, POSITION_ENTRY, TORQUE_ENTRY)
-TPDO2 = (VELOCITY_ENTRY,)
 RPDO1 = (CONTROLWORD_ENTRY, TARGET_TORQUE_ENTRY)
+#: Velocity actual (4 bytes) on TPDO2: NOT mapped by the master (it would cost a
+#: 95 µs frame per drive and cycle); the layout of that COB-ID for the codecs
+#: and the fuzzers.
+TPDO2 = (VELOCITY_ENTRY,)
+
+#: What the master maps on every drive, as (``"tpdo"`` or ``"rpdo"``, PDO number,
+#: entries); all synchronous (transmission type 1). The bus load derives from it.
+MAPPED_PDOS: tuple[tuple[str, int, tuple[PdoEntry, ...]], ...] = (
+    ("tpdo", 1, TPDO1),
+    ("rpdo", 1, RPDO1),
+)
+
+
+def mapped_pdo_sizes(mapped: Iterable[tuple[str, int, Sequence[PdoEntry]]] = MAPPED_PDOS
+              ) -> tuple[int, ...]:
+    """Payload bytes of each mapped PDO (one frame per PDO per cycle): ``(8, 4)``
+    for :data:`MAPPED_PDOS`."""
+    return tuple(PdoLayout(entries).size for _, _, entries in mapped)
 
 
 # --- Bus load -----------------------------------------------------------------
@@ -253,8 +272,11 @@ RPDO1 = (CONTROLWORD_ENTRY, TARGET_TORQUE_ENTRY)
 def frame_time(data_bytes: int, bitrate: float = 1e6, worst_case: bool = True) -> float:
     """Time of a CAN 2.0A data frame on the wire [s].
 
-    47 bits of frame overhead (with interframe space) plus the data, and at
-    worst one stuff bit per four bits of the 34 + 8n stuffable bits.
+    47 bits of frame overhead (SOF, 11-bit id, RTR, IDE, r0, DLC, 15-bit CRC,
+    CRC delimiter, ACK slot and delimiter, 7-bit EOF, 3-bit interframe space)
+    plus the data, and at worst one stuff bit per four bits of the 34 + 8n
+    stuffable bits (SOF to CRC): 47 + 8n + ⌊(34 + 8n − 1)/4⌋ bits. At 1 Mbit/s:
+    0 bytes (SYNC) 55 µs, 4 bytes 95 µs, 8 bytes 135 µs.
     """
     if not 0 <= data_bytes <= 8:
         raise ValueError(f"a CAN frame carries 0-8 bytes, not {data_bytes}")
@@ -265,15 +287,24 @@ def frame_time(data_bytes: int, bitrate: float = 1e6, worst_case: bool = True) -
 
 
 def bus_load(drives: int, period: float, bitrate: float = 1e6,
-             pdo_sizes: Iterable[int] = (8, 4, 4)) -> float:
+             pdo_sizes: Iterable[int] | None = None) -> float:
     """Share of the bus [0-1] one cycle takes: a SYNC and each drive's PDOs.
+
+    With the master's mapping (TPDO1 8 bytes + RPDO1 4 bytes) a drive costs
+    135 + 95 = 230 µs and the SYNC 55 µs at 1 Mbit/s, worst-case stuffing: 3
+    drives at 1 kHz 74.5 %, 4 drives 97.5 %.
 
     :param drives: drives on the bus.
     :param period: SYNC period [s].
-    :param pdo_sizes: payload bytes of every cyclic PDO of one drive.
+    :param pdo_sizes: payload bytes of every cyclic PDO of one drive (default:
+        those of :data:`MAPPED_PDOS`).
     """
-    per_drive = sum(frame_time(n, bitrate) for n in pdo_sizes)
+    sizes = _MAPPED_SIZES if pdo_sizes is None else pdo_sizes
+    per_drive = sum(frame_time(n, bitrate) for n in sizes)
     return (frame_time(0, bitrate) + drives * per_drive) / period
+
+
+_MAPPED_SIZES = mapped_pdo_sizes()
 
 
 # --- Units --------------------------------------------------------------------
@@ -345,6 +376,77 @@ def permille_of(torque: np.ndarray, nm_per_permille: np.ndarray) -> np.ndarray:
     simulations that must give what it sends.
     """
     return np.clip(np.rint(torque / nm_per_permille), -32768, 32767)
+
+
+class FeedbackDecoder:
+    """Counts of one arm's drives -> SI, in joint order (pure, no allocation per call).
+
+    The drives send no velocity (TPDO2 is not mapped): the joint velocity is the
+    backward difference of consecutive positions over the SYNC period. A drive
+    samples its position at the SYNC, so two consecutive samples are one SYNC
+    period apart whenever their frames are received: the nominal period (times
+    ``periods`` when samples in between were skipped) is the right divisor, a
+    receive timestamp (jittered by the bus and the receive thread) is not. The
+    result is the mean velocity over the last period, i.e. delayed by half a
+    period, in steps of ``rad_per_count / (periods · sync_period)``: with 16384
+    counts per motor turn and gear 100, 2π/(16384 · 100) = 3.83e-6 rad a count,
+    and one count per 1 ms is 3.83e-3 rad/s. The difference is taken of the
+    counts (exact in float64 up to 2**53), so the offset cancels exactly.
+
+    Signs and offsets are those of :class:`JointScaling` (``rad_per_count`` and
+    ``nm_per_permille`` carry the direction).
+
+    :param scalings: each joint's unit conversion, in joint order.
+    :param sync_period: SYNC period [s] (> 0).
+    :raises DriverInitializationError: for a sync period that is not finite and > 0.
+    """
+
+    __slots__ = ("sync_period", "rad_per_count", "offset", "nm_per_permille",
+                 "_rad_s_per_count", "_previous", "_primed")
+
+    def __init__(self, scalings: Sequence[JointScaling], sync_period: float) -> None:
+        if not (math.isfinite(sync_period) and sync_period > 0):
+            raise DriverInitializationError(
+                f"sync_period must be finite and > 0, not {sync_period}")
+        self.sync_period = float(sync_period)
+        self.rad_per_count = np.array([s.rad_per_count for s in scalings], dtype=float)
+        self.offset = np.array([s.offset for s in scalings], dtype=float)
+        self.nm_per_permille = np.array([s.nm_per_permille for s in scalings], dtype=float)
+        # [rad/s] per count of difference between two samples one period apart.
+        self._rad_s_per_count = self.rad_per_count / self.sync_period
+        self._previous = np.zeros(len(self.rad_per_count))  # counts of the last call
+        self._primed = False
+
+    def decode(self, counts: np.ndarray, permille: np.ndarray, position: np.ndarray,
+               velocity: np.ndarray, effort: np.ndarray, periods: int = 1) -> None:
+        """position = rad_per_count·counts + offset [rad]; velocity = (position − previous
+        position)/(periods·sync_period) [rad/s] (0 on the first call after construction or
+        reset()); effort = nm_per_permille·permille [N·m]. Writes into the given arrays.
+
+        :param counts: position actual of each drive [counts].
+        :param permille: torque actual of each drive [‰ of rated torque].
+        :param position, velocity, effort: float arrays of one value per joint (out).
+        :param periods: SYNC periods since the previous call's samples (>= 1).
+        :raises ValueError: for ``periods`` < 1 or arrays of the wrong size.
+        """
+        if periods < 1:
+            raise ValueError(f"periods must be >= 1, not {periods}")
+        np.multiply(counts, self.rad_per_count, out=position)
+        position += self.offset
+        np.multiply(permille, self.nm_per_permille, out=effort)
+        if self._primed:
+            np.subtract(counts, self._previous, out=velocity)
+            velocity *= self._rad_s_per_count
+            if periods != 1:
+                velocity /= periods
+        else:
+            velocity.fill(0.0)
+            self._primed = True
+        np.copyto(self._previous, counts)
+
+    def reset(self) -> None:
+        """Forget the previous sample: the next :meth:`decode` gives zero velocity."""
+        self._primed = False
 
 
 def joint_scalings(values: Mapping[str, Sequence[float]], n: int) -> list[JointScaling]:

@@ -32,6 +32,8 @@ _I32 = struct.Struct("<i")
 StateSource = Callable[[], tuple[int, int]]
 #: Target torque [‰ of rated] applied at a SYNC (0 when torque is off).
 TorqueSink = Callable[[int], None]
+#: Called with (node id, old state, new state) on every CiA 402 state change.
+StateHook = Callable[[int, State, State], None]
 
 
 class EmulatedDrive:
@@ -42,12 +44,17 @@ class EmulatedDrive:
     :param rated_torque: motor rated torque [mN·m] (object 0x6076).
     :param state_source: motor position and velocity in counts (default: 0, 0).
     :param torque_sink: receives the applied target torque [‰] at each SYNC.
+    :param listen_sync: act on SYNC frames from the bus; False when the
+        emulator's owner is the SYNC producer and calls :meth:`sync` itself
+        (a bus does not deliver a node's own frames back to it).
+    :param on_state_change: see :data:`StateHook` (also settable later).
     """
 
     def __init__(self, network: canopen.Network, node_id: int, *,
                  eds: str | Path | None = None, rated_torque: int = 1000,
                  state_source: StateSource | None = None,
-                 torque_sink: TorqueSink | None = None) -> None:
+                 torque_sink: TorqueSink | None = None, listen_sync: bool = True,
+                 on_state_change: StateHook | None = None) -> None:
         self.node_id = node_id
         self.network = network
         self.node = canopen.LocalNode(node_id, str(eds or default_eds_path()))
@@ -79,7 +86,9 @@ class EmulatedDrive:
         self.rpdos = 0  # RPDOs of the right length received
         self.muted = False  # a drive that stops sending TPDOs (e.g. cable loss)
         self._layout_dirty = True
-        network.subscribe(cia402.SYNC_COB, self._on_sync)
+        self.on_state_change: StateHook | None = on_state_change
+        if listen_sync:
+            network.subscribe(cia402.SYNC_COB, self._on_sync)
 
     # --- object dictionary hooks ------------------------------------------
     def _on_read(self, index: int, subindex: int, od: object) -> int | None:
@@ -144,14 +153,23 @@ class EmulatedDrive:
     # --- state machine ----------------------------------------------------
     def _apply_controlword(self, word: int) -> None:
         with self._lock:
+            old = self.state
             self.state = cia402.drive_transition(self.state, word, self.controlword)
             self.controlword = word
+        self._changed(old)
+
+    def _changed(self, old: State) -> None:
+        hook = self.on_state_change
+        if hook is not None and self.state != old:
+            hook(self.node_id, old, self.state)
 
     def fault(self, code: int = 0x2310) -> None:
         """Enter Fault (e.g. 0x2310 over-current) and send an EMCY with ``code``."""
         with self._lock:
+            old = self.state
             self.state = State.FAULT
             self.applied_torque = 0
+        self._changed(old)
         self.node.emcy.send(code, 0x01)
 
     def stop_heartbeat(self) -> None:
@@ -182,6 +200,11 @@ class EmulatedDrive:
         self.rpdos += 1
         # Synchronous RPDO: takes effect at the next SYNC.
         self._pending = (values[0], values[1]) if len(values) > 1 else (values[0], 0)
+
+    def sync(self) -> None:
+        """Act on a SYNC now (the owner sent it): apply the pending RPDO, read
+        the state source, feed the torque sink, send the TPDOs."""
+        self._on_sync(cia402.SYNC_COB, bytearray(), time.time())
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.node.nmt.state != "OPERATIONAL":
@@ -215,20 +238,32 @@ class EmulatedDriveBus:
     """A python-can bus with one emulated drive per node id (context manager).
 
     :param channel: python-can channel (``virtual``: a name shared in-process).
-    :param interface: python-can interface (``virtual`` here, ``remote`` between processes).
+    :param interface: python-can interface (``virtual`` here, ``remote`` or
+        ``exo_udp`` between processes).
+    :param listen_sync: the drives act on SYNC frames from the bus; False:
+        the owner produces the SYNC with :meth:`sync`.
     """
 
     def __init__(self, channel: str, node_ids: list[int], *, interface: str = "virtual",
                  bitrate: int = 1_000_000, eds: str | Path | None = None,
-                 rated_torque: int = 1000, **bus_kwargs: object) -> None:
+                 rated_torque: int = 1000, listen_sync: bool = True,
+                 **bus_kwargs: object) -> None:
         self.network = canopen.Network()
         self.network.connect(interface=interface, channel=channel, bitrate=bitrate, **bus_kwargs)
-        self.drives = {nid: EmulatedDrive(self.network, nid, eds=eds, rated_torque=rated_torque)
+        self.drives = {nid: EmulatedDrive(self.network, nid, eds=eds, rated_torque=rated_torque,
+                                          listen_sync=listen_sync)
                        for nid in node_ids}
         self._stop = threading.Event()
         self._heartbeats = threading.Thread(target=self._heartbeat_loop, daemon=True,
                                             name=f"heartbeats {channel}")
         self._heartbeats.start()
+
+    def sync(self) -> None:
+        """Be the SYNC producer: send a SYNC (COB 0x080, no data) on the bus,
+        then run every drive's SYNC handling here (the bus does not echo it)."""
+        self.network.send_message(cia402.SYNC_COB, b"")
+        for drive in self.drives.values():
+            drive.sync()
 
     def _heartbeat_loop(self) -> None:
         while not self._stop.wait(0.005):

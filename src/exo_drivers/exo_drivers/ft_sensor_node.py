@@ -59,7 +59,8 @@ from std_srvs.srv import Trigger
 
 from .errors import DriverError, DriverInitializationError, DriverOperationError
 from .executor import run_node
-from .netft import NetFTClient, TareBuffer
+from .netft import NetFTClient
+from .stages import FtStage
 from .rdt import RDT_PORT, Calibration, RdtStatus
 
 SENSORS: tuple[str, ...] = ("upper", "lower", "wrist")
@@ -148,11 +149,15 @@ class FtSensorNode(Node):
     :raises rclpy.exceptions.ParameterException: for a refused parameter value.
     """
 
-    def __init__(self, sensor: str = DEFAULT_SENSOR, **kwargs: Any) -> None:
+    def __init__(self, sensor: str = DEFAULT_SENSOR, composed: bool = False,
+                 **kwargs: Any) -> None:
         if sensor not in SENSORS:
             raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, not {sensor!r}")
         super().__init__(f"ft_{sensor}", **kwargs)
         self._client: NetFTClient | None = None
+        # Composed: the control cycle drains the socket (:meth:`read`, :meth:`publish_wrench`)
+        # instead of a timer that 1 kHz subscriptions would starve.
+        self.composed = composed
         try:
             self._set_up(sensor)
         except BaseException:
@@ -173,9 +178,7 @@ class FtSensorNode(Node):
 
         self._client = NetFTClient(p["address"], p["port"],
                                    Calibration(p["counts_per_force"], p["counts_per_torque"]))
-        self._tare = TareBuffer(p["tare_samples"])
-        self._bias = np.zeros(6)
-        self._out = np.empty(6)
+        self.stage = FtStage(p["tare_samples"])
         self._msg = WrenchStamped()
         self._msg.header.frame_id = p["frame_id"]
         self._sample_count = p["rdt_sample_count"]
@@ -201,7 +204,8 @@ class FtSensorNode(Node):
         self.create_service(Trigger, "~/tare", self._on_tare)
         # Steady clock: the driver keeps draining the socket under sim time too.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0 / p["publish_rate"], self._on_poll, clock=steady)
+        if not self.composed:
+            self.create_timer(1.0 / p["publish_rate"], self._on_poll, clock=steady)
         self.create_timer(p["diagnostics_period"], self._on_diagnostics, clock=steady)
         self._start_streaming()
 
@@ -236,21 +240,27 @@ class FtSensorNode(Node):
         if "frame_id" in names:
             self._msg.header.frame_id = self.get_parameter("frame_id").value
         if "tare_samples" in names:
-            self._tare = TareBuffer(self.get_parameter("tare_samples").value)
+            self.stage.set_tare_samples(self.get_parameter("tare_samples").value)
 
     # ------------------------------------------------------------ cycle
 
     def _on_poll(self) -> None:
+        if self.read() is not None:
+            self.publish_wrench()
+
+    def read(self) -> np.ndarray | None:
+        """Drain the socket: the newest valid sample, tared [N, N·m] (the stage's buffer),
+        or None (nothing new, or an invalid sample, counted and logged)."""
         client = self._client
         if client is None:
-            return
+            return None
         try:
             sample = client.poll()
         except DriverOperationError as exc:
             self.socket_errors += 1
             self._last_socket_error = str(exc)
             self.get_logger().error(str(exc), throttle_duration_sec=LOG_THROTTLE)
-            return
+            return None
         if client.malformed != self._seen_malformed:
             self._seen_malformed = client.malformed
             self.get_logger().warning(
@@ -262,7 +272,7 @@ class FtSensorNode(Node):
                 f"datagram from {client.last_foreign}, not the box {self._address}, dropped "
                 f"({client.foreign} so far)", throttle_duration_sec=LOG_THROTTLE)
         if sample is None:
-            return
+            return None
         self._last_rx = sample.stamp
         self._last_status = sample.status.word
         if not sample.valid:
@@ -272,13 +282,16 @@ class FtSensorNode(Node):
             self.get_logger().error(
                 f"invalid sample, status 0x{sample.status.word:08x} "
                 f"({sample.status.describe()}): not published", throttle_duration_sec=LOG_THROTTLE)
-            return
-        self._tare.push(sample.wrench)
-        w = np.subtract(sample.wrench, self._bias, out=self._out).tolist()
+            return None
+        return self.stage.take(sample.wrench)
+
+    def publish_wrench(self, stamp: Any = None) -> None:
+        """Publish the last tared sample on ``ft/<sensor>/wrench``, stamped ``stamp``
+        (builtin_interfaces/Time; default: now)."""
         msg = self._msg
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
         force, torque = msg.wrench.force, msg.wrench.torque
-        force.x, force.y, force.z, torque.x, torque.y, torque.z = w
+        force.x, force.y, force.z, torque.x, torque.y, torque.z = self.stage.wrench.tolist()
         self._publish(self._wrench_pub, msg)
         self.published += 1
 
@@ -293,14 +306,14 @@ class FtSensorNode(Node):
 
     def _on_tare(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         try:
-            bias = self._tare.mean()
+            bias = self.stage.tare()
         except ValueError as exc:
             response.success = False
-            response.message = f"tare refused: {exc} (tare_samples = {self._tare.capacity})"
+            response.message = (f"tare refused: {exc} "
+                                f"(tare_samples = {self.stage.buffer.capacity})")
             return response
-        self._bias[:] = bias
         response.success = True
-        response.message = (f"bias from {self._tare.capacity} samples: force "
+        response.message = (f"bias from {self.stage.buffer.capacity} samples: force "
                             f"{np.round(bias[:3], 4).tolist()} N, torque "
                             f"{np.round(bias[3:], 5).tolist()} N·m")
         self.get_logger().info(response.message)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -37,6 +37,7 @@ from .canopen_master import CiA402Master, JointFeedback, parse_buses
 from .cia402 import State, joint_scalings
 from .errors import DriverError, DriverInitializationError
 from .executor import run_node
+from .stages import DriveCommandStage
 
 JOINT_NAMES = ["shoulder_abduction", "shoulder_flexion", "shoulder_rotation", "elbow_flexion",
                "forearm_pronation", "wrist_flexion", "wrist_deviation"]
@@ -47,9 +48,11 @@ PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = {
     "joint_names": (JOINT_NAMES, "URDF joint names, in the order of node_ids.", True, None),
     "node_ids": ([1, 2, 3, 4, 5, 6, 7], "CANopen node id of each joint's drive (1-127).",
                  True, None),
-    "buses": (["can0=1,2", "can1=3,4", "can2=5,6", "can3=7"],
-              "CAN channels and their drives, 'channel=id,id'. One 1 Mbit/s bus carries 2 "
-              "drives at 1 kHz with these PDOs (worst-case bit stuffing); refused above 90 %.",
+    "buses": (["can0=1,2,3", "can1=4,5,6", "can2=7"],
+              "CAN channels and their drives, 'channel=id,id'. A drive costs 230 µs a cycle "
+              "(TPDO1 8 bytes + RPDO1 4 bytes; velocity is derived from position) and the "
+              "SYNC 55 µs, worst-case bit stuffing: one 1 Mbit/s bus carries 3 drives at "
+              "1 kHz (74.5 %); a real bus above 90 % is refused.",
               True, None),
     "can_channel": ("", "If set, one bus on this channel carries every drive (overrides "
                     "buses), e.g. can0.", True, None),
@@ -136,8 +139,14 @@ class JointCanNode(Node):
     :raises DriverInitializationError: when the buses or drives cannot be started.
     """
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, composed: bool = False, **kwargs: Any) -> None:
+        """:param composed: run by a composed bringup: the control cycle is
+            :attr:`cycle_hook`, called with each complete cycle before ``joint_states`` is
+            published, and commands through :attr:`stage`; no ``joint_commands``
+            subscription."""
         super().__init__("joint_can", **kwargs)
+        #: The composed control cycle, called from the CAN receive thread.
+        self.cycle_hook: Callable[[JointFeedback], None] | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         for name, (default, *_rest) in PARAMETERS.items():
             self.declare_parameter(name, default, _descriptor(name))
@@ -147,8 +156,8 @@ class JointCanNode(Node):
             raise DriverInitializationError(problem)
         self.joint_names: list[str] = list(p["joint_names"])
         self._name_index = {n: i for i, n in enumerate(self.joint_names)}
-        self._torque_limit = np.array(p["torque_limit"], dtype=float)
         scalings = joint_scalings(p, N)
+        self.stage = DriveCommandStage(p["torque_limit"], scalings)
         buses = [f"{p['can_channel']}=" + ",".join(str(n) for n in p["node_ids"])] \
             if p["can_channel"] else p["buses"]
         self.master = CiA402Master(
@@ -168,7 +177,8 @@ class JointCanNode(Node):
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
         # Reliable, depth 1: a backlog of old commands is never replayed.
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(JointState, "joint_commands", self._on_command, reliable)
+        if not composed:
+            self.create_subscription(JointState, "joint_commands", self._on_command, reliable)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._msg = JointState()
         self._msg.name = list(self.joint_names)
@@ -201,7 +211,7 @@ class JointCanNode(Node):
                 self.master.cycle_timeout = max(values["cycle_timeout"],
                                                 2 * self.master.sync_period)
             if "torque_limit" in values:
-                self._torque_limit = np.array(values["torque_limit"], dtype=float)
+                self.stage.set_torque_limit(values["torque_limit"])
         return SetParametersResult(successful=True)
 
     # --- cyclic (CAN receive thread) --------------------------------------
@@ -209,7 +219,10 @@ class JointCanNode(Node):
         """Publish one cycle, from the CAN receive thread (rcl publish is thread-safe).
 
         """
-        with self._publish_lock:  # two buses: two receive threads
+        hook = self.cycle_hook
+        if hook is not None:  # the composed control cycle: its command goes out first
+            hook(fb)
+        with self._publish_lock:  # several buses: several receive threads
             msg = self._msg
             msg.header.stamp = self.get_clock().now().to_msg()
             msg.position = fb.position.tolist()
@@ -245,8 +258,7 @@ class JointCanNode(Node):
         if not np.all(np.isfinite(torque)):
             self._reject("joint_commands effort is not finite")
             return
-        np.clip(torque, -self._torque_limit, self._torque_limit, out=torque)
-        self.master.command(torque)
+        self.master.command(self.stage.limit(torque))
 
     def _reject(self, why: str) -> None:
         self.rejected_commands += 1

@@ -28,7 +28,7 @@ meanwhile).
 
 from __future__ import annotations
 
-import math
+import threading
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -52,6 +52,7 @@ from .health import HEALTH_PARAMETERS, FaultTolerantFusion, HealthLimits
 from .kinematics import ArmKinematics, joint_vector
 from .params import PARAMETERS, SPECS, FusionConfig, ParameterSpec, check_value, validate
 from .sensors import SENSOR_NAMES, FusionError
+from .stage import FusionStage
 
 #: Node parameters besides the contract: name -> (default, description, read_only, range).
 NODE_PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = {
@@ -100,11 +101,12 @@ def check_update(current: dict[str, Any], changes: dict[str, Any]
 class FusionNode(Node):
     """The fusion stage of one arm (relative topics: run one per namespace)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, composed: bool = False, **kwargs: Any) -> None:
+        """:param composed: run by a composed bringup (:mod:`exo_bringup.composed`), which
+            calls :meth:`take_wrench` and :meth:`run_cycle` from the control cycle: no
+            subscriptions to the control path's topics (its outputs are still published)."""
         super().__init__("fusion", **kwargs)
         self._contract: dict[str, Any] = {}
-        self._pending: FusionConfig | None = None
-        self._pending_limits: HealthLimits | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default, descriptor(spec))
@@ -120,21 +122,23 @@ class FusionNode(Node):
             raise FusionError(f"refused parameters: {reason}")
         urdf = self.get_parameter("urdf").value or None
         self.arm = ArmKinematics(urdf, side=self.get_parameter("side").value)
-        self.fusion = FaultTolerantFusion(config, self._limits(),
-                                          self.get_parameter("fault_compensation").value)
+        self.stage = FusionStage(config, self._limits(),
+                                 self.get_parameter("fault_compensation").value, self.arm)
         self._seen_events = 0
+        self._events_lock = threading.Lock()
         self._stop_published = False  # what safety/stop last said
         self._index = {name: j for j, name in enumerate(self.arm.joint_names)}
         self._rejected: dict[str, int] = {"joint_states": 0, "frame_id": 0, "not_finite": 0,
                                          "stale_wrench": 0}
         self.cycles = 0
         self._last_log = -1.0
-        for sensor in SENSOR_NAMES:
-            self.create_subscription(WrenchStamped, f"ft/{sensor}/wrench",
-                                     lambda msg, s=sensor: self._on_wrench(s, msg),
+        if not composed:
+            for sensor in SENSOR_NAMES:
+                self.create_subscription(WrenchStamped, f"ft/{sensor}/wrench",
+                                         lambda msg, s=sensor: self._on_wrench(s, msg),
+                                         qos_profile_sensor_data)
+            self.create_subscription(JointState, "joint_states", self._on_joint_state,
                                      qos_profile_sensor_data)
-        self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                 qos_profile_sensor_data)
         self._out_pub = self.create_publisher(JointState, "fusion/joint_torques", 10)
         self._sensor_pubs = {s: self.create_publisher(JointState, f"fusion/sensor_torques/{s}", 10)
                              for s in SENSOR_NAMES}
@@ -164,6 +168,11 @@ class FusionNode(Node):
         self.create_timer(self.get_parameter("diagnostics_period").value, self._diagnostics)
 
     @property
+    def fusion(self) -> FaultTolerantFusion:
+        """The health watch and filter of the stage."""
+        return self.stage.fusion
+
+    @property
     def config(self) -> FusionConfig:
         return self.fusion.config
 
@@ -190,8 +199,8 @@ class FusionNode(Node):
             return SetParametersResult(successful=False,
                                        reason="freeze_samples must be an integer >= 0")
         limits = None
-        if health and hasattr(self, "fusion"):
-            base = self._pending_limits or self.fusion.limits  # an earlier change not yet in
+        if health and hasattr(self, "stage"):
+            base = self.stage.pending_limits or self.fusion.limits  # a change not yet in
             current = {name: getattr(base, field) for name, field in HEALTH_PARAMETERS.items()}
             values = {HEALTH_PARAMETERS[k]: v for k, v in {**current, **health}.items()}
             try:
@@ -200,7 +209,7 @@ class FusionNode(Node):
                 return SetParametersResult(successful=False, reason=str(exc))
         if not any(name in SPECS for name in changes):
             if limits is not None:
-                self._pending_limits = limits
+                self.stage.request(limits=limits)
             return SetParametersResult(successful=True)
         if not self._contract:  # declaring: checked once all are declared
             spec_changes = {k: v for k, v in changes.items() if k in SPECS}
@@ -214,14 +223,10 @@ class FusionNode(Node):
         if config is None:
             return SetParametersResult(successful=False, reason=reason)
         self._contract.update({k: v for k, v in changes.items() if k in SPECS})
-        self._pending = config  # taken in at the start of the next cycle
-        if limits is not None:  # only with the rest of the accepted change
-            self._pending_limits = limits
+        # Taken in at the start of the next cycle (health limits only with the rest of
+        # the accepted change).
+        self.stage.request(config, limits)
         return SetParametersResult(successful=True)
-
-    def _apply(self, config: FusionConfig) -> None:
-        """Switch to a config between two cycles; Γ̂ and P carry over."""
-        self.fusion.reconfigure(config)
 
     # --- inputs -------------------------------------------------------------
     def _on_wrench(self, sensor: str, msg: WrenchStamped) -> None:
@@ -232,11 +237,15 @@ class FusionNode(Node):
         f, t = msg.wrench.force, msg.wrench.torque
         values = self._sample  # the fusion copies what it keeps
         values[:] = (f.x, f.y, f.z, t.x, t.y, t.z)
-        if not (math.isfinite(f.x) and math.isfinite(f.y) and math.isfinite(f.z)
-                and math.isfinite(t.x) and math.isfinite(t.y) and math.isfinite(t.z)):
+        self.take_wrench(sensor, Time.from_msg(msg.header.stamp).nanoseconds, values)
+
+    def take_wrench(self, sensor: str, stamp: int, wrench: np.ndarray) -> None:
+        """A wrench [N, N·m] of ``sensor`` stamped ``stamp`` [ns] (from its topic, or from
+        the composed cycle). The health watch sees every sample (a NaN makes the sensor
+        faulty)."""
+        if not np.all(np.isfinite(wrench)):
             self._reject("not_finite", f"ft/{sensor}/wrench is not finite")
-        # The health monitor sees every sample (a NaN makes the sensor faulty).
-        self.fusion.sample(sensor, Time.from_msg(msg.header.stamp).nanoseconds, values)
+        self.stage.sample(sensor, stamp, wrench)
 
     @property
     def rejected(self) -> dict[str, int]:
@@ -254,12 +263,6 @@ class FusionNode(Node):
             self.get_logger().warning(f"not used: {why} ({self._rejected[key]} so far)")
 
     def _on_joint_state(self, msg: JointState) -> None:
-        if self._pending is not None:  # new parameters between two cycles only
-            pending, self._pending = self._pending, None
-            self._apply(pending)
-        if self._pending_limits is not None:
-            self.fusion.set_limits(self._pending_limits)
-            self._pending_limits = None
         q = self._q
         if not joint_vector(msg.name, msg.position, self.arm.joint_names, self._index, q,
                             self._scratch):
@@ -268,30 +271,42 @@ class FusionNode(Node):
             return
         stamp = Time.from_msg(msg.header.stamp).nanoseconds
         self._last_stamp = stamp
-        state = self.fusion.cycle(stamp)
+        self.stage.cycle(stamp, q)
+        self.publish_cycle(msg.header.stamp)
+
+    def publish_cycle(self, stamp: Any) -> None:
+        """Publish what the stage's last cycle gave (Γ̂, Γ_s, events, safety/stop), stamped
+        ``stamp`` (builtin_interfaces/Time of the joint state)."""
+        stage = self.stage
         self._publish_events()
-        if state != "run":
-            if state == "wait":
+        if stage.gamma is None:
+            if stage.state == "wait":
                 missing = [s for s in self.config.sensors
                            if self.fusion.monitors[s].last_sample is None]
                 self._reject("stale_wrench", f"no good wrench yet from {', '.join(missing)}")
             return
-        gamma, padded = self.fusion.update(self.arm, q)
-        if gamma is None:  # the filter failed: the safe state is latched
-            self._publish_events()
-            return
         out = self._out
-        out.header.stamp = msg.header.stamp
-        out.effort = gamma.tolist()
+        out.header.stamp = stamp
+        out.effort = stage.gamma.tolist()
         self._out_pub.publish(out)
-        for i, sensor in enumerate(self.fusion.active):
+        configured = self.config.sensors
+        for sensor in self.fusion.active:
             m = self._sensor_msgs[sensor]
-            m.header.stamp = msg.header.stamp
-            m.effort = padded[i, :self.arm.sensor_dofs[sensor]].tolist()
+            m.header.stamp = stamp
+            m.effort = stage.sensor_torques[configured.index(sensor),
+                                            :self.arm.sensor_dofs[sensor]].tolist()
             self._sensor_pubs[sensor].publish(m)
         self.cycles += 1
 
+    def note_stamp(self, stamp: int) -> None:
+        """The composed cycle's joint-state stamp [ns] (for ``~/reset``)."""
+        self._last_stamp = stamp
+
     def _publish_events(self) -> None:
+        with self._events_lock:  # the cycle's thread and the executor's (services)
+            self._publish_events_locked()
+
+    def _publish_events_locked(self) -> None:
         events = self.fusion.events
         while self._seen_events < len(events):
             stamp, text = events[self._seen_events]

@@ -48,7 +48,6 @@ from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from exo_admittance.nodes import SAFETY, AdmittanceNode, PdBridgeNode
-from exo_drivers.cia402 import permille_of
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 from exo_drivers.ft_sensor_node import FtSensorNode
 from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
@@ -57,8 +56,7 @@ from exo_drivers.netft_emulator import NetFTEmulator
 from exo_fusion.fusion_node import FusionNode
 from exo_fusion.params import FusionConfig
 
-from .trial import (CAN_TORQUE_LIMIT, NM_PER_PERMILLE, SCALINGS, Fault, Metrics, Models, Plant,
-                    TrialResult, tare_steps)
+from .trial import SCALINGS, Fault, Metrics, Models, Plant, TrialResult, tare_steps
 
 SYNC_COB_ID = 0x080  # CiA 301
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
@@ -99,7 +97,7 @@ class LockstepGraph:
         self.drive_bus: EmulatedDriveBus | None = None
         self.sync_bus: can.BusABC | None = None
         self.executor = EventsExecutor(context=self.context)
-        self._counts = (np.zeros(7), np.zeros(7))
+        self._counts = np.zeros(7)  # the plant's joint positions [counts]
         self._applied = np.zeros(7)
         self.writer: Any = None  # exo_tools.bag.BagWriter with a bag
         self._now = 0
@@ -128,7 +126,7 @@ class LockstepGraph:
         self.drive_bus = EmulatedDriveBus(channel, ids)
         for j, nid in enumerate(ids):
             drive = self.drive_bus.drives[nid]
-            drive.state_source = lambda j=j: (int(self._counts[0][j]), int(self._counts[1][j]))
+            drive.state_source = lambda j=j: (int(self._counts[j]), 0)  # velocity: not mapped
             drive.torque_sink = lambda permille, j=j: self._applied.__setitem__(
                 j, SCALINGS[j].torque(permille))
         self.drives = [self.drive_bus.drives[nid] for nid in ids]
@@ -340,9 +338,10 @@ class LockstepGraph:
             # reference (or after safety/stop) is the PD bridge's last word.
             if (self._fresh("reference", self._now) and not self.stopped) or self.stopped:
                 self._after = True
-                # What joint_can makes of it: clip, then ‰ of rated torque (its RPDO).
-                torque = np.clip(np.array(msg.effort), -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)
-                self._expected = [int(v) for v in permille_of(torque, NM_PER_PERMILLE)]
+                # What joint_can makes of it (its own stage): clip, then ‰ (its RPDO).
+                stage = self.node("joint_can").stage
+                self._expected = [int(v) for v in stage.permille(
+                    stage.limit(np.array(msg.effort)))]
 
     def _on_safety(self, msg: Bool) -> None:
         self.stopped = bool(msg.data)

@@ -6,22 +6,21 @@ sensors' bias, the brakes release and the control loop runs at 1 kHz
 through the task (:mod:`exo_sim.task`). The metrics are eqs. 27-28 over
 its moving part.
 
-:class:`FastStack` does per SYNC what the node graph does (and
-:mod:`exo_sim.graph` checks that it gives the same outputs), with the same
-pure classes the nodes wrap, in the graph's order and with its delays:
+:func:`run_trial` (the fast path) runs the stack's one copy of the cycle,
+:class:`~exo_bringup.cycle.ControlCycle`, on the simulated arm, in the
+graph's order and with its delays (:mod:`exo_sim.graph` checks that the
+node graph gives the same outputs):
 
 1. the drives apply the target torque of the last RPDO (synchronous PDOs)
-   and report positions and velocities in encoder counts
-   (:class:`~exo_drivers.cia402.JointScaling`, as ``joint_can`` decodes them);
-2. the Mini40 readings (bias, noise, resolution), minus the tare;
-3. ``fusion``: :meth:`ArmKinematics.sensor_torques_padded` (eqs. 1-2) and
-   :meth:`KalmanFusion.update_padded` (eqs. 8-14);
-4. ``admittance``: :meth:`FirstOrderAdmittance.step` (eq. 16) and
-   :func:`limit_reference` (joint and velocity limits);
-5. ``pd_bridge``: :meth:`PDController.torque` on that reference and joint
-   state, plus the gravity feed-forward, saturated; ``joint_can`` clips it
-   and sends it in ‰ of the rated torque for the next SYNC;
-6. the plant advances one period.
+   and report their positions in encoder counts; ``joint_can``'s decoder
+   (:class:`~exo_drivers.cia402.FeedbackDecoder`) gives θ and θ̇
+   (:class:`SimDrives`);
+2. the Mini40 readings (bias, noise, resolution) go through the F/T stages
+   (tare) to the fusion;
+3. :meth:`ControlCycle.step`: fusion (eqs. 1-2, 8-14, health), admittance
+   (eq. 16, limits), PD bridge (PD or hold, gravity), joint_can's clip; the
+   command goes out in ‰ of the rated torque for the next SYNC;
+4. the plant advances one period.
 """
 
 from __future__ import annotations
@@ -35,12 +34,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from exo_admittance.admittance import FirstOrderAdmittance, limit_reference, stop_at_limits
-from exo_admittance.pd import (DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS,
-                                PDController)
-from exo_drivers.cia402 import joint_scalings, permille_of
+from exo_bringup.cycle import TARE_SAMPLES as CYCLE_TARE_SAMPLES
+from exo_bringup.cycle import ControlCycle
+from exo_drivers.cia402 import FeedbackDecoder, joint_scalings
 from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
-from exo_fusion.health import FaultTolerantFusion, HealthLimits
+from exo_drivers.stages import DriveCommandStage
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
@@ -134,10 +132,7 @@ class Models:
 #: The drives' unit conversions, as joint_can builds them from its defaults.
 SCALINGS = joint_scalings({k: v[0] for k, v in CAN_PARAMETERS.items()}, 7)
 RAD_PER_COUNT = np.array([sc.rad_per_count for sc in SCALINGS])
-NM_PER_PERMILLE = np.array([sc.nm_per_permille for sc in SCALINGS])
-TARE_SAMPLES = 100  # ft_sensor_node's default tare_samples
-#: The drives' torque limit [N·m] as joint_can clips commands (its torque_limit parameter).
-CAN_TORQUE_LIMIT = np.array(CAN_PARAMETERS["torque_limit"][0], dtype=float)
+TARE_SAMPLES = CYCLE_TARE_SAMPLES  # ft_sensor_node's default tare_samples
 
 
 class Plant:
@@ -233,9 +228,9 @@ class Plant:
         """This period's time [ns] (the simulated clock)."""
         return int(round(self.k * self.dt * 1e9))
 
-    def encoder_counts(self) -> tuple[np.ndarray, np.ndarray]:
-        """Joint positions and velocities as the drives report them (counts, as integers)."""
-        return np.rint(self.q_e / RAD_PER_COUNT), np.rint(self.v_e / RAD_PER_COUNT)
+    def encoder_counts(self) -> np.ndarray:
+        """Joint positions as the drives report them (counts, as integers)."""
+        return np.rint(self.q_e / RAD_PER_COUNT)
 
     def sensor_twist(self, sensor: str) -> np.ndarray:
         """The exoskeleton cuff frame's twist [m/s, rad/s] in that frame (for eq. 27)."""
@@ -325,113 +320,35 @@ def tare_steps(dt: float) -> int:
     return max(int(round(TARE_TIME / dt)), TARE_SAMPLES)
 
 
-class FastStack:
-    """The nodes' cycle logic without the middleware, in the graph's order and timing.
+class SimDrives:
+    """The seven drives as the fast path sees them, with the master's decoding.
 
-    Per SYNC: the drives apply the torque of the previous cycle's RPDO
-    (synchronous PDOs) and report the state; ``fusion`` (with its sensor
-    health: :class:`~exo_fusion.health.FaultTolerantFusion`, as the node) and
-    ``admittance`` run on that joint state; ``pd_bridge`` runs on the
-    reference it produces, or holds on ``safety/stop``; ``joint_can`` clips and
-    sends the command for the next SYNC.
+    The drives apply the target torque of the last RPDO at each SYNC
+    (synchronous PDOs) and report encoder counts; ``joint_can`` decodes them
+    (:class:`~exo_drivers.cia402.FeedbackDecoder`: the velocity is the backward
+    difference of positions) and sends the command as ‰ of the rated torque
+    (:class:`~exo_drivers.stages.DriveCommandStage`).
     """
 
-    def __init__(self, arm: ArmKinematics, config: FusionConfig,
-                 limits: HealthLimits | None = None, fault_compensation: bool = True) -> None:
-        self.arm, self.sensors, dt = arm, config.sensors, config.sample_period
-        self.fusion = FaultTolerantFusion(config, limits or HealthLimits(), fault_compensation)
-        self.admittance = FirstOrderAdmittance(config.time_constant, config.gain, dt)
-        self.max_step = arm.velocity_limits * dt
-        self.pd = PDController(DEFAULT_STIFFNESS, DEFAULT_DAMPING, arm.effort_limits)
-        self.hold = PDController(DEFAULT_STIFFNESS, DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT)
-        self.rad_per_count, self.nm_per_permille = RAD_PER_COUNT, NM_PER_PERMILLE
-        self.padded = np.zeros((len(self.sensors), 7))  # Γ_s rows of the configured sensors
-        self.previous = np.zeros(7)
+    def __init__(self, drive: DriveCommandStage, sync_period: float) -> None:
+        self.drive = drive
+        self.decoder = FeedbackDecoder(SCALINGS, sync_period)
         self.pending = np.zeros(7)  # the drives' target torque [‰], for the next SYNC
-        self.bias = {s: np.zeros(6) for s in self.sensors}
-        self._tare = {s: [] for s in self.sensors}  # the ft nodes' tare buffers
-        self.gamma = np.zeros(7)
-        self.reference: tuple[np.ndarray, np.ndarray] = (np.zeros(7), np.zeros(7))
-        self.stopped = False  # safety/stop seen: the PD bridge holds
-        self._hold_at = np.zeros(7)
-        self._holding = False
-        self._started = False
+        self.q, self.dq, self.effort = np.zeros(7), np.zeros(7), np.zeros(7)
 
-    def rest(self, readings: dict[str, np.ndarray]) -> None:
-        """A period before release: the ft nodes stream (their tare buffers fill)."""
-        for s, reading in readings.items():
-            buffer = self._tare[s]
-            buffer.append(reading.copy())
-            del buffer[:-TARE_SAMPLES]
+    def applied(self) -> np.ndarray:
+        """The torque [N·m] the drives apply at this SYNC (the last RPDO's)."""
+        return self.drive.applied(self.pending)
 
-    def tare(self) -> None:
-        """``~/tare`` on every ft node: the mean of its last samples becomes its bias."""
-        for s in self.sensors:
-            self.bias[s] = np.mean(self._tare[s], axis=0)
+    def feedback(self, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint positions [rad] and velocities [rad/s] from the drives' position counts
+        at this SYNC."""
+        self.decoder.decode(counts, self.pending, self.q, self.dq, self.effort)
+        return self.q, self.dq
 
-    def sample(self, sensor: str, stamp: int, wrench: np.ndarray) -> None:
-        """A published (tared) wrench [N, N·m] reaches the fusion node."""
-        self.fusion.sample(sensor, stamp, wrench)
-
-    def cycle(self, counts: tuple[np.ndarray, np.ndarray], readings: dict[str, np.ndarray],
-              stamp: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """One SYNC with the samples the ft nodes published this period (a sensor
-        that is unplugged sends none).
-
-        :returns: the torque the drives apply now [N·m] and the tared wrenches.
-        """
-        applied = self.pending * self.nm_per_permille
-        q = counts[0] * self.rad_per_count
-        dq = counts[1] * self.rad_per_count
-        wrenches = {s: r - self.bias[s] for s, r in readings.items()}
-        for s, w in wrenches.items():
-            self.sample(s, stamp, w)
-        self.step(q, dq, stamp)
-        return applied, wrenches
-
-    def step(self, q: np.ndarray, dq: np.ndarray, stamp: int) -> np.ndarray:
-        """fusion, admittance, pd_bridge and joint_can on one joint state [rad, rad/s]
-        stamped ``stamp`` [ns] (the wrenches came in through :meth:`sample`).
-
-        :returns: the command [N·m] after joint_can's clip (before the ‰ rounding);
-            Γ̂, the sensors' Γ_s and the reference are in :attr:`gamma`,
-            :attr:`padded` and :attr:`reference`.
-        """
-        arm = self.arm
-        state = self.fusion.cycle(stamp)
-        self.padded[:] = 0.0
-        gamma, padded = self.fusion.update(arm, q) if state == "run" else (None, None)
-        if gamma is None:  # no torques: the PD bridge holds where it is (latched on a stop)
-            if not self.stopped and (state != "wait" or not self._holding):
-                self._hold_at[:] = q
-            self.stopped = self.stopped or state != "wait"
-            self._holding = True
-            self.gamma = np.zeros(7)
-            torque = self.hold.torque(self._hold_at, np.zeros(7), q, dq)
-        else:
-            # fusion (eqs. 1-2, 8-14) above, then admittance (eq. 16) on the joint state.
-            self.gamma = gamma
-            for i, s in enumerate(self.fusion.active):
-                self.padded[self.sensors.index(s)] = padded[i]
-            if not self._started:  # the admittance node starts from the first posture
-                start = np.clip(q, arm.lower_limits, arm.upper_limits)
-                self.admittance.reset(start)
-                self.previous[:] = start
-                self._started = True
-            position = self.admittance.step(gamma)
-            limit_reference(position, self.previous, arm.lower_limits, arm.upper_limits,
-                            self.max_step)
-            self.previous[:] = position
-            velocity = stop_at_limits(self.admittance.velocity, position, arm.lower_limits,
-                                      arm.upper_limits)
-            self.reference = (position, velocity)
-            # pd_bridge on that reference and joint state.
-            torque = self.pd.torque(position, velocity, q, dq)
-        torque = np.clip(torque + arm.gravity(q), -self.pd.torque_limit, self.pd.torque_limit)
-        # joint_can: clip, then ‰ of rated torque for the next SYNC.
-        torque = np.clip(torque, -CAN_TORQUE_LIMIT, CAN_TORQUE_LIMIT)
-        self.pending = permille_of(torque, self.nm_per_permille)
-        return torque
+    def command(self, torque: np.ndarray) -> None:
+        """A clipped command [N·m]: its RPDO, applied at the next SYNC."""
+        self.pending = self.drive.permille(torque)
 
 
 def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = False,
@@ -448,21 +365,29 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
     :param fault_compensation: the fusion's degraded sets compensated (eq. 24), or not.
     """
     p = Plant(models, config, seed, segments, faults, detach)
-    stack = FastStack(models.arm, config, fault_compensation=fault_compensation)
+    cycle = ControlCycle.build(config, {"fusion": {"fault_compensation": fault_compensation}},
+                               models.arm)
+    drives = SimDrives(cycle.drive, p.dt)
     metrics = Metrics(p, record)
     rest = tare_steps(p.dt)
     zero = np.zeros(7)
     for k in range(p.steps):
         p.measure()
         readings = p.delivered()
-        if k < rest:
-            stack.rest(readings)
+        if k < rest:  # braked: the drives report (joint_can decodes), nothing is commanded
+            drives.feedback(p.encoder_counts())
+            cycle.rest(readings)
             p.advance(zero)
             continue
         if k == rest:
-            stack.tare()
+            cycle.tare()
             p.released = True
-        applied, wrenches = stack.cycle(p.encoder_counts(), readings, p.stamp())
-        metrics.add(p, wrenches, stack.gamma, stack.padded, applied)
+        applied = drives.applied()
+        stamp = p.stamp()
+        wrenches = {s: cycle.sample(s, stamp, r).copy() for s, r in readings.items()}
+        q, dq = drives.feedback(p.encoder_counts())
+        drives.command(cycle.step(stamp, q, dq))
+        metrics.add(p, wrenches, zero if cycle.gamma is None else cycle.gamma,
+                    cycle.sensor_torques, applied)
         p.advance(applied)
-    return metrics.result(p, config, seed, stack.fusion.events)
+    return metrics.result(p, config, seed, cycle.fusion.fusion.events)

@@ -18,6 +18,10 @@ Subcommands:
 * ``exo record --out DIR [--namespace NS]... [--topics ...]`` and
   ``exo play DIR [--rate R] [--loop] [--clock] [--topics ...]``: rosbag2
   MCAP bags (:mod:`exo_tools.bag_cli`).
+* ``exo twin PARAMS_FILE [--namespace NS] [--port-base P] [--json]
+  [--seconds S]``: the emulated robot of one arm as a process of its own
+  (F/T boxes and CAN drives on 127.0.0.1, :mod:`exo_bringup.twin`); JSON
+  commands on stdin, until SIGINT/SIGTERM.
 * ``exo replay BAG --params PARAMS --out DIR [--no-compensate]``: offline
   re-fusion of a recorded session; ``exo report BAG... [--out DIR]``: its
   power exchange and actuation stress (:mod:`exo_tools.replay`).
@@ -62,11 +66,25 @@ def _bringup(args: argparse.Namespace) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from exo_bringup.bringup import run
 
+    from exo_bringup.twin import TwinError
+    from exo_drivers.errors import DriverError
+
+    if args.emulate and args.twin:
+        print("exo bringup: --emulate starts a twin, --twin uses a running one: not both",
+              file=sys.stderr)
+        return EXIT_INVALID
     try:
-        return run(args.params, args.namespace, args.emulate, args.seconds)
-    except FusionError as exc:
+        return run(args.params, args.namespace, args.emulate, args.seconds, args.twin,
+                   args.port_base)
+    except (FusionError, DriverError, TwinError) as exc:
         print("exo bringup: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
+
+
+def _twin(args: argparse.Namespace) -> int:
+    from exo_bringup.twin import run
+
+    return run(args.params, args.namespace, args.port_base, args.json, args.seconds)
 
 
 def _config(args: argparse.Namespace) -> Any:
@@ -190,14 +208,12 @@ def _replay(args: argparse.Namespace) -> int:
     from .bag import BagError
     from .replay import replay
 
-    from exo_fusion.health import limits_from
-    from exo_fusion.params import read_parameter_file
+    from exo_bringup.cycle import node_values
 
     try:
         config = _config(args)
-        node = read_parameter_file(args.params)  # the fusion node's own parameters too
-        result = replay(args.bag, config, args.out, args.namespace, limits_from(node),
-                        bool(node.get("fault_compensation", True)))
+        # Every node's own parameters of the file too (sensor watch, PD gains...).
+        result = replay(args.bag, config, args.out, args.namespace, node_values(args.params))
     except (FusionError, BagError) as exc:
         print("exo replay: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
@@ -252,10 +268,23 @@ def build_parser() -> argparse.ArgumentParser:
     bringup = sub.add_parser("bringup", help="run one arm's graph in one process")
     bringup.add_argument("params", help="ROS 2 parameter file")
     bringup.add_argument("--emulate", action="store_true",
-                         help="against the device emulators (no hardware)")
+                         help="start the robot's twin as a process and run against it")
+    bringup.add_argument("--twin", action="store_true",
+                         help="run against a twin already running (exo twin) for the namespace")
+    bringup.add_argument("--port-base", type=int, default=None,
+                         help="the twin's port base (default: the namespace's)")
     bringup.add_argument("--namespace", default="right", help="arm namespace (default right)")
     bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
     bringup.set_defaults(func=_bringup)
+    twin = sub.add_parser("twin", help="the emulated robot of one arm, as its own process")
+    twin.add_argument("params", help="ROS 2 parameter file (its sensors decide the F/T boxes)")
+    twin.add_argument("--namespace", default="right", help="arm namespace (default right)")
+    twin.add_argument("--port-base", type=int, default=None,
+                      help="first port (default: fixed per namespace, right 27100)")
+    twin.add_argument("--json", action="store_true",
+                      help="print one JSON object (drive states, cycles) at the end")
+    twin.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    twin.set_defaults(func=_twin)
     sim = sub.add_parser("sim", help="one trial of the paper's task on the simulated arm")
     sim.add_argument("params", help="ROS 2 parameter file (sensor set, filter)")
     sim.add_argument("--no-compensate", action="store_true",

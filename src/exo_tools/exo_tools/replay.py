@@ -2,8 +2,9 @@
 
 ``exo replay DIR --params PARAMS --out DIR2``: the recorded joint states and
 wrenches of one arm go, message by message, through the stack's cycle logic
-(:class:`exo_sim.trial.FastStack`: fusion, admittance, PD bridge, joint_can's
-clip) with another parameter file; the new bag holds the inputs and the new
+(:class:`exo_bringup.cycle.ControlCycle`: fusion, admittance, PD bridge,
+joint_can's clip, with every node's parameters of the file) with another
+parameter file; the new bag holds the inputs and the new
 outputs, with the recorded times. The replay is open loop: the arm's motion
 is the recorded one, so what changes is what the stack would have estimated
 and commanded ("what would configuration C have done here?").
@@ -15,6 +16,7 @@ joint (eq. 28, from ``fusion/joint_torques``) of any bag with those topics.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,8 +28,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
-from exo_fusion.health import HealthLimits
-from exo_fusion.kinematics import ArmKinematics
+from exo_bringup.cycle import ControlCycle
+from exo_fusion.kinematics import ArmKinematics, joint_vector
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
 from exo_fusion.sensors import SENSOR_NAMES
@@ -83,21 +85,19 @@ class ReplayResult:
 
 
 def replay(bag: str | Path, config: FusionConfig, out: str | Path,
-           namespace: str | None = None, limits: HealthLimits | None = None,
-           fault_compensation: bool = True) -> ReplayResult:
+           namespace: str | None = None,
+           values: Mapping[str, Mapping[str, Any]] | None = None) -> ReplayResult:
     """Re-run the stack's cycle logic of ``config`` on a bag's joint states and wrenches.
 
-    :param limits: the fusion node's sensor watch (``sensor_timeout``...; default: its
-        defaults). The PD bridge's gains are its defaults.
+    :param values: each node's parameters (:func:`exo_bringup.cycle.node_values` of the
+        file: the fusion's sensor watch, the PD bridge's gains...); defaults for the rest.
 
     :raises BagError: for a missing or unreadable bag, missing topics (the
         joint states, a wrench of a sensor ``config`` uses) or wrong types, or
         an output directory that exists.
     """
-    from exo_sim.trial import FastStack
-
     arm = ArmKinematics()
-    stack = FastStack(arm, config, limits, fault_compensation)
+    cycle = ControlCycle.build(config, values, arm)
     with BagReader(bag) as reader:
         ns = find_namespace(reader, namespace)
         inputs = {f"{ns}/joint_states": JOINT_STATE}
@@ -116,7 +116,7 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
         new: dict[int, np.ndarray] = {}
         wrenches: dict[str, np.ndarray] = {}
         index = {n: j for j, n in enumerate(arm.joint_names)}
-        q, dq = np.zeros(7), np.zeros(7)
+        q, dq, scratch = np.zeros(7), np.zeros(7), np.zeros(7)
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         with BagWriter(out) as writer:
             ch = {t: writer.add_topic(t, k, [qos_profile_sensor_data]) for t, k in inputs.items()}
@@ -137,33 +137,34 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                 if topic.endswith("/wrench"):
                     sensor = topic.split("/")[-2]
                     wrenches[sensor] = _wrench(msg)
-                    stack.sample(sensor, _stamp(msg), wrenches[sensor])
+                    cycle.sample_tared(sensor, _stamp(msg), wrenches[sensor])
                     continue
-                try:
-                    order = [index[n] for n in msg.name]
-                    q[order], dq[order] = msg.position, msg.velocity
-                except (KeyError, ValueError):
+                if not (joint_vector(msg.name, msg.position, arm.joint_names, index, q, scratch)
+                        and joint_vector(msg.name, msg.velocity, arm.joint_names, index, dq,
+                                         scratch)):
                     raise BagError(Path(bag), f"{topic} at {log_time} ns does not name the "
-                                   f"arm's 7 joints with positions and velocities") from None
+                                   f"arm's 7 joints with positions and velocities")
                 if any(s not in wrenches for s in config.sensors) or \
                         (start is not None and _stamp(msg) < start):
                     result.skipped += 1
                     continue
-                torque = stack.step(q, dq, _stamp(msg))
+                torque = cycle.step(_stamp(msg), q, dq)
                 result.cycles += 1
                 _write_state(writer, outs["joint_commands"], log_time, msg, arm, effort=torque)
-                if stack.fusion.safe:
-                    continue  # the replayed loop is in its safe state: no fused output
-                new[_stamp(msg)] = stack.gamma.copy()
+                if cycle.gamma is None:
+                    continue  # no fused output (the replayed loop's safe state)
+                new[_stamp(msg)] = cycle.gamma.copy()
                 _write_state(writer, outs["fusion/joint_torques"], log_time, msg, arm,
-                             effort=stack.gamma)
-                _write_state(writer, outs["admittance/reference"], log_time, msg, arm,
-                             position=stack.reference[0], velocity=stack.reference[1])
+                             effort=cycle.gamma)
+                if cycle.reference is not None:
+                    _write_state(writer, outs["admittance/reference"], log_time, msg, arm,
+                                 position=cycle.reference[0], velocity=cycle.reference[1])
+                active = cycle.fusion.fusion.active
                 for i, s in enumerate(config.sensors):
-                    if s in stack.fusion.active:
+                    if s in active:
                         _write_state(writer, outs[f"fusion/sensor_torques/{s}"], log_time, msg,
-                                     arm, effort=stack.padded[i, :arm.sensor_dofs[s]])
-        result.events = [(t * 1e-9, e) for t, e in stack.fusion.events]
+                                     arm, effort=cycle.sensor_torques[i, :arm.sensor_dofs[s]])
+        result.events = [(t * 1e-9, e) for t, e in cycle.fusion.fusion.events]
     common = sorted(set(new) & set(recorded))
     result.compared = len(common)
     if common:

@@ -1,0 +1,206 @@
+"""The admittance and PD bridge nodes' per-cycle stages (pure: numpy, no ROS).
+
+* :class:`AdmittanceStage`: eq. 16 from the fused torque, started from the
+  measured posture (bumpless), stopped by the safe state, the reference
+  clamped to the joint limits and ``velocity_limit``, a velocity that points
+  past a limit the reference sits on zeroed.
+* :class:`PdStage`: the saturated PD law on the reference, or a hold with
+  bounded torque where the arm was when the input went stale or the safe
+  state began; the arm's own gravity g(θ) on top (``gravity_compensation``),
+  within ``torque_limit``.
+
+``admittance_node`` and ``pd_bridge_node`` wrap them (one per message);
+:class:`exo_bringup.cycle.ControlCycle` runs them in Procedure 1's order.
+The parameter tables below give each node's declaration and each stage's
+defaults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from exo_fusion.kinematics import ArmKinematics
+
+from .admittance import FirstOrderAdmittance, limit_reference, stop_at_limits
+from .pd import DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS, PDController
+
+#: A node parameter: name -> (default, description, read_only, range or None).
+Table = dict[str, tuple[Any, str, bool, "tuple[float, float] | None"]]
+
+
+def admittance_parameters(arm: ArmKinematics) -> Table:
+    """``admittance_node``'s own parameters (besides the contract's ``time_constant``,
+    ``gain`` and ``sample_period``)."""
+    return {"velocity_limit": (arm.velocity_limits.tolist(), "Reference velocity limit "
+                               "[rad/s] per joint (URDF velocity limits).", False, None)}
+
+
+def pd_parameters(arm: ArmKinematics) -> Table:
+    """``pd_bridge_node``'s parameters."""
+    return {
+        "stiffness": (list(DEFAULT_STIFFNESS), "PD stiffness K_p [N·m/rad] per joint.",
+                      False, None),
+        "damping": (list(DEFAULT_DAMPING), "PD damping K_d [N·m·s/rad] per joint.", False, None),
+        "torque_limit": (arm.effort_limits.tolist(), "PD torque saturation [N·m] per joint "
+                         "(URDF effort limits).", False, None),
+        "hold_torque_limit": (list(DEFAULT_HOLD_TORQUE_LIMIT), "Torque bound [N·m] while "
+                              "holding on stale input.", False, None),
+        "gravity_compensation": (True, "Add the arm's own gravity torque g(θ) (URDF masses) "
+                                 "to the PD torque: the non-back-drivable joints still lift "
+                                 "the arm.", False, None),
+        # Shorter than joint_can's command_timeout (10 ms): the hold (with the arm's
+        # weight) goes out before the drives would fall back to zero torque.
+        "input_timeout": (0.005, "A reference or joint state older than this [s] is stale: "
+                          "hold position.", False, (0.001, 1.0)),
+    }
+
+
+def table_values(table: Table, values: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """A table's defaults, overridden by ``values`` (other names are ignored)."""
+    values = values or {}
+    return {name: values.get(name, spec[0]) for name, spec in table.items()}
+
+
+class AdmittanceStage:
+    """Eq. 16 per joint with the node's start, stop and limits.
+
+    :param time_constant: τ_j [s]; :param gain: a_j [rad/(N·m)]; :param sample_period: Δt [s].
+    :param velocity_limit: [rad/s] per joint.
+    :param lower, upper: joint limits [rad].
+    :raises AdmittanceError: for values eq. 16 cannot take.
+    """
+
+    def __init__(self, time_constant: Sequence[float], gain: Sequence[float],
+                 sample_period: float, velocity_limit: Sequence[float],
+                 lower: np.ndarray, upper: np.ndarray) -> None:
+        self.model = FirstOrderAdmittance(time_constant, gain, sample_period)
+        self.lower, self.upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        self.max_step = np.array(velocity_limit, dtype=float) * sample_period
+        self.previous = np.zeros(self.model.size)
+        self.started = False
+        self.stopped = False  # the safe state: no integration until it is lifted
+        self.clamped = 0  # references clamped by a limit
+
+    def set_parameters(self, time_constant: Sequence[float] | None = None,
+                       gain: Sequence[float] | None = None,
+                       velocity_limit: Sequence[float] | None = None) -> None:
+        """New values from the next step on (θ^ref carries over).
+
+        :raises AdmittanceError: for values eq. 16 cannot take (nothing changes then).
+        """
+        m = self.model
+        self.model.set_parameters(m.time_constant if time_constant is None else time_constant,
+                                  m.gain if gain is None else gain, m.sample_period)
+        if velocity_limit is not None:
+            self.max_step = np.array(velocity_limit, dtype=float) * m.sample_period
+
+    def observe(self, q: np.ndarray) -> None:
+        """A measured posture [rad]: the model starts from the first one (bumpless)."""
+        if not self.started:
+            start = np.clip(q, self.lower, self.upper)
+            self.model.reset(start)
+            self.previous[:] = start
+            self.started = True
+
+    def stop(self) -> None:
+        self.stopped = True
+
+    def resume(self) -> None:
+        """The safe state lifted: start again from the next measured posture."""
+        if self.stopped:
+            self.stopped = False
+            self.started = False
+
+    def step(self, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """One step on Γ̂ [N·m] (finite).
+
+        :returns: (θ^ref [rad], θ̇^ref [rad/s]), the stage's buffers, or None before the
+            first posture or in the safe state.
+        """
+        if not self.started or self.stopped:
+            return None
+        position = self.model.step(torque)  # eq. 16
+        if limit_reference(position, self.previous, self.lower, self.upper, self.max_step):
+            self.clamped += 1
+        self.previous[:] = position
+        velocity = stop_at_limits(self.model.velocity, position, self.lower, self.upper)
+        return position, velocity
+
+
+class PdStage:
+    """PD tracking of the reference, a bounded hold otherwise, gravity on top.
+
+    :param arm: for g(θ) (URDF masses).
+    :raises AdmittanceError: for gains or limits the PD law cannot take.
+    """
+
+    def __init__(self, stiffness: Sequence[float], damping: Sequence[float],
+                 torque_limit: Sequence[float], hold_torque_limit: Sequence[float],
+                 gravity_compensation: bool, arm: ArmKinematics) -> None:
+        self.arm = arm
+        self.pd = PDController(stiffness, damping, torque_limit)
+        self.hold_pd = PDController(stiffness, damping, hold_torque_limit)
+        self.gravity_compensation = bool(gravity_compensation)
+        self.hold_at = np.zeros(self.pd.stiffness.size)
+        self._zero = np.zeros(self.pd.stiffness.size)
+        self._hold_set = False
+        self.holding = True
+        self.stopped = False  # the safe state: hold, whatever the references say
+
+    def set_parameters(self, stiffness: Sequence[float] | None = None,
+                       damping: Sequence[float] | None = None,
+                       torque_limit: Sequence[float] | None = None,
+                       hold_torque_limit: Sequence[float] | None = None,
+                       gravity_compensation: bool | None = None) -> None:
+        """New values from the next command on.
+
+        :raises AdmittanceError: for values the PD law cannot take (nothing changes then).
+        """
+        pd = PDController(pd_or(stiffness, self.pd.stiffness), pd_or(damping, self.pd.damping),
+                          pd_or(torque_limit, self.pd.torque_limit))
+        hold = PDController(pd.stiffness, pd.damping,
+                            pd_or(hold_torque_limit, self.hold_pd.torque_limit))
+        self.pd, self.hold_pd = pd, hold
+        if gravity_compensation is not None:
+            self.gravity_compensation = bool(gravity_compensation)
+
+    def stop(self, q: np.ndarray | None) -> None:
+        """The safe state: hold at ``q`` [rad] (None: at the next measured posture)."""
+        if self.stopped:
+            return
+        self.stopped = True
+        self.holding = True
+        self._hold_set = q is not None
+        if q is not None:
+            self.hold_at[:] = q
+
+    def resume(self) -> None:
+        self.stopped = False
+
+    def track(self, position: np.ndarray, velocity: np.ndarray, q: np.ndarray,
+              dq: np.ndarray) -> np.ndarray:
+        """The PD torque [N·m] toward the reference, plus g(θ), saturated."""
+        self.holding = self._hold_set = False
+        return self._out(self.pd.torque(position, velocity, q, dq), q)
+
+    def hold(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """The hold torque [N·m]: toward where the arm was when holding began (bounded by
+        ``hold_torque_limit``), plus g(θ), saturated."""
+        if not self._hold_set:
+            self.hold_at[:] = q
+            self._hold_set = True
+        self.holding = True
+        return self._out(self.hold_pd.torque(self.hold_at, self._zero, q, dq), q)
+
+    def _out(self, torque: np.ndarray, q: np.ndarray) -> np.ndarray:
+        if self.gravity_compensation:  # the weight on top, within the drive's limit
+            limit = self.pd.torque_limit
+            return np.clip(torque + self.arm.gravity(q), -limit, limit, out=torque)
+        return torque
+
+
+def pd_or(value: Sequence[float] | None, current: np.ndarray) -> Sequence[float] | np.ndarray:
+    return current if value is None else value

@@ -1,0 +1,698 @@
+"""``exo twin``: the emulated robot of one arm as a process of its own.
+
+The control stack then runs against it as against the real arm, over the
+real protocols on 127.0.0.1: one Net F/T box (RDT over UDP) per configured
+sensor and the seven CiA 402 drives on three CAN buses (``exo_udp``, CAN
+frames over UDP, see :mod:`exo_drivers.udpcan`), with the emulated joint
+dynamics (:class:`~exo_bringup.plant.JointPlant`) behind the drives.
+
+One clock thread is the robot. Every ``sync_period`` (1 ms) it has each F/T
+box send one datagram, sends the SYNC on every bus and runs every drive's
+SYNC handling itself (the twin is the networks' SYNC producer; the host's
+master runs with ``sync_producer: false``): the torque of the previous RPDO
+is applied to the plant, the plant advances one period and the TPDOs go out.
+It measures, per cycle, the time from the SYNC to each drive's RPDO.
+
+Addresses are a pure function of the namespace (:func:`twin_addresses`), so
+a host started later for the same arm finds the twin; :func:`host_overrides`
+gives the host nodes' parameters for them. No rclpy here: the drive defaults
+come from ``exo_drivers.joint_can_node.PARAMETERS`` (that import loads the
+rclpy package, without initialising it).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+import zlib
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .plant import JointPlant
+
+LOCALHOST = "127.0.0.1"
+SENSORS = ("upper", "lower", "wrist")
+#: Drives on each CAN bus (node ids): 7 drives at 1 kHz, at most 3 a bus.
+BUS_LAYOUT: tuple[tuple[int, ...], ...] = ((1, 2, 3), (4, 5, 6), (7,))
+#: Default port base per namespace. Below Linux's ephemeral range (32768-60999),
+#: so no socket bound to port 0 anywhere on the machine can take a twin's port.
+PORT_BASES = {"right": 27100, "left": 27200}
+HASHED_PORT_BASES = (27300, 32000)  # other namespaces: a stable hash, steps of 100
+FT_PORT_OFFSET = 0  # + 0, 1, 2: upper, lower, wrist
+CAN_PORT_OFFSET = 10  # + 0, 1, 2: the buses
+#: The clock sleeps to this long before a deadline, then spins [s]: sleep
+#: overshoots by ~0.1 ms on a loaded machine, the spin does not.
+SPIN = 200e-6
+#: sys.setswitchinterval of the ``exo twin`` process [s].
+SWITCH_INTERVAL = 100e-6
+#: Latency histograms: 1 µs bins up to 100 ms (constant memory for any run length).
+_HIST_BINS = 100_000
+
+
+def _name(namespace: str) -> str:
+    name = namespace.strip().strip("/")
+    if not name:
+        raise ValueError(f"namespace {namespace!r} is empty")
+    return name
+
+
+@dataclass(frozen=True)
+class TwinAddresses:
+    """Where the twin of one arm listens (all on 127.0.0.1).
+
+    :param namespace: the arm (without slashes).
+    :param ft: (host, port) of each sensor's Net F/T box (upper, lower, wrist).
+    :param buses: (client channel, node ids) of each CAN bus, ``udp://127.0.0.1:PORT``.
+    """
+
+    namespace: str
+    ft: Mapping[str, tuple[str, int]]
+    buses: tuple[tuple[str, tuple[int, ...]], ...]
+
+    @property
+    def hub_channels(self) -> list[str]:
+        """The twin's side of each bus (``udp-hub://...``)."""
+        return ["udp-hub://" + channel.split("://", 1)[1] for channel, _ in self.buses]
+
+    @property
+    def bus_specs(self) -> list[str]:
+        """``joint_can``'s ``buses`` parameter: ``'udp://127.0.0.1:PORT=1,2,3'``."""
+        return [f"{channel}={','.join(map(str, ids))}" for channel, ids in self.buses]
+
+
+def port_base_of(namespace: str) -> int:
+    """The default port base of an arm (right 27100, left 27200, any other a stable
+    hash into 27300-31900 in steps of 100)."""
+    name = _name(namespace)
+    if name in PORT_BASES:
+        return PORT_BASES[name]
+    lo, hi = HASHED_PORT_BASES
+    return lo + 100 * (zlib.crc32(name.encode()) % ((hi - lo) // 100))
+
+
+def twin_addresses(namespace: str, port_base: int | None = None) -> TwinAddresses:
+    """The twin's addresses for an arm (pure): F/T boxes on ``base + 0..2``, CAN
+    buses on ``base + 10..12``.
+
+    :raises ValueError: for an empty namespace or a base that puts a port
+        outside 1024-65535.
+    """
+    name = _name(namespace)
+    base = port_base_of(name) if port_base is None else int(port_base)
+    if not 1024 <= base <= 65535 - CAN_PORT_OFFSET - len(BUS_LAYOUT):
+        raise ValueError(f"port base {base} puts the twin's ports outside 1024-65535")
+    ft = {s: (LOCALHOST, base + FT_PORT_OFFSET + i) for i, s in enumerate(SENSORS)}
+    buses = tuple((f"udp://{LOCALHOST}:{base + CAN_PORT_OFFSET + i}", ids)
+                  for i, ids in enumerate(BUS_LAYOUT))
+    return TwinAddresses(name, ft, buses)
+
+
+def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]:
+    """What the host's nodes need to talk to the twin: node name -> [(parameter, value)]
+    (``ft_<sensor>``: address, port; ``joint_can``: can_interface, buses, sync_producer)."""
+    out: dict[str, list[tuple[str, Any]]] = {
+        f"ft_{sensor}": [("address", host), ("port", port)]
+        for sensor, (host, port) in addresses.ft.items()}
+    out["joint_can"] = [("can_interface", "exo_udp"), ("buses", addresses.bus_specs),
+                        ("sync_producer", False)]
+    return out
+
+
+def drive_defaults() -> dict[str, list[Any]]:
+    """The joint drives' defaults of ``joint_can_node`` (node_ids, rated_torque [N·m],
+    counts_per_rad, gear_ratio, direction, offset)."""
+    from exo_drivers.joint_can_node import PARAMETERS
+
+    return {k: list(PARAMETERS[k][0]) for k in
+            ("node_ids", "rated_torque", "counts_per_rad", "gear_ratio", "direction", "offset")}
+
+
+class _Histogram:
+    """Latencies in 1 µs bins (exact max, percentiles to the bin)."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(_HIST_BINS + 1, dtype=np.int64)
+        self.max = 0.0
+        self.n = 0
+
+    def add(self, seconds: float) -> None:
+        us = int(seconds * 1e6)
+        self.counts[min(max(us, 0), _HIST_BINS)] += 1
+        self.n += 1
+        if seconds > self.max:
+            self.max = seconds
+
+    def percentile_ms(self, q: float) -> float | None:
+        if not self.n:
+            return None
+        k = int(np.searchsorted(np.cumsum(self.counts), math.ceil(q / 100 * self.n)))
+        return min((k + 0.5) / 1e3, self.max * 1e3)
+
+    def summary(self) -> dict[str, float | None]:
+        return {"median": self.percentile_ms(50), "p99": self.percentile_ms(99),
+                "max": self.max * 1e3 if self.n else None}
+
+
+class Twin:
+    """The emulated robot of one arm (context manager: started on entry).
+
+    :param params: ROS 2 parameter file; its ``fusion`` ``sensors`` decide the F/T boxes.
+    :param namespace: the arm (``right``, ``/left``...).
+    :param port_base: overrides the namespace's default (:func:`twin_addresses`).
+    :param sync_period: the clock's period [s].
+    :raises exo_fusion.sensors.FusionError: for a parameter file that is refused.
+    :raises ValueError: for a bad namespace, port base or period.
+    """
+
+    def __init__(self, params: str | Path, namespace: str = "right", *,
+                 port_base: int | None = None, sync_period: float = 1e-3) -> None:
+        from exo_fusion.params import load_config
+
+        if not (math.isfinite(sync_period) and 1e-4 <= sync_period <= 0.1):
+            raise ValueError(f"sync_period must be in [0.1, 100] ms, not {sync_period} s")
+        self.params = str(params)
+        self.sensors: tuple[str, ...] = tuple(load_config(params).sensors)
+        self.addresses = twin_addresses(namespace, port_base)
+        self.namespace = self.addresses.namespace
+        self.sync_period = float(sync_period)
+        self.defaults = drive_defaults()
+        self.node_ids: list[int] = [int(n) for n in self.defaults["node_ids"]]
+        self.plant = JointPlant(self.sync_period)
+        self.boxes: dict[str, Any] = {}  # sensor -> NetFTEmulator
+        self.buses: list[Any] = []  # EmulatedDriveBus
+        self.drives: dict[int, Any] = {}  # node id -> EmulatedDrive
+        #: node id -> [(time.time() [s], state)], from the first state on.
+        self.events: dict[int, list[tuple[float, str]]] = {}
+        self._joint = {nid: j for j, nid in enumerate(self.node_ids)}
+        n = len(self.node_ids)
+        # Cycle bookkeeping: three slots (cycle % 3), the one of cycle c - 2 is
+        # closed when cycle c starts, so a receive thread a little late still
+        # files an RPDO under the cycle it arrived in (by its receive stamp).
+        self._slot_lock = threading.Lock()
+        self._cycle = -1
+        self._sync_time = [math.inf] * 3  # time.time() of each slot's SYNC
+        self._arrival: list[list[float | None]] = [[None] * n for _ in range(3)]
+        self.syncs = 0
+        self.complete = 0  # cycles with every RPDO before the next SYNC
+        self.missed = 0  # incomplete cycles between the first and the last complete one
+        self._incomplete_run = 0  # incomplete since the last complete cycle
+        self.late_syncs = 0  # SYNCs sent more than half a period late (incl. skips)
+        self.skipped_slots = 0  # periods without a SYNC (the clock was a period late)
+        self.late_rpdos = 0  # RPDOs that arrived more than a period after their cycle's SYNC
+        self.latency = _Histogram()  # SYNC -> the last RPDO of the cycle
+        self.drive_latency = {nid: _Histogram() for nid in self.node_ids}
+        self._stop = threading.Event()
+        self._clock: threading.Thread | None = None
+        self._failure: BaseException | None = None
+        self.started = 0.0  # time.time() of start [s]
+
+    # --- life cycle -----------------------------------------------------------
+    def __enter__(self) -> Twin:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        """Bind the F/T boxes and the CAN hubs, start the clock.
+
+        :raises exo_drivers.errors.DriverInitializationError: when an F/T port cannot be bound.
+        :raises can.CanInitializationError: when a CAN hub's port cannot be bound.
+        """
+        from exo_drivers import cia402
+        from exo_drivers.cia402 import joint_scalings
+        from exo_drivers.cia402_emulator import EmulatedDriveBus
+        from exo_drivers.netft_emulator import NetFTEmulator
+
+        try:
+            for sensor in self.sensors:
+                host, port = self.addresses.ft[sensor]
+                self.boxes[sensor] = NetFTEmulator(rate=1.0 / self.sync_period,
+                                                   records_per_packet=1, host=host, port=port,
+                                                   lockstep=True)
+            scalings = joint_scalings(self.defaults, len(self.node_ids))
+            self.started = time.time()
+            for hub, (_, ids) in zip(self.addresses.hub_channels, self.addresses.buses):
+                bus = EmulatedDriveBus(hub, list(ids), interface="exo_udp", listen_sync=False,
+                                       rated_torque=int(round(
+                                           self.defaults["rated_torque"][self._joint[ids[0]]]
+                                           * 1000)))  # [N·m] -> [mN·m]
+                self.buses.append(bus)
+                for nid, drive in bus.drives.items():
+                    j = self._joint[nid]
+                    self.plant.connect(drive, j, scalings[j])
+                    self.events[nid] = [(self.started, drive.state.value)]
+                    drive.on_state_change = self._on_state_change
+                    self.drives[nid] = drive
+                    bus.network.subscribe(cia402.rpdo_cob(1, nid), self._on_rpdo)
+        except BaseException:
+            self.close()
+            raise
+        self._clock = threading.Thread(target=self._run, name=f"twin clock {self.namespace}",
+                                       daemon=True)
+        self._clock.start()
+
+    def close(self) -> None:
+        """Stop the clock, close the boxes and the buses (idempotent).
+
+        :raises RuntimeError: when the clock thread had died of an exception (chained).
+        """
+        self._stop.set()
+        if self._clock is not None:
+            self._clock.join(timeout=5)
+        for box in self.boxes.values():
+            try:
+                box.close()
+            except Exception:  # noqa: BLE001 - closing: the others still close
+                pass
+        self.boxes = {}
+        # In parallel: each network's receive thread may wait out its 1 s read.
+        closers = [threading.Thread(target=bus.close, daemon=True) for bus in self.buses]
+        for t in closers:
+            t.start()
+        for t in closers:
+            t.join(timeout=5)
+        self.buses = []
+        if self._failure is not None:
+            failure, self._failure = self._failure, None
+            raise RuntimeError(f"the twin's clock failed: {failure!r}") from failure
+
+    @property
+    def running(self) -> bool:
+        return self._clock is not None and self._clock.is_alive()
+
+    # --- commands -------------------------------------------------------------
+    def set_wrench(self, sensor: str, wrench: Sequence[float]) -> None:
+        """The constant wrench [N, N·m] (Fx, Fy, Fz, Tx, Ty, Tz) one box streams from now on.
+
+        :raises ValueError: for a sensor the parameter file has not, or not six finite values.
+        """
+        box = self.boxes.get(sensor)
+        if box is None:
+            raise ValueError(f"no F/T sensor {sensor!r} in {self.params} "
+                             f"(sensors: {', '.join(self.sensors)})")
+        box.set_wrench(wrench)
+
+    # --- hooks (receive threads) ---------------------------------------------
+    def _on_state_change(self, node_id: int, old: Any, new: Any) -> None:
+        self.events[node_id].append((time.time(), new.value))
+
+    def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        j = self._joint.get(can_id - 0x200)
+        if j is None:
+            return
+        t = timestamp or time.time()  # the bus's receive stamp (time.time())
+        with self._slot_lock:
+            cycle = self._cycle
+            if cycle < 0:
+                return
+            if t < self._sync_time[cycle % 3]:
+                cycle -= 1  # it arrived before this cycle's SYNC: the previous one's
+                if cycle < 0 or t < self._sync_time[cycle % 3]:
+                    self.late_rpdos += 1
+                    return
+            slot = self._arrival[cycle % 3]
+            if slot[j] is None:
+                slot[j] = t
+
+    # --- the clock ------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # noqa: BLE001 - surfaced by close()
+            self._failure = exc
+
+    def _loop(self) -> None:
+        from exo_drivers.errors import DriverOperationError
+
+        period = self.sync_period
+        perf = time.perf_counter
+        boxes = list(self.boxes.values())
+        buses = list(self.buses)
+        t0 = perf() + period
+        k = 0  # slot of the clock grid t0 + k·period (never drifts)
+        cycle = 0
+        while not self._stop.is_set():
+            deadline = t0 + k * period
+            remaining = deadline - perf()
+            if remaining > SPIN:
+                time.sleep(remaining - SPIN)
+            while perf() < deadline:
+                time.sleep(0)  # lets the receive threads run (the GIL) while spinning
+            lateness = perf() - deadline
+            if lateness >= period:
+                skipped = int(lateness / period)
+                k += skipped  # skip the missed slots, no burst
+                self.skipped_slots += skipped
+                self.late_syncs += 1
+            elif lateness > period / 2:
+                self.late_syncs += 1
+            for box in boxes:
+                if box.streaming:
+                    try:
+                        box.emit()
+                    except DriverOperationError:
+                        pass  # the client stopped the stream meanwhile
+            self._advance(cycle)
+            for bus in buses:
+                bus.sync()
+            self.syncs += 1
+            cycle += 1
+            k += 1
+
+    def _advance(self, cycle: int) -> None:
+        """Close cycle ``cycle - 2``, open ``cycle`` (its SYNC goes out now)."""
+        with self._slot_lock:
+            old = (cycle + 1) % 3  # == (cycle - 2) % 3
+            if cycle >= 2:
+                self._close(self._arrival[old], self._sync_time[old])
+            self._arrival[old] = [None] * len(self.node_ids)
+            self._sync_time[cycle % 3] = time.time()
+            self._cycle = cycle
+
+    def _close(self, arrival: list[float | None], sync_time: float) -> None:
+        if any(t is None for t in arrival):
+            if self.complete:
+                self._incomplete_run += 1
+            return
+        last = 0.0
+        for nid, t in zip(self.node_ids, arrival):
+            dt = t - sync_time  # type: ignore[operator]
+            self.drive_latency[nid].add(dt)
+            last = max(last, dt)
+        self.latency.add(last)
+        self.complete += 1
+        self.missed += self._incomplete_run
+        self._incomplete_run = 0
+
+    # --- results --------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        """The run as JSON-able data: every drive's state and state changes
+        (``time.time()`` [s]), the cycle counters and the SYNC → RPDO latencies [ms]."""
+        drives = {str(nid): {"state": d.state.value,
+                             "events": [[t, s] for t, s in list(self.events[nid])]}
+                  for nid, d in sorted(self.drives.items())}
+        return {
+            "namespace": self.namespace,
+            "sensors": list(self.sensors),
+            "drives": drives,
+            "cycles": {
+                "syncs": self.syncs, "complete": self.complete, "missed": self.missed,
+                "incomplete_at_end": self._incomplete_run, "late_syncs": self.late_syncs,
+                "skipped_slots": self.skipped_slots, "late_rpdos": self.late_rpdos,
+                "latency_ms": self.latency.summary(),
+                "drive_latency_ms": {str(nid): h.summary()
+                                     for nid, h in self.drive_latency.items()},
+            },
+            "plant": {"position": self.plant.position.tolist(),
+                      "velocity": self.plant.velocity.tolist()},
+        }
+
+    def ready_line(self) -> str:
+        """The one line ``exo twin`` prints when it listens."""
+        ft = " ".join(f"{s}={self.addresses.ft[s][0]}:{self.addresses.ft[s][1]}"
+                      for s in self.sensors)
+        can_ = " ".join(self.addresses.bus_specs)
+        return f"exo twin: /{self.namespace} ready ft {ft} can {can_}"
+
+
+# --- exo twin ------------------------------------------------------------------
+
+def apply_command(twin: Twin, line: str) -> bool:
+    """Apply one stdin command line; True for ``{"stop": true}``.
+
+    :raises ValueError: for a line that is no command (nothing is changed).
+    """
+    try:
+        cmd = json.loads(line)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"not JSON: {exc.msg}") from exc
+    if not isinstance(cmd, dict) or not cmd or set(cmd) - {"wrench", "stop"}:
+        raise ValueError('expected {"wrench": {"<sensor>": [fx, fy, fz, tx, ty, tz]}} or '
+                         '{"stop": true}')
+    wrenches = cmd.get("wrench", {})
+    if not isinstance(wrenches, dict):
+        raise ValueError('"wrench" must map sensor names to six numbers')
+    checked = {}
+    for sensor, wrench in wrenches.items():  # check all before applying any
+        if sensor not in twin.boxes:
+            raise ValueError(f"no F/T sensor {sensor!r} (sensors: {', '.join(twin.sensors)})")
+        if not isinstance(wrench, list) or len(wrench) != 6 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in wrench):
+            raise ValueError(f"wrench of {sensor!r} must be six finite numbers [N, N·m]")
+        checked[sensor] = wrench
+    for sensor, wrench in checked.items():
+        twin.set_wrench(sensor, wrench)
+    return cmd.get("stop") is True
+
+
+def _lines(stream: IO[str]) -> Iterator[str]:
+    """Lines of a stream; of a real file descriptor with os.read, so that a daemon
+    thread blocked here holds no lock of sys.stdin's buffer at interpreter exit."""
+    try:
+        fd = stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield from stream
+        return
+    pending = b""
+    while True:
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:
+            chunk = b""
+        if not chunk:
+            if pending:
+                yield pending.decode(errors="replace")
+            return
+        pending += chunk
+        *lines, pending = pending.split(b"\n")
+        for line in lines:
+            yield line.decode(errors="replace") + "\n"
+
+
+def run(params: str, namespace: str = "right", port_base: int | None = None,
+        json_out: bool = False, seconds: float | None = None, *,
+        stdin: IO[str] | None = None, stdout: IO[str] | None = None,
+        stderr: IO[str] | None = None) -> int:
+    """``exo twin``: run the twin until SIGINT/SIGTERM, ``{"stop": true}`` on stdin
+    or ``seconds``; print the ready line, and with ``json_out`` one JSON object at
+    the end. Returns the exit status (2: refused parameters or a port taken)."""
+    import can
+    from exo_drivers.errors import DriverError
+    from exo_fusion.sensors import FusionError
+
+    stdin = sys.stdin if stdin is None else stdin
+    stdout = sys.stdout if stdout is None else stdout
+    stderr = sys.stderr if stderr is None else stderr
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    try:
+        twin = Twin(params, namespace, port_base=port_base)
+        twin.start()
+    except (FusionError, DriverError, can.CanError, ValueError, OSError) as exc:
+        print("exo twin: " + " ".join(str(exc).split()), file=stderr, flush=True)
+        return 2
+    # This process is the robot: a thread waiting for the GIL gets it within
+    # SWITCH_INTERVAL (default 5 ms: the clock would wait whole periods behind
+    # a receive thread), and a full collection has nothing old to walk.
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    gc.freeze()
+    try:
+        print(twin.ready_line(), file=stdout, flush=True)
+
+        def commands() -> None:
+            for line in _lines(stdin):  # EOF ends the commands, not the twin
+                if not line.strip():
+                    continue
+                try:
+                    if apply_command(twin, line):
+                        stop.set()
+                except ValueError as exc:
+                    print(f"exo twin: command refused: {exc}", file=stderr, flush=True)
+
+        threading.Thread(target=commands, name="twin stdin", daemon=True).start()
+        deadline = None if seconds is None else time.monotonic() + seconds
+        while not stop.is_set() and twin.running:
+            wait = 0.5 if deadline is None else min(0.5, deadline - time.monotonic())
+            if wait <= 0:
+                break
+            stop.wait(wait)
+    finally:
+        try:
+            twin.close()
+        except RuntimeError as exc:
+            print(f"exo twin: {exc}", file=stderr, flush=True)
+            return 1
+    if json_out:
+        print(json.dumps(twin.summary()), file=stdout, flush=True)
+    return 0
+
+
+class TwinError(RuntimeError):
+    """``exo twin`` did not start, or did not end as it should."""
+
+
+class TwinProcess:
+    """``exo twin PARAMS --json`` as a child process (context manager: started on
+    entry, always reaped on exit).
+
+    :param ready_timeout: how long to wait for the ready line [s].
+    """
+
+    def __init__(self, params: str | Path, namespace: str = "right", *,
+                 port_base: int | None = None, seconds: float | None = None,
+                 ready_timeout: float = 60.0, env: Mapping[str, str] | None = None) -> None:
+        self.params = str(params)
+        self.addresses = twin_addresses(namespace, port_base)
+        self.namespace = self.addresses.namespace
+        self.port_base = port_base
+        self.seconds = seconds
+        self.ready_timeout = ready_timeout
+        self.env = dict(os.environ if env is None else env)
+        self.proc: subprocess.Popen[str] | None = None
+        self.ready_line = ""
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        self._stdout: list[str] = []
+        self._stderr: list[str] = []
+        self._readers: list[threading.Thread] = []
+
+    def __enter__(self) -> TwinProcess:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def stderr(self) -> str:
+        """What the child wrote to stderr so far."""
+        return "".join(self._stderr)
+
+    def start(self) -> str:
+        """Start the child and wait for its ready line (returned).
+
+        :raises TwinError: when it exits or is not ready within ``ready_timeout``
+            (the message carries its stderr); the child is reaped.
+        """
+        cmd = [sys.executable, "-m", "exo_tools.cli", "twin", self.params,
+               "--namespace", self.namespace, "--json"]
+        if self.port_base is not None:
+            cmd += ["--port-base", str(self.port_base)]
+        if self.seconds is not None:
+            cmd += ["--seconds", str(self.seconds)]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, env=self.env)
+        self._readers = [threading.Thread(target=self._read_out, daemon=True),
+                         threading.Thread(target=self._read_err, daemon=True)]
+        for t in self._readers:
+            t.start()
+        deadline = time.monotonic() + self.ready_timeout
+        while True:
+            try:
+                line = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                line = None
+                what = f"no ready line within {self.ready_timeout:g} s"
+            else:
+                what = "exited before it was ready"
+            if line is not None and " ready" in line:
+                self.ready_line = line.strip()
+                return self.ready_line
+            if line is None:
+                self.close()
+                raise TwinError(f"exo twin {self.params} /{self.namespace}: {what}; "
+                                f"stderr: {self.stderr.strip() or '(empty)'}")
+
+    def _read_out(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self._stdout.append(line)
+            self._lines.put(line)
+        self._lines.put(None)
+
+    def _read_err(self) -> None:
+        assert self.proc is not None and self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self._stderr.append(line)
+
+    def send(self, command: Mapping[str, Any] | str) -> None:
+        """Write one command line to the child's stdin (a dict goes as JSON).
+
+        :raises TwinError: when the child is not running.
+        """
+        if self.proc is None or self.proc.poll() is not None or self.proc.stdin is None:
+            raise TwinError("exo twin is not running")
+        line = command if isinstance(command, str) else json.dumps(command)
+        try:
+            self.proc.stdin.write(line.rstrip("\n") + "\n")
+            self.proc.stdin.flush()
+        except OSError as exc:
+            raise TwinError(f"cannot write to exo twin: {exc}") from exc
+
+    def set_wrench(self, sensor: str, wrench: Sequence[float]) -> None:
+        """Have one box stream a constant wrench [N, N·m] (asynchronous: takes
+        effect when the child has read the line)."""
+        self.send({"wrench": {sensor: [float(v) for v in wrench]}})
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> dict[str, Any]:
+        """Signal the child, wait for it and return its JSON summary.
+
+        :raises TwinError: when it does not end in ``timeout`` (then killed),
+            ends with a non-zero status or prints no JSON.
+        """
+        if self.proc is None:
+            raise TwinError("exo twin was not started")
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.close()
+            raise TwinError(f"exo twin did not end within {timeout:g} s of signal {sig}; "
+                            f"stderr: {self.stderr.strip() or '(empty)'}") from None
+        for t in self._readers:
+            t.join(timeout=5)
+        if code != 0:
+            raise TwinError(f"exo twin exited with status {code}; stderr: "
+                            f"{self.stderr.strip() or '(empty)'}")
+        for line in reversed(self._stdout):
+            if line.startswith("{"):
+                return json.loads(line)
+        raise TwinError("exo twin printed no JSON summary")
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def close(self) -> None:
+        """Kill the child if it still runs, and reap it (idempotent)."""
+        proc = self.proc
+        if proc is None:
+            return
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        for stream in (proc.stdin, proc.stdout, proc.stderr):
+            try:
+                if stream is not None:
+                    stream.close()
+            except OSError:
+                pass
+        for t in self._readers:
+            t.join(timeout=5)

@@ -1,0 +1,96 @@
+"""The fusion node's per-cycle stage (pure: numpy and pinocchio, no ROS).
+
+:class:`FusionStage` is what ``fusion_node`` does per wrench and per joint
+state, and what :class:`exo_bringup.cycle.ControlCycle` runs in Procedure
+1's order: the sensors' samples go to the health watch
+(:class:`~exo_fusion.health.FaultTolerantFusion`); at each joint state a
+pending parameter change is taken in (between two cycles only), the health
+is checked, the active sensors' wrenches are mapped to joint torques
+(eqs. 1-2) and fused (eqs. 8-14), Γ̂ clamped at the stress limit (eq. 28).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .health import FaultTolerantFusion, HealthLimits
+from .kinematics import ArmKinematics
+from .params import FusionConfig
+
+
+class FusionStage:
+    """Sensor health, eqs. 1-2 and 8-14 of one arm.
+
+    :param config: the validated parameter contract.
+    :param limits: the sensor watch (``sensor_timeout`` ...).
+    :param fault_compensation: degraded sets run the compensated R̃ (eq. 24).
+    :param arm: the arm's kinematics (the shipped right arm by default).
+    :raises FusionError: for an infeasible configured set.
+    """
+
+    def __init__(self, config: FusionConfig, limits: HealthLimits | None = None,
+                 fault_compensation: bool = True, arm: ArmKinematics | None = None) -> None:
+        self.arm = arm or ArmKinematics()
+        self.fusion = FaultTolerantFusion(config, limits or HealthLimits(), fault_compensation)
+        self._pending: FusionConfig | None = None
+        self._pending_limits: HealthLimits | None = None
+        # Γ_s of the configured sensors, in their order (zero rows for a dropped one).
+        self.sensor_torques = np.zeros((len(config.sensors), 7))
+        self.gamma: np.ndarray | None = None  # Γ̂ of the last cycle [N·m], None: no output
+        self.state = "wait"
+
+    @property
+    def config(self) -> FusionConfig:
+        return self.fusion.config
+
+    @property
+    def safe(self) -> str:
+        """Why the safe state is latched ("" when it is not)."""
+        return self.fusion.safe
+
+    def request(self, config: FusionConfig | None = None,
+                limits: HealthLimits | None = None) -> None:
+        """A validated change, taken in at the start of the next cycle (Γ̂ and P carry over)."""
+        if config is not None:
+            self._pending = config
+        if limits is not None:
+            self._pending_limits = limits
+
+    @property
+    def pending_limits(self) -> HealthLimits | None:
+        return self._pending_limits
+
+    def sample(self, sensor: str, stamp: int, wrench: np.ndarray) -> None:
+        """A tared wrench [N, N·m] of ``sensor`` stamped ``stamp`` [ns] (the health
+        watch sees every sample; only good ones are used)."""
+        self.fusion.sample(sensor, stamp, wrench)
+
+    def cycle(self, stamp: int, q: np.ndarray) -> np.ndarray | None:
+        """One cycle on the joint state at ``stamp`` [ns], positions ``q`` [rad].
+
+        :returns: Γ̂ [N·m] (the filter's buffer), or None when there is no output
+            (``state`` ``"wait"``: a configured sensor has not sent yet;
+            ``"safe"``: the safe state is latched).
+        """
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            self.fusion.reconfigure(pending)
+            if self.sensor_torques.shape[0] != len(pending.sensors):
+                self.sensor_torques = np.zeros((len(pending.sensors), 7))
+        if self._pending_limits is not None:
+            self.fusion.set_limits(self._pending_limits)
+            self._pending_limits = None
+        self.state = self.fusion.cycle(stamp)
+        self.sensor_torques[:] = 0.0
+        self.gamma = None
+        if self.state != "run":
+            return None
+        gamma, padded = self.fusion.update(self.arm, q)
+        if gamma is None:  # the filter failed: the safe state is latched
+            self.state = "safe"
+            return None
+        configured = self.fusion.config.sensors
+        for i, s in enumerate(self.fusion.active):
+            self.sensor_torques[configured.index(s)] = padded[i]
+        self.gamma = gamma
+        return gamma

@@ -1,0 +1,188 @@
+"""``exo twin``: the emulated robot in a process of its own, and the real master and
+F/T clients talking to it over exo_udp and RDT on 127.0.0.1."""
+
+from __future__ import annotations
+
+import random
+import signal
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from conftest import CONFIG, wait_for
+from exo_bringup.twin import (
+    TwinError,
+    TwinProcess,
+    host_overrides,
+    port_base_of,
+    twin_addresses,
+)
+from exo_drivers.canopen_master import CiA402Master, parse_buses
+from exo_drivers.cia402 import State, joint_scalings
+from exo_drivers.joint_can_node import PARAMETERS
+from exo_drivers.netft import NetFTClient
+
+DEFAULTS = {k: v[0] for k, v in PARAMETERS.items()}
+PARAMS = CONFIG / "config_a.yaml"
+
+
+def free_port_base() -> int:
+    """A base whose six twin ports are free now (below the ephemeral range)."""
+    for _ in range(200):
+        base = random.randrange(20000, 32000, 20)
+        socks = []
+        try:
+            for offset in (0, 1, 2, 10, 11, 12):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + offset))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port base")
+
+
+def master_for(addresses, **kwargs) -> CiA402Master:
+    """The host's master as joint_can builds it, on the twin's buses."""
+    jc = dict(host_overrides(addresses)["joint_can"])
+    return CiA402Master(DEFAULTS["node_ids"], joint_scalings(DEFAULTS, 7),
+                        parse_buses(jc["buses"]), interface=jc["can_interface"],
+                        sync_period=DEFAULTS["sync_period"], sync_producer=jc["sync_producer"],
+                        sdo_timeout=2.0, **kwargs)
+
+
+def assert_clean(stderr: str) -> None:
+    assert "Traceback" not in stderr, stderr
+
+
+def test_addresses_are_a_pure_function_of_the_namespace():
+    right = twin_addresses("right")
+    assert right == twin_addresses("/right")
+    assert right.ft["upper"] == ("127.0.0.1", 27100) and right.ft["wrist"][1] == 27102
+    assert twin_addresses("left").ft["upper"][1] == 27200
+    assert port_base_of("arm_3") == port_base_of("/arm_3/")
+    assert 27300 <= port_base_of("arm_3") < 32000
+    moved = twin_addresses("right", 30000)
+    assert moved.ft["lower"] == ("127.0.0.1", 30001)
+    assert [c for c, _ in moved.buses] == [f"udp://127.0.0.1:{30010 + i}" for i in range(3)]
+    assert moved.hub_channels[0] == "udp-hub://127.0.0.1:30010"
+    with pytest.raises(ValueError):
+        twin_addresses("")
+    with pytest.raises(ValueError):
+        twin_addresses("right", 65530)
+
+
+def test_host_overrides():
+    ov = host_overrides(twin_addresses("right", 30000))
+    assert ov["ft_upper"] == [("address", "127.0.0.1"), ("port", 30000)]
+    jc = dict(ov["joint_can"])
+    assert jc["can_interface"] == "exo_udp" and jc["sync_producer"] is False
+    buses = parse_buses(jc["buses"])  # the channel has ':' and '/': split on the last '='
+    assert [(b.channel, b.node_ids) for b in buses] == [
+        ("udp://127.0.0.1:30010", (1, 2, 3)), ("udp://127.0.0.1:30011", (4, 5, 6)),
+        ("udp://127.0.0.1:30012", (7,))]
+
+
+def test_the_host_runs_against_the_twin():
+    with TwinProcess(PARAMS, "right", port_base=free_port_base()) as twin:
+        assert twin.ready_line.startswith("exo twin: /right ready")
+        master = master_for(twin.addresses)
+        clients = {s: NetFTClient(*twin.addresses.ft[s]) for s in ("upper", "lower", "wrist")}
+        try:
+            master.open()
+            wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
+                     timeout=20, what="every drive in operation enabled")
+            # The twin's clock paces the cycles (no SYNC from the master): hundreds a second.
+            start = master.cycles
+            time.sleep(1.0)
+            assert master.cycles - start > 200
+            # A torque on joint 1 moves the plant.
+            torque = np.array([5.0, 0, 0, 0, 0, 0, 0])  # [N·m]
+            master.on_cycle = lambda fb: master.command(torque)
+            before = master.feedback.position.copy()
+            wait_for(lambda: master.feedback.position[0] - before[0] > 0.01, timeout=20,
+                     what="joint 1 to move under torque")
+            assert np.allclose(master.feedback.position[1:], before[1:])
+            # A set wrench comes back through RDT.
+            for c in clients.values():
+                c.start_streaming()
+            wrench = [1.5, -2.0, 3.0, 0.1, -0.2, 0.3]
+            twin.set_wrench("lower", wrench)
+
+            def read_back() -> bool:
+                sample = clients["lower"].poll()
+                return sample is not None and np.allclose(sample.wrench, wrench, atol=1e-5)
+
+            wait_for(read_back, timeout=20, what="the wrench at the F/T client")
+            assert wait_for(lambda: clients["upper"].poll() is not None, timeout=20)
+            # A bad command line is refused with a message and changes nothing.
+            twin.send("{not json")
+            twin.send({"wrench": {"lower": [1, 2, 3]}})
+            twin.send({"wrench": {"elbow": [0] * 6}})
+            wait_for(lambda: twin.stderr.count("command refused") == 3, timeout=20,
+                     what="three refusals on stderr")
+            assert twin.returncode is None
+            time.sleep(0.05)
+            assert read_back()
+        finally:
+            master.close()
+            for c in clients.values():
+                c.close()
+        summary = twin.stop(signal.SIGINT)
+        assert_clean(twin.stderr)
+    drives = summary["drives"]
+    assert sorted(drives, key=int) == [str(n) for n in range(1, 8)]
+    for nid, drive in drives.items():
+        states = [s for _, s in drive["events"]]
+        assert states[0] == "switch on disabled"
+        assert "operation enabled" in states, (nid, states)
+        times = [t for t, _ in drive["events"]]
+        assert times == sorted(times) and times[0] > 1e9  # Unix time [s]
+    cycles = summary["cycles"]
+    assert cycles["syncs"] > 500 and cycles["complete"] > 100
+    latency = cycles["latency_ms"]
+    assert 0 < latency["median"] <= latency["p99"] <= latency["max"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_ends_it_cleanly(sig):
+    with TwinProcess(PARAMS, "left", port_base=free_port_base()) as twin:
+        summary = twin.stop(sig)
+        assert twin.returncode == 0
+        assert_clean(twin.stderr)
+    assert summary["cycles"]["syncs"] > 0
+    assert summary["drives"]["7"]["state"] == "switch on disabled"  # no host came
+
+
+def test_eof_on_stdin_is_no_stop_but_a_stop_command_is():
+    with TwinProcess(CONFIG / "config_c.yaml", "arm_3", port_base=free_port_base()) as twin:
+        assert "lower=" not in twin.ready_line  # config C has no lower sensor
+        twin.send({"stop": False})
+        assert twin.proc is not None and twin.proc.stdin is not None
+        twin.proc.stdin.close()  # EOF
+        time.sleep(0.5)
+        assert twin.returncode is None
+        twin.proc.send_signal(signal.SIGINT)
+        assert twin.proc.wait(timeout=30) == 0
+    with TwinProcess(PARAMS, "arm_3", port_base=free_port_base()) as twin:
+        twin.send({"stop": True})
+        assert twin.proc is not None and twin.proc.wait(timeout=30) == 0
+        assert_clean(twin.stderr)
+
+
+def test_a_bad_parameter_file_or_a_taken_port_is_refused(tmp_path):
+    with pytest.raises(TwinError, match="exited before it was ready.*exo twin:"):
+        TwinProcess(tmp_path / "missing.yaml", port_base=free_port_base()).start()
+    base = free_port_base()
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", base + 11))  # the second CAN bus
+    try:
+        with pytest.raises(TwinError, match="cannot bind"):
+            TwinProcess(PARAMS, port_base=base).start()
+    finally:
+        taken.close()

@@ -1,0 +1,216 @@
+"""The exo_udp python-can interface: CAN over UDP on 127.0.0.1, real sockets and processes."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import textwrap
+
+import can
+import canopen
+import pytest
+
+from conftest import wait_for
+from exo_drivers.eds import default_eds_path
+from exo_drivers.udpcan import UdpCanBus, decode_frame, encode_frame, parse_channel
+
+
+@pytest.fixture
+def hub():
+    bus = can.Bus(interface="exo_udp", channel="udp-hub://127.0.0.1:0")
+    yield bus
+    bus.shutdown()
+
+
+def channel_of(hub: can.BusABC) -> str:
+    return f"udp://127.0.0.1:{hub.address[1]}"
+
+
+def client(hub: can.BusABC) -> can.BusABC:
+    bus = can.Bus(interface="exo_udp", channel=channel_of(hub))
+
+    def registered() -> bool:
+        hub.recv(0.01)  # the hub registers clients as it reads
+        return bus.address in hub.clients
+
+    wait_for(registered, what="the client's registration")
+    return bus
+
+
+def test_the_entry_point_gives_the_interface(hub):
+    assert isinstance(hub, UdpCanBus) and hub.is_hub
+
+
+def test_frames_cross_processes(hub):
+    # The child echoes every frame with arbitration id + 1 until it gets id 0x7FF.
+    child = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import can
+        bus = can.Bus(interface="exo_udp", channel={channel_of(hub)!r})
+        bus.send(can.Message(arbitration_id=0x001, data=b"hi", is_extended_id=False))
+        while True:
+            m = bus.recv(10)
+            if m is None or m.arbitration_id == 0x7FF:
+                break
+            bus.send(can.Message(arbitration_id=m.arbitration_id + 1, data=m.data, dlc=m.dlc,
+                                 is_extended_id=m.is_extended_id, is_remote_frame=m.is_remote_frame,
+                                 is_error_frame=m.is_error_frame))
+        bus.shutdown()
+        """)])
+    try:
+        hello = hub.recv(20)
+        assert hello is not None and hello.arbitration_id == 0x001 and bytes(hello.data) == b"hi"
+        frames = [can.Message(arbitration_id=0x180, data=bytes(range(8)), is_extended_id=False),
+                  can.Message(arbitration_id=0x080, data=b"", is_extended_id=False),
+                  can.Message(arbitration_id=0x1ABCDE0, data=b"\x01\x02", is_extended_id=True),
+                  can.Message(arbitration_id=0x600, dlc=8, is_remote_frame=True,
+                              is_extended_id=False)]
+        for sent in frames:
+            hub.send(sent)
+            back = hub.recv(10)
+            assert back is not None
+            assert back.arbitration_id == sent.arbitration_id + 1
+            assert back.is_extended_id == sent.is_extended_id
+            assert back.is_remote_frame == sent.is_remote_frame
+            assert back.dlc == sent.dlc
+            if not sent.is_remote_frame:
+                assert bytes(back.data) == bytes(sent.data)
+        hub.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
+        assert child.wait(timeout=20) == 0
+    finally:
+        child.kill()
+        child.wait(timeout=10)
+
+
+def test_the_hub_forwards_between_clients_and_never_echoes(hub):
+    a, b = client(hub), client(hub)
+    try:
+        wait_for(lambda: {a.address, b.address} <= set(hub.clients), what="both clients")
+        a.send(can.Message(arbitration_id=0x201, data=b"\x0f\x00\x10\x00", is_extended_id=False))
+        at_hub = hub.recv(5)  # the hub reads, so it forwards
+        at_b = b.recv(5)
+        assert at_hub is not None and at_hub.arbitration_id == 0x201
+        assert at_b is not None and bytes(at_b.data) == b"\x0f\x00\x10\x00"
+        assert a.recv(0.2) is None  # not to the sender
+        hub.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+        assert a.recv(5).arbitration_id == 0x080 and b.recv(5).arbitration_id == 0x080
+        assert hub.recv(0.2) is None
+    finally:
+        a.shutdown()
+        b.shutdown()
+    wait_for(lambda: hub.recv(0.01) is None and not hub.clients, what="the clients' goodbye")
+
+
+def test_receive_own_messages_echoes_locally(hub):
+    own = can.Bus(interface="exo_udp", channel=channel_of(hub), receive_own_messages=True)
+    try:
+        own.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        echo = own.recv(1)
+        assert echo is not None and echo.arbitration_id == 0x123 and not echo.is_rx
+    finally:
+        own.shutdown()
+
+
+def test_canopen_sdo_over_it(hub):
+    server_net, client_net = canopen.Network(), canopen.Network()
+    server_net.connect(interface="exo_udp", channel="udp-hub://127.0.0.1:0")
+    port = server_net.bus.address[1]
+    client_net.connect(interface="exo_udp", channel=f"udp://127.0.0.1:{port}", bitrate=1_000_000)
+    try:
+        local = canopen.LocalNode(5, str(default_eds_path()))
+        server_net.add_node(local)
+        remote = canopen.RemoteNode(5, str(default_eds_path()))
+        client_net.add_node(remote)
+        remote.sdo.RESPONSE_TIMEOUT = 2.0
+        remote.sdo[0x1017].raw = 50  # producer heartbeat time [ms]: a download ...
+        assert remote.sdo[0x1017].raw == 50  # ... and an upload
+        assert int.from_bytes(local.get_data(0x1017, 0), "little") == 50
+    finally:
+        client_net.disconnect()
+        server_net.disconnect()
+
+
+@pytest.mark.parametrize("channel", [
+    "udp://10.0.0.1:5000",  # not loopback
+    "udp://192.168.1.10:5000",
+    "udp://[::1]:5000",  # IPv6
+    "udp://example.com:5000",
+    "tcp://127.0.0.1:5000",  # scheme
+    "udp://127.0.0.1",  # no port
+    "udp://127.0.0.1:0",  # a client needs the hub's port
+    "udp://127.0.0.1:99999",
+    "udp://127.0.0.1:5000/path",
+    "",
+    None,
+])
+def test_bad_channels_are_refused(channel):
+    with pytest.raises(can.CanInitializationError):
+        can.Bus(interface="exo_udp", channel=channel)
+
+
+def test_a_taken_hub_port_is_refused(hub):
+    with pytest.raises(can.CanInitializationError, match="cannot bind"):
+        can.Bus(interface="exo_udp", channel=f"udp-hub://127.0.0.1:{hub.address[1]}")
+    # server=True makes a hub of a udp:// channel, and finds the port taken too.
+    with pytest.raises(can.CanInitializationError, match="cannot bind"):
+        can.Bus(interface="exo_udp", channel=channel_of(hub), server=True)
+
+
+def test_channel_forms():
+    assert parse_channel("udp://127.0.0.1:5000") == ("127.0.0.1", 5000, False)
+    assert parse_channel("udp-hub://127.0.0.1:5000") == ("127.0.0.1", 5000, True)
+    assert parse_channel("localhost:5000", server=True) == ("127.0.0.1", 5000, True)
+
+
+def test_a_malformed_datagram_is_dropped_and_counted(hub):
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.bind(("127.0.0.1", 0))
+    try:
+        good = encode_frame(can.Message(arbitration_id=0x181, data=b"\x27\x00",
+                                        is_extended_id=False))
+        bad = [b"", b"\x00garbage", good[:-1],  # short
+               good + b"\x00",  # long
+               b"\xe5\x00\x00\x00\x01\x81\x09" + bytes(9),  # dlc 9
+               b"\xe5\x00\x00\x00\x08\x00\x00",  # 11-bit id 0x800
+               b"\xe5\x80\x00\x00\x01\x81\x00",  # unknown flag
+               b"\xe6\x99"]  # a registration of another version
+        for datagram in bad:
+            raw.sendto(datagram, hub.address)
+        raw.sendto(good, hub.address)
+        msg = hub.recv(5)
+        assert msg is not None and msg.arbitration_id == 0x181
+        assert hub.malformed == len(bad)
+    finally:
+        raw.close()
+
+
+def test_a_client_drops_frames_from_anyone_but_its_hub(hub):
+    bus = client(hub)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        raw.sendto(encode_frame(can.Message(arbitration_id=0x080, is_extended_id=False)),
+                   bus.address)
+        assert bus.recv(0.3) is None
+        assert bus.foreign == 1
+    finally:
+        raw.close()
+        bus.shutdown()
+
+
+def test_frames_it_cannot_carry_are_refused(hub):
+    with pytest.raises(can.CanOperationError):
+        hub.send(can.Message(arbitration_id=0x800, is_extended_id=False, check=False))
+    with pytest.raises(can.CanOperationError):
+        hub.send(can.Message(arbitration_id=0x100, is_fd=True, data=bytes(12),
+                             is_extended_id=False))
+    msg = can.Message(arbitration_id=0x1FFFFFFF, data=b"\xff" * 8, is_extended_id=True,
+                      is_error_frame=True)
+    back = decode_frame(encode_frame(msg))
+    assert back is not None and back.equals(msg, timestamp_delta=None, check_channel=False)
+
+
+def test_send_after_shutdown_raises():
+    bus = can.Bus(interface="exo_udp", channel="udp-hub://127.0.0.1:0")
+    bus.shutdown()
+    with pytest.raises(can.CanOperationError):
+        bus.send(can.Message(arbitration_id=0x080, is_extended_id=False))
