@@ -39,7 +39,7 @@ import numpy as np
 from exo_admittance.stages import (AdmittanceStage, PdStage, admittance_parameters,
                                    pd_parameters, table_values)
 from exo_drivers.cia402 import joint_scalings
-from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
+from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
 from exo_drivers.stages import DriveCommandStage, FtStage
 from exo_fusion.health import limits_from
 from exo_fusion.kinematics import ArmKinematics

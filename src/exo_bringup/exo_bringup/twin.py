@@ -133,7 +133,7 @@ def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]
 def drive_defaults() -> dict[str, list[Any]]:
     """The joint drives' defaults of ``joint_can_node`` (node_ids, rated_torque [N·m],
     counts_per_rad, gear_ratio, direction, offset)."""
-    from exo_drivers.joint_can_node import PARAMETERS
+    from exo_drivers.joint_can_params import PARAMETERS
 
     return {k: list(PARAMETERS[k][0]) for k in
             ("node_ids", "rated_torque", "counts_per_rad", "gear_ratio", "direction", "offset")}

@@ -37,7 +37,7 @@ import pinocchio as pin
 from exo_bringup.cycle import TARE_SAMPLES as CYCLE_TARE_SAMPLES
 from exo_bringup.cycle import ControlCycle
 from exo_drivers.cia402 import FeedbackDecoder, joint_scalings
-from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
+from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
 from exo_drivers.stages import DriveCommandStage
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import actuation_stress, mean_power
