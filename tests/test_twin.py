@@ -3,7 +3,6 @@ F/T clients talking to it over exo_udp and RDT on 127.0.0.1."""
 
 from __future__ import annotations
 
-import random
 import signal
 import socket
 import time
@@ -11,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import CONFIG, wait_for
+from conftest import CONFIG, free_port_base, wait_for
 from exo_bringup.twin import (
     TwinError,
     TwinProcess,
@@ -26,25 +25,6 @@ from exo_drivers.netft import NetFTClient
 
 DEFAULTS = {k: v[0] for k, v in PARAMETERS.items()}
 PARAMS = CONFIG / "config_a.yaml"
-
-
-def free_port_base() -> int:
-    """A base whose six twin ports are free now (below the ephemeral range)."""
-    for _ in range(200):
-        base = random.randrange(20000, 32000, 20)
-        socks = []
-        try:
-            for offset in (0, 1, 2, 10, 11, 12):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + offset))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port base")
 
 
 def master_for(addresses, **kwargs) -> CiA402Master:
