@@ -5,7 +5,9 @@ The fusion figures sit at the top level (``fusion_step_*_us``,
 graph's in one process under ``graph`` and with one process per node under
 ``graph_procs`` (``--graph-seconds`` per period, 30 s by default), the
 simulation's (fast path and lock-step graph, simulated seconds per wall
-second) under ``sim``, the upper sensor unplugged mid-trial under ``faults``.
+second) under ``sim``, the upper sensor unplugged mid-trial under ``faults``,
+the 1 kHz cycle against ``exo twin`` (a bare floor and the composed stack,
+``--cycle-seconds`` each, 60 s by default) under ``cycle``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_cycle  # noqa: E402
 import bench_drivers  # noqa: E402
 import bench_faults  # noqa: E402
 import bench_fusion  # noqa: E402
@@ -30,17 +33,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--graph-seconds", type=float, default=30.0,
                         help="measurement window of each graph benchmark and period [s]")
+    parser.add_argument("--cycle-seconds", type=float, default=60.0,
+                        help="steady-state window of each run of bench_cycle [s]")
     args = parser.parse_args(argv)
     drivers = bench_drivers.run([])
     # The two graph variants back to back, so they see the same machine state.
     graph = bench_graph.run(args.graph_seconds)
     graph_procs = bench_graph_procs.run(args.graph_seconds)
+    cycle = bench_cycle.run(args.cycle_seconds)  # floor, then stack, each against its twin
     sim = bench_sim.run()
     faults = bench_faults.run()
     figures = bench_fusion.run([])
     figures["drivers"] = drivers
     figures["graph"] = graph
     figures["graph_procs"] = graph_procs
+    figures["cycle"] = cycle
     figures["sim"] = sim
     figures["faults"] = faults
     print(json.dumps(figures))
