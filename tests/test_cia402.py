@@ -104,7 +104,7 @@ def test_random_payloads_decode_or_raise_decode_error(data):
 
 
 def test_frame_times_match_the_reference_ranges():
-    # REFERENCE.md: an 8-byte PDO 111-135 µs, a SYNC about 50 µs at 1 Mbit/s.
+    # docs/reference/cia402.md: an 8-byte PDO 111-135 µs, a SYNC about 50 µs at 1 Mbit/s.
     assert cia402.frame_time(8, worst_case=False) == pytest.approx(111e-6)
     assert cia402.frame_time(8) == pytest.approx(135e-6)
     assert 47e-6 <= cia402.frame_time(0) <= 55e-6
@@ -144,7 +144,7 @@ def test_bus_load_is_checked_per_bus():
 
 
 def test_default_layout_is_three_buses_within_90_percent_at_1_khz():
-    from exo_drivers.joint_can_node import PARAMETERS
+    from exo_drivers.joint_can_params import PARAMETERS
 
     default = PARAMETERS["buses"][0]
     assert default == ["can0=1,2,3", "can1=4,5,6", "can2=7"]

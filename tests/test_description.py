@@ -32,7 +32,7 @@ def test_model_has_seven_joints_limits_and_sensor_frames(side):
                                atol=1e-4)
     for frame in ("upper_ft", "lower_ft", "wrist_ft", "pointer_tip"):
         assert model.existFrame(frame)
-    # Published link masses (REFERENCE.md); the first inertia is the world's.
+    # Published link masses (docs/reference/exo-ul8-geometry.md); the first inertia is the world's.
     np.testing.assert_allclose([i.mass for i in model.inertias[1:]], [j.mass for j in JOINTS])
 
 

@@ -7,8 +7,8 @@ Regenerate them with ``python -m exo_description.generate``.
 Where the numbers come from
 ---------------------------
 * Joint axes, joint origins, joint ranges and link masses: a public MuJoCo
-  description of the EXO-UL8 made in the Rosen lab, as collected in the
-  project's ``shared/REFERENCE.md`` (marked *unverified* there). Axes are
+  description of the EXO-UL8 made in the Rosen lab, as collected in
+  ``docs/reference/exo-ul8-geometry.md`` (marked *unverified* there). Axes are
   given in the world frame with the right arm hanging along -z; they are
   normalised here (the published J1 axis has norm 0.9998).
 * World frame: origin at the intersection of the shoulder axes (the paper's

@@ -1,8 +1,8 @@
 """CiA 402 drive profile: state machine, PDO layouts, unit conversion, feedback
 decoding (velocity from positions), bus load.
 
-Pure module (no CAN, no ROS). Facts from CiA 402 as collected in the
-project's ``shared/REFERENCE.md``; object indices below.
+Pure module (no CAN, no ROS). Facts from CiA 402 as collected in
+``docs/reference/cia402.md``; object indices below.
 """
 
 from __future__ import annotations

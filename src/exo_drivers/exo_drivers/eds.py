@@ -3,9 +3,9 @@
 ``config/cia402_drive.eds`` is written by this module
 (``python -m exo_drivers.eds``); a test checks that the file is up to date.
 The objects are the CiA 301 communication objects the driver configures and
-the CiA 402 objects of cyclic synchronous torque mode (see REFERENCE.md and
-canopen's ``examples/eds/e35.eds``): four RPDOs and four TPDOs, heartbeat,
-and 0x6040-0x6077.
+the CiA 402 objects of cyclic synchronous torque mode (see
+``docs/reference/cia402.md`` and canopen's ``examples/eds/e35.eds``): four
+RPDOs and four TPDOs, heartbeat, and 0x6040-0x6077.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Facts from ATI manual 9620-05-NET FT, "Raw Data Transfer" (layouts agree in
 ATI's NetFTRDTCommand.java, ViSP, the NetFT Python package and
-ros2_net_ft_driver); see ``shared/REFERENCE.md``. Every field is big-endian.
+ros2_net_ft_driver); see ``docs/reference/netft-rdt.md``. Every field is big-endian.
 
 * Request (client → box, UDP port :data:`RDT_PORT`), 8 bytes ``!HHI``:
   header :data:`REQUEST_HEADER`, command (:class:`Command`), sample_count

@@ -34,7 +34,7 @@ if TYPE_CHECKING:
     from .kinematics import ArmKinematics
     from .params import FusionConfig
 
-#: ATI Mini40 (SI-40-2) range Fx, Fy, Fz [N], Tx, Ty, Tz [N·m] (REFERENCE.md).
+#: ATI Mini40 (SI-40-2) range Fx, Fy, Fz [N], Tx, Ty, Tz [N·m] (docs/reference/mini40.md).
 MINI40_RANGE = np.array([40.0, 40.0, 120.0, 2.0, 2.0, 2.0])
 
 

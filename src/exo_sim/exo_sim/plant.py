@@ -8,7 +8,7 @@ the cuff wrenches do not enter its dynamics: the arm moves only when its
 motors move it, and the PD bridge's gravity feed-forward carries its weight.
 
 Operator. The same 7 joints (an exoskeleton aligned to its wearer) with
-segment inertias from de Leva (1996, male; ``../shared/REFERENCE.md``) for a
+segment inertias from de Leva (1996, male; ``docs/reference/human-arm.md``) for a
 75 kg body on the exoskeleton's segment lengths: upper arm on the
 ``upper_arm_link``, forearm on the ``forearm_ring_link``, hand on the
 ``gripper_link``; the other links are massless (1 g). Motor control: an
@@ -53,7 +53,7 @@ DE_LEVA = {
     "forearm": (0.0162, 0.4574, (0.276, 0.265, 0.121)),
     "hand": (0.0061, 0.7900, (0.628, 0.513, 0.401)),
 }
-HAND_LENGTH = 0.09  # [m] mean male hand (REFERENCE.md, unverified)
+HAND_LENGTH = 0.09  # [m] mean male hand (docs/reference/human-arm.md, unverified)
 #: Operator joint impedance about the desired posture: stiffness [N·m/rad] and
 #: damping [N·m·s/rad] (assumption: the order of a co-contracted human arm
 #: during slow reaching, tens of N·m/rad at shoulder and elbow).
