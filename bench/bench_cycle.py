@@ -59,7 +59,6 @@ import os
 import queue
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -110,11 +109,11 @@ def emit(obj: dict[str, Any]) -> None:
 
 
 def configure_drives(addresses: Any) -> None:
-    """Configure every drive over SDO as CiA402Master._configure does (minus its rated
-    torque check), with canopen; the networks are closed again (NMT not started)."""
+    """Configure every drive over SDO with the master's own :func:`configure_drive`
+    (without its rated torque check); the networks are closed again (NMT not started)."""
     import canopen
 
-    from exo_drivers import cia402
+    from exo_drivers.canopen_master import configure_drive
     from exo_drivers.eds import default_eds_path
 
     eds = str(default_eds_path())
@@ -127,22 +126,7 @@ def configure_drives(addresses: Any) -> None:
                 net.add_node(node)
                 node.sdo.RESPONSE_TIMEOUT = 0.5
                 node.nmt.send_command(0x80)  # pre-operational
-                node.tpdo.read(from_od=True)
-                node.rpdo.read(from_od=True)
-                for pdo in list(node.tpdo.map.values()) + list(node.rpdo.map.values()):
-                    pdo.clear()
-                    pdo.enabled = False
-                for kind, number, entries in cia402.MAPPED_PDOS:
-                    pdo = (node.tpdo if kind == "tpdo" else node.rpdo)[number]
-                    for e in entries:
-                        pdo.add_variable(e.index, e.subindex)
-                    pdo.trans_type = 1
-                    pdo.enabled = True
-                node.tpdo.save()
-                node.rpdo.save()
-                node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CYCLIC_SYNC_TORQUE
-                node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw = 100
-                node.sdo[cia402.COMMUNICATION_CYCLE_PERIOD].raw = 1000
+                configure_drive(node, sync_period=1e-3, heartbeat_period=0.1)
         finally:
             net.disconnect()
 
@@ -421,21 +405,10 @@ def stack_child(port_base: int, profile: bool) -> int:
 # =========================================================================== orchestration
 
 def free_port_base(start: int = PORT_BASE_RANGE[0]) -> int:
-    """The first base from ``start`` (steps of 100) whose six twin ports are free now."""
-    for base in range(start, PORT_BASE_RANGE[1] + 1, 100):
-        socks = []
-        try:
-            for offset in (0, 1, 2, 10, 11, 12):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + offset))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError(f"no free twin port base in {PORT_BASE_RANGE}")
+    """The first base from ``start`` (steps of 100) whose twin ports are free now."""
+    from exo_bringup.twin import free_port_base as first_free
+
+    return first_free(range(start, PORT_BASE_RANGE[1] + 1, 100))
 
 
 def cpu_seconds(pid: int) -> float:

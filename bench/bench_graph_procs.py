@@ -74,7 +74,7 @@ def serve_emulators(period: float, channels: Sequence[str], layout: Sequence[Seq
     from exo_bringup.plant import JointPlant
     from exo_drivers.cia402 import JointScaling
     from exo_drivers.cia402_emulator import EmulatedDriveBus
-    from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
+    from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
     from exo_drivers.netft_emulator import NetFTEmulator
     from exo_fusion.kinematics import ArmKinematics
     from exo_fusion.params import load_config

@@ -67,24 +67,11 @@ def spin_until(executor: Any, condition: Callable[[], Any], timeout: float = WAI
     return bool(condition())
 
 
-def free_port_base() -> int:
-    """A base whose six twin ports (F/T ``+0..2``, CAN ``+10..12``) are free now, below
-    the ephemeral range (tests run twins on ports of their own)."""
-    import random
-    import socket
 
-    for _ in range(200):
-        base = random.randrange(20000, 32000, 20)
-        socks = []
-        try:
-            for offset in (0, 1, 2, 10, 11, 12):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + offset))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port base")
+def free_port_base() -> int:
+    """A free twin port base below the ephemeral range, at random (tests run in any order)."""
+    import random
+
+    from exo_bringup.twin import free_port_base as first_free
+
+    return first_free(random.randrange(20000, 32000, 20) for _ in range(200))

@@ -260,7 +260,7 @@ def test_a_real_bus_above_90_percent_is_refused_before_opening():
 
 
 def test_the_default_three_bus_layout_is_accepted_on_a_real_interface():
-    from exo_drivers.joint_can_node import PARAMETERS
+    from exo_drivers.joint_can_params import PARAMETERS
 
     # Constructing checks the load only; nothing is opened.
     master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(PARAMETERS["buses"][0]),

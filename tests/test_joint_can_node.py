@@ -20,7 +20,8 @@ from std_srvs.srv import Trigger
 
 from can_helpers import NODE_IDS, drives, start_emulators, unique_buses
 from exo_drivers.cia402 import JointScaling
-from exo_drivers.joint_can_node import JOINT_NAMES, JointCanNode, validate_parameters
+from exo_drivers.joint_can_node import JointCanNode
+from exo_drivers.joint_can_params import JOINT_NAMES, validate_parameters
 
 COUNTS_PER_RAD = 1000.0
 GEAR = 50.0

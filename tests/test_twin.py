@@ -20,7 +20,7 @@ from exo_bringup.twin import (
 )
 from exo_drivers.canopen_master import CiA402Master, parse_buses
 from exo_drivers.cia402 import State, joint_scalings
-from exo_drivers.joint_can_node import PARAMETERS
+from exo_drivers.joint_can_params import PARAMETERS
 from exo_drivers.netft import NetFTClient
 
 DEFAULTS = {k: v[0] for k, v in PARAMETERS.items()}

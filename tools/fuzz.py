@@ -815,7 +815,7 @@ def random_parameter_file(rng: np.random.Generator) -> str:
 def joint_can_values(rng: np.random.Generator) -> dict[str, Any]:
     """Values of the declared types for joint_can's parameters (what rclpy lets
     through the descriptors): right, wrong and empty lengths, NaN, inf, extremes."""
-    from exo_drivers.joint_can_node import PARAMETERS
+    from exo_drivers.joint_can_params import PARAMETERS
 
     values: dict[str, Any] = {}
     for name in rng.choice(list(PARAMETERS), size=int(rng.integers(1, 5)), replace=False):
@@ -840,7 +840,7 @@ def joint_can_values(rng: np.random.Generator) -> dict[str, Any]:
 
 def check_joint_can_values(values: Mapping[str, Any]) -> None:
     """joint_can_node.validate_parameters gives None or a reason string."""
-    from exo_drivers.joint_can_node import validate_parameters
+    from exo_drivers.joint_can_params import validate_parameters
 
     why = validate_parameters(dict(values))
     if why is not None and (not isinstance(why, str) or not why):

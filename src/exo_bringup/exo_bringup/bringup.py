@@ -25,7 +25,7 @@ from rclpy.node import Node
 from exo_fusion.params import load_config
 
 from .composed import ComposedArm
-from .realtime import RealtimeSettings, apply_realtime
+from .realtime import apply_realtime
 from .twin import TwinProcess, host_overrides, twin_addresses
 
 SENSORS = ("upper", "lower", "wrist")
@@ -58,14 +58,14 @@ class ArmGraph:
     :param params: ROS 2 parameter file (``config/config_a.yaml``...).
     :param emulate: start the twin as a process and point the drivers at it.
     :param twin: use a twin already running for ``namespace`` (and ``port_base``).
+    :param realtime: apply the ``realtime.*`` parameters to this process.
     :raises FusionError: for a refused parameter file.
     :raises TwinError: when the twin does not start.
     """
 
     def __init__(self, params: str | Path, *, namespace: str = "right", emulate: bool = True,
                  twin: bool = False, port_base: int | None = None,
-                 context: rclpy.Context | None = None,
-                 realtime: RealtimeSettings | None = RealtimeSettings()) -> None:
+                 context: rclpy.Context | None = None, realtime: bool = True) -> None:
         self.config = load_config(params)  # refuse a bad file before anything starts
         self.namespace = namespace
         self.twin: TwinProcess | None = None
@@ -81,7 +81,8 @@ class ArmGraph:
                 rclpy.init(context=self.context,
                            args=["--ros-args", "--params-file", str(params)])
             self.arm = ComposedArm(self.context, namespace, overrides)
-            self.realtime = apply_realtime(realtime) if realtime is not None else []
+            # The realtime.* parameters of joint_can: what was done, one line each.
+            self.realtime = apply_realtime(self.arm.realtime) if realtime else []
             self.executor = EventsExecutor(context=self.context)
             for node in self.arm.nodes:
                 self.executor.add_node(node)

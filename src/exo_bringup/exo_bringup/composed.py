@@ -28,8 +28,8 @@ import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numpy as np
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -43,7 +43,7 @@ from exo_fusion.fusion_node import FusionNode
 from exo_fusion.sensors import FusionError
 
 from .cycle import ControlCycle
-from .realtime import RealtimeSettings, apply_realtime
+from .realtime import apply_realtime, declare_realtime
 
 #: Node parameter overrides: node key (``ft_upper``, ``joint_can``, ``fusion`` ...) -> values.
 Overrides = Mapping[str, Sequence[tuple[str, Any]]]
@@ -89,6 +89,8 @@ class ComposedArm:
                                       self.can.stage, {s: n.stage for s, n in self.ft.items()})
             self._clock = self.can.get_clock()
             self._fresh = {s: False for s in self.ft}
+            #: What the process asks of the interpreter and the OS (``realtime.*``).
+            self.realtime = declare_realtime(self.can)
             self.can.cycle_hook = self._on_cycle
         except BaseException:
             self.close()
@@ -100,7 +102,7 @@ class ComposedArm:
 
     def _on_cycle(self, fb: JointFeedback) -> None:
         """One control cycle, in the CAN receive thread of the bus that completed it."""
-        with self._lock:  # two buses: two receive threads; one cycle at a time
+        with self._lock:  # buses without a socket keep a thread each: one cycle at a time
             try:
                 self._cycle(fb)
             except Exception as exc:  # noqa: BLE001 - never kill the receive thread
@@ -123,7 +125,6 @@ class ComposedArm:
         for s, node in self.ft.items():  # 4. what a person or a bag looks at
             if fresh[s]:
                 node.publish_wrench(stamp_msg)
-        self.fusion.note_stamp(stamp)
         self.fusion.publish_cycle(stamp_msg)
         if cycle.reference is not None:
             self.admittance.publish_reference(stamp_msg, cycle.reference)
@@ -140,33 +141,29 @@ def main(args: Sequence[str] | None = None) -> None:
     """Entry point of ``ros2 run exo_bringup composed_arm`` (the composed nodes of one arm)."""
     from rclpy.experimental import EventsExecutor
 
-    from .realtime import declare_realtime
-
     context = rclpy.Context()
     rclpy.init(args=args, context=context)
     arm = None
     try:
         arm = ComposedArm(context)
-        for message in apply_realtime(declare_realtime(arm.can)):
+        for message in apply_realtime(arm.realtime):
             arm.can.get_logger().info(message)
         executor = EventsExecutor(context=context)
         for node in arm.nodes:
             executor.add_node(node)
         spin_until_shutdown(executor, context)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (FusionError, DriverError) as exc:
-        rclpy.logging.get_logger("arm").fatal(str(exc))
+        rclpy.logging.get_logger("composed_arm").fatal(str(exc))
         raise SystemExit(1) from exc
-    except rclpy.executors.ExternalShutdownException:
-        pass
     finally:
         if arm is not None:
             arm.close()
         rclpy.try_shutdown(context=context)
 
 
-__all__ = ["ComposedArm", "RealtimeSettings", "main"]
+__all__ = ["ComposedArm", "main"]
 
 if __name__ == "__main__":
     main(sys.argv)

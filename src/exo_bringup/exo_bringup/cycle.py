@@ -70,7 +70,7 @@ class ControlCycle:
     :meth:`build` (the fast path, replay). After :meth:`step`:
     :attr:`gamma` (Γ̂ [N·m], None without output), :attr:`sensor_torques`
     (Γ_s rows of the configured sensors), :attr:`reference` ((θ^ref, θ̇^ref)
-    or None), :attr:`command` (the clipped torque [N·m]).
+    or None); it returns the clipped command [N·m].
     """
 
     def __init__(self, fusion: FusionStage, admittance: AdmittanceStage, pd: PdStage,
@@ -79,7 +79,6 @@ class ControlCycle:
         self.ft = dict(ft)
         self.gamma: np.ndarray | None = None
         self.reference: tuple[np.ndarray, np.ndarray] | None = None
-        self.command = drive.torque
         self.stopped = False  # the safe state as the admittance and PD stages saw it
 
     @classmethod
@@ -103,8 +102,7 @@ class ControlCycle:
         p = table_values(pd_parameters(arm), values.get("pd_bridge"))
         pd = PdStage(p["stiffness"], p["damping"], p["torque_limit"], p["hold_torque_limit"],
                      p["gravity_compensation"], arm)
-        can = {k: v[0] for k, v in CAN_PARAMETERS.items()}
-        can.update({k: v for k, v in values.get("joint_can", {}).items() if k in can})
+        can = table_values(CAN_PARAMETERS, values.get("joint_can"))
         drive = DriveCommandStage(can["torque_limit"], joint_scalings(can, 7))
         tare = int(values.get("ft", {}).get("tare_samples", TARE_SAMPLES))
         return cls(fusion, admittance, pd, drive, {s: FtStage(tare) for s in config.sensors})
@@ -153,7 +151,7 @@ class ControlCycle:
         """Fusion, admittance, PD and the drive limit on the joint state at ``stamp`` [ns]
         (positions ``q`` [rad], velocities ``dq`` [rad/s]).
 
-        :returns: the command [N·m] for the drives (:attr:`command`).
+        :returns: the command [N·m] for the drives (the drive stage's buffer).
         """
         self.admittance.observe(q)  # the admittance model starts from the measured posture
         gamma = self.fusion.cycle(stamp, q)

@@ -50,10 +50,12 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
 
 @dataclass(frozen=True)
 class RealtimeSettings:
-    switch_interval: float = 0.0005  # [s]
-    gc_freeze: bool = True
-    sched_fifo_priority: int = 0
-    lock_memory: bool = False
+    """The ``realtime.*`` values (defaults: the table's)."""
+
+    switch_interval: float = PARAMETERS["realtime.switch_interval"][0]  # [s]
+    gc_freeze: bool = PARAMETERS["realtime.gc_freeze"][0]
+    sched_fifo_priority: int = PARAMETERS["realtime.sched_fifo_priority"][0]
+    lock_memory: bool = PARAMETERS["realtime.lock_memory"][0]
     cpus: tuple[int, ...] = field(default_factory=tuple)  # empty: all
 
 

@@ -28,12 +28,13 @@ import math
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 import zlib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -117,6 +118,34 @@ def twin_addresses(namespace: str, port_base: int | None = None) -> TwinAddresse
     buses = tuple((f"udp://{LOCALHOST}:{base + CAN_PORT_OFFSET + i}", ids)
                   for i, ids in enumerate(BUS_LAYOUT))
     return TwinAddresses(name, ft, buses)
+
+
+def twin_ports(base: int) -> list[int]:
+    """Every port the twin of ``base`` binds (F/T boxes, then CAN buses)."""
+    return [base + FT_PORT_OFFSET + i for i in range(len(SENSORS))] + \
+        [base + CAN_PORT_OFFSET + i for i in range(len(BUS_LAYOUT))]
+
+
+def free_port_base(bases: Iterable[int]) -> int:
+    """The first base of ``bases`` whose twin ports (:func:`twin_ports`) are all free
+    on 127.0.0.1 now (tests and benchmarks run twins on ports of their own).
+
+    :raises RuntimeError: when none is.
+    """
+    for base in bases:
+        socks: list[socket.socket] = []
+        try:
+            for port in twin_ports(base):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(sock)
+                sock.bind((LOCALHOST, port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError("no free port base for a twin")
 
 
 def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]:

@@ -106,6 +106,40 @@ def check_bus_loads(buses: Sequence[BusConfig], sync_period: float, bitrate: flo
     return loads
 
 
+def configure_drive(node: canopen.RemoteNode, sync_period: float,
+                    heartbeat_period: float) -> None:
+    """Configure one drive over SDO for the cyclic path (it must be pre-operational):
+    only the PDOs of :data:`cia402.MAPPED_PDOS`, synchronous (every SYNC), cyclic
+    synchronous torque (mode 10), its heartbeat and the communication cycle period.
+
+    canopen subscribes the node's PDO maps to their COB-IDs when they are saved; the
+    master decodes the TPDOs itself, so those listeners (a lock and a notify per
+    frame on the 1 kHz path) are removed again.
+
+    :raises SdoError: when the drive refuses a write.
+    """
+    node.tpdo.read(from_od=True)
+    node.rpdo.read(from_od=True)
+    for pdo in list(node.tpdo.map.values()) + list(node.rpdo.map.values()):
+        pdo.clear()
+        pdo.enabled = False
+    for kind, number, entries in cia402.MAPPED_PDOS:
+        pdo = (node.tpdo if kind == "tpdo" else node.rpdo)[number]
+        for e in entries:
+            pdo.add_variable(e.index, e.subindex)
+        pdo.trans_type = 1  # synchronous, every SYNC
+        pdo.enabled = True
+    node.tpdo.save()
+    node.rpdo.save()
+    subscribers = node.network.subscribers
+    for pdo in node.tpdo.map.values():  # read() and save() may each have subscribed it
+        listeners = subscribers.get(pdo.cob_id, [])
+        listeners[:] = [cb for cb in listeners if cb != pdo.on_message]
+    node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CYCLIC_SYNC_TORQUE
+    node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw = int(round(heartbeat_period * 1000))
+    node.sdo[cia402.COMMUNICATION_CYCLE_PERIOD].raw = int(round(sync_period * 1e6))
+
+
 @dataclass
 class JointFeedback:
     """One cycle of the arm: SI values in joint order (arrays reused every cycle)."""
@@ -324,22 +358,7 @@ class CiA402Master:
             raise DriverInitializationError(
                 f"drive {nid} reports a rated torque of {rated:g} N·m, the parameters say "
                 f"{expected:g} N·m")
-        node.tpdo.read(from_od=True)
-        node.rpdo.read(from_od=True)
-        for pdo in list(node.tpdo.map.values()) + list(node.rpdo.map.values()):
-            pdo.clear()
-            pdo.enabled = False
-        for kind, number, entries in cia402.MAPPED_PDOS:
-            pdo = (node.tpdo if kind == "tpdo" else node.rpdo)[number]
-            for e in entries:
-                pdo.add_variable(e.index, e.subindex)
-            pdo.trans_type = 1  # synchronous, every SYNC
-            pdo.enabled = True
-        node.tpdo.save()
-        node.rpdo.save()
-        node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CYCLIC_SYNC_TORQUE
-        node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw = int(round(self.heartbeat_period * 1000))
-        node.sdo[cia402.COMMUNICATION_CYCLE_PERIOD].raw = int(round(self.sync_period * 1e6))
+        configure_drive(node, self.sync_period, self.heartbeat_period)
 
     def _start_io_thread(self) -> None:
         """After the SDO start-up: one thread reads every bus (when every bus can be

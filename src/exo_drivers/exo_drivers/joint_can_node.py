@@ -12,7 +12,6 @@ Run: ``ros2 run exo_drivers joint_can_node --ros-args -p can_interface:=socketca
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -37,10 +36,8 @@ from .canopen_master import CiA402Master, JointFeedback, parse_buses
 from .cia402 import State, joint_scalings
 from .errors import DriverError, DriverInitializationError
 from .executor import run_node
+from .joint_can_params import PARAMETERS, N, validate_parameters
 from .stages import DriveCommandStage
-
-from .joint_can_params import (  # noqa: E402 - the table is pure (the stages use it)
-    _PER_JOINT, JOINT_NAMES, PARAMETERS, N, validate_parameters)
 
 
 def _descriptor(name: str) -> ParameterDescriptor:

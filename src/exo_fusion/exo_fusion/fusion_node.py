@@ -164,7 +164,6 @@ class FusionNode(Node):
         self._q = np.zeros(7)
         self._sample = np.zeros(6)
         self._scratch = np.zeros(7)
-        self._last_stamp = 0
         self.create_timer(self.get_parameter("diagnostics_period").value, self._diagnostics)
 
     @property
@@ -270,7 +269,6 @@ class FusionNode(Node):
                          "with finite positions")
             return
         stamp = Time.from_msg(msg.header.stamp).nanoseconds
-        self._last_stamp = stamp
         self.stage.cycle(stamp, q)
         self.publish_cycle(msg.header.stamp)
 
@@ -289,18 +287,12 @@ class FusionNode(Node):
         out.header.stamp = stamp
         out.effort = stage.gamma.tolist()
         self._out_pub.publish(out)
-        configured = self.config.sensors
-        for sensor in self.fusion.active:
+        for sensor, row in stage.active_rows:
             m = self._sensor_msgs[sensor]
             m.header.stamp = stamp
-            m.effort = stage.sensor_torques[configured.index(sensor),
-                                            :self.arm.sensor_dofs[sensor]].tolist()
+            m.effort = stage.sensor_torques[row, :self.arm.sensor_dofs[sensor]].tolist()
             self._sensor_pubs[sensor].publish(m)
         self.cycles += 1
-
-    def note_stamp(self, stamp: int) -> None:
-        """The composed cycle's joint-state stamp [ns] (for ``~/reset``)."""
-        self._last_stamp = stamp
 
     def _publish_events(self) -> None:
         with self._events_lock:  # the cycle's thread and the executor's (services)
@@ -334,7 +326,7 @@ class FusionNode(Node):
             self._safety_pub.publish(Bool(data=False))
             response.success, response.message = True, "not in the safe state; stop lifted"
             return response
-        why = self.fusion.reset(self._last_stamp)
+        why = self.fusion.reset(self.stage.stamp)
         self._publish_events()
         response.success = not why
         response.message = why or f"running with sensors {', '.join(self.fusion.active)}"

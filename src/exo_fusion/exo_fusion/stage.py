@@ -38,6 +38,10 @@ class FusionStage:
         self.sensor_torques = np.zeros((len(config.sensors), 7))
         self.gamma: np.ndarray | None = None  # Γ̂ of the last cycle [N·m], None: no output
         self.state = "wait"
+        self.stamp = 0  # of the last cycle's joint state [ns]
+        self._rows_of: tuple[str, ...] = ()
+        #: (sensor, row of :attr:`sensor_torques`) of each active sensor, in the filter's order.
+        self.active_rows: list[tuple[str, int]] = []
 
     @property
     def config(self) -> FusionConfig:
@@ -80,6 +84,7 @@ class FusionStage:
         if self._pending_limits is not None:
             self.fusion.set_limits(self._pending_limits)
             self._pending_limits = None
+        self.stamp = stamp
         self.state = self.fusion.cycle(stamp)
         self.sensor_torques[:] = 0.0
         self.gamma = None
@@ -89,8 +94,12 @@ class FusionStage:
         if gamma is None:  # the filter failed: the safe state is latched
             self.state = "safe"
             return None
-        configured = self.fusion.config.sensors
-        for i, s in enumerate(self.fusion.active):
-            self.sensor_torques[configured.index(s)] = padded[i]
+        active = self.fusion.active
+        if active is not self._rows_of:  # a switch or a new set: their rows, once
+            configured = self.fusion.config.sensors
+            self.active_rows = [(s, configured.index(s)) for s in active]
+            self._rows_of = active
+        for i, (_, row) in enumerate(self.active_rows):
+            self.sensor_torques[row] = padded[i]
         self.gamma = gamma
         return gamma

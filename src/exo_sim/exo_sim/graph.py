@@ -50,7 +50,7 @@ from std_srvs.srv import Trigger
 from exo_admittance.nodes import SAFETY, AdmittanceNode, PdBridgeNode
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 from exo_drivers.ft_sensor_node import FtSensorNode
-from exo_drivers.joint_can_node import PARAMETERS as CAN_PARAMETERS
+from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
 from exo_drivers.joint_can_node import JointCanNode
 from exo_drivers.netft_emulator import NetFTEmulator
 from exo_fusion.fusion_node import FusionNode

@@ -34,7 +34,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from exo_bringup.cycle import TARE_SAMPLES as CYCLE_TARE_SAMPLES
+from exo_admittance.stages import table_values
+from exo_bringup.cycle import TARE_SAMPLES
 from exo_bringup.cycle import ControlCycle
 from exo_drivers.cia402 import FeedbackDecoder, joint_scalings
 from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
@@ -130,9 +131,8 @@ class Models:
 
 
 #: The drives' unit conversions, as joint_can builds them from its defaults.
-SCALINGS = joint_scalings({k: v[0] for k, v in CAN_PARAMETERS.items()}, 7)
+SCALINGS = joint_scalings(table_values(CAN_PARAMETERS), 7)
 RAD_PER_COUNT = np.array([sc.rad_per_count for sc in SCALINGS])
-TARE_SAMPLES = CYCLE_TARE_SAMPLES  # ft_sensor_node's default tare_samples
 
 
 class Plant:

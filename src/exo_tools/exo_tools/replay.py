@@ -159,11 +159,9 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                 if cycle.reference is not None:
                     _write_state(writer, outs["admittance/reference"], log_time, msg, arm,
                                  position=cycle.reference[0], velocity=cycle.reference[1])
-                active = cycle.fusion.fusion.active
-                for i, s in enumerate(config.sensors):
-                    if s in active:
-                        _write_state(writer, outs[f"fusion/sensor_torques/{s}"], log_time, msg,
-                                     arm, effort=cycle.sensor_torques[i, :arm.sensor_dofs[s]])
+                for s, row in cycle.fusion.active_rows:
+                    _write_state(writer, outs[f"fusion/sensor_torques/{s}"], log_time, msg,
+                                 arm, effort=cycle.sensor_torques[row, :arm.sensor_dofs[s]])
         result.events = [(t * 1e-9, e) for t, e in cycle.fusion.fusion.events]
     common = sorted(set(new) & set(recorded))
     result.compared = len(common)
