@@ -262,7 +262,10 @@ class CiA402Master:
         self._lock = threading.Lock()
         self._networks: dict[str, canopen.Network] = {}
         self._network_of: dict[int, canopen.Network] = {}
-        self._cob = {nid: cia402.rpdo_cob(1, nid) for nid in node_ids}
+        # One RPDO1 frame per drive, filled in place (no can.Message per send at 1 kHz).
+        self._rpdo_msg = {nid: can.Message(arbitration_id=cia402.rpdo_cob(1, nid),
+                                           data=bytearray(self._rpdo1.size), is_extended_id=False)
+                          for nid in node_ids}
         self._command = np.zeros(n, dtype=int)  # [‰]
         self._command_time = -np.inf
         self.enabled = False
@@ -415,7 +418,8 @@ class CiA402Master:
         self._operational = False  # leaving Operation Enabled is expected from here on
         for nid, net in list(self._network_of.items()):
             try:
-                self._send(nid, cia402.CW_SHUTDOWN, 0)
+                with self._tx_lock:
+                    self._send(nid, cia402.CW_SHUTDOWN, 0)
             except (can.CanError, OSError):  # closing: the bus may already be gone
                 pass
         for net in self._networks.values():
@@ -479,9 +483,13 @@ class CiA402Master:
                 self._send(nid, cia402.CW_ENABLE_OPERATION, 0)
 
     def _send(self, nid: int, controlword: int, permille: int) -> None:
+        """One RPDO1 (hold the transmit lock: the drive's frame is filled in place)."""
         net = self._network_of.get(nid)
         if net is not None:
-            net.send_message(self._cob[nid], self._rpdo1.pack(controlword, permille))
+            msg = self._rpdo_msg[nid]
+            self._rpdo1.pack_into(msg.data, 0, controlword, permille)
+            with net.send_lock:  # canopen's: SDO and NMT share the bus
+                net.bus.send(msg)
 
     def torque_off(self, reason: str, quick_stop: bool = False) -> None:
         """Take the torque off the arm (latched until :meth:`reset`).

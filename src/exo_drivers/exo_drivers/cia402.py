@@ -230,6 +230,7 @@ class PdoLayout:
             raise DriverInitializationError(f"PDO of {self._struct.size} bytes exceeds 8")
         self.size = self._struct.size
         self.pack = self._struct.pack
+        self.pack_into = self._struct.pack_into
         self.unpack = self._struct.unpack
 
     def decode(self, data: bytes | bytearray) -> tuple[int, ...]:
