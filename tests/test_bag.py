@@ -1,4 +1,4 @@
-"""exo_tools.bag: rosbag2 MCAP bags written here and read back by rosbags, mcap + mcap_ros2
+"""exo_bag: rosbag2 MCAP bags written here and read back by rosbags, mcap + mcap_ros2
 and BagReader; truncated, corrupt and incomplete bags; the errors' messages."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 
-from exo_tools.bag import (
+from exo_bag import (
     SEPARATOR,
     BagError,
     BagNotFoundError,
@@ -131,7 +131,7 @@ def test_mcap_layout_as_rosbag2_writes_it(bag):
     with open(mcap_file(bag), "rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
-        assert reader.get_header().library.startswith("exo_tools")
+        assert reader.get_header().library.startswith("exo_bag ")
         summary = reader.get_summary()
         schemas = {s.name: s for s in summary.schemas.values()}
         assert set(schemas) == {"sensor_msgs/msg/JointState", "geometry_msgs/msg/WrenchStamped"}
@@ -307,6 +307,135 @@ def test_corrupt_chunk_is_skipped_and_named(bag):
     with BagReader(bag, strict=False) as reader:
         assert len(list(reader.raw_messages())) == 2 * N - lost
         assert len(reader.problems) == 1
+
+
+def chunk_messages(path: Path) -> list[tuple[int, int, list[tuple]]]:
+    """(start, end, messages) of each chunk of a complete file, from the mcap library's
+    index; the messages ``(topic, log_time, publish_time, data)`` in the order BagReader
+    yields them (each chunk's in log-time order, file order among equal times)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        out = []
+        for index in summary.chunk_indexes:
+            f.seek(index.chunk_start_offset + 9)
+            records = breakup_chunk(Chunk.read(ReadDataStream(f)))
+            found = [(topics[r.channel_id], r.log_time, r.publish_time, r.data)
+                     for r in records if isinstance(r, Message)]
+            out.append((index.chunk_start_offset,
+                        index.chunk_start_offset + index.chunk_length,
+                        sorted(found, key=lambda m: m[1])))
+    return out
+
+
+def raw(reader: BagReader) -> list[tuple]:
+    return [(m.topic, m.log_time, m.publish_time, m.data) for m in reader.raw_messages()]
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_truncated_anywhere_yields_every_whole_chunk_before_the_cut(tmp_path, compression):
+    """Every message of every chunk that ends before the cut (none of the cut chunk), each
+    chunk's in log-time order, then one TruncatedBagError: what the hand-written parser
+    this reader replaced yielded (compared at every byte offset of such bags, uncompressed
+    and zstd, before it was removed), at the cuts that matter."""
+    full = tmp_path / "full"
+    with BagWriter(full, chunk_size=1024, compression=compression) as w:
+        js = w.add_topic(JS, "sensor_msgs/msg/JointState", [qos_profile_sensor_data])
+        ft = w.add_topic(FT, "geometry_msgs/msg/WrenchStamped", [RELIABLE])
+        for i in range(N):
+            w.write(js, T0 + i * 1_000_000, cdr_bytes(joint_state(i)), T0 + i)
+            # received before the joint state it follows: a chunk is not in log-time order
+            w.write(ft, T0 + i * 1_000_000 - 300_000, cdr_bytes(wrench(i)))
+    data = mcap_file(full).read_bytes()
+    chunks = chunk_messages(mcap_file(full))
+    assert len(chunks) > 5
+    header_end = 8 + 9 + int.from_bytes(data[9:17], "little")
+    cuts = {4, 8, 12, header_end - 1, header_end, len(data) - 1, len(data) - 8,
+            len(data) - 37, len(data) - 60, chunks[-1][1] + 1}
+    for start, end, _ in chunks:
+        cuts |= {start, start + 1, start + 8, start + 9, start + 40, (start + end) // 2,
+                 end - 1, end, end + 1, end + 20}
+    for cut in sorted(cuts):
+        bag = tmp_path / f"cut{cut}"
+        shutil.copytree(full, bag)
+        path = bag / "full_0.mcap"  # as metadata.yaml lists it
+        path.write_bytes(data[:cut])
+        if cut < header_end:  # not even the MCAP header: nothing to read
+            with pytest.raises(TruncatedBagError, match="not even an MCAP header|ends inside"):
+                BagReader(bag, strict=False)
+            continue
+        expected = [m for _, end, found in chunks if end <= cut for m in found]
+        with BagReader(bag, strict=False) as reader:
+            assert raw(reader) == expected, cut
+            assert [type(p) for p in reader.problems] == [TruncatedBagError], cut
+            assert str(path) in str(reader.problems[0])
+            assert {n: t.message_count for n, t in reader.topics.items()} == {
+                JS: sum(m[0] == JS for m in expected), FT: sum(m[0] == FT for m in expected)}
+        got: list[tuple] = []
+        with BagReader(bag) as reader, pytest.raises(TruncatedBagError):  # strict: at the end
+            for m in reader.raw_messages():
+                got.append((m.topic, m.log_time, m.publish_time, m.data))
+        assert got == expected, cut
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_each_chunk_failing_its_crc_is_skipped_and_named(tmp_path, compression):
+    """Per-chunk CRC: a flipped byte in two chunks loses those two, each named by its byte
+    offset; every message of the other chunks, before and after them, is read."""
+    bag = tmp_path / "b"
+    with BagWriter(bag, chunk_size=1024, compression=compression) as w:
+        for i in range(N):
+            w.write_message(JS, joint_state(i), T0 + i * 1_000_000)
+            w.write_message(FT, wrench(i), T0 + i * 1_000_000 + 500)
+    path = mcap_file(bag)
+    chunks = chunk_messages(path)
+    assert len(chunks) > 5
+    data = bytearray(path.read_bytes())
+    bad = (1, 3)
+    for k in bad:
+        start, end, _ = chunks[k]
+        data[end - 20] ^= 0x5A  # inside the chunk's (compressed) records
+    path.write_bytes(bytes(data))
+    expected = [m for k, (_, _, found) in enumerate(chunks) if k not in bad for m in found]
+    with BagReader(bag, strict=False) as reader:
+        assert raw(reader) == expected
+        assert len(reader.problems) == len(bad)
+        for k, problem in zip(bad, reader.problems):
+            assert type(problem) is CorruptBagError
+            assert str(problem).startswith(f"{path}: chunk at byte {chunks[k][0]} ")
+            assert "its messages are skipped" in str(problem)
+            if compression == "none":
+                assert "fails its CRC check" in str(problem)
+    # strict: the first bad chunk raises, after the messages of the chunk before it
+    got: list[tuple] = []
+    with BagReader(bag) as reader, pytest.raises(CorruptBagError, match=f"chunk at byte "
+                                                 f"{chunks[1][0]} "):
+        for m in reader.raw_messages():
+            got.append((m.topic, m.log_time, m.publish_time, m.data))
+    assert got == chunks[0][2]
+
+
+def test_chunk_without_crc_is_read_unchecked(bag):
+    """A chunk CRC of 0 means 'not computed' (rosbag2 writes its chunks so): such a chunk is
+    read as it is, with no CRC problem."""
+    path = mcap_file(bag)
+    chunks = chunk_messages(path)
+    start, end, found = chunks[2]
+    data = bytearray(path.read_bytes())
+    crc_at = start + 9 + 8 + 8 + 8  # opcode, length, start and end time, uncompressed size
+    data[crc_at:crc_at + 4] = bytes(4)
+    data[end - 1] ^= 0x01  # the last byte of the chunk's last message (CDR payload)
+    path.write_bytes(bytes(data))
+    last = found[-1]  # in log-time order as in file order here
+    expected = [m for _, _, f in chunks for m in f]
+    expected[expected.index(last)] = (*last[:3], last[3][:-1] + bytes([last[3][-1] ^ 0x01]))
+    with BagReader(bag) as reader:
+        assert raw(reader) == expected
+        assert reader.problems == []
 
 
 @pytest.mark.parametrize("field, message", [

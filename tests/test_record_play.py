@@ -27,8 +27,8 @@ from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from exo_bag import BagReader, BagWriter, TruncatedBagError, cdr_bytes, recover_bag
 from exo_tools import bag_cli
-from exo_tools.bag import BagReader, BagWriter, TruncatedBagError, cdr_bytes, recover_bag
 from exo_tools.play import Player
 from exo_tools.record import Recorder, run_record
 

@@ -13,10 +13,10 @@ from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 
 from conftest import CONFIG, REPO
+from exo_bag import BagWriter, MissingTopicsError, TypeMismatchError
 from exo_fusion.params import load_config
 from exo_sim.graph import run_graph_trial
 from exo_sim.trial import Fault, Models, run_trial
-from exo_tools.bag import BagWriter, MissingTopicsError, TypeMismatchError
 from exo_tools.replay import bag_metrics, replay
 
 

@@ -7,6 +7,7 @@
   <maintainer email="exo-ul8-stack@users.noreply.github.com">EXO-UL8 stack maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>exo_bag</exec_depend>
   <exec_depend>exo_fusion</exec_depend>
   <exec_depend>exo_admittance</exec_depend>
   <exec_depend>exo_bringup</exec_depend>
@@ -16,7 +17,6 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
 

@@ -18,7 +18,7 @@ import os
 import sys
 from typing import Any
 
-from .bag import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD, BagError
+from exo_bag import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD, BagError
 
 EXIT_INVALID = 2
 
