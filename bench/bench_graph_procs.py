@@ -304,7 +304,8 @@ def start_graph(children: Children, period: float, buses: int,
     for sensor in config.sensors if "ft" in nodes else ():
         host, port = ft[sensor]
         children.start(f"ft_{sensor}", [str(BIN / "ft_sensor_node"), *ros_args(
-            ("sensor", sensor), ("address", host), ("port", port), *shared["ft"])])
+            ("sensor", sensor), ("address", host), ("port", port), *shared["ft"]),
+            "-r", f"__node:=ft_{sensor}"])  # the node's name is ROS's (default ft_sensor)
     bus_specs = [f"{c}=" + ",".join(map(str, ids)) for c, ids in zip(channels, layout)]
     commands = {
         "joint_can": ["joint_can_node", ("can_interface", "remote"), ("buses", bus_specs),

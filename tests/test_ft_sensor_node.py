@@ -6,6 +6,7 @@ thread and the test waits on conditions with a steady-clock timeout.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
@@ -27,11 +28,12 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
+from conftest import CONFIG
 from conftest import wait_for as _wait_for
-from exo_drivers.errors import DriverInitializationError
-from exo_drivers.ft_sensor_node import FtSensorNode, sensor_from_args, validate_parameters
+from exo_drivers.ft_sensor_node import FtSensorNode, validate_parameters
 from exo_drivers.netft_emulator import NetFTEmulator
 from exo_drivers.rdt import Command, encode_request
+from ros_processes import Probe, Process, assert_clean_exit, console_script
 
 TIMEOUT = 10.0  # [s] generous: the machine is shared
 
@@ -128,15 +130,6 @@ def latest_diag(h: Harness, level: bytes | None = None,
 
 # ------------------------------------------------------------ pure parts
 
-def test_sensor_from_args():
-    assert sensor_from_args(["ft_sensor_node"]) == "wrist"
-    assert sensor_from_args(["x", "--ros-args", "-p", "sensor:=upper"]) == "upper"
-    assert sensor_from_args(["x", "--ros-args", "--param", "sensor:=lower", "-r", "a:=b"]) == "lower"
-    assert sensor_from_args(["x", "--ros-args", "-p", "frame_id:=f", "-p", "sensor:=upper",
-                             "--", "-p", "sensor:=lower"]) == "upper"
-    assert sensor_from_args(["x", "-p", "sensor:=upper"]) == "wrist"  # not a ROS argument
-
-
 @pytest.mark.parametrize("name, value, message", [
     ("counts_per_force", -1.0, "counts_per_force must be a positive"),
     ("counts_per_torque", 0.0, "counts_per_torque must be a positive"),
@@ -155,8 +148,19 @@ def test_bad_parameter_refused_at_start_up(ros):
     with NetFTEmulator() as box:
         with pytest.raises(ParameterException, match="counts_per_force"):
             ros.sensor_node(box, counts_per_force=-5.0)
-        with pytest.raises(DriverInitializationError, match="contradicts node name"):
-            ros.sensor_node(box, sensor="upper", param_sensor="lower")
+        with pytest.raises(ParameterException, match="sensor must be one of"):
+            ros.sensor_node(box, param_sensor="elbow")
+
+
+def test_the_sensor_parameter_wins_over_the_name(ros):
+    with NetFTEmulator(wrench=(0.0, 1.0, 0.0, 0.0, 0.0, 0.0)) as box:
+        node = ros.sensor_node(box, sensor="upper", param_sensor="lower")
+        assert node.get_name() == "ft_upper" and node.sensor == "lower"
+        ros.listener(sensor="lower")
+        ros.spin()
+        msg = wait_for(lambda: ros.wrenches and ros.wrenches[-1],
+                       what="a wrench on /right/ft/lower/wrench")
+        assert msg.header.frame_id == "lower_ft"  # the default follows the sensor in force
 
 
 # ------------------------------------------------------------ over DDS
@@ -305,30 +309,49 @@ def test_loss_and_end_of_data_in_diagnostics(ros):
         assert "no data for" in silent.message
 
 
-def test_main_runs_the_node_named_after_the_sensor(ros):
-    with NetFTEmulator(wrench=(0.0, 0.0, -5.0, 0.0, 0.0, 0.0)) as box:
-        ros.listener(sensor="lower", namespace="/")
-        ros.spin()
-        process = subprocess.Popen(
-            [sys.executable, "-m", "exo_drivers.ft_sensor_node", "--ros-args",
-             "-p", "sensor:=lower", "-p", f"address:={box.address[0]}",
-             "-p", f"port:={box.address[1]}", "-p", "publish_rate:=500.0"],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        try:
-            msg = wait_for(lambda: ros.wrenches and ros.wrenches[-1], timeout=30.0,
-                           what="a wrench on /ft/lower/wrench from the process")
-            assert msg.header.frame_id == "lower_ft"
-            assert msg.wrench.force.z == pytest.approx(-5.0)
-            wait_for(lambda: latest_diag(ros, check=lambda v: True), what="diagnostics")
-            assert ros.diagnostics[-1].name == "ft_lower: Net F/T"
-            process.send_signal(signal.SIGINT)
-            output, _ = process.communicate(timeout=TIMEOUT)
-        finally:
-            if process.poll() is None:
-                process.kill()
-                process.communicate()
-        assert process.returncode == 0, output
-        wait_for(lambda: box.command_counts[Command.STOP] == 1, what="the stop on exit")
+def test_main_takes_its_name_and_sensor_from_ros(tmp_path):
+    """The console script as ros2 run starts it: the name from ROS's remapping (or the
+    default), the sensor from a parameter file (node-name key or /** wildcard) or -p;
+    checked over DDS (node names, the get_parameters service, the wrench topic)."""
+    wildcard = tmp_path / "wildcard.yaml"
+    wildcard.write_text("/**:\n  ros__parameters:\n    sensor: upper\n"
+                        "    frame_id: upper_cuff\n")
+    cases = {  # (namespace, name): (ROS arguments, sensor, frame_id)
+        ("/right", "ft_upper"): (["-r", "__node:=ft_upper", "-r", "__ns:=/right",
+                                  "--params-file", str(CONFIG / "config_a.yaml")],
+                                 "upper", "upper_ft"),
+        ("/", "ft_sensor"): (["-p", "sensor:=lower"], "lower", "lower_ft"),
+        ("/left", "ft_a"): (["-r", "__node:=ft_a", "-r", "__ns:=/left",
+                             "--params-file", str(wildcard)], "upper", "upper_cuff"),
+    }
+    with contextlib.ExitStack() as stack:
+        probe = stack.enter_context(Probe())
+        processes = {}
+        boxes = {}
+        wrenches = {}
+        for (ns, name), (ros_args, sensor, _) in cases.items():
+            box = boxes[name] = stack.enter_context(
+                NetFTEmulator(wrench=(0.0, 0.0, -5.0, 0.0, 0.0, 0.0)))
+            wrenches[name] = probe.collect(WrenchStamped, f"{ns.rstrip('/')}/ft/{sensor}/wrench",
+                                           qos_profile_sensor_data)
+            processes[name] = stack.enter_context(Process(
+                console_script("exo_drivers", "ft_sensor_node")
+                + ["--ros-args", *ros_args, "-p", f"address:={box.address[0]}",
+                   "-p", f"port:={box.address[1]}", "-p", "publish_rate:=200.0"]))
+        for (ns, name), (_, sensor, frame_id) in cases.items():
+            probe.wait_for_node(ns, name)
+            fqn = f"{ns.rstrip('/')}/{name}"
+            got = probe.get_parameters(fqn, ["sensor", "frame_id", "port"])
+            assert got == {"sensor": sensor, "frame_id": frame_id,
+                           "port": boxes[name].address[1]}, fqn
+            msg = probe.spin_until(lambda: wrenches[name] and wrenches[name][-1],
+                                   what=f"a wrench of {fqn}")
+            assert msg.header.frame_id == frame_id and msg.wrench.force.z == pytest.approx(-5.0)
+        sent = {name: p.send(signal.SIGINT) for name, p in processes.items()}
+        for name, process in processes.items():
+            assert_clean_exit(process, process.wait(sent[name]))
+            wait_for(lambda: boxes[name].command_counts[Command.STOP] == 1,
+                     what=f"the stop on exit of {name}")
 
 
 def test_main_refuses_a_bad_sensor():

@@ -44,3 +44,17 @@ def test_missing_executable_fails(tmp_path):
     make_tree(tmp_path, executable=False)
     result = check(tmp_path)
     assert result.returncode == 1 and "executable 'tool_node' missing" in result.stderr
+
+
+def test_missing_launch_file_fails(tmp_path):
+    make_tree(tmp_path, executable=True)
+    launch = tmp_path / "src" / "pkg_a" / "launch"
+    launch.mkdir()
+    (launch / "arm.launch.py").write_text("")
+    result = check(tmp_path)
+    assert result.returncode == 1 and "launch file 'arm.launch.py' missing" in result.stderr
+    installed = tmp_path / "install" / "pkg_a" / "share" / "pkg_a" / "launch"
+    installed.mkdir()
+    (installed / "arm.launch.py").write_text("")
+    result = check(tmp_path)
+    assert result.returncode == 0 and "1 launch files checked" in result.stdout

@@ -1,5 +1,7 @@
 """Check a colcon install tree: every console script a package declares must be
-an executable under ``install/<pkg>/lib/<pkg>/`` (where ``ros2 run`` looks).
+an executable under ``install/<pkg>/lib/<pkg>/`` (where ``ros2 run`` looks), and
+every launch file of ``src/<pkg>/launch/`` must be in ``install/<pkg>/share/<pkg>/launch/``
+(where ``ros2 launch`` looks).
 
 Usage: python tools/check_install.py INSTALL_DIR SRC_DIR
 """
@@ -26,6 +28,7 @@ def main(argv: list[str]) -> int:
     install, src = Path(argv[1]), Path(argv[2])
     problems: list[str] = []
     checked = 0
+    launch_files = 0
     for setup_py in sorted(src.glob("*/setup.py")):
         pkg = setup_py.parent.name
         if not (install / pkg / "share" / pkg / "package.xml").is_file():
@@ -39,8 +42,15 @@ def main(argv: list[str]) -> int:
             checked += 1
             if not (exe.is_file() and os.access(exe, os.X_OK)):
                 problems.append(f"{pkg}: executable {script!r} missing at {exe}")
+        for launch in sorted((setup_py.parent / "launch").glob("*.launch.py")):
+            launch_files += 1
+            installed = install / pkg / "share" / pkg / "launch" / launch.name
+            if not installed.is_file():
+                problems.append(f"{pkg}: launch file {launch.name!r} missing at {installed}")
     for p in problems:
         print(f"check_install: {p}", file=sys.stderr)
+    if launch_files:
+        print(f"check_install: {launch_files} launch files checked")
     print(f"check_install: {checked} executables checked, {len(problems)} problems")
     return 1 if problems else 0
 

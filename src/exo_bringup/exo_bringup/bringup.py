@@ -26,30 +26,11 @@ from exo_fusion.params import load_config
 
 from .composed import ComposedArm
 from .realtime import apply_realtime
-from .twin import TwinProcess, host_overrides, twin_addresses
+from .twin import TWIN_OVERRIDES, TwinProcess, twin_overrides  # noqa: F401 (re-exported)
 
 SENSORS = ("upper", "lower", "wrist")
-
-#: Overrides of an arm against the twin, besides the devices' addresses: the twin's
-#: plant is weightless (no gravity feed-forward) and its boxes stream exact constants
-#: (not a frozen sensor). The twin is a Python process on a shared machine, not a
-#: real-time robot: a stall of its clock delays the SYNC and the F/T datagrams alike,
-#: and the first cycle after it may be complete before a box's datagram is in, so the
-#: watchdogs get the margin of such stalls (a robot keeps the defaults: 5 ms, 0.1 s).
-TWIN_OVERRIDES: dict[str, list[tuple[str, Any]]] = {
-    "pd_bridge": [("gravity_compensation", False)],
-    "fusion": [("freeze_samples", 0), ("sensor_timeout", 0.05)],
-    "joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0)],
-}
-
-
-def twin_overrides(namespace: str, port_base: int | None = None
-                   ) -> dict[str, list[tuple[str, Any]]]:
-    """Every node's overrides to run against the twin of ``namespace``."""
-    out = {k: list(v) for k, v in host_overrides(twin_addresses(namespace, port_base)).items()}
-    for node, values in TWIN_OVERRIDES.items():
-        out.setdefault(node, []).extend(values)
-    return out
+#: Longest wait at start-up for the F/T sensors to tare themselves (tare_on_start) [s].
+TARE_WAIT = 10.0
 
 
 class ArmGraph:
@@ -86,9 +67,29 @@ class ArmGraph:
             self.executor = EventsExecutor(context=self.context)
             for node in self.arm.nodes:
                 self.executor.add_node(node)
+            if self.arm.tare_on_start:
+                self._wait_until_tared()
         except BaseException:
             self.close()
             raise
+
+    def _wait_until_tared(self) -> None:
+        """Spin until every F/T sensor has tared itself (``tare_on_start``): a load
+        applied before that would go into the bias.
+
+        :raises DriverInitializationError: after :data:`TARE_WAIT` s without.
+        """
+        from exo_drivers.errors import DriverInitializationError
+
+        cycle = self.arm.cycle
+        deadline = time.monotonic() + TARE_WAIT
+        while not cycle.ready:
+            if time.monotonic() > deadline:
+                missing = [s for s, st in cycle.ft.items() if not st.tared]
+                raise DriverInitializationError(
+                    f"tare_on_start: {', '.join(missing)} not tared within {TARE_WAIT} s "
+                    f"(fewer than tare_samples samples: is the sensor streaming?)")
+            self.spin_for(0.01)
 
     @property
     def nodes(self) -> list[Node]:
@@ -138,26 +139,38 @@ class ArmGraph:
 
 def run(params: str, namespace: str, emulate: bool, seconds: float | None,
         twin: bool = False, port_base: int | None = None) -> int:
-    """``exo bringup``: run until Ctrl-C or SIGTERM (or for ``seconds``)."""
-    import signal
+    """``exo bringup``: run until SIGINT or SIGTERM (or for ``seconds``); then the
+    torque off, the nodes destroyed, the twin stopped. Returns 0 (also on a signal).
 
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM: as Ctrl-C
-    graph = ArmGraph(params, namespace=namespace, emulate=emulate, twin=twin,
-                     port_base=port_base)
-    try:
-        against = " against its twin (a process of its own)" if emulate else (
-            " against a running twin" if twin else "")
-        print(f"exo bringup: /{namespace} running ({', '.join(n.get_name() for n in graph.nodes)})"
-              f"{against}; Ctrl-C stops", flush=True)
-        for line in graph.realtime:
-            print(f"exo bringup: {line}", flush=True)
-        if seconds is None:
-            while graph.context.ok():
-                graph.spin_for(1.0)
-        else:
-            graph.spin_for(seconds)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        graph.close()
+    A signal only sets a flag while the executor spins (a ``KeyboardInterrupt``
+    raised in a callback would be logged as FATAL, the stack left half-stopped);
+    during start-up it interrupts (a twin or device that does not answer).
+
+    :raises FusionError, DriverError, TwinError: for a refused start-up.
+    """
+    from exo_drivers.shutdown import StopOnSignals
+
+    with StopOnSignals() as stop:
+        try:
+            graph = ArmGraph(params, namespace=namespace, emulate=emulate, twin=twin,
+                             port_base=port_base)
+        except KeyboardInterrupt:
+            return 0  # stopped during start-up: ArmGraph has cleaned up
+        stop.arm()
+        try:
+            against = " against its twin (a process of its own)" if emulate else (
+                " against a running twin" if twin else "")
+            print(f"exo bringup: /{namespace} running "
+                  f"({', '.join(n.get_name() for n in graph.nodes)}){against}; Ctrl-C stops",
+                  flush=True)
+            for line in graph.realtime:
+                print(f"exo bringup: {line}", flush=True)
+            deadline = None if seconds is None else time.monotonic() + seconds
+            while graph.context.ok() and not stop.is_set():
+                left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+                if left <= 0:
+                    break
+                graph.spin_for(left)  # returns within 0.05 s of a signal
+        finally:
+            graph.close()
     return 0

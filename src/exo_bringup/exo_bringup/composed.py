@@ -13,6 +13,15 @@ cycle (every drive's TPDO of SYNC k, in its receive thread) runs
 4. then every node publishes its topics of the cycle (joint states, wrenches,
    Γ̂ and Γ_s, the reference, the command, events, ``safety/stop``).
 
+Until every F/T node is tared (its ``~/tare``; with ``tare_on_start``, by
+itself once its tare buffer is full) the cycle commands zero torque
+(:attr:`~exo_bringup.cycle.ControlCycle.ready`).
+
+With ``use_sim_time`` (the simulation's lock-step graph, :mod:`exo_sim.graph`)
+each cycle waits for ``/clock`` to move past the previous cycle's stamp: the
+simulation publishes the period's time before its SYNC, and the SYNC (UDP)
+overtakes the clock (DDS).
+
 The executor (main thread) serves parameters, services and the diagnostics
 timers only; a parameter change is taken in at the start of the next cycle
 (the stages' pending changes). Nothing of the 1 kHz path runs on it.
@@ -25,10 +34,12 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -47,6 +58,16 @@ from .realtime import apply_realtime, declare_realtime
 
 #: Node parameter overrides: node key (``ft_upper``, ``joint_can``, ``fusion`` ...) -> values.
 Overrides = Mapping[str, Sequence[tuple[str, Any]]]
+#: The composed arm's own parameters (on ``joint_can``, read only): name -> (default, text).
+PARAMETERS: dict[str, tuple[Any, str]] = {
+    "tare_on_start": (False, "Tare each F/T sensor by itself once its tare buffer is full "
+                      "(tare_samples) at start-up. Only with the arm at rest and the cuffs "
+                      "unloaded; until every sensor is tared the drives get zero torque."),
+}
+#: Logged by joint_can once the cycle hook is in (what a supervisor may wait for).
+READY = "composed: the control path runs on the CAN cycle"
+#: Longest wait of a cycle for /clock to move on under use_sim_time [s] (wall).
+SIM_CLOCK_WAIT = 1.0
 
 
 class ComposedArm:
@@ -88,10 +109,18 @@ class ComposedArm:
             self.cycle = ControlCycle(self.fusion.stage, self.admittance.stage, self.pd.stage,
                                       self.can.stage, {s: n.stage for s, n in self.ft.items()})
             self._clock = self.can.get_clock()
+            self._sim_time = bool(self.can.get_parameter("use_sim_time").value)
+            self._last_stamp = -1
             self._fresh = {s: False for s in self.ft}
+            for name, (default, text) in PARAMETERS.items():
+                self.can.declare_parameter(name, default, ParameterDescriptor(
+                    description=text, read_only=True))
+            self.tare_on_start = bool(self.can.get_parameter("tare_on_start").value)
             #: What the process asks of the interpreter and the OS (``realtime.*``).
             self.realtime = declare_realtime(self.can)
             self.can.cycle_hook = self._on_cycle
+            self.can.get_logger().info(
+                f"{READY} ({', '.join(n.get_name() for n in self.nodes)})")
         except BaseException:
             self.close()
             raise
@@ -100,17 +129,31 @@ class ComposedArm:
         self.nodes.append(node)
         return node
 
-    def _on_cycle(self, fb: JointFeedback) -> None:
-        """One control cycle, in the CAN receive thread of the bus that completed it."""
+    def _on_cycle(self, fb: JointFeedback) -> Any:
+        """One control cycle, in the CAN receive thread of the bus that completed it.
+
+        :returns: the cycle's stamp (builtin_interfaces/Time) for ``joint_states``.
+        """
         with self._lock:  # buses without a socket keep a thread each: one cycle at a time
             try:
-                self._cycle(fb)
+                return self._cycle(fb)
             except Exception as exc:  # noqa: BLE001 - never kill the receive thread
                 self.errors += 1  # a bug: the arm's torque goes off (latched until ~/reset)
                 self.can.master.torque_off(f"control cycle failed: {exc!r}")
+                return None
 
-    def _cycle(self, fb: JointFeedback) -> None:
+    def _now(self) -> Any:
         now = self._clock.now()
+        if self._sim_time:  # lock-step: this period's /clock is on its way
+            deadline = time.monotonic() + SIM_CLOCK_WAIT
+            while now.nanoseconds <= self._last_stamp and time.monotonic() < deadline:
+                time.sleep(20e-6)
+                now = self._clock.now()
+        self._last_stamp = now.nanoseconds
+        return now
+
+    def _cycle(self, fb: JointFeedback) -> Any:
+        now = self._now()
         stamp = now.nanoseconds
         stamp_msg = now.to_msg()
         cycle, fresh = self.cycle, self._fresh
@@ -119,16 +162,24 @@ class ComposedArm:
             fresh[s] = wrench is not None
             if wrench is not None:
                 cycle.sample_tared(s, stamp, wrench)
+        if self.tare_on_start and not cycle.ready:
+            for s, stage in cycle.ft.items():
+                buffer = stage.buffer
+                if not stage.tared and len(buffer) == buffer.capacity:
+                    stage.tare()
+                    self.ft[s].get_logger().info(f"tared on start: bias {stage.bias.round(3)}")
         torque = cycle.step(stamp, fb.position, fb.velocity)  # 2. Procedure 1
         self.can.master.command(torque)  # 3. the RPDOs, for SYNC k+1
         self.cycles += 1
         for s, node in self.ft.items():  # 4. what a person or a bag looks at
             if fresh[s]:
                 node.publish_wrench(stamp_msg)
-        self.fusion.publish_cycle(stamp_msg)
+        if cycle.ready:  # before the tare there is nothing to tell
+            self.fusion.publish_cycle(stamp_msg)
         if cycle.reference is not None:
             self.admittance.publish_reference(stamp_msg, cycle.reference)
         self.pd.publish_command(stamp_msg, torque)
+        return stamp_msg
 
     def close(self) -> None:
         """Torque off (the master's close), then destroy every node (idempotent)."""
@@ -138,29 +189,46 @@ class ComposedArm:
 
 
 def main(args: Sequence[str] | None = None) -> None:
-    """Entry point of ``ros2 run exo_bringup composed_arm`` (the composed nodes of one arm)."""
+    """Entry point of ``ros2 run exo_bringup composed_arm`` (the composed nodes of one arm).
+
+    Names, namespace and parameters are ROS's (``-r __ns:=/right``,
+    ``--params-file``). SIGINT and SIGTERM stop it with status 0: the torque
+    off first (:meth:`ComposedArm.close`), then the nodes and the context (see
+    :class:`exo_drivers.shutdown.StopOnSignals`).
+
+    :param args: the command line (default ``sys.argv``), ROS arguments included.
+    :raises SystemExit: status 1 for refused parameters or devices that do not answer.
+    """
     from rclpy.experimental import EventsExecutor
 
+    from exo_drivers.shutdown import StopOnSignals
+
     context = rclpy.Context()
-    rclpy.init(args=args, context=context)
     arm = None
-    try:
-        arm = ComposedArm(context)
-        for message in apply_realtime(arm.realtime):
-            arm.can.get_logger().info(message)
-        executor = EventsExecutor(context=context)
-        for node in arm.nodes:
-            executor.add_node(node)
-        spin_until_shutdown(executor, context)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (FusionError, DriverError) as exc:
-        rclpy.logging.get_logger("composed_arm").fatal(str(exc))
-        raise SystemExit(1) from exc
-    finally:
-        if arm is not None:
-            arm.close()
-        rclpy.try_shutdown(context=context)
+    executor = None
+    with StopOnSignals(ignore_after=True) as stop:  # the process ends with this call
+        try:
+            rclpy.init(args=args, context=context)  # a context of its own: no rclpy handlers
+            arm = ComposedArm(context)
+            for message in apply_realtime(arm.realtime):
+                arm.can.get_logger().info(message)
+            executor = EventsExecutor(context=context)
+            for node in arm.nodes:
+                executor.add_node(node)
+            stop.arm()  # callbacks run from here on: a signal only sets the flag
+            spin_until_shutdown(executor, context, stop)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass  # a signal during start-up, or a shutdown from elsewhere: a normal end
+        except (FusionError, DriverError) as exc:
+            rclpy.logging.get_logger("composed_arm").fatal(str(exc))
+            raise SystemExit(1) from exc
+        finally:
+            stop.arm()  # a second signal must not cut the torque-off short
+            if executor is not None:
+                executor.shutdown()
+            if arm is not None:
+                arm.close()
+            rclpy.try_shutdown(context=context)
 
 
 __all__ = ["ComposedArm", "main"]

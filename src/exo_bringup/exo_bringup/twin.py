@@ -159,6 +159,28 @@ def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]
     return out
 
 
+#: Overrides of an arm against the twin, besides the devices' addresses: the twin's
+#: plant is weightless (no gravity feed-forward) and its boxes stream exact constants
+#: (not a frozen sensor). The twin is a Python process on a shared machine, not a
+#: real-time robot: a stall of its clock delays the SYNC and the F/T datagrams alike,
+#: and the first cycle after it may be complete before a box's datagram is in, so the
+#: watchdogs get the margin of such stalls (a robot keeps the defaults: 5 ms, 0.1 s).
+TWIN_OVERRIDES: dict[str, list[tuple[str, Any]]] = {
+    "pd_bridge": [("gravity_compensation", False)],
+    "fusion": [("freeze_samples", 0), ("sensor_timeout", 0.05)],
+    "joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0), ("tare_on_start", True)],
+}
+
+
+def twin_overrides(namespace: str, port_base: int | None = None
+                   ) -> dict[str, list[tuple[str, Any]]]:
+    """Every node's overrides to run against the twin of ``namespace``."""
+    out = {k: list(v) for k, v in host_overrides(twin_addresses(namespace, port_base)).items()}
+    for node, values in TWIN_OVERRIDES.items():
+        out.setdefault(node, []).extend(values)
+    return out
+
+
 def drive_defaults() -> dict[str, list[Any]]:
     """The joint drives' defaults of ``joint_can_node`` (node_ids, rated_torque [N·m],
     counts_per_rad, gear_ratio, direction, offset)."""
@@ -527,10 +549,13 @@ def run(params: str, namespace: str = "right", port_base: int | None = None,
     stdin = sys.stdin if stdin is None else stdin
     stdout = sys.stdout if stdout is None else stdout
     stderr = sys.stderr if stderr is None else stderr
+    from exo_drivers.shutdown import stop_pending
+
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+            if stop_pending(signal.signal(sig, lambda *_: stop.set())):
+                stop.set()  # the exo command's handler took a signal before this one
     try:
         twin = Twin(params, namespace, port_base=port_base)
         twin.start()

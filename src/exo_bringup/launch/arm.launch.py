@@ -1,40 +1,112 @@
-"""One arm's graph for a ROS 2 apt install (drivers, fusion, admittance, PD bridge).
+"""One arm's graph: the F/T nodes of the file's sensors, joint_can, fusion, admittance, PD bridge.
 
     ros2 launch exo_bringup arm.launch.py params:=/path/to/config_b.yaml namespace:=right
+    ros2 launch exo_bringup arm.launch.py params:=config_b.yaml emulate:=true
+    ros2 launch exo_bringup arm.launch.py composed:=true
 
-A second arm is one more include with ``namespace:=left`` (and its own
-buses and sensor addresses in its parameter file).
+Arguments:
+
+* ``params``: the ROS 2 parameter file of the arm (default: the installed
+  ``config_a.yaml``). Its ``sensors`` decide which ``ft_<sensor>`` nodes start.
+* ``namespace``: the arm (default ``right``).
+* ``emulate``: also start the emulated robot (``exo twin``: Net F/T boxes
+  and CiA 402 drives on 127.0.0.1) and point the drivers at it; the nodes
+  start once it is ready, and the launch ends if it ends.
+* ``port_base``: the twin's first port (default: the namespace's own).
+* ``composed``: the one ``composed_arm`` process (the control path run per
+  SYNC) instead of a process per node.
+
+What starts is :func:`exo_bringup.launch_plan.arm_plan` of these; a second
+arm is one more include with its own namespace and parameter file
+(``bimanual.launch.py``).
 """
 
-import os
+from __future__ import annotations
 
-from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+import tempfile
+
+from launch import LaunchContext, LaunchDescription
+from launch.actions import (DeclareLaunchArgument, EmitEvent, ExecuteProcess, OpaqueFunction,
+                            RegisterEventHandler)
+from launch.event_handlers import OnProcessExit, OnProcessIO
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from exo_bringup.launch_plan import (ArmPlan, NodeSpec, arm_plan, default_params, parse_bool,
+                                     parse_port_base)
+
+
+def _node(plan: ArmPlan, spec: NodeSpec, overrides_file: str | None) -> Node:
+    parameters: list = [plan.params]
+    if spec.name is None:  # composed_arm: its nodes' overrides keyed by their names
+        if overrides_file is not None:
+            parameters.append(overrides_file)
+    elif spec.parameters:
+        parameters.append(dict(spec.parameters))
+    return Node(package=spec.package, executable=spec.executable, name=spec.name,
+                namespace=plan.namespace, parameters=parameters, output='screen')
+
+
+def _when_ready(actions: list):
+    """An on_stdout handler that hands out ``actions`` once, at the twin's ready line."""
+    seen = bytearray()
+    done = False
+
+    def on_stdout(event):
+        nonlocal done
+        if done:
+            return None
+        seen.extend(event.text)
+        if b' ready ' not in seen:
+            return None
+        done = True
+        return actions
+
+    return on_stdout
+
+
+def arm_actions(context: LaunchContext) -> list:
+    """The actions of :func:`arm_plan` for this launch's arguments."""
+    def arg(name: str) -> str:
+        return LaunchConfiguration(name).perform(context)
+
+    plan = arm_plan(arg('params') or default_params(), arg('namespace'),
+                    emulate=parse_bool(arg('emulate'), 'emulate'),
+                    composed=parse_bool(arg('composed'), 'composed'),
+                    port_base=parse_port_base(arg('port_base')))
+    overrides_file = None
+    if plan.composed and plan.overrides_document():
+        with tempfile.NamedTemporaryFile('w', prefix='exo_arm_', suffix='.yaml',
+                                         delete=False) as f:
+            overrides_file = f.name
+        plan.write_overrides(overrides_file)
+    nodes = [_node(plan, spec, overrides_file) for spec in plan.nodes]
+    if plan.twin is None:
+        return nodes
+    twin = ExecuteProcess(cmd=list(plan.twin), name=f'exo_twin_{plan.namespace}',
+                          output='screen')
+    return [
+        # The drivers open their devices at start-up: start them once the twin listens.
+        RegisterEventHandler(OnProcessIO(target_action=twin, on_stdout=_when_ready(nodes))),
+        RegisterEventHandler(OnProcessExit(target_action=twin, on_exit=[EmitEvent(
+            event=Shutdown(reason=f'the twin of /{plan.namespace} ended'))])),
+        twin,
+    ]
+
 
 def generate_launch_description() -> LaunchDescription:
-    default = os.path.join(get_package_share_directory('exo_bringup'), 'config', 'config_a.yaml')
-    params = LaunchConfiguration('params')
-    namespace = LaunchConfiguration('namespace')
-    nodes = [Node(package='exo_drivers', executable='ft_sensor_node', name=f'ft_{s}',
-                  namespace=namespace, parameters=[params, {'sensor': s}])
-             for s in ('upper', 'lower', 'wrist')]
-    nodes += [
-        Node(package='exo_drivers', executable='joint_can_node', name='joint_can',
-             namespace=namespace, parameters=[params]),
-        Node(package='exo_fusion', executable='fusion_node', name='fusion',
-             namespace=namespace, parameters=[params]),
-        Node(package='exo_admittance', executable='admittance_node', name='admittance',
-             namespace=namespace, parameters=[params]),
-        Node(package='exo_admittance', executable='pd_bridge_node', name='pd_bridge',
-             namespace=namespace, parameters=[params]),
-    ]
     return LaunchDescription([
-        DeclareLaunchArgument('params', default_value=default,
-                              description='ROS 2 parameter file of the arm'),
+        DeclareLaunchArgument('params', default_value='',
+                              description='ROS 2 parameter file of the arm '
+                                          '(default: the installed config_a.yaml)'),
         DeclareLaunchArgument('namespace', default_value='right', description='arm namespace'),
-        *nodes,
+        DeclareLaunchArgument('emulate', default_value='false',
+                              description='start the emulated robot (exo twin) and run '
+                                          'against it'),
+        DeclareLaunchArgument('port_base', default_value='',
+                              description="the twin's first port (default: the namespace's)"),
+        DeclareLaunchArgument('composed', default_value='false',
+                              description='one composed_arm process instead of one per node'),
+        OpaqueFunction(function=arm_actions),
     ])

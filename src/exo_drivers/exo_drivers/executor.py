@@ -1,19 +1,28 @@
-"""Spinning rclpy's EventsExecutor (the fast executor the 1 kHz path needs)."""
+"""Spinning rclpy's EventsExecutor (the fast executor the 1 kHz path needs), and
+stopping it cleanly on SIGINT and SIGTERM."""
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from .shutdown import StopOnSignals
+
+__all__ = ["SPIN_TIMEOUT", "StopOnSignals", "run_node", "spin_until_shutdown"]
 
 SPIN_TIMEOUT = 0.1  # [s] longest wait of one spin_once (also the shutdown latency)
 
 
-def spin_until_shutdown(executor: Any, context: rclpy.Context | None = None) -> None:
-    """``executor.spin()``, as a loop of ``spin_once`` with a timeout.
+def spin_until_shutdown(executor: Any, context: rclpy.Context | None = None,
+                        stop: threading.Event | StopOnSignals | None = None) -> None:
+    """``executor.spin()``, as a loop of ``spin_once`` with a timeout, until the
+    context is shut down or ``stop`` is set (within :data:`SPIN_TIMEOUT`).
 
     rclpy 7.1.6's EventsExecutor (the PyPI wheel used here) never dispatches
     a callback when it waits without a timeout: ``spin()`` and
@@ -23,7 +32,7 @@ def spin_until_shutdown(executor: Any, context: rclpy.Context | None = None) -> 
     :raises ExternalShutdownException: when the context is shut down meanwhile.
     """
     context = context if context is not None else executor.context
-    while context.ok():
+    while context.ok() and not (stop is not None and stop.is_set()):
         executor.spin_once(timeout_sec=SPIN_TIMEOUT)
 
 
@@ -31,26 +40,39 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
              fatal: tuple[type[BaseException], ...] = (), name: str = "node") -> None:
     """The ``main()`` of every node of the stack (the ros2/demos Jazzy pattern).
 
-    ``rclpy.init``; build the node; spin an EventsExecutor until shutdown;
-    ``except (KeyboardInterrupt, ExternalShutdownException)``; ``finally``
-    destroy the node and ``rclpy.try_shutdown()``. An exception of a
-    ``fatal`` type (a refused start-up) is logged and exits with status 1.
+    ``rclpy.init`` (without rclpy's signal handlers: :class:`StopOnSignals`
+    instead); build the node; spin an EventsExecutor until SIGINT, SIGTERM
+    or an external shutdown; ``finally`` destroy the node (``joint_can``
+    takes the torque off the drives there) and ``rclpy.try_shutdown()``.
+    Either signal exits with status 0 and nothing on stderr; a signal after
+    that is ignored (the process is ending). An exception of a ``fatal``
+    type (a refused start-up) is logged and exits with status 1.
+
+    :param factory: builds the node (in the default context, from the ROS
+        arguments: its name, namespace and parameters are ROS's).
+    :raises SystemExit: status 1 for an exception of a ``fatal`` type.
     """
     from rclpy.experimental import EventsExecutor
 
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = factory()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except fatal as exc:
-        rclpy.logging.get_logger(name).fatal(str(exc))
-        raise SystemExit(1) from exc
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopOnSignals(ignore_after=True) as stop:  # the process ends with this call
+        node = None
+        executor = None
+        try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            node = factory()
+            executor = EventsExecutor()
+            executor.add_node(node)
+            stop.arm()  # callbacks may run from here on: no KeyboardInterrupt any more
+            spin_until_shutdown(executor, stop=stop)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass  # a signal during start-up, or a shutdown from elsewhere: a normal end
+        except fatal as exc:
+            rclpy.logging.get_logger(name).fatal(str(exc))
+            raise SystemExit(1) from exc
+        finally:
+            stop.arm()  # a second Ctrl-C must not cut the torque-off short
+            if executor is not None:
+                executor.shutdown()
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()

@@ -1,13 +1,13 @@
 """``ft_sensor_node``: one ATI Net F/T box as a ROS 2 wrench stream.
 
-Node ``ft_<sensor>`` (``ft_upper``, ``ft_lower``, ``ft_wrist``). Topics and
-the service are relative, so one arm runs under a namespace:
+One node per box (``ft_upper``, ``ft_lower``, ``ft_wrist`` in a launch).
+Topics and the service are relative, so one arm runs under a namespace:
 
 * ``ft/<sensor>/wrench`` (``geometry_msgs/WrenchStamped``, sensor-data QoS):
   force [N] and torque [N·m] in ``frame_id`` (the URDF sensor frame),
   stamped with the node clock when the datagram was drained;
 * ``diagnostics`` (``diagnostic_msgs/DiagnosticArray``), one status
-  ``ft_<sensor>: Net F/T``;
+  ``<node name>: Net F/T``;
 * ``~/tare`` (``std_srvs/Trigger``): the mean of the last ``tare_samples``
   valid samples becomes a bias subtracted from the next sample on.
 
@@ -25,16 +25,23 @@ otherwise. The key-values are totals since start and the last status word.
 An endless stream that stays silent for 1 s is asked for again (a box that
 rebooted has forgotten its client).
 
-The node name needs the sensor before parameters exist, so ``main`` reads
-it from the ROS arguments: ``ros2 run exo_drivers ft_sensor_node --ros-args
--p sensor:=upper`` (or ``--param sensor:=upper``; default ``wrist``). A
-parameter file for this node is keyed by that name (``ft_upper:``).
+Names and parameters are ROS's: the node is ``ft_sensor`` unless remapped
+(``-r __node:=ft_upper``, ``name=`` of a launch file) and serves the sensor
+of its ``sensor`` parameter (``-p sensor:=upper``, ``--params-file``, the
+launch file's ``parameters=``; default ``wrist``). Should the name and the
+parameter disagree (``ft_upper`` serving ``lower``), the parameter wins and
+the name stays what ROS made it. The shipped parameter files key each box's
+parameters by its node name (``/**/ft_upper:``, after ``/**:``), so
+
+    ros2 run exo_drivers ft_sensor_node --ros-args -r __node:=ft_upper \
+        -r __ns:=/right --params-file config/config_a.yaml
+
+is the upper sensor's node of the right arm.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -55,9 +62,10 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_srvs.srv import Trigger
 
-from .errors import DriverError, DriverInitializationError, DriverOperationError
+from .errors import DriverError, DriverOperationError
 from .executor import run_node
 from .netft import NetFTClient
 from .stages import FtStage
@@ -65,6 +73,8 @@ from .rdt import RDT_PORT, Calibration, RdtStatus
 
 SENSORS: tuple[str, ...] = ("upper", "lower", "wrist")
 DEFAULT_SENSOR = "wrist"
+DEFAULT_NODE_NAME = "ft_sensor"
+"""The node's name unless ROS remaps it (``main``) or a caller names it."""
 STALE_AFTER = 0.1
 """[s] without a record before the diagnostics report an error."""
 RESTART_AFTER = 1.0
@@ -83,12 +93,19 @@ def _descriptor(description: str, *, read_only: bool = False,
     return d
 
 
+def sensor_parameter(sensor: str) -> tuple[str, Any, ParameterDescriptor]:
+    """(name, default, descriptor) of the ``sensor`` parameter, declared first: the
+    other parameters' defaults and the topic follow it."""
+    return ("sensor", sensor, _descriptor(
+        f"Which F/T sensor this node serves: one of {', '.join(SENSORS)}. Decides the "
+        "topic ft/<sensor>/wrench and the default frame_id; the node name is ROS's "
+        "(ft_sensor unless remapped, ft_<sensor> in the launch files).", read_only=True))
+
+
 def parameter_table(sensor: str) -> list[tuple[str, Any, ParameterDescriptor]]:
-    """(name, default, descriptor) of every parameter of ``ft_<sensor>``."""
+    """(name, default, descriptor) of every parameter of the node serving ``sensor``."""
     return [
-        ("sensor", sensor, _descriptor(
-            f"Which F/T sensor this node serves: one of {', '.join(SENSORS)}. Also the node "
-            "name ft_<sensor>; main() reads it from -p sensor:=X.", read_only=True)),
+        sensor_parameter(sensor),
         ("frame_id", f"{sensor}_ft", _descriptor(
             "frame_id of the wrench: the sensor frame of the URDF.")),
         ("address", "127.0.0.1", _descriptor(
@@ -140,40 +157,51 @@ def validate_parameters(parameters: Sequence[Parameter]) -> SetParametersResult:
 class FtSensorNode(Node):
     """One Net F/T box: RDT client, wrench publisher, tare and diagnostics.
 
-    :param sensor: ``upper``, ``lower`` or ``wrist``; the node is ``ft_<sensor>``.
+    :param sensor: the default of the ``sensor`` parameter (``upper``, ``lower``
+        or ``wrist``; None: :data:`DEFAULT_SENSOR`). A value of the parameter
+        from anywhere else (``parameter_overrides``, a parameter file,
+        ``-p sensor:=X``) wins; :attr:`sensor` is the value in force.
+    :param composed: run by a composed bringup: no poll timer (the control
+        cycle calls :meth:`read` and :meth:`publish_wrench`).
+    :param node_name: the node's name before ROS's remapping; default
+        ``ft_<sensor>`` for a given ``sensor`` (the composed and simulated
+        graphs), else :data:`DEFAULT_NODE_NAME`.
     :param kwargs: passed to :class:`rclpy.node.Node` (``context``,
         ``parameter_overrides``, ``namespace``, ...).
-    :raises ValueError: for an unknown sensor.
-    :raises DriverInitializationError: when the ``sensor`` parameter contradicts
-        the node name, or the socket cannot be opened.
-    :raises rclpy.exceptions.ParameterException: for a refused parameter value.
+    :raises ValueError: for an unknown ``sensor`` argument.
+    :raises DriverInitializationError: when the socket cannot be opened.
+    :raises rclpy.exceptions.ParameterException: for a refused parameter value
+        (an unknown sensor from the parameter included).
     """
 
-    def __init__(self, sensor: str = DEFAULT_SENSOR, composed: bool = False,
-                 **kwargs: Any) -> None:
-        if sensor not in SENSORS:
+    def __init__(self, sensor: str | None = None, composed: bool = False, *,
+                 node_name: str | None = None, **kwargs: Any) -> None:
+        if sensor is not None and sensor not in SENSORS:
             raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, not {sensor!r}")
-        super().__init__(f"ft_{sensor}", **kwargs)
+        if node_name is None:
+            node_name = DEFAULT_NODE_NAME if sensor is None else f"ft_{sensor}"
+        super().__init__(node_name, **kwargs)
         self._client: NetFTClient | None = None
         # Composed: the control cycle drains the socket (:meth:`read`, :meth:`publish_wrench`)
         # instead of a timer that 1 kHz subscriptions would starve.
         self.composed = composed
         try:
-            self._set_up(sensor)
+            self._set_up(DEFAULT_SENSOR if sensor is None else sensor)
         except BaseException:
             self.destroy_node()  # no half-made node left in the context
             raise
 
-    def _set_up(self, sensor: str) -> None:
+    def _set_up(self, default_sensor: str) -> None:
         self.add_on_set_parameters_callback(validate_parameters)
-        for name, default, descriptor in parameter_table(sensor):
+        # The sensor first: the other defaults (frame_id) follow the one in force.
+        self.declare_parameter(*sensor_parameter(default_sensor))
+        sensor = self.get_parameter("sensor").value
+        table = parameter_table(sensor)[1:]
+        for name, default, descriptor in table:
             self.declare_parameter(name, default, descriptor)
-        p = {name: self.get_parameter(name).value for name, _, _ in parameter_table(sensor)}
-        if p["sensor"] != sensor:
-            raise DriverInitializationError(
-                f"parameter sensor={p['sensor']!r} contradicts node name ft_{sensor}: "
-                f"start it with -p sensor:={p['sensor']}")
-        self.sensor = sensor
+        p = {name: self.get_parameter(name).value for name, _, _ in table}
+        #: The sensor this node serves (its ``sensor`` parameter).
+        self.sensor: str = sensor
         self._address = f"{p['address']}:{p['port']}"
 
         self._client = NetFTClient(p["address"], p["port"],
@@ -198,8 +226,11 @@ class FtSensorNode(Node):
         self._reported_socket_errors = 0
 
         self.add_post_set_parameters_callback(self._on_parameters_set)
+        # Sensor-data QoS (best effort); a parameter file may make it reliable
+        # (qos_overrides./<ns>/ft/<sensor>/wrench.publisher.reliability), e.g. to record.
         self._wrench_pub = self.create_publisher(
-            WrenchStamped, f"ft/{sensor}/wrench", qos_profile_sensor_data)
+            WrenchStamped, f"ft/{sensor}/wrench", qos_profile_sensor_data,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self.create_service(Trigger, "~/tare", self._on_tare)
         # Steady clock: the driver keeps draining the socket under sim time too.
@@ -382,30 +413,14 @@ class FtSensorNode(Node):
             self._start_streaming()
 
 
-def sensor_from_args(args: Sequence[str]) -> str:
-    """The sensor of ``-p sensor:=X`` / ``--param sensor:=X`` among the ROS
-    arguments (after ``--ros-args``, up to ``--``); :data:`DEFAULT_SENSOR` if none.
-    The last one wins, as for rclpy."""
-    sensor = DEFAULT_SENSOR
-    in_ros_args = False
-    items = iter(args)
-    for arg in items:
-        if arg == "--ros-args":
-            in_ros_args = True
-        elif arg == "--":
-            in_ros_args = False
-        elif in_ros_args and arg in ("-p", "--param"):
-            name, sep, value = next(items, "").partition(":=")
-            if sep and name == "sensor":
-                sensor = value.strip().strip("'\"")
-    return sensor
-
-
 def main(args: list[str] | None = None) -> None:
-    """Entry point of ``ros2 run exo_drivers ft_sensor_node``."""
-    argv = sys.argv if args is None else args
-    run_node(lambda: FtSensorNode(sensor_from_args(argv)), args,
-             fatal=(ValueError, DriverError, ParameterException), name="ft_sensor_node")
+    """Entry point of ``ros2 run exo_drivers ft_sensor_node``: node ``ft_sensor``
+    (or ROS's remapped name), sensor from its ``sensor`` parameter.
+
+    :param args: the command line (default ``sys.argv``), ROS arguments included.
+    """
+    run_node(FtSensorNode, args, fatal=(DriverError, ParameterException),
+             name=DEFAULT_NODE_NAME)
 
 if __name__ == "__main__":
     main()

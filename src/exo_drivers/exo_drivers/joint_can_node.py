@@ -13,6 +13,7 @@ Run: ``ros2 run exo_drivers joint_can_node --ros-args -p can_interface:=socketca
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -28,6 +29,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -38,6 +40,11 @@ from .errors import DriverError, DriverInitializationError
 from .executor import run_node
 from .joint_can_params import PARAMETERS, N, validate_parameters
 from .stages import DriveCommandStage
+
+STOP_WAIT = 0.5  # [s] longest wait at shutdown for the drives to confirm the torque off
+#: [s] without a complete cycle at shutdown: no SYNC is coming (a robot's drives answer
+#: within two SYNC periods; the margin is for a loaded machine's stalls)
+STOP_QUIET = 0.05
 
 
 def _descriptor(name: str) -> ParameterDescriptor:
@@ -62,11 +69,12 @@ class JointCanNode(Node):
     def __init__(self, composed: bool = False, **kwargs: Any) -> None:
         """:param composed: run by a composed bringup: the control cycle is
             :attr:`cycle_hook`, called with each complete cycle before ``joint_states`` is
-            published, and commands through :attr:`stage`; no ``joint_commands``
+            published (it returns the cycle's stamp, which ``joint_states`` then
+            carries), and commands through :attr:`stage`; no ``joint_commands``
             subscription."""
         super().__init__("joint_can", **kwargs)
         #: The composed control cycle, called from the CAN receive thread.
-        self.cycle_hook: Callable[[JointFeedback], None] | None = None
+        self.cycle_hook: Callable[[JointFeedback], Any] | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         for name, (default, *_rest) in PARAMETERS.items():
             self.declare_parameter(name, default, _descriptor(name))
@@ -91,7 +99,11 @@ class JointCanNode(Node):
         for channel, load in self.master.bus_loads.items():
             self.get_logger().info(f"bus {channel}: load {load:.0%} at "
                                    f"{p['sync_period'] * 1e3:g} ms")
-        self._state_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
+        # Sensor-data QoS (best effort); a parameter file may make it reliable
+        # (qos_overrides./<ns>/joint_states.publisher.reliability), e.g. to record.
+        self._state_pub = self.create_publisher(
+            JointState, "joint_states", qos_profile_sensor_data,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self._estop_pub = self.create_publisher(String, "safety/emergency_stop", QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -140,11 +152,12 @@ class JointCanNode(Node):
 
         """
         hook = self.cycle_hook
+        stamp = None
         if hook is not None:  # the composed control cycle: its command goes out first
-            hook(fb)
+            stamp = hook(fb)  # the cycle's stamp: every message of the cycle carries it
         with self._publish_lock:  # several buses: several receive threads
             msg = self._msg
-            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
             msg.position = fb.position.tolist()
             msg.velocity = fb.velocity.tolist()
             msg.effort = fb.effort.tolist()
@@ -229,9 +242,45 @@ class JointCanNode(Node):
         self._diag_pub.publish(array)
 
     def destroy_node(self) -> None:
+        """Torque off (every drive out of Operation Enabled), close the master
+        (Shutdown, NMT pre-operational), destroy the node."""
         if hasattr(self, "master"):
-            self.master.close()
+            try:
+                self._disable_drives()
+            finally:
+                self.master.close()
         super().destroy_node()
+
+    def _disable_drives(self) -> None:
+        """Walk every drive out of Operation Enabled before the master closes.
+
+        ``CiA402Master.close`` sends Shutdown and NMT Pre-operational at once,
+        but a drive applies a synchronous RPDO only at the next SYNC, which a
+        pre-operational drive ignores: it would stay in Operation Enabled with
+        its last torque. With the master disabled, each drive's next TPDO is
+        answered with Disable Operation (then Shutdown), so this waits a few SYNC
+        periods, :data:`STOP_WAIT` at most, and no longer than :data:`STOP_QUIET`
+        without a complete cycle (the lock-step simulation, a bus that is gone).
+        """
+        m = self.master
+        m.enabled = False  # no command from here on; the TPDO handler disables
+        start = time.monotonic()
+        cycles, last = m.cycles, start
+        quiet = max(20 * m.sync_period, STOP_QUIET)
+        while any(s == State.OPERATION_ENABLED for s in m.feedback.states):
+            now = time.monotonic()
+            if m.cycles != cycles:
+                cycles, last = m.cycles, now
+            if now - last > quiet:
+                return  # no SYNC, no answer to wait for (close sends Shutdown all the same)
+            if now - start > STOP_WAIT:
+                self.get_logger().warning(
+                    "shutdown: not every drive confirmed the torque off "
+                    f"({', '.join(s.value for s in m.feedback.states)})")
+                return
+            time.sleep(m.sync_period / 2)
+        if m.cycles:
+            self.get_logger().info("shutdown: torque off at every drive")
 
 
 def main(args: Sequence[str] | None = None) -> None:

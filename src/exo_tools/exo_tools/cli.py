@@ -36,6 +36,8 @@ from collections.abc import Sequence
 from typing import Any
 
 EXIT_INVALID = 2
+#: Subcommands that handle SIGINT and SIGTERM themselves (a flag their loop polls).
+STOPS_ITSELF = frozenset({"bringup", "sim", "record", "play", "twin"})
 
 
 def _tune(args: argparse.Namespace) -> int:
@@ -126,26 +128,45 @@ def _sim(args: argparse.Namespace) -> int:
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
+    from exo_drivers.shutdown import StopOnSignals
+
     models = Models()
     faulty = {"faults": faults, "detach": args.detach,
               "fault_compensation": not args.drop_uncompensated}
     if args.fast:
-        wall = time.monotonic()
-        result = run_trial(models, config, args.seed, segments=args.segments, **faulty)
-        wall = time.monotonic() - wall
+        # No middleware, no callbacks: a signal may interrupt anywhere.
+        with StopOnSignals() as stop:
+            try:
+                if stop.is_set():  # a signal before this handler was in
+                    raise KeyboardInterrupt
+                wall = time.monotonic()
+                result = run_trial(models, config, args.seed, segments=args.segments, **faulty)
+                wall = time.monotonic() - wall
+            except KeyboardInterrupt:
+                print(f"exo sim: stopped by {_signal_name(stop.signum)}: no result",
+                      file=sys.stderr)
+                return 0
     else:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        from exo_sim.graph import LockstepError, run_graph_trial
+        from exo_sim.graph import LockstepError
 
-        try:
-            wall = time.monotonic()
-            result = run_graph_trial(models, args.params, config, args.seed,
-                                     segments=args.segments, bag=args.bag,
-                                     realtime=args.realtime, **faulty)
-            wall = time.monotonic() - wall
-        except LockstepError as exc:
-            print(f"exo sim: {exc}", file=sys.stderr)
-            return 1
+        # The graph's callbacks run in rclpy's C++ executor: a signal only sets the
+        # flag, the lock-step loop ends at its next wait and closes the bag complete.
+        with StopOnSignals(armed=True) as stop:
+            try:
+                wall = time.monotonic()
+                result = _graph_trial(stop.event, models, args.params, config, args.seed,
+                                      segments=args.segments, bag=args.bag,
+                                      realtime=args.realtime, **faulty)
+                wall = time.monotonic() - wall
+            except SimStopped as exc:
+                bag = f"; bag {args.bag} closed" if args.bag else ""
+                print(f"exo sim: stopped by {_signal_name(stop.signum)} at step {exc.step}: "
+                      f"no result{bag}", file=sys.stderr)
+                return 0
+            except LockstepError as exc:
+                print(f"exo sim: {exc}", file=sys.stderr)
+                return 1
     if args.json:
         print(json.dumps(result.summary()))
         return 0
@@ -164,6 +185,46 @@ def _sim(args: argparse.Namespace) -> int:
     if args.bag:
         print(f"  bag: {args.bag}")
     return 0
+
+
+class SimStopped(Exception):
+    """A node-graph trial stopped by a signal (:attr:`step`: the period it was in)."""
+
+    def __init__(self, step: int) -> None:
+        super().__init__(f"stopped at step {step}")
+        self.step = step
+
+
+def _signal_name(signum: int | None) -> str:
+    import signal
+
+    return signal.Signals(signum).name if signum is not None else "a signal"
+
+
+def _graph_trial(stop: Any, models: Any, params: str, config: Any, seed: int,
+                 **kwargs: Any) -> Any:
+    """:func:`exo_sim.graph.run_graph_trial`, ended by ``stop`` (a threading.Event).
+
+    The lock-step loop spins the executor only inside ``LockstepGraph.wait``,
+    outside every callback: there ``stop`` ends it, and ``close`` stops the
+    nodes and closes the bag as after a whole trial.
+
+    :raises SimStopped: when ``stop`` was set.
+    :raises exo_sim.graph.LockstepError: when the graph does not answer.
+    """
+    from exo_sim.graph import LockstepGraph
+
+    class StoppableGraph(LockstepGraph):
+        def wait(self, condition: Any, what: str) -> None:
+            super().wait(lambda: stop.is_set() or condition(), what)
+            if stop.is_set():
+                raise SimStopped(self.plant.k)
+
+    graph = StoppableGraph(models, params, config, seed, **kwargs)
+    try:
+        return graph.run()
+    finally:
+        graph.close()
 
 
 def _experiment(args: argparse.Namespace) -> int:
@@ -203,9 +264,9 @@ def _experiment(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from exo_bag import BagError
     from exo_fusion.sensors import FusionError
 
-    from .bag import BagError
     from .replay import replay
 
     from exo_bringup.cycle import node_values
@@ -234,7 +295,8 @@ def _replay(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .bag import BagError
+    from exo_bag import BagError
+
     from .replay import bag_metrics, write_report
 
     try:
@@ -339,8 +401,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``exo``: the exit status of the subcommand.
+
+    SIGINT and SIGTERM end any subcommand with status 0. Those with nodes or a
+    bag (:data:`STOPS_ITSELF`) stop cleanly themselves (torque off, bag
+    closed): around them a signal only sets a flag they take up, since a
+    ``KeyboardInterrupt`` while rclpy objects are alive may be raised inside a
+    callback from C++ and abort. The others are interrupted (one line on stderr).
+    Once the subcommand is done, both signals are ignored (the process is ending).
+    """
     args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    from exo_drivers.shutdown import StopOnSignals
+
+    try:
+        with StopOnSignals(armed=args.command in STOPS_ITSELF, ignore_after=argv is None):
+            return int(args.func(args))
+    except KeyboardInterrupt:
+        print(f"exo {args.command}: stopped", file=sys.stderr)
+        return 0
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from typing import Any
 import rclpy
 from rclpy.node import Node
 
-from .bag import BagError, BagReader, message_class, playback_qos
+from exo_bag import BagError, BagReader, message_class, playback_qos
 
 DEFAULT_CLOCK_HZ = 40.0  # rosbag2's --clock default [Hz]
 
@@ -166,9 +166,11 @@ def run_play(bag: str | Path, *, rate: float = 1.0, loop: bool = False,
     stop = stop if stop is not None else threading.Event()
     with BagReader(bag, strict=strict, on_problem=on_problem) as reader:
         context = rclpy.Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-        try:
-            with StopOnSignals(stop):
+        # The handlers stay until the context is down: its shutdown calls back into
+        # Python, where a KeyboardInterrupt of a second signal would abort.
+        with StopOnSignals(stop):
+            rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+            try:
                 player = Player(reader, rate=rate, loop=loop, topics=topics,
                                 clock_hz=clock_hz, context=context)
                 try:
@@ -177,5 +179,5 @@ def run_play(bag: str | Path, *, rate: float = 1.0, loop: bool = False,
                     return player.run(stop)
                 finally:
                     player.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=context)
+            finally:
+                rclpy.try_shutdown(context=context)

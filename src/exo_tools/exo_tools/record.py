@@ -4,7 +4,7 @@ The subscriptions are raw (``raw=True``): the CDR bytes DDS delivers go to the
 bag as they are, never deserialised and re-serialised. The subscription
 callback only stamps a message (receive time, system clock [ns]) and appends it
 to a bounded queue; a writer thread drains the queue into the
-:class:`~exo_tools.bag.BagWriter`, so disk stalls do not hold up the executor.
+:class:`~exo_bag.BagWriter`, so disk stalls do not hold up the executor.
 A message that finds the queue full is dropped and counted.
 
 Drops before the callback (a KEEP_LAST history overwritten while the executor
@@ -28,7 +28,7 @@ from typing import Any
 import rclpy
 from rclpy.node import Node
 
-from .bag import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD, BagError, BagWriter, message_class
+from exo_bag import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD, BagError, BagWriter, message_class
 
 DEFAULT_DEPTH = 1000  # DDS history of each subscription [messages]
 DEFAULT_QUEUE = 200_000  # callback -> writer queue bound [messages] (~40 MB of 200-byte messages)
@@ -243,6 +243,11 @@ class StopOnSignals:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self.previous[sig] = signal.signal(sig, lambda *_: self.event.set())
+                # The exo command's own handler (exo_drivers.shutdown.StopOnSignals) may
+                # have taken a signal before this one was installed: stop at once.
+                outer = getattr(getattr(self.previous[sig], "__self__", None), "event", None)
+                if isinstance(outer, threading.Event) and outer.is_set():
+                    self.event.set()
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -268,34 +273,37 @@ def run_record(out: str | Path, *, topics: Sequence[str] = (), namespaces: Seque
     stop = stop if stop is not None else threading.Event()
     stats = RecordStats(Path(out))
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        with StopOnSignals(stop), BagWriter(out, chunk_size=chunk_size,
-                                             flush_period=flush_period,
-                                             compression=compression) as writer:
-            recorder = Recorder(writer, topics=topics, namespaces=namespaces, depth=depth,
-                                queue_size=queue_size, context=context)
-            executor = EventsExecutor(context=context)
-            executor.add_node(recorder)
-            if on_start is not None:
-                on_start(recorder)
-            start, cpu = time.monotonic(), time.process_time()
-            deadline = None if seconds is None else start + seconds
-            try:
-                while not stop.is_set() and context.ok() and (
-                        deadline is None or time.monotonic() < deadline):
-                    executor.spin_once(timeout_sec=SPIN_TIMEOUT if deadline is None else
-                                       max(0.0, min(SPIN_TIMEOUT, deadline - time.monotonic())))
-            except (KeyboardInterrupt, ExternalShutdownException):
-                pass
-            finally:
-                stats.topics = recorder.stop()
-                stats.duration = time.monotonic() - start
-                stats.cpu = time.process_time() - cpu
-                stats.not_seen = [t for t in recorder.explicit if t not in stats.topics]
-                executor.remove_node(recorder)
-                recorder.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)
+    # The handlers stay until the context is down: its shutdown calls back into Python
+    # (the executor's wake), where a KeyboardInterrupt of a second signal would abort.
+    with StopOnSignals(stop):
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            with BagWriter(out, chunk_size=chunk_size, flush_period=flush_period,
+                           compression=compression) as writer:
+                recorder = Recorder(writer, topics=topics, namespaces=namespaces, depth=depth,
+                                    queue_size=queue_size, context=context)
+                executor = EventsExecutor(context=context)
+                executor.add_node(recorder)
+                if on_start is not None:
+                    on_start(recorder)
+                start, cpu = time.monotonic(), time.process_time()
+                deadline = None if seconds is None else start + seconds
+                try:
+                    while not stop.is_set() and context.ok() and (
+                            deadline is None or time.monotonic() < deadline):
+                        left = None if deadline is None else deadline - time.monotonic()
+                        executor.spin_once(timeout_sec=SPIN_TIMEOUT if left is None else
+                                           max(0.0, min(SPIN_TIMEOUT, left)))
+                except (KeyboardInterrupt, ExternalShutdownException):
+                    pass
+                finally:
+                    stats.topics = recorder.stop()
+                    stats.duration = time.monotonic() - start
+                    stats.cpu = time.process_time() - cpu
+                    stats.not_seen = [t for t in recorder.explicit if t not in stats.topics]
+                    executor.remove_node(recorder)
+                    recorder.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=context)
     return stats
 

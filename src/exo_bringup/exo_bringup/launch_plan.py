@@ -1,0 +1,223 @@
+"""What a launch of one arm starts, as plain data (no rclpy, no ``launch``).
+
+``launch/arm.launch.py`` turns an :class:`ArmPlan` into launch actions;
+the tests and ``ros2 run`` users can read the same plan:
+
+* one ``ft_sensor_node`` per sensor of the parameter file's ``sensors``,
+  named ``ft_<sensor>``, with ``sensor: <sensor>``; ``joint_can_node``,
+  ``fusion_node``, ``admittance_node``, ``pd_bridge_node`` (names
+  ``joint_can``, ``fusion``, ``admittance``, ``pd_bridge``); or, with
+  ``composed``, the one ``composed_arm`` process holding them all;
+* every node loads the parameter file, then its own overrides: with
+  ``emulate``, those that point the drivers at the twin's ports on
+  127.0.0.1 (:func:`~exo_bringup.twin.twin_overrides`, and for separate
+  processes :data:`PROCESS_TWIN_OVERRIDES`), and the command of the twin
+  itself (``exo twin PARAMS --namespace NS --port-base P``).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .twin import port_base_of, twin_addresses, twin_overrides
+
+#: The separate processes besides the F/T nodes: (package, executable, node name).
+CONTROL_NODES: tuple[tuple[str, str, str], ...] = (
+    ("exo_drivers", "joint_can_node", "joint_can"),
+    ("exo_fusion", "fusion_node", "fusion"),
+    ("exo_admittance", "admittance_node", "admittance"),
+    ("exo_admittance", "pd_bridge_node", "pd_bridge"),
+)
+COMPOSED = ("exo_bringup", "composed_arm")
+#: With ``emulate``, the separate processes' margins besides the twin's own
+#: (:data:`~exo_bringup.twin.TWIN_OVERRIDES`): seven Python processes and the twin
+#: on a shared machine pass a cycle through four DDS hops, which takes more than a
+#: robot's 5-10 ms at times (a robot keeps the defaults).
+PROCESS_TWIN_OVERRIDES: dict[str, dict[str, Any]] = {
+    "joint_can": {"command_timeout": 0.05},
+    "fusion": {"sensor_timeout": 0.2},
+    "admittance": {},
+    "pd_bridge": {"input_timeout": 0.05},
+}
+_TRUE = ("true", "1", "yes", "on")
+_FALSE = ("false", "0", "no", "off", "")
+
+
+def parse_bool(text: str | bool, name: str = "argument") -> bool:
+    """A launch argument as a bool (``true``/``false``, ``1``/``0``, ``yes``/``no``;
+    empty is false).
+
+    :raises ValueError: for anything else, naming the argument.
+    """
+    if isinstance(text, bool):
+        return text
+    value = str(text).strip().lower()
+    if value in _TRUE:
+        return True
+    if value in _FALSE:
+        return False
+    raise ValueError(f"{name} must be true or false, not {text!r}")
+
+
+def parse_port_base(text: str | int | None) -> int | None:
+    """The ``port_base`` launch argument: empty or None is the namespace's default.
+
+    :raises ValueError: for a value that is not an integer.
+    """
+    if text is None or (isinstance(text, str) and not text.strip()):
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"port_base must be an integer, not {text!r}") from None
+
+
+def default_params() -> Path:
+    """The shipped ``config_a.yaml``: ``share/exo_bringup/config/`` of a ROS install,
+    else ``config/`` of the source tree."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+        try:
+            share = Path(get_package_share_directory("exo_bringup"))
+            installed = share / "config" / "config_a.yaml"
+            if installed.is_file():
+                return installed
+        except (PackageNotFoundError, ValueError, LookupError, OSError):
+            pass
+    except ImportError:
+        pass
+    return Path(__file__).resolve().parents[3] / "config" / "config_a.yaml"
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One process of the arm.
+
+    :param package: its ROS package.
+    :param executable: its console script (in ``lib/<package>/``).
+    :param name: its node name (``-r __node:=``); None: the executable's own
+        names (``composed_arm`` holds several nodes).
+    :param parameters: its parameters besides the file's (they win over it).
+    """
+
+    package: str
+    executable: str
+    name: str | None
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ArmPlan:
+    """The processes of one arm (:func:`arm_plan`).
+
+    :param params: the parameter file every node loads (absolute).
+    :param namespace: the arm, without slashes.
+    :param sensors: the file's active sensors (the F/T nodes started).
+    :param nodes: the processes (the twin aside).
+    :param node_overrides: every node name's overrides (composed_arm's nodes too).
+    :param twin: the command line of ``exo twin`` (with ``emulate``), else None.
+    """
+
+    params: str
+    namespace: str
+    sensors: tuple[str, ...]
+    emulate: bool
+    composed: bool
+    port_base: int
+    nodes: tuple[NodeSpec, ...]
+    node_overrides: Mapping[str, Mapping[str, Any]]
+    twin: tuple[str, ...] | None
+
+    @property
+    def node_names(self) -> list[str]:
+        """Every node the arm's processes create (``ft_lower``, ..., ``pd_bridge``)."""
+        return [f"ft_{s}" for s in self.sensors] + [name for _, _, name in CONTROL_NODES]
+
+    def overrides_document(self) -> dict[str, Any]:
+        """The overrides as a ROS 2 parameter file, keyed by fully qualified node
+        name (``/right/ft_lower``), for processes whose node names are their own
+        (``composed_arm``) and for ``ros2 run`` by hand."""
+        return {f"/{self.namespace}/{name}": {"ros__parameters": dict(values)}
+                for name, values in self.node_overrides.items() if values}
+
+    def write_overrides(self, path: str | Path) -> Path:
+        """Write :meth:`overrides_document` to ``path`` (YAML); the path."""
+        import yaml
+
+        path = Path(path)
+        path.write_text(yaml.safe_dump(self.overrides_document(), default_flow_style=None),
+                        encoding="utf-8")
+        return path
+
+    def ros_arguments(self, spec: NodeSpec, overrides_file: str | Path | None = None
+                      ) -> list[str]:
+        """The ``--ros-args`` of one process, as ``ros2 run`` takes them: its name
+        and namespace, the parameter file, then the overrides file (which must hold
+        :meth:`overrides_document`)."""
+        args = ["--ros-args"]
+        if spec.name is not None:
+            args += ["-r", f"__node:={spec.name}"]
+        args += ["-r", f"__ns:=/{self.namespace}", "--params-file", self.params]
+        if overrides_file is not None:
+            args += ["--params-file", str(overrides_file)]
+        return args
+
+
+def _values(pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
+    return {name: list(value) if isinstance(value, (list, tuple)) else value
+            for name, value in pairs}
+
+
+def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = False,
+             composed: bool = False, port_base: int | None = None,
+             python: str | None = None) -> ArmPlan:
+    """The processes of one arm from its parameter file (pure, reads the file).
+
+    :param params: ROS 2 parameter file; its ``sensors`` decide the F/T nodes.
+    :param namespace: the arm (``right``, ``/left``...).
+    :param emulate: start the twin and point the drivers at it.
+    :param composed: the one ``composed_arm`` process instead of one per node.
+    :param port_base: the twin's first port (default: the namespace's).
+    :param python: the interpreter that runs ``exo twin`` (default: this one).
+    :raises exo_fusion.sensors.FusionError: for a refused parameter file.
+    :raises ValueError: for an empty namespace or a bad port base.
+    """
+    from exo_fusion.params import load_config
+
+    path = str(Path(params).resolve())
+    sensors = tuple(load_config(path).sensors)
+    ns = twin_addresses(namespace, port_base).namespace  # checks the namespace and the base
+    base = port_base_of(ns) if port_base is None else int(port_base)
+    overrides: dict[str, dict[str, Any]] = {f"ft_{s}": {"sensor": s} for s in sensors}
+    for _, _, name in CONTROL_NODES:
+        overrides[name] = {}
+    if emulate:
+        for node, pairs in twin_overrides(ns, base).items():
+            if node in overrides:  # not the boxes of sensors the file has not
+                overrides[node].update(_values(pairs))
+        if not composed:
+            for node, values in PROCESS_TWIN_OVERRIDES.items():
+                overrides[node].update(values)
+    if composed:
+        nodes: tuple[NodeSpec, ...] = (NodeSpec(*COMPOSED, None),)
+    else:
+        nodes = tuple(NodeSpec("exo_drivers", "ft_sensor_node", f"ft_{s}", overrides[f"ft_{s}"])
+                      for s in sensors) + tuple(
+            NodeSpec(package, executable, name, overrides[name])
+            for package, executable, name in CONTROL_NODES)
+    twin = None
+    if emulate:
+        twin = (python or sys.executable, "-m", "exo_tools.cli", "twin", path,
+                "--namespace", ns, "--port-base", str(base))
+    return ArmPlan(params=path, namespace=ns, sensors=sensors, emulate=emulate,
+                   composed=composed, port_base=base, nodes=nodes, node_overrides=overrides,
+                   twin=twin)
+
+
+__all__ = ["ArmPlan", "NodeSpec", "arm_plan", "default_params", "parse_bool",
+           "parse_port_base"]

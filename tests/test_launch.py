@@ -1,0 +1,263 @@
+"""The launch files: the plan they start (pure, always run) and, where ``launch`` and
+``launch_ros`` are importable (a ROS 2 install), the launch descriptions themselves,
+visited as ``ros2 launch`` would, without starting a process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import rclpy
+import yaml
+from rclpy.node import Node
+
+from conftest import CONFIG, REPO
+from exo_bringup.launch_plan import (PROCESS_TWIN_OVERRIDES, arm_plan, default_params,
+                                     parse_bool, parse_port_base)
+from exo_bringup.twin import twin_addresses
+from exo_fusion.sensors import FusionError
+
+LAUNCH_DIR = REPO / "src" / "exo_bringup" / "launch"
+CONTROL = [("exo_drivers", "joint_can_node", "joint_can"), ("exo_fusion", "fusion_node", "fusion"),
+           ("exo_admittance", "admittance_node", "admittance"),
+           ("exo_admittance", "pd_bridge_node", "pd_bridge")]
+
+
+class _LaunchParamsLoader(yaml.SafeLoader):
+    """launch_ros writes a parameter dict's lists as ``!!python/tuple`` (rcl reads them
+    as sequences): so does this loader, as lists."""
+
+
+_LaunchParamsLoader.add_constructor("tag:yaml.org,2002:python/tuple",
+                                    lambda loader, node: loader.construct_sequence(node))
+
+
+def _ft(*sensors: str) -> list[tuple[str, str, str]]:
+    return [("exo_drivers", "ft_sensor_node", f"ft_{s}") for s in sensors]
+
+
+# ------------------------------------------------------------ the plan (pure)
+
+def test_only_the_files_sensors_get_an_ft_node():
+    b = arm_plan(CONFIG / "config_b.yaml")
+    assert [(n.package, n.executable, n.name) for n in b.nodes] == _ft("lower", "wrist") + CONTROL
+    assert b.namespace == "right" and b.sensors == ("lower", "wrist") and b.twin is None
+    assert b.params == str((CONFIG / "config_b.yaml").resolve())
+    assert [n.parameters for n in b.nodes[:2]] == [{"sensor": "lower"}, {"sensor": "wrist"}]
+    assert all(not n.parameters for n in b.nodes[2:])  # against the robot: the file alone
+    a = arm_plan(CONFIG / "config_a.yaml", "/left/")
+    assert [n.name for n in a.nodes][:3] == ["ft_upper", "ft_lower", "ft_wrist"]
+    assert a.namespace == "left" and a.port_base == 27200
+    assert a.node_names == ["ft_upper", "ft_lower", "ft_wrist", "joint_can", "fusion",
+                            "admittance", "pd_bridge"]
+
+
+def test_emulate_points_the_drivers_at_the_twin():
+    plan = arm_plan(CONFIG / "config_b.yaml", "right", emulate=True, port_base=30000)
+    addresses = twin_addresses("right", 30000)
+    by_name = {n.name: dict(n.parameters) for n in plan.nodes}
+    assert by_name["ft_lower"] == {"sensor": "lower", "address": "127.0.0.1",
+                                   "port": addresses.ft["lower"][1]}
+    assert by_name["ft_wrist"]["port"] == 30002 and "ft_upper" not in by_name
+    can = by_name["joint_can"]
+    assert can["can_interface"] == "exo_udp" and can["sync_producer"] is False
+    assert can["buses"] == addresses.bus_specs
+    assert can["command_timeout"] == PROCESS_TWIN_OVERRIDES["joint_can"]["command_timeout"]
+    assert by_name["pd_bridge"]["gravity_compensation"] is False  # the twin is weightless
+    assert plan.twin is not None
+    assert plan.twin[1:] == ("-m", "exo_tools.cli", "twin", plan.params, "--namespace", "right",
+                             "--port-base", "30000")
+    default = arm_plan(CONFIG / "config_b.yaml", "left", emulate=True)
+    assert default.twin[-1] == "27200"  # the namespace's own base, spelt out for both sides
+
+
+def test_composed_is_one_process_with_keyed_overrides(tmp_path):
+    plan = arm_plan(CONFIG / "config_a.yaml", "right", emulate=True, composed=True,
+                    port_base=30000)
+    (spec,) = plan.nodes
+    assert (spec.package, spec.executable, spec.name) == ("exo_bringup", "composed_arm", None)
+    doc = plan.overrides_document()
+    assert set(doc) == {"/right/ft_upper", "/right/ft_lower", "/right/ft_wrist",
+                        "/right/joint_can", "/right/fusion", "/right/pd_bridge"}
+    assert doc["/right/ft_upper"]["ros__parameters"]["port"] == 30000
+    # The separate processes' DDS margins are not the composed arm's.
+    assert "command_timeout" not in doc["/right/joint_can"]["ros__parameters"]
+    written = plan.write_overrides(tmp_path / "o.yaml")
+    assert yaml.safe_load(written.read_text()) == doc
+    assert plan.ros_arguments(spec, written) == [
+        "--ros-args", "-r", "__ns:=/right", "--params-file", plan.params,
+        "--params-file", str(written)]
+
+
+def test_the_overrides_file_reaches_the_right_node_through_rclpy(tmp_path):
+    """ROS's own parameter-file rules: the plan's files give each node its values."""
+    plan = arm_plan(CONFIG / "config_b.yaml", "right", emulate=True, port_base=30000)
+    overrides = plan.write_overrides(tmp_path / "o.yaml")
+    spec = plan.nodes[0]
+    context = rclpy.Context()
+    rclpy.init(context=context, args=["prog"] + plan.ros_arguments(spec, overrides))
+    try:
+        node = Node("ft_sensor", context=context,
+                    automatically_declare_parameters_from_overrides=True)
+        try:
+            assert node.get_fully_qualified_name() == "/right/ft_lower"
+            got = {n: node.get_parameter(n).value for n in ("sensor", "port", "sensors")}
+            assert got == {"sensor": "lower", "port": 30001, "sensors": ["lower", "wrist"]}
+            assert not node.has_parameter("can_interface")  # joint_can's, not this node's
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_bad_arguments_are_refused_with_a_reason(tmp_path):
+    assert parse_bool("True") and parse_bool("1") and not parse_bool("false")
+    assert not parse_bool("")
+    with pytest.raises(ValueError, match="emulate must be true or false"):
+        parse_bool("maybe", "emulate")
+    assert parse_port_base("") is None and parse_port_base("27300") == 27300
+    with pytest.raises(ValueError, match="port_base must be an integer"):
+        parse_port_base("right")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    sensors: [upper, lower]\n")
+    with pytest.raises(FusionError, match="wrist sensor is required"):
+        arm_plan(bad)
+    with pytest.raises(ValueError, match="outside 1024-65535"):
+        arm_plan(CONFIG / "config_a.yaml", port_base=80)
+
+
+def test_the_default_parameter_file_is_the_shipped_config_a():
+    path = default_params()
+    assert path.is_file() and path.name == "config_a.yaml"
+
+
+def test_the_launch_files_are_installed_and_use_the_plan():
+    setup = (REPO / "src" / "exo_bringup" / "setup.py").read_text()
+    assert "glob('launch/*.launch.py')" in setup
+    assert sorted(p.name for p in LAUNCH_DIR.glob("*.launch.py")) == [
+        "arm.launch.py", "bimanual.launch.py"]
+    assert "arm_plan(" in (LAUNCH_DIR / "arm.launch.py").read_text()
+
+
+# ------------------------------------------------------------ the launch descriptions
+
+def _require_launch() -> tuple[Any, Any]:
+    """``launch`` and ``launch_ros``, or skip with the reason."""
+    try:
+        import launch
+        import launch.actions
+        import launch_ros.actions
+    except ImportError as exc:  # (src/exo_bringup/launch/ alone is no ``launch`` package)
+        pytest.skip(f"launch and launch_ros are not importable here ({exc}): they are not "
+                    "on PyPI; a ROS 2 install or a source build provides them")
+    return launch, launch_ros
+
+
+class Visit:
+    """A launch description visited as LaunchService does, up to the processes: the
+    Node and ExecuteProcess actions and the event handlers are collected, not run."""
+
+    def __init__(self, path: Path, **arguments: str) -> None:
+        launch, launch_ros = _require_launch()
+        from launch.actions import ExecuteProcess, RegisterEventHandler
+        from launch.launch_description_sources import get_launch_description_from_python_launch_file
+
+        self.launch = launch
+        self.context = launch.LaunchContext()
+        self.context.launch_configurations.update(arguments)
+        self.nodes: list[Any] = []
+        self.processes: list[Any] = []
+        self.handlers: list[Any] = []
+        self._Node, self._Process, self._Register = (
+            launch_ros.actions.Node, ExecuteProcess, RegisterEventHandler)
+        self.context.extend_locals({"current_launch_file_directory": str(path.parent),
+                                    "current_launch_file_path": str(path)})
+        self.visit(get_launch_description_from_python_launch_file(str(path)))
+
+    def visit(self, entity: Any) -> None:
+        if isinstance(entity, self._Node):
+            entity._perform_substitutions(self.context)  # name, namespace, parameters
+            self.nodes.append(entity)
+            return
+        if isinstance(entity, self._Process):
+            self.processes.append(entity)
+            return
+        if isinstance(entity, self._Register):
+            self.handlers.append(entity.event_handler)
+            return
+        for sub in entity.visit(self.context) or []:
+            self.visit(sub)
+
+    def twin_ready(self) -> None:
+        """Deliver the twin's ready line to the handlers (as its stdout would)."""
+        from launch.events.process import ProcessStdout
+
+        (twin,) = self.processes
+        event = ProcessStdout(text=b"exo twin: /right ready ft ...\n", action=twin,
+                              name="exo_twin", cmd=["exo"], cwd=None, env=None, pid=1)
+        for handler in self.handlers:
+            if handler.matches(event):
+                for entity in handler.handle(event, self.context) or []:
+                    self.visit(entity)
+
+    def table(self) -> list[tuple[str, str, str, dict[str, Any]]]:
+        """(package, executable, fully qualified name, parameters) of each Node."""
+        out = []
+        for node in self.nodes:
+            parameters: dict[str, Any] = {}
+            for path, is_file in node._Node__expanded_parameter_arguments or []:
+                assert is_file
+                doc = yaml.load(Path(path).read_text(), Loader=_LaunchParamsLoader)  # noqa: S506
+                for key, entry in doc.items():
+                    if key in ("/**", node.node_name):
+                        parameters.update(entry["ros__parameters"])
+            out.append((node.node_package, node.node_executable, node.node_name, parameters))
+        return out
+
+
+@pytest.mark.parametrize("config, sensors", [("config_b", ("lower", "wrist")),
+                                             ("config_a", ("upper", "lower", "wrist"))])
+def test_arm_launch_starts_the_files_sensors(config, sensors):
+    params = str(CONFIG / f"{config}.yaml")
+    v = Visit(LAUNCH_DIR / "arm.launch.py", params=params)
+    assert not v.processes and not v.handlers
+    rows = v.table()
+    assert [(p, e, n) for p, e, n, _ in rows] == [
+        (p, e, f"/right/{n}") for p, e, n in _ft(*sensors) + CONTROL]
+    for (_, _, name, parameters), sensor in zip(rows, sensors):
+        assert parameters["sensor"] == sensor and "address" not in parameters
+        assert parameters["sensors"] == list(sensors)  # the file itself, loaded by each node
+
+
+def test_arm_launch_with_emulate_starts_the_twin_then_the_nodes():
+    v = Visit(LAUNCH_DIR / "arm.launch.py", params=str(CONFIG / "config_b.yaml"),
+              emulate="true", port_base="30000")
+    (twin,) = v.processes
+    cmd = [v.launch.utilities.perform_substitutions(v.context, part) for part in twin.cmd]
+    assert cmd[1:] == ["-m", "exo_tools.cli", "twin", str((CONFIG / "config_b.yaml").resolve()),
+                       "--namespace", "right", "--port-base", "30000"]
+    assert not v.nodes  # the drivers wait for the twin's ready line
+    v.twin_ready()
+    rows = {name: parameters for _, _, name, parameters in v.table()}
+    assert list(rows) == [f"/right/{n}" for _, _, n in _ft("lower", "wrist") + CONTROL]
+    assert rows["/right/ft_lower"]["port"] == 30001
+    assert rows["/right/joint_can"]["can_interface"] == "exo_udp"
+    v.twin_ready()  # a second line starts nothing more
+    assert len(v.nodes) == 6
+
+
+def test_arm_launch_composed_and_namespace():
+    v = Visit(LAUNCH_DIR / "arm.launch.py", params=str(CONFIG / "config_a.yaml"),
+              composed="true", namespace="left")
+    ((package, executable, name, _),) = v.table()
+    assert (package, executable) == ("exo_bringup", "composed_arm")
+    assert name.startswith("/left/")  # no name: composed_arm's nodes keep their own
+
+
+def test_bimanual_launch_starts_two_arms():
+    v = Visit(LAUNCH_DIR / "bimanual.launch.py", right_params=str(CONFIG / "config_b.yaml"),
+              left_params=str(CONFIG / "config_c.yaml"))
+    names = [name for _, _, name, _ in v.table()]
+    assert names == [f"/right/{n}" for _, _, n in _ft("lower", "wrist") + CONTROL] + [
+        f"/left/{n}" for _, _, n in _ft("upper", "wrist") + CONTROL]
