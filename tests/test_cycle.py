@@ -49,7 +49,9 @@ def _cycle(params: str = "config_a.yaml") -> ControlCycle:
     path = CONFIG / params
     values = node_values(path)
     values["fusion"]["freeze_samples"] = 0  # exact constant samples here, not a frozen box
-    return ControlCycle.build(load_config(path), values)
+    cycle = ControlCycle.build(load_config(path), values)
+    cycle.assume_tared()  # the samples below are wrenches as the tare leaves them
+    return cycle
 
 
 def _run(cycle: ControlCycle, k: int, q: np.ndarray, wrenches: dict) -> np.ndarray:
@@ -79,6 +81,30 @@ def test_the_cycle_waits_for_every_sensor_then_runs_eq_16_from_the_measured_post
     np.testing.assert_allclose(cycle.reference[0], np.clip(
         np.asarray(config.gain) * cycle.gamma, cycle.admittance.lower, cycle.admittance.upper),
         atol=1e-6)
+
+
+def test_until_every_sensor_is_tared_the_cycle_commands_nothing_and_fuses_nothing():
+    """An untared sensor reads its cuff's weight as a push: no torque, no Γ̂ until
+    every F/T stage has a bias; then the bias is gone from what the fusion sees."""
+    path = CONFIG / "config_a.yaml"
+    cycle = ControlCycle.build(load_config(path), node_values(path))
+    q = np.array([0.1, 0.2, 0.0, 0.5, 0.0, 0.0, 0.0])
+    weight = {"upper": [0, 0, -9.0, 0, 0, 0], "lower": [0, 0, -6.0, 0, 0, 0],
+              "wrist": [1.0, 0, -3.0, 0, 0.2, 0]}
+    for k in range(150):
+        torque = _run(cycle, k, q, weight)
+        assert not cycle.ready and cycle.gamma is None and cycle.reference is None
+        np.testing.assert_array_equal(torque, np.zeros(7))
+    assert all(m.last_sample is None for m in cycle.fusion.fusion.monitors.values())
+    cycle.ft["upper"].tare()
+    cycle.ft["lower"].tare()
+    _run(cycle, 150, q, weight)
+    assert not cycle.ready and cycle.gamma is None  # the wrist still untared
+    cycle.tare()  # all of them (what the nodes' ~/tare does one by one)
+    _run(cycle, 151, q, weight)
+    assert cycle.ready and cycle.gamma is not None
+    np.testing.assert_allclose(cycle.gamma, 0.0, atol=1e-12)  # the weight was the bias
+    np.testing.assert_allclose(cycle.ft["wrist"].wrench, 0.0, atol=1e-12)
 
 
 def test_the_safe_state_holds_where_the_arm_was_and_a_reset_restarts_bumplessly():

@@ -12,6 +12,7 @@
   <exec_depend>exo_fusion</exec_depend>
   <exec_depend>exo_admittance</exec_depend>
   <exec_depend>exo_bringup</exec_depend>
+  <exec_depend>exo_bag</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -22,7 +23,8 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>python3-can</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -11,6 +11,11 @@ in that order; it is the only copy of the per-cycle glue:
   ``exo replay`` run it on simulated or recorded inputs;
 * nodes started one per process run the same stages per message.
 
+Until every F/T stage is tared (``~/tare``, or :meth:`ControlCycle.tare`)
+the cycle commands zero torque and the fusion sees no sample: an untared
+sensor reads its cuff's weight and its offset as an interaction wrench,
+which the admittance model would follow (:attr:`ControlCycle.ready`).
+
 Per cycle (:meth:`ControlCycle.step`, on the joint state of SYNC k):
 
 1. the F/T samples that arrived (:meth:`sample`: tare, health watch);
@@ -80,6 +85,8 @@ class ControlCycle:
         self.gamma: np.ndarray | None = None
         self.reference: tuple[np.ndarray, np.ndarray] | None = None
         self.stopped = False  # the safe state as the admittance and PD stages saw it
+        self._ready = False
+        self._zero = np.zeros(drive.torque_limit.size)
 
     @classmethod
     def build(cls, config: FusionConfig, values: Mapping[str, Mapping[str, Any]] | None = None,
@@ -121,13 +128,19 @@ class ControlCycle:
         return cls.build(config, node_values(path), arm)
 
     # --- the cycle ------------------------------------------------------------
-    def rest(self, raw: Mapping[str, np.ndarray]) -> None:
-        """Samples before the loop runs (the brakes hold the arm): only the tare buffers."""
-        for sensor, wrench in raw.items():
-            self.ft[sensor].buffer.push(wrench)
+    @property
+    def ready(self) -> bool:
+        """Every F/T stage has its bias: the fusion takes samples, the loop commands."""
+        if not self._ready:
+            self._ready = all(stage.tared for stage in self.ft.values())
+        return self._ready
+
+    def assume_tared(self) -> None:
+        """The samples come tared already (a recorded ``ft/<sensor>/wrench``): ready now."""
+        self._ready = True
 
     def tare(self) -> None:
-        """``~/tare`` on every F/T stage.
+        """``~/tare`` on every F/T stage (the mean of its buffered raw samples).
 
         :raises ValueError: for a sensor with no samples yet.
         """
@@ -135,17 +148,21 @@ class ControlCycle:
             stage.tare()
 
     def sample(self, sensor: str, stamp: int, raw: np.ndarray) -> np.ndarray:
-        """A raw F/T sample [N, N·m] stamped ``stamp`` [ns]: tared, to the fusion.
+        """A raw F/T sample [N, N·m] stamped ``stamp`` [ns]: into the tare buffer,
+        tared, to the fusion once :attr:`ready`.
 
         :returns: the tared wrench (the F/T stage's buffer).
         """
         wrench = self.ft[sensor].take(raw)
-        self.fusion.sample(sensor, stamp, wrench)
+        if self.ready:
+            self.fusion.sample(sensor, stamp, wrench)
         return wrench
 
     def sample_tared(self, sensor: str, stamp: int, wrench: np.ndarray) -> None:
-        """An already tared wrench (a recorded ``ft/<sensor>/wrench``) to the fusion."""
-        self.fusion.sample(sensor, stamp, wrench)
+        """A wrench its F/T stage has tared already (the composed F/T node's
+        :meth:`read`, or a recorded one) to the fusion once :attr:`ready`."""
+        if self.ready:
+            self.fusion.sample(sensor, stamp, wrench)
 
     def step(self, stamp: int, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Fusion, admittance, PD and the drive limit on the joint state at ``stamp`` [ns]
@@ -154,6 +171,9 @@ class ControlCycle:
         :returns: the command [N·m] for the drives (the drive stage's buffer).
         """
         self.admittance.observe(q)  # the admittance model starts from the measured posture
+        if not self.ready:
+            self.gamma, self.reference = None, None
+            return self.drive.limit(self._zero)
         gamma = self.fusion.cycle(stamp, q)
         safe = self.fusion.state == "safe"
         if safe and not self.stopped:  # safety/stop = true: stop integrating, hold here

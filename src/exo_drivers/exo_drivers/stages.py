@@ -33,6 +33,7 @@ class FtStage:
         self.buffer = TareBuffer(tare_samples)
         self.bias = np.zeros(6)  # [N, N·m]
         self.wrench = np.zeros(6)  # the newest tared wrench [N, N·m]
+        self.tared = False  # a bias was taken (``~/tare`` once)
 
     def set_tare_samples(self, tare_samples: int) -> None:
         """A new tare size (the buffer starts empty; the bias is kept).
@@ -57,6 +58,7 @@ class FtStage:
         :raises ValueError: when the buffer is empty (nothing to average).
         """
         self.bias[:] = self.buffer.mean()
+        self.tared = True
         return self.bias
 
 

@@ -1,22 +1,25 @@
-"""One trial through the real node graph, lock-step on ``/clock`` (one process).
+"""One trial through the composed nodes in a process of their own, lock-step on ``/clock``.
 
-The nodes of one arm (``ft_<sensor>``, ``joint_can``, ``fusion``,
-``admittance``, ``pd_bridge``) run with ``use_sim_time`` on one
-EventsExecutor and talk to the device emulators over their real protocols:
-RDT over UDP on 127.0.0.1 to the Net F/T emulators, CANopen on an
-in-process virtual bus to the CiA 402 drive emulators, whose state and
-torque are the simulated plant's (:class:`~exo_sim.trial.Plant`).
+The split is the robot's: this process is the simulated robot and its
+operator (the plant of :class:`~exo_sim.trial.Plant` behind the device
+emulators), the control stack is another process,
+``python -m exo_bringup.composed`` (what ``ros2 run exo_bringup
+composed_arm`` starts: the nodes ``ft_<sensor>``, ``joint_can``,
+``fusion``, ``admittance``, ``pd_bridge`` with ``use_sim_time``, their
+control path run per SYNC, :mod:`exo_bringup.composed`). They talk over the
+real protocols on 127.0.0.1: RDT over UDP to this process's Net F/T
+emulators, CANopen over ``exo_udp`` (:mod:`exo_drivers.udpcan`) to its
+CiA 402 drive emulators, whose state and torque are the plant's.
 
-Each period k the simulation
-1. sets the emulators to the plant's state at k and has each F/T box send
-   one datagram, and waits until every ``ft/<sensor>/wrench`` of it is out;
-2. sends the SYNC (the simulation is the network's SYNC producer:
-   ``joint_can`` runs with ``sync_producer: false``); the drives apply the
-   torque of the last RPDO, report their state; the graph turns the joint
-   state into a command; the simulation waits for that command's RPDOs at
-   every drive;
-3. advances the plant one period with the applied torques and publishes
-   ``/clock`` = (k+1)·Δt.
+Each period k this process
+1. publishes ``/clock`` = k·Δt (the stack's cycle waits for it to move on);
+2. has each F/T box that is plugged in send one datagram of the plant's
+   reading, then sends the SYNC on every bus: the drives apply the torque of
+   the last RPDO and report their positions; the stack's cycle runs on them
+   (sensors, fusion, admittance, PD, limit) and its RPDOs come back;
+3. waits for every drive's RPDO and for the cycle's topics (``joint_states``
+   is published last), takes Γ̂, Γ_s and the wrenches from them for eqs. 27-28;
+4. advances the plant one period with the applied torques.
 
 With ``realtime`` the periods are paced to the wall clock (never faster
 than 1 kHz), for a person watching the topics; the results are the same.
@@ -28,53 +31,147 @@ to round-off (tests/test_sim_graph.py).
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
 import time
-import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
-import can
 import numpy as np
 import rclpy
+import yaml
 from geometry_msgs.msg import WrenchStamped
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import Log
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
-from exo_admittance.nodes import SAFETY, AdmittanceNode, PdBridgeNode
+from exo_admittance.nodes import SAFETY
+from exo_bringup.composed import READY
+from exo_bringup.twin import BUS_LAYOUT, LOCALHOST
 from exo_drivers.cia402_emulator import EmulatedDriveBus
-from exo_drivers.ft_sensor_node import FtSensorNode
-from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
-from exo_drivers.joint_can_node import JointCanNode
 from exo_drivers.netft_emulator import NetFTEmulator
-from exo_fusion.fusion_node import FusionNode
 from exo_fusion.params import FusionConfig
 
 from .trial import SCALINGS, Fault, Metrics, Models, Plant, TrialResult, tare_steps
 
-SYNC_COB_ID = 0x080  # CiA 301
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
+START_WAIT = 60.0  # [s] wall: longest wait for the stack's process to come up
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: The streams (joint_states, ft/<sensor>/wrench), made reliable by :func:`stack_parameters`.
+STREAM = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class LockstepError(RuntimeError):
-    """The graph did not answer within :data:`WAIT` (a node died or a message was lost)."""
+    """The stack did not answer within :data:`WAIT` (its process died or a message was lost)."""
 
 
 def _stamp_ns(msg: Any) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-class LockstepGraph:
-    """The graph of one arm against the emulators of one simulated trial.
+def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[str, int]],
+                     buses: Sequence[tuple[int, Sequence[int]]], fault_compensation: bool
+                     ) -> dict[str, Any]:
+    """The stack's parameter overrides for a simulated robot (a ROS 2 parameter file's
+    content, loaded after the arm's own file).
 
-    :param params: the ROS 2 parameter file the nodes load (as ``--params-file``).
+    :param ft: sensor -> (host, port) of its F/T box.
+    :param buses: (hub port, node ids) of each CAN bus.
+    """
+    ns = "/" + namespace.strip("/")
+    out: dict[str, Any] = {"/**": {"ros__parameters": {"use_sim_time": True}}}
+    # The streams reliable: the lock-step and its bag lose no period.
+    for sensor, (host, port) in ft.items():
+        out[f"{ns}/ft_{sensor}"] = {"ros__parameters": {
+            "address": host, "port": port,
+            f"qos_overrides.{ns}/ft/{sensor}/wrench.publisher.reliability": "reliable",
+            f"qos_overrides.{ns}/ft/{sensor}/wrench.publisher.depth": 100}}
+    out[f"{ns}/joint_can"] = {"ros__parameters": {
+        "can_interface": "exo_udp",
+        "buses": [f"udp://{LOCALHOST}:{port}={','.join(map(str, ids))}" for port, ids in buses],
+        "sync_producer": False, "sync_period": config.sample_period,
+        f"qos_overrides.{ns}/joint_states.publisher.reliability": "reliable",
+        f"qos_overrides.{ns}/joint_states.publisher.depth": 100,
+        # Wall-clock watchdogs: a slow or loaded machine only slows the run down.
+        "cycle_timeout": 5.0, "heartbeat_timeout": 5.0, "command_timeout": 1.0}}
+    out[f"{ns}/fusion"] = {"ros__parameters": {
+        "compensate": config.compensate, "fault_compensation": fault_compensation}}
+    return out
+
+
+class StackProcess:
+    """The composed stack of one arm as a child process (``python -m exo_bringup.composed``).
+
+    :param params: the arm's ROS 2 parameter file.
+    :param overrides: a parameter file's content loaded after it (:func:`stack_parameters`).
+    :raises LockstepError: when it exits during start-up.
+    """
+
+    def __init__(self, params: str | Path, overrides: dict[str, Any], namespace: str) -> None:
+        fd, self.overrides = tempfile.mkstemp(prefix="exo-sim-", suffix=".yaml")
+        with os.fdopen(fd, "w") as f:
+            yaml.safe_dump(overrides, f)
+        self.lines: list[str] = []
+        cmd = [sys.executable, "-m", "exo_bringup.composed", "--ros-args",
+               "--params-file", str(params), "--params-file", self.overrides,
+               "-r", f"__ns:=/{namespace.strip('/')}"]
+        self.process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.PIPE, text=True)
+        self._reader = threading.Thread(target=self._read, args=(self.process.stderr,),
+                                        daemon=True, name="stack stderr")
+        self._reader.start()
+
+    def _read(self, stream: IO[str]) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip("\n"))
+
+    def check(self) -> None:
+        """:raises LockstepError: when the process has exited (with its last lines)."""
+        code = self.process.poll()
+        if code is not None:
+            self._reader.join(timeout=1)
+            tail = "\n".join(self.lines[-15:])
+            raise LockstepError(f"the stack's process exited with {code}:\n{tail}")
+
+    def close(self) -> int | None:
+        """SIGINT (the drives get their torque off), then wait; kill after 10 s.
+
+        :returns: its exit status (None if it had to be killed).
+        """
+        process = self.process
+        code: int | None
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+            try:
+                code = process.wait(10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(5)
+                code = None
+        else:
+            code = process.returncode
+        self._reader.join(timeout=2)
+        try:
+            os.unlink(self.overrides)
+        except OSError:
+            pass
+        return code
+
+
+class LockstepGraph:
+    """The simulated robot of one trial, and the stack's process against it.
+
+    :param params: the ROS 2 parameter file the stack loads (as ``--params-file``).
     :param config: the fusion config it gives (with ``compensate`` as wanted).
     """
 
@@ -83,34 +180,39 @@ class LockstepGraph:
                  bag: str | Path | None = None, faults: Sequence[Fault] = (),
                  detach: bool = False, fault_compensation: bool = True,
                  realtime: bool = False) -> None:
-        self.fault_compensation = fault_compensation
         self.realtime = realtime
         self.models, self.config, self.seed = models, config, seed
         self.plant = Plant(models, config, seed, segments, faults, detach)
         self.metrics = Metrics(self.plant, record)
         self.dt_ns = int(round(config.sample_period * 1e9))
+        self.namespace = namespace.strip("/")
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, args=["--ros-args", "--params-file", str(params)])
-        self.namespace = namespace
-        self.nodes: list[Node] = []
+        rclpy.init(context=self.context, args=[])
         self.boxes: dict[str, NetFTEmulator] = {}
-        self.drive_bus: EmulatedDriveBus | None = None
-        self.sync_bus: can.BusABC | None = None
+        self.buses: list[EmulatedDriveBus] = []
+        self.drives: list[Any] = []
+        self.stack: StackProcess | None = None
         self.executor = EventsExecutor(context=self.context)
+        self.sim: Node | None = None
         self._counts = np.zeros(7)  # the plant's joint positions [counts]
-        self._applied = np.zeros(7)
-        self.writer: Any = None  # exo_tools.bag.BagWriter with a bag
+        self._applied = np.zeros(7)  # the torque the drives apply this period [N·m]
+        self.writer: Any = None  # exo_bag.BagWriter with a bag
+        self.events: list[tuple[float, str]] = []
         self._now = 0
         try:
             if bag is not None:
-                from exo_tools.bag import BagWriter  # the exo command's package (no cycle at import)
+                from exo_bag import BagWriter  # only when a bag is recorded
 
                 self.writer = BagWriter(bag)
                 self.writer.open()
             self._start_devices()
             self._start_sim_node()
             self._publish_clock(0)
-            self._start_drivers()
+            self.stack = StackProcess(params, stack_parameters(
+                self.namespace, config, {s: b.address for s, b in self.boxes.items()},
+                [(bus.network.bus.address[1], ids) for bus, ids in zip(self.buses, BUS_LAYOUT)],
+                fault_compensation), self.namespace)
+            self._wait_for_stack()
         except BaseException:
             self.close()
             raise
@@ -118,59 +220,66 @@ class LockstepGraph:
     # --- set-up -----------------------------------------------------------
     def _start_devices(self) -> None:
         for s in self.config.sensors:
-            box = NetFTEmulator(records_per_packet=1, lockstep=True)
+            box = NetFTEmulator(records_per_packet=1, lockstep=True, host=LOCALHOST)
             self.boxes[s] = box.__enter__()
-        channel = f"exo-sim-{uuid.uuid4().hex[:8]}"
-        self.channel = channel
-        ids = list(CAN_PARAMETERS["node_ids"][0])
-        self.drive_bus = EmulatedDriveBus(channel, ids)
-        for j, nid in enumerate(ids):
-            drive = self.drive_bus.drives[nid]
+        joint = {}
+        for ids in BUS_LAYOUT:
+            bus = EmulatedDriveBus(f"udp-hub://{LOCALHOST}:0", list(ids), interface="exo_udp",
+                                   listen_sync=False)
+            self.buses.append(bus)
+            for nid in ids:
+                joint[nid] = bus.drives[nid]
+        for j, nid in enumerate(sorted(joint)):
+            drive = joint[nid]
             drive.state_source = lambda j=j: (int(self._counts[j]), 0)  # velocity: not mapped
             drive.torque_sink = lambda permille, j=j: self._applied.__setitem__(
                 j, SCALINGS[j].torque(permille))
-        self.drives = [self.drive_bus.drives[nid] for nid in ids]
-        # The SYNC producer: a bus of its own (a virtual bus does not hear itself).
-        self.sync_bus = can.Bus(interface="virtual", channel=channel)
-        self._sync_frame = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
+            self.drives.append(drive)
 
     def _start_sim_node(self) -> None:
         node = Node("simulation", context=self.context, namespace=self.namespace)
         self.sim = node
         self._clock_pub = node.create_publisher(Clock, "/clock", 10)
         self.wrenches: dict[str, WrenchStamped | None] = {s: None for s in self.config.sensors}
-        self.wrench_count = {s: 0 for s in self.config.sensors}
         for s in self.config.sensors:
             node.create_subscription(WrenchStamped, f"ft/{s}/wrench",
-                                     lambda m, s=s: self._on_wrench(s, m), qos_profile_sensor_data)
-        self.last: dict[str, JointState | None] = {"gamma": None, "reference": None,
-                                                   "command": None, "js": None}
+                                     lambda m, s=s: self.wrenches.__setitem__(s, m), STREAM)
+        self.last: dict[str, JointState | None] = {"gamma": None, "js": None, "command": None}
         self.sensor_rows: dict[str, JointState | None] = {s: None for s in self.config.sensors}
-        node.create_subscription(JointState, "fusion/joint_torques",
-                                 lambda m: self.last.__setitem__("gamma", m), RELIABLE)
-        node.create_subscription(JointState, "admittance/reference",
-                                 lambda m: self.last.__setitem__("reference", m),
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-        node.create_subscription(JointState, "joint_states",
-                                 lambda m: self.last.__setitem__("js", m), qos_profile_sensor_data)
-        node.create_subscription(JointState, "joint_commands", self._on_command,
-                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        self.stopped = False
-        self._commands, self._after = 0, False
-        self._expected: list[int] = []
-        node.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+        self._subs = {
+            "gamma": node.create_subscription(JointState, "fusion/joint_torques",
+                                              lambda m: self.last.__setitem__("gamma", m),
+                                              RELIABLE),
+            "js": node.create_subscription(JointState, "joint_states",
+                                           lambda m: self.last.__setitem__("js", m), STREAM),
+            "command": node.create_subscription(JointState, "joint_commands",
+                                                lambda m: self.last.__setitem__("command", m),
+                                                RELIABLE)}
         for s in self.config.sensors:
             node.create_subscription(JointState, f"fusion/sensor_torques/{s}",
                                      lambda m, s=s: self.sensor_rows.__setitem__(s, m), RELIABLE)
+        self.stopped = False
+        node.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+        node.create_subscription(String, "fusion/events", self._on_event, RELIABLE)
         if self.writer is not None:
             self._record_topics(node)
+        # Last: /rosout is transient local, so the stack's READY line reaches this
+        # reader once the stack has matched it, and with it (discovery announces
+        # readers in the order they were made) every reader above.
+        self._ready = False
+        node.create_subscription(Log, "/rosout", self._on_log, QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.RELIABLE,
+            durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL))
         self.executor.add_node(node)
+
+    def _on_log(self, msg: Log) -> None:
+        if READY in msg.msg and msg.name == f"{self.namespace}.joint_can":
+            self._ready = True
 
     def _record_topics(self, node: Node) -> None:
         """Raw subscriptions of the arm's topics into the bag, stamped with sim time."""
         ns = f"/{self.namespace}"
-        sensor, reliable = qos_profile_sensor_data, QoSProfile(
-            depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        sensor, reliable = STREAM, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         topics = [(f"{ns}/joint_states", JointState, sensor),
                   (f"{ns}/fusion/joint_torques", JointState, reliable),
                   (f"{ns}/admittance/reference", JointState, reliable),
@@ -181,92 +290,66 @@ class LockstepGraph:
         for s in self.config.sensors:
             topics += [(f"{ns}/ft/{s}/wrench", WrenchStamped, sensor),
                        (f"{ns}/fusion/sensor_torques/{s}", JointState, reliable)]
-        from exo_tools.bag import type_name_of
+        from exo_bag import type_name_of
 
         for name, kind, qos in topics:
             channel = self.writer.add_topic(name, type_name_of(kind), [qos])
             node.create_subscription(kind, name, lambda data, c=channel: self.writer.write(
                 c, self._now, data), qos, raw=True)
 
-    def _on_wrench(self, sensor: str, msg: WrenchStamped) -> None:
-        self.wrenches[sensor] = msg
-        self.wrench_count[sensor] += 1
+    def _wait_for_stack(self) -> None:
+        """Until the stack's nodes are up: its cycle runs on the CAN cycle (its
+        ``/rosout`` says so, see :meth:`_start_sim_node`), every box streams to its F/T node, and the stack's cycle topics and
+        services are matched."""
+        deadline = time.monotonic() + START_WAIT
+        tare = {s: self.sim.create_client(Trigger, f"ft_{s}/tare") for s in self.boxes}
+        self._tare_clients = tare
 
-    def _add(self, node: Node) -> Node:
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
+        def up() -> bool:
+            return (self._ready
+                    and all(box.streaming for box in self.boxes.values())
+                    and all(sub.get_publisher_count() > 0 for sub in self._subs.values())
+                    and all(c.service_is_ready() for c in tare.values()))
 
-    def _sim_time(self) -> list[Parameter]:
-        return [Parameter("use_sim_time", value=True)]
-
-    def _start_drivers(self) -> None:
-        ns = {"context": self.context, "namespace": self.namespace}
-        for s, box in self.boxes.items():
-            self._add(FtSensorNode(s, parameter_overrides=self._sim_time() + [
-                Parameter("address", value=box.address[0]),
-                Parameter("port", value=box.address[1]),
-                Parameter("publish_rate", value=5000.0)], **ns))
-        self.wait(lambda: all(box.streaming for box in self.boxes.values()), "F/T streaming")
-        self._add(JointCanNode(parameter_overrides=self._sim_time() + [
-            Parameter("can_interface", value="virtual"),
-            Parameter("can_channel", value=self.channel),
-            Parameter("sync_producer", value=False),
-            Parameter("sync_period", value=self.config.sample_period),
-            # Wall-clock watchdogs: a slow or loaded machine only slows the run down.
-            Parameter("cycle_timeout", value=5.0), Parameter("heartbeat_timeout", value=5.0),
-            Parameter("command_timeout", value=1.0)], **ns))
-
-    def _start_control(self) -> None:
-        ns = {"context": self.context, "namespace": self.namespace}
-        overrides = self._sim_time() + [
-            Parameter("compensate", value=self.config.compensate),
-            Parameter("fault_compensation", value=self.fault_compensation)]
-        fusion = self._add(FusionNode(parameter_overrides=overrides, **ns))
-        admittance = self._add(AdmittanceNode(parameter_overrides=self._sim_time(), **ns))
-        pd = self._add(PdBridgeNode(parameter_overrides=self._sim_time(), **ns))
-        can = self.node("joint_can")
-        expected = [(can._state_pub, 3), (fusion._out_pub, 2), (admittance._pub, 2),
-                    (pd._pub, 2)] + [(self.node(f"ft_{s}")._wrench_pub, 2)
-                                     for s in self.config.sensors] + [
-            (fusion._sensor_pubs[s], 1) for s in self.config.sensors]
-        self.wait(lambda: all(p.get_subscription_count() >= n for p, n in expected),
-                  "the control nodes' topics to match")
-        self._publish_clock(self._now)  # their clocks take the current time too
-
-    def node(self, name: str) -> Node:
-        return next(n for n in self.nodes if n.get_name() == name)
+        while not up():
+            self.stack.check()
+            if time.monotonic() > deadline:
+                raise LockstepError(f"the stack's process was not up within {START_WAIT} s:\n"
+                                    + "\n".join(self.stack.lines[-15:]))
+            self.executor.spin_once(timeout_sec=0.01)
 
     # --- running ------------------------------------------------------------
     def wait(self, condition: Callable[[], Any], what: str) -> None:
         """Spin until ``condition`` holds.
 
-        :raises LockstepError: after :data:`WAIT` s of wall time.
+        :raises LockstepError: after :data:`WAIT` s of wall time, or when the
+            stack's process has exited.
         """
+        if condition():
+            return
         deadline = time.monotonic() + WAIT
+        spin = self.executor.spin_once
         while not condition():
             if time.monotonic() > deadline:
-                raise LockstepError(f"step {self.plant.k}: no {what} within {WAIT} s")
-            self.executor.spin_once(timeout_sec=0.001)
+                self.stack.check()
+                tail = "\n".join(self.stack.lines[-10:])
+                seen = {k: None if m is None else _stamp_ns(m) for k, m in self.last.items()}
+                raise LockstepError(f"step {self.plant.k}: no {what} within {WAIT} s "
+                                    f"(last stamps {seen}); the stack's last lines:\n{tail}")
+            spin(timeout_sec=0.001)
 
     def _publish_clock(self, ns: int) -> None:
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
         self._clock_pub.publish(msg)
         self._now = ns
-        # Every node's clock has taken the new time before the period starts.
-        self.wait(lambda: all(n.get_clock().now().nanoseconds == ns for n in self.nodes),
-                  "clock update")
 
     def _tare(self) -> None:
-        for s in self.config.sensors:
-            client = self.sim.create_client(Trigger, f"ft_{s}/tare")
-            self.wait(client.service_is_ready, f"ft_{s}/tare service")
+        for s, client in self._tare_clients.items():
             future = client.call_async(Trigger.Request())
             self.wait(future.done, f"ft_{s}/tare answer")
             if not future.result().success:
                 raise LockstepError(f"ft_{s}/tare refused: {future.result().message}")
-            self.sim.destroy_client(client)
 
     def run(self) -> TrialResult:
         """The whole trial; the same metrics as :func:`exo_sim.trial.run_trial`."""
@@ -279,33 +362,28 @@ class LockstepGraph:
                 if ahead > 0:
                     time.sleep(ahead)
             p.measure()
-            if k == rest:
+            if k == rest:  # the sensors tared (the stack commands from now on), brakes off
                 self._tare()
-                self._start_control()
                 p.released = True
             now = self._now
             # 1. the F/T boxes that are plugged in send this period's sample
             sending = [s for s in self.boxes if p.streaming(s, k * p.dt)]
-            counts = {s: self.wrench_count[s] for s in sending}
             for s in sending:
                 self.boxes[s].set_wrench(p.readings[s])
                 self.boxes[s].emit()
-            self.wait(lambda: all(self.wrench_count[s] > counts[s] for s in sending),
-                      "wrench from every F/T node that sends")
-            # 2. SYNC; the drives answer; the graph commands
+            # 2. SYNC; the drives answer; the stack's cycle commands
             self._counts = p.encoder_counts()
-            syncs = [d.syncs for d in self.drives]
             rpdos = [d.rpdos for d in self.drives]
-            self._commands = 0
-            self._after = False
-            self.sync_bus.send(self._sync_frame)
-            # Every drive took the SYNC and joint_can published this period's joint state.
-            self.wait(lambda: all(d.syncs > n for d, n in zip(self.drives, syncs))
-                      and self._fresh("js", now), "joint state after the SYNC")
+            for bus in self.buses:
+                bus.sync()
+            self.wait(lambda: all(d.rpdos > n for d, n in zip(self.drives, rpdos)),
+                      "command at every drive after the SYNC")
+            # The cycle's topics: joint_commands is the last of its cycle (reliable;
+            # publication order is kept), joint_states (best effort) follows it.
+            self.wait(lambda: self._fresh("command", now), "command of this period")
+            self._publish_clock(now + self.dt_ns)  # the stack takes it while the plant steps
             if p.released:
-                self.wait(lambda: self._cycle_done(now, rpdos),
-                          "command for this period's joint state")
-                wrenches = {s: self._wrench(s) for s in sending}
+                wrenches = {s: self._wrench(s) for s in sending if self._fresh_wrench(s, now)}
                 fresh = not self.stopped and self._fresh("gamma", now)
                 gamma = np.array(self.last["gamma"].effort) if fresh else np.zeros(7)
                 padded = np.zeros((len(self.config.sensors), 7))
@@ -314,63 +392,57 @@ class LockstepGraph:
                     if row is not None and _stamp_ns(row) == now:
                         padded[i, :len(row.effort)] = row.effort
                 metrics.add(p, wrenches, gamma, padded, self._applied)
-            # 3. the plant advances; the clock too
+            # 3. the plant advances
             p.advance(self._applied.copy())
-            self._publish_clock(self._now + self.dt_ns)
-        events = self.node("fusion").fusion.events if p.released else []
-        return metrics.result(p, self.config, self.seed, events)
+        self.wait(lambda: self._fresh("js", now), "joint state of the last period")
+        end = time.monotonic() + 0.2  # what else is in flight (the bag's subscriptions)
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+        return metrics.result(p, self.config, self.seed, [])
 
-    def _cycle_done(self, now: int, rpdos: list[int]) -> bool:
-        """This period's command is at every drive: the PD bridge's command that
-        followed the reference (or, in the safe state, its hold) is what each
-        drive will apply at the next SYNC (``joint_can`` may skip an older one)."""
-        if not self._after:
-            return False
-        expected = self._expected
-        return all(d.rpdos > n and d.pending_torque == expected[j]
-                   for j, (d, n) in enumerate(zip(self.drives, rpdos)))
-
-    def _on_command(self, msg: JointState) -> None:
-        self.last["command"] = msg
-        if _stamp_ns(msg) == self._now:
-            self._commands += 1
-            # Delivery is in publication order: a command after this period's
-            # reference (or after safety/stop) is the PD bridge's last word.
-            if (self._fresh("reference", self._now) and not self.stopped) or self.stopped:
-                self._after = True
-                # What joint_can makes of it (its own stage): clip, then ‰ (its RPDO).
-                stage = self.node("joint_can").stage
-                self._expected = [int(v) for v in stage.permille(
-                    stage.limit(np.array(msg.effort)))]
+    def result_events(self) -> list[tuple[float, str]]:
+        return list(self.events)
 
     def _on_safety(self, msg: Bool) -> None:
         self.stopped = bool(msg.data)
 
+    def _on_event(self, msg: String) -> None:
+        """``fusion/events``: ``"<t> s: <text>"`` (t on the simulated clock)."""
+        t, _, text = msg.data.partition(" s: ")
+        try:
+            self.events.append((float(t), text))
+        except ValueError:
+            self.events.append((float("nan"), msg.data))
+
     def _fresh(self, key: str, now: int) -> bool:
         msg = self.last[key]
+        return msg is not None and _stamp_ns(msg) == now
+
+    def _fresh_wrench(self, sensor: str, now: int) -> bool:
+        msg = self.wrenches[sensor]
         return msg is not None and _stamp_ns(msg) == now
 
     def _wrench(self, sensor: str) -> np.ndarray:
         w = self.wrenches[sensor].wrench
         return np.array([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z])
 
-    def close(self) -> None:
-        for node in reversed(self.nodes):
-            self.executor.remove_node(node)
-            node.destroy_node()
-        self.nodes.clear()
-        sim = getattr(self, "sim", None)
-        if sim is not None:
-            self.executor.remove_node(sim)
-            sim.destroy_node()
+    def close(self) -> int | None:
+        """Stop the stack (its drives off first), then the devices (idempotent).
+
+        :returns: the stack process's exit status (None: none, or killed).
+        """
+        code = None
+        if self.stack is not None:
+            code = self.stack.close()
+            self.stack = None
+        if self.sim is not None:
+            self.executor.remove_node(self.sim)
+            self.sim.destroy_node()
             self.sim = None
         self.executor.shutdown()
-        if self.drive_bus is not None:
-            self.drive_bus.close()
-            self.drive_bus = None
-        if self.sync_bus is not None:
-            self.sync_bus.shutdown()
-            self.sync_bus = None
+        for bus in self.buses:
+            bus.close()
+        self.buses.clear()
         for box in self.boxes.values():
             box.__exit__(None, None, None)
         self.boxes.clear()
@@ -378,24 +450,28 @@ class LockstepGraph:
         if self.writer is not None:
             self.writer.close()
             self.writer = None
+        return code
 
 
 def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, seed: int,
                     segments: int = 16, record: bool = False, bag: str | Path | None = None,
                     faults: Sequence[Fault] = (), detach: bool = False,
                     fault_compensation: bool = True, realtime: bool = False) -> TrialResult:
-    """One trial through the node graph, lock-step (see the module docstring).
+    """One trial through the composed stack in its own process, lock-step (see the
+    module docstring).
 
     :param bag: record the arm's topics (and ``/clock``) into this new bag directory.
     :param faults: sensors unplugged for a while: their boxes stop sending.
     :param realtime: pace the periods to the wall clock (1 kHz at most; the
-        results are the same, the graph only waits).
+        results are the same, the stack only waits).
+    :raises LockstepError: when the stack's process does not come up or stops answering.
     """
     graph = LockstepGraph(models, params, config, seed, segments, record, bag=bag,
                           faults=faults, detach=detach, fault_compensation=fault_compensation,
                           realtime=realtime)
     try:
-        return graph.run()
+        result = graph.run()
     finally:
         graph.close()
-
+    result.events = graph.result_events()
+    return result

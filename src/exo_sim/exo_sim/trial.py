@@ -374,12 +374,7 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
     for k in range(p.steps):
         p.measure()
         readings = p.delivered()
-        if k < rest:  # braked: the drives report (joint_can decodes), nothing is commanded
-            drives.feedback(p.encoder_counts())
-            cycle.rest(readings)
-            p.advance(zero)
-            continue
-        if k == rest:
+        if k == rest:  # the brakes release on tared sensors (zero torque until then)
             cycle.tare()
             p.released = True
         applied = drives.applied()
@@ -387,7 +382,8 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
         wrenches = {s: cycle.sample(s, stamp, r).copy() for s, r in readings.items()}
         q, dq = drives.feedback(p.encoder_counts())
         drives.command(cycle.step(stamp, q, dq))
-        metrics.add(p, wrenches, zero if cycle.gamma is None else cycle.gamma,
-                    cycle.sensor_torques, applied)
+        if p.released:
+            metrics.add(p, wrenches, zero if cycle.gamma is None else cycle.gamma,
+                        cycle.sensor_torques, applied)
         p.advance(applied)
     return metrics.result(p, config, seed, cycle.fusion.fusion.events)

@@ -28,14 +28,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
+from exo_bag import (BagError, BagReader, BagWriter, CorruptBagError, MissingTopicsError,
+                     cdr_bytes, type_name_of)
 from exo_bringup.cycle import ControlCycle
 from exo_fusion.kinematics import ArmKinematics, joint_vector
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
 from exo_fusion.sensors import SENSOR_NAMES
-
-from .bag import (BagError, BagReader, BagWriter, CorruptBagError, MissingTopicsError,
-                  cdr_bytes, type_name_of)
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
@@ -98,6 +97,7 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
     """
     arm = ArmKinematics()
     cycle = ControlCycle.build(config, values, arm)
+    cycle.assume_tared()  # the recorded wrenches are the F/T nodes' tared ones
     with BagReader(bag) as reader:
         ns = find_namespace(reader, namespace)
         inputs = {f"{ns}/joint_states": JOINT_STATE}
