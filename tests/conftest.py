@@ -14,10 +14,19 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from hypothesis import settings  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
-settings.register_profile("ci", deadline=None, max_examples=200)
-settings.load_profile("ci")
+# Hypothesis profiles. "ci" (the default) is derandomized (the same examples
+# every run, no example database), so a CI failure reproduces locally; the
+# fuzz tests take shares of max_examples (tests/strategies.py: examples()).
+# "long" is the long fuzz run, random and with the database in .hypothesis/
+# (a failure found once is replayed first next time):
+#   HYPOTHESIS_PROFILE=long .venv/bin/python -m pytest tests/test_fuzz_*.py
+settings.register_profile("ci", deadline=None, max_examples=200, derandomize=True,
+                          print_blob=True, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("long", deadline=None, max_examples=20000,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"

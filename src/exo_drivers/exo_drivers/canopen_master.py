@@ -581,7 +581,7 @@ class CiA402Master:
         """TPDO2 is not mapped (the drives' velocity is derived from position): a
         frame on its COB-ID is no part of the cycle. One of the velocity layout's
         length (e.g. a drive that kept its own mapping) is ignored, any other is
-        counted in ``rejected_frames`` (the model of ``tools/fuzz.py``)."""
+        counted in ``rejected_frames`` (the model of ``tests/test_fuzz_can.py``)."""
         if len(data) != self._tpdo2.size:
             self._count("rejected_frames")
 
