@@ -30,11 +30,10 @@ from collections.abc import Callable
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from exo_core.names import SENSORS
 from exo_fusion.kalman import KalmanFusion
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.params import validate
-
-SENSORS = ("upper", "lower", "wrist")
 
 
 def run(argv: list[str] | None = None) -> dict:

@@ -30,6 +30,7 @@ from hypothesis.strategies import SearchStrategy
 
 from exo_drivers import cia402
 from exo_drivers.cia402 import State
+from exo_drivers.ft_sensor_params import parameter_table
 from exo_drivers.rdt import MAX_RECORDS_PER_DATAGRAM, RECORD_SIZE, REQUEST_HEADER, encode_record
 
 REPO = Path(__file__).resolve().parents[1]
@@ -260,11 +261,11 @@ ros_values = st.one_of(
 
 
 def near_valid(spec: Any) -> SearchStrategy[Any]:
-    """A value of about the right shape for a contract parameter: the right
-    length with values about the default, log-uniform or at the edges,
-    off-by-one lengths, ints and strings for doubles, sensor sets with
-    unknown or repeated names."""
-    from exo_fusion.sensors import SENSOR_NAMES
+    """A value of about the right shape for a contract parameter (an
+    :class:`exo_core.params.Param`): the right length with values about the
+    default, log-uniform or at the edges, off-by-one lengths, ints and strings
+    for doubles, sensor sets with unknown or repeated names."""
+    from exo_core.names import SENSORS
 
     if spec.kind == "double":
         return st.one_of(log_uniform(-5.5, -0.5), edge_floats)
@@ -278,7 +279,7 @@ def near_valid(spec: Any) -> SearchStrategy[Any]:
             st.one_of(log_uniform(-30, 9), log_uniform(-30, 9), odd), min_size=n, max_size=n))
         return st.one_of(about_default, anywhere)
     if spec.kind == "string_array":
-        names = st.sampled_from(list(SENSOR_NAMES) + ["elbow", "", "Wrist"])
+        names = st.sampled_from(list(SENSORS) + ["elbow", "", "Wrist"])
         return st.lists(st.one_of(names, st.just(3)), max_size=4)
     if spec.kind == "string":
         return st.sampled_from(list(spec.choices or ()) + ["", "Time_varying", "x"])
@@ -290,10 +291,11 @@ def changes(draw: st.DrawFn) -> dict[str, Any]:
     """A parameter change: near-valid (at times arbitrary) values of 1-4
     contract parameters; at times the same magnitude for every variance
     (where the filters' numerical limits are) and a name outside the contract."""
-    from exo_fusion.params import SPECS
+    from exo_fusion.params import PARAMETERS
 
-    names = draw(st.lists(st.sampled_from(list(SPECS)), min_size=1, max_size=4, unique=True))
-    out = {n: draw(anything if draw(st.integers(0, 4)) == 0 else near_valid(SPECS[n]))
+    names = draw(st.lists(st.sampled_from(list(PARAMETERS)), min_size=1, max_size=4,
+                          unique=True))
+    out = {n: draw(anything if draw(st.integers(0, 4)) == 0 else near_valid(PARAMETERS[n]))
            for n in names}
     if draw(st.booleans()):
         scale = draw(log_uniform(-30, 6))
@@ -358,6 +360,34 @@ _JOINT_CAN_STRINGS = ("", "can0=1,2", "can0=1,2,3,4,5,6,7", "x=", "=1", "a=b", "
                       "can0=0", "can0=128", "shoulder_abduction", "ws://127.0.0.1:1/?a=b=1,2")
 
 
+def bound_points(param: Any, other_type: bool = True) -> list[Any]:
+    """A bounded scalar number parameter's (an :class:`exo_core.params.Param`'s)
+    bounds, the values just inside and just past them (the next integer, the
+    next double), and (``other_type``) the same numbers as the other type of
+    number where they are whole (``1`` for a double, ``1.0`` for an integer).
+    None for any other parameter."""
+    if param.is_array or param.bounds is None or param.kind not in ("integer", "double"):
+        return []
+    low, high = param.bounds
+    if param.kind == "integer":
+        points: list[Any] = [int(low) - 1, int(low), int(low) + 1, int(high) - 1, int(high),
+                             int(high) + 1]
+    else:
+        low, high = float(low), float(high)
+        points = [math.nextafter(low, -math.inf), low, math.nextafter(low, math.inf),
+                  math.nextafter(high, -math.inf), high, math.nextafter(high, math.inf)]
+    if other_type:
+        points += [float(v) if param.kind == "integer" else int(v) for v in points
+                   if float(v).is_integer()]
+    return points
+
+
+def bound_edges(param: Any, other_type: bool = True) -> SearchStrategy[Any]:
+    """One of :func:`bound_points` (nothing for a parameter without them)."""
+    points = bound_points(param, other_type)
+    return st.sampled_from(points) if points else st.nothing()
+
+
 def _of_type(sample: Any) -> SearchStrategy[Any]:
     """Values of ``sample``'s ROS type (rclpy lets no other type through the descriptors)."""
     if isinstance(sample, bool):
@@ -373,24 +403,42 @@ def _of_type(sample: Any) -> SearchStrategy[Any]:
 @st.composite
 def joint_can_values(draw: st.DrawFn) -> dict[str, Any]:
     """1-4 of joint_can's parameters with values of their declared types:
-    right, wrong and empty lengths, NaN, inf, extremes."""
+    right, wrong and empty lengths, NaN, inf, extremes, at and just past the
+    bounds; at times both heartbeat times, in range and close (the timeout
+    must be the longer)."""
     from exo_drivers.joint_can_params import PARAMETERS
 
     values: dict[str, Any] = {}
     for name in draw(st.lists(st.sampled_from(list(PARAMETERS)), min_size=1, max_size=4,
                               unique=True)):
-        default = PARAMETERS[name][0]
+        param = PARAMETERS[name]
+        default = param.default
         if isinstance(default, list):
             n = draw(st.sampled_from([0, 1, 6, 7, 7, 7, 8]))
             values[name] = draw(st.lists(_of_type(default[0]), min_size=n, max_size=n))
         else:
-            values[name] = draw(_of_type(default))
+            values[name] = draw(st.one_of(_of_type(default),
+                                          bound_edges(param, other_type=False)))
+    if draw(st.integers(0, 4)) == 0:
+        period = draw(st.one_of(st.sampled_from([0.01, 0.1, 10.0]), log_uniform(-2, 1)))
+        values["heartbeat_period"] = period
+        values["heartbeat_timeout"] = draw(st.one_of(
+            st.just(period), st.sampled_from([0.02, 0.35, 10.0, 30.0]), log_uniform(-1.7, 1.4)))
     return values
 
 
 #: ft_sensor's parameters, and one it does not have.
-FT_NAMES = ("sensor", "frame_id", "address", "port", "counts_per_force", "counts_per_torque",
-            "publish_rate", "rdt_sample_count", "tare_samples", "diagnostics_period", "other")
+FT_NAMES = (*parameter_table(), "other")
+
+
+@st.composite
+def ft_parameters(draw: st.DrawFn) -> tuple[str, Any]:
+    """(name, value) for ft_sensor: one of :data:`FT_NAMES` and any ROS value,
+    or a number at or just past one of the parameter's bounds."""
+    name = draw(st.sampled_from(FT_NAMES))
+    param = parameter_table().get(name)
+    edges = bound_edges(param) if param is not None else st.nothing()
+    return name, draw(st.one_of(ros_values, edges))
 
 #: The admittance and PD nodes' 7-vector parameters.
 VECTOR_PARAMETERS = ("velocity_limit", "stiffness", "damping", "torque_limit",
@@ -398,12 +446,16 @@ VECTOR_PARAMETERS = ("velocity_limit", "stiffness", "damping", "torque_limit",
 #: Seven finite positive doubles of any magnitude: a 7-vector parameter takes them.
 seven_positive = st.lists(st.one_of(log_uniform(-3, 3), log_uniform(-320, 308)), min_size=7,
                           max_size=7)
+#: Seven finite positive doubles but one: zero, a negative, NaN or inf, anywhere.
+seven_but_one = st.builds(lambda v, at, odd: v[:at] + [odd] + v[at + 1:], seven_positive,
+                          st.integers(0, 6),
+                          st.sampled_from([0.0, -0.0, -1.0, -5e-324, math.nan, math.inf]))
 #: What a double-array parameter can hold: any length, NaN, inf, huge, subnormal.
 double_arrays = st.one_of(
     st.lists(st.floats(), max_size=10),
     st.lists(st.sampled_from([0.0, -0.0, 5e-324, 1e308, math.inf, -1.0, math.nan, 1.0]),
              max_size=9),
-    seven_positive,
+    seven_positive, seven_but_one,
     st.builds(lambda v: array.array("d", v), st.lists(st.floats(), max_size=9)))
 
 

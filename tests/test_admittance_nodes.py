@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 
 from exo_admittance.admittance import FirstOrderAdmittance
 from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
-from exo_fusion.params import SPECS
+from exo_fusion.params import PARAMETERS as CONTRACT
 
 RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 START = np.array([0.2, 0.1, 0.3, 0.5, 0.0, -0.1, 0.0])
@@ -77,10 +77,10 @@ def test_admittance_follows_eq_16_from_the_measured_posture(adm):
     assert adm.wait(lambda: (adm.send(adm.js, position=START, velocity=[0] * 7),
                              adm.node._started)[1])
     # Near the torque that holds START (θ = aΓ), so no velocity limit is reached.
-    gain = np.array(SPECS["gain"].default)
+    gain = np.array(CONTRACT["gain"].default)
     torque = START / gain + np.array([0.02, -0.01, 0.01, 0.02, 0.005, 0.002, -0.002])
-    reference = FirstOrderAdmittance(SPECS["time_constant"].default, SPECS["gain"].default,
-                                     1e-3, position=START)
+    reference = FirstOrderAdmittance(CONTRACT["time_constant"].default,
+                                     CONTRACT["gain"].default, 1e-3, position=START)
     for k in range(30):
         adm.send(adm.torques, effort=torque)
         assert adm.wait(lambda: len(adm.received) > k)
@@ -166,11 +166,12 @@ def test_pd_bridge_restarted_into_a_stop_holds_where_the_arm_is():
     state and must hold the first measured posture, not the zero one."""
     from std_msgs.msg import Bool
 
-    from exo_admittance.nodes import SAFETY
+    from exo_core import topics
+    from exo_core.ros import qos
 
     h = Harness(PdBridgeNode, input_timeout=0.5)
     try:
-        stop = h.peer.create_publisher(Bool, "safety/stop", SAFETY)
+        stop = h.peer.create_publisher(Bool, topics.SAFETY_STOP, qos(topics.SAFETY))
         stop.publish(Bool(data=True))
         assert h.wait(lambda: h.node.stopped)
         h.send(h.js, position=START, velocity=[0] * 7)

@@ -263,6 +263,6 @@ def test_the_default_three_bus_layout_is_accepted_on_a_real_interface():
     from exo_drivers.joint_can_params import PARAMETERS
 
     # Constructing checks the load only; nothing is opened.
-    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(PARAMETERS["buses"][0]),
+    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(PARAMETERS["buses"].default),
                           interface="socketcan")
     assert master.bus_loads == pytest.approx({"can0": 0.745, "can1": 0.745, "can2": 0.285})

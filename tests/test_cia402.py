@@ -146,7 +146,7 @@ def test_bus_load_is_checked_per_bus():
 def test_default_layout_is_three_buses_within_90_percent_at_1_khz():
     from exo_drivers.joint_can_params import PARAMETERS
 
-    default = PARAMETERS["buses"][0]
+    default = PARAMETERS["buses"].default
     assert default == ["can0=1,2,3", "can1=4,5,6", "can2=7"]
     buses = parse_buses(default)
     assert sorted(n for b in buses for n in b.node_ids) == [1, 2, 3, 4, 5, 6, 7]

@@ -16,9 +16,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 
+from exo_core.params import table_values
 from exo_fusion.fusion_node import FusionNode, check_update
 from exo_fusion.kalman import KalmanFusion
-from exo_fusion.params import defaults, validate
+from exo_fusion.params import PARAMETERS, validate
 
 Q = np.array([0.3, 0.4, 0.2, 0.9, 0.1, -0.2, 0.1])  # a posture inside the limits [rad]
 WRENCH = {"upper": [2.0, -1.0, 3.0, 0.1, 0.0, -0.1], "lower": [1.0, 0.5, -2.0, 0.0, 0.05, 0.0],
@@ -74,7 +75,7 @@ def h():
 
 
 def test_fused_torque_is_the_pure_pipelines(h):
-    model = validate(defaults()).build()[0]
+    model = validate(table_values(PARAMETERS)).build()[0]
     reference = KalmanFusion(model, "time_varying")
     z = h.node.arm.sensor_torques(Q, model.sensors, [np.array(WRENCH[s]) for s in model.sensors])
     for k in range(5):
@@ -95,8 +96,8 @@ def test_infeasible_set_is_refused_and_the_old_one_kept(h):
 def test_a_new_set_takes_effect_next_cycle_and_the_state_carries_over(h):
     """The first output after the switch is one step of the new filter from the old Γ̂ and P
     (no restart from zero), exactly as the pure filter reconfigured in place."""
-    model_a = validate(defaults()).build()[0]
-    model_b = validate({**defaults(), "sensors": ["lower", "wrist"]}).build()[0]
+    model_a = validate(table_values(PARAMETERS)).build()[0]
+    model_b = validate({**table_values(PARAMETERS), "sensors": ["lower", "wrist"]}).build()[0]
     reference = KalmanFusion(model_a, "time_varying")
     z_a = h.node.arm.sensor_torques(Q, model_a.sensors, [np.array(WRENCH[s]) for s in model_a.sensors])
     z_b = h.node.arm.sensor_torques(Q, model_b.sensors, [np.array(WRENCH[s]) for s in model_b.sensors])
@@ -130,7 +131,7 @@ def test_bad_wrenches_are_not_used_and_reported(h, kind):
 
 
 def test_check_update_is_pure_and_names_the_problem():
-    current = defaults()
+    current = table_values(PARAMETERS)
     config, reason = check_update(current, {"sensors": ["upper", "lower"]})
     assert config is None and "wrist sensor is required" in reason
     config, reason = check_update(current, {"process_noise": [1.0] * 6})
@@ -145,12 +146,14 @@ def test_losing_the_wrist_stops_safely_until_reset():
     from std_msgs.msg import Bool
     from std_srvs.srv import Trigger
 
-    from exo_admittance.nodes import SAFETY
+    from exo_core import topics
+    from exo_core.ros import qos
 
     h = Harness(freeze_samples=0, recovery_time=0.0)
     try:
         stops: list[bool] = []
-        h.peer.create_subscription(Bool, "safety/stop", lambda m: stops.append(m.data), SAFETY)
+        h.peer.create_subscription(Bool, topics.SAFETY_STOP, lambda m: stops.append(m.data),
+                                   qos(topics.SAFETY))
         client = h.peer.create_client(Trigger, "fusion/reset")
         for k in range(3):
             h.cycle()
@@ -184,12 +187,14 @@ def test_losing_the_wrist_stops_safely_until_reset():
 def test_an_emergency_stop_from_any_node_latches_the_safe_state():
     from std_msgs.msg import Bool, String
 
-    from exo_admittance.nodes import SAFETY
+    from exo_core import topics
+    from exo_core.ros import qos
 
     h = Harness(freeze_samples=0)
     try:
         stops: list[bool] = []
-        h.peer.create_subscription(Bool, "safety/stop", lambda m: stops.append(m.data), SAFETY)
+        h.peer.create_subscription(Bool, topics.SAFETY_STOP, lambda m: stops.append(m.data),
+                                   qos(topics.SAFETY))
         estop = h.peer.create_publisher(String, "safety/emergency_stop", 10)
         h.cycle()
         assert h.wait(lambda: len(h.out) == 1)

@@ -1,5 +1,5 @@
 """Property tests of the parameters of the admittance and PD nodes (issue 7):
-``exo_admittance.nodes._vector_check``, and any ROS value for any declared
+``exo_admittance.stages.vector_check``, and any ROS value for any declared
 parameter of real ``admittance`` and ``pd_bridge`` nodes through
 ``set_parameters`` (descriptors, then the nodes' callbacks).
 
@@ -23,7 +23,9 @@ from hypothesis import Phase, find, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
 
-from exo_admittance.nodes import N, AdmittanceNode, PdBridgeNode, _vector_check
+from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
+from exo_admittance.stages import vector_check
+from exo_core.names import N_JOINTS
 from strategies import (
     VECTOR_PARAMETERS,
     anything,
@@ -38,15 +40,15 @@ pytestmark = timeout()  # pytest.ini's 300 s, scaled for a long run
 
 
 def check_vector_check(name: str, value: Any, positive: bool) -> bool:
-    """_vector_check gives None (7 finite doubles of the sign) or a reason naming the parameter.
+    """vector_check gives None (7 finite doubles of the sign) or a reason naming the parameter.
 
     :returns: whether it accepted the value.
     """
-    why = _vector_check(name, value, positive)
+    why = vector_check(name, value, positive)
     if why is None:
-        assert len(value) == N and all(isinstance(v, float) and math.isfinite(v)
+        assert len(value) == N_JOINTS and all(isinstance(v, float) and math.isfinite(v)
                                        and (v > 0 if positive else v >= 0) for v in value), \
-            f"_vector_check accepted {value!r}"
+            f"vector_check accepted {value!r}"
         return True
     assert isinstance(why, str) and name in why, f"reason does not name {name}: {why!r}"
     return False
@@ -60,9 +62,9 @@ def test_vector_check_of_any_value(name: str, value: Any) -> None:
 
 
 def test_vector_check_refuses_a_scalar_and_huge_integers() -> None:
-    assert "list of 7" in _vector_check("stiffness", 5.0)
-    assert "list of 7" in _vector_check("stiffness", None)
-    assert "finite doubles" in _vector_check("stiffness", [10**5000] + [1.0] * 6)
+    assert "list of 7" in vector_check("stiffness", 5.0)
+    assert "list of 7" in vector_check("stiffness", None)
+    assert "finite doubles" in vector_check("stiffness", [10**5000] + [1.0] * 6)
 
 
 # =========================================================================== the nodes

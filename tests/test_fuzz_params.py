@@ -23,38 +23,43 @@ from hypothesis import Phase, find, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
 
+from exo_core.names import N_JOINTS
+from exo_core.params import Param, table_values
 from exo_drivers import ft_sensor_node
-from exo_drivers.joint_can_params import N as JOINTS
+from exo_drivers.ft_sensor_params import parameter_table as ft_parameter_table
 from exo_drivers.joint_can_params import PARAMETERS as JOINT_CAN
 from exo_drivers.joint_can_params import validate_parameters as joint_can_validate
 from exo_fusion.fusion_node import check_update
 from exo_fusion.kalman import KalmanFusion
 from exo_fusion.params import (
     PARAMETERS,
-    SPECS,
     FusionConfig,
     ParameterError,
     check_value,
-    defaults,
     read_parameter_file,
     validate,
 )
 from exo_fusion.sensors import FusionError
 from strategies import (
-    FT_NAMES,
     anything,
+    bound_points,
     changes,
     examples,
+    ft_parameters,
     joint_can_values,
     near_valid,
     parameter_files,
-    ros_values,
     timeout,
 )
 
 pytestmark = timeout()  # pytest.ini's 300 s, scaled for a long run
 RECURSION_STEPS = 400  # time-varying steps an accepted configuration must survive
-specs = st.sampled_from(PARAMETERS)
+names = st.sampled_from(list(PARAMETERS))  # the contract's parameters, by name
+
+
+def defaults() -> dict[str, Any]:
+    """The contract's default values (fresh lists)."""
+    return table_values(PARAMETERS)
 
 
 def frozen(value: Any) -> bytes:
@@ -64,53 +69,62 @@ def frozen(value: Any) -> bytes:
 
 # =========================================================================== check_value
 
-def check_value_outcome(spec: Any, value: Any,
-                        check: Callable[[Any, Any], Any] = check_value) -> bool:
-    """check_value (or ``check``) returns a value that fits the spec, or a
-    ParameterError naming it.
+def check_value_outcome(name: str, value: Any,
+                        check: Callable[[str, Any], Any] = check_value) -> bool:
+    """check_value (or ``check``) returns a value that fits the parameter's
+    :class:`~exo_core.params.Param`, or a ParameterError naming it.
 
     :returns: whether it was accepted.
     """
+    spec = PARAMETERS[name]
     image = frozen(value)
     try:
-        out = check(spec, value)
+        out = check(name, value)
     except ParameterError as exc:
-        assert spec.name in str(exc), f"refusal of {spec.name} does not name it: {exc}"
+        assert name in str(exc), f"refusal of {name} does not name it: {exc}"
         return False
     finally:
         assert frozen(value) == image, "check_value changed its argument"
 
+    low, high = spec.bounds if spec.bounds is not None else (-math.inf, math.inf)
+
     def fits_number(v: Any) -> bool:
         return (isinstance(v, float) and math.isfinite(v) and not (spec.positive and v <= 0)
-                and not (spec.low is not None and v < spec.low)
-                and not (spec.high is not None and v > spec.high))
+                and low <= v <= high)
+
+    def fits_string(v: Any) -> bool:
+        return isinstance(v, str) and (not spec.choices or v in spec.choices)
+
+    def fits_length(v: list[Any]) -> bool:
+        return spec.length is None or len(v) == spec.length
 
     ok = {"bool": lambda: isinstance(out, bool),
-          "string": lambda: isinstance(out, str) and (not spec.choices or out in spec.choices),
-          "string_array": lambda: isinstance(out, list) and all(isinstance(v, str) for v in out),
+          "string": lambda: fits_string(out),
+          "string_array": lambda: isinstance(out, list) and all(fits_string(v) for v in out)
+          and fits_length(out),
           "double": lambda: fits_number(out),
           "double_array": lambda: isinstance(out, list) and all(fits_number(v) for v in out)
-          and (spec.length is None or len(out) == spec.length)}[spec.kind]()
-    assert ok, f"check_value accepted {value!r:.300} for {spec.name} as {out!r}"
+          and fits_length(out)}[spec.kind]()
+    assert ok, f"check_value accepted {value!r:.300} for {name} as {out!r}"
     return True
 
 
-@given(specs, anything)
-def test_check_value_of_anything_refuses_clearly_or_fits_the_spec(spec: Any, value: Any) -> None:
-    check_value_outcome(spec, value)
+@given(names, anything)
+def test_check_value_of_anything_refuses_clearly_or_fits_the_spec(name: str, value: Any) -> None:
+    check_value_outcome(name, value)
 
 
 @given(st.data())
 def test_check_value_of_near_valid_values(data: st.DataObject) -> None:
-    spec = data.draw(specs)
-    check_value_outcome(spec, data.draw(near_valid(spec), label="value"))
+    name = data.draw(names)
+    check_value_outcome(name, data.draw(near_valid(PARAMETERS[name]), label="value"))
 
 
 def test_check_value_refuses_a_5000_digit_integer_without_crashing() -> None:
     """Found by fuzzing: quoting the value raised ValueError (no decimal repr)."""
-    for spec in PARAMETERS:
-        with pytest.raises(ParameterError, match=spec.name.replace(".", r"\.")):
-            check_value(spec, 10**5000)
+    for name in PARAMETERS:
+        with pytest.raises(ParameterError, match=name.replace(".", r"\.")):
+            check_value(name, 10**5000)
 
 
 @pytest.mark.parametrize("name, value", [("sample_period", 1.0), ("noise.upper", [1.0] * 4),
@@ -118,7 +132,7 @@ def test_check_value_refuses_a_5000_digit_integer_without_crashing() -> None:
 def test_the_oracle_sees_a_value_out_of_the_spec(name: str, value: Any) -> None:
     """The oracle can fail: a check that takes any value is reported."""
     with pytest.raises(AssertionError, match="check_value accepted"):
-        check_value_outcome(SPECS[name], value, check=lambda spec, v: v)
+        check_value_outcome(name, value, check=lambda _, v: v)
 
 
 # =========================================================================== check_update
@@ -140,10 +154,10 @@ def check_update_outcome(change: Mapping[str, Any],
     assert (frozen(current), frozen(change)) == images, "check_update changed its arguments"
     if config is None:
         assert isinstance(reason, str) and reason, f"refused without a reason: {reason!r}"
-        named = [k for k in change if k in SPECS]
+        named = [k for k in change if k in PARAMETERS]
         if len(named) == 1:
             try:
-                check_value(SPECS[named[0]], change[named[0]])
+                check_value(named[0], change[named[0]])
             except FusionError:
                 assert named[0] in reason, f"reason does not name {named[0]}: {reason}"
         return False
@@ -204,7 +218,7 @@ def check_validate_outcome(values: Mapping[str, Any]) -> bool:
 
 
 @given(st.one_of(
-    st.dictionaries(st.sampled_from(list(SPECS) + ["other", "noise"]), anything, max_size=5),
+    st.dictionaries(st.sampled_from(list(PARAMETERS) + ["other", "noise"]), anything, max_size=5),
     changes(), changes().map(lambda c: {**defaults(), **c})))
 def test_validate_of_any_mapping(values: dict[str, Any]) -> None:
     check_validate_outcome(values)
@@ -258,7 +272,9 @@ def test_read_parameter_file_refuses_recursive_aliases_and_huge_numbers(
 
 def check_joint_can_values(values: Mapping[str, Any]) -> bool:
     """joint_can's validate_parameters gives a reason string, or None only
-    for values within the declared lengths and bounds.
+    for values within the declared lengths and bounds (seven joints, each
+    joint name once, directions +1 or -1, a heartbeat timeout longer than the
+    period).
 
     :returns: whether they were accepted.
     """
@@ -267,16 +283,22 @@ def check_joint_can_values(values: Mapping[str, Any]) -> bool:
         assert isinstance(why, str) and why, f"validate_parameters returned {why!r}"
         return False
     for name, value in values.items():
-        default, _, _, bounds = JOINT_CAN[name]
-        items = value if isinstance(default, list) else [value]
-        if isinstance(default, list) and name not in ("buses",):
-            assert len(value) == JOINTS, f"accepted {len(value)} values for {name}"
+        param = JOINT_CAN[name]
+        items = value if param.is_array else [value]
+        if param.is_array and name != "buses":
+            assert len(value) == N_JOINTS, f"accepted {len(value)} values for {name}"
         for v in items:
             assert not (isinstance(v, float) and not math.isfinite(v)), f"accepted {name} = {v}"
-            if bounds is not None:
-                assert bounds[0] <= v <= bounds[1], f"accepted {name} = {v} outside {bounds}"
+            if param.bounds is not None:
+                assert param.bounds[0] <= v <= param.bounds[1], \
+                    f"accepted {name} = {v} outside {param.bounds}"
         if name == "direction":
             assert all(v in (1, -1) for v in value), f"accepted direction {value}"
+        if name == "joint_names":
+            assert len(set(value)) == N_JOINTS, f"accepted joint_names {value}"
+    if "heartbeat_timeout" in values and "heartbeat_period" in values:
+        assert values["heartbeat_timeout"] > values["heartbeat_period"], \
+            f"accepted a heartbeat_timeout not above heartbeat_period: {values}"
     return True
 
 
@@ -287,16 +309,47 @@ def test_joint_can_validate_parameters_of_declared_types(values: dict[str, Any])
     check_joint_can_values(values)
 
 
+#: ft_sensor's parameter table (the checks are the same for every sensor).
+FT_TABLE = ft_parameter_table()
+#: What a value of each ROS type is, as exo_core.params documents it: a bool is
+#: no integer, and a double takes no integer (a YAML ``40`` is one).
+ROS_TYPES: dict[str, Callable[[Any], bool]] = {
+    "bool": lambda v: isinstance(v, bool),
+    "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+    "double": lambda v: isinstance(v, float),
+    "string": lambda v: isinstance(v, str)}
+#: What the table's rules (:class:`exo_core.params.Rule`) ask, by their documented text.
+FT_RULES: dict[str, Callable[[Any], bool]] = {
+    "not empty": lambda v: bool(v.strip()),
+    "> 0, finite": lambda v: math.isfinite(v) and v > 0}
+
+
+def param_refusal(param: Param, value: Any) -> bool:
+    """Whether a scalar parameter's documented contract refuses ``value``: the
+    default's ROS type, then for a number finiteness (when bounded or
+    positive), > 0 (``positive``) and the inclusive ``bounds``, for a string
+    the ``choices``, then the rule."""
+    assert not param.is_array, "this oracle models scalar parameters only"
+    if not ROS_TYPES[param.kind](value):
+        return True
+    if param.kind in ("integer", "double"):
+        if (param.bounds is not None or param.positive) and not math.isfinite(value):
+            return True
+        if param.positive and not value > 0:
+            return True
+        if param.bounds is not None and not param.bounds[0] <= value <= param.bounds[1]:
+            return True
+    if param.choices is not None and value not in param.choices:
+        return True
+    if param.rule is not None:
+        assert param.rule.text in FT_RULES, f"no model of the rule {param.rule.text!r}"
+        return not FT_RULES[param.rule.text](value)
+    return False
+
+
 def ft_refusal(name: str, value: Any) -> bool:
-    """Whether ft_sensor must refuse ``name`` = ``value`` (its documented rules)."""
-    if name == "sensor":
-        return value not in ft_sensor_node.SENSORS
-    if name in ("frame_id", "address"):
-        return not isinstance(value, str) or not value.strip()
-    if name in ("counts_per_force", "counts_per_torque", "publish_rate", "diagnostics_period"):
-        return isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or not value > 0
-    return False  # other names (and the integer ones, bounded by their descriptors) pass
+    """Whether ft_sensor must refuse ``name`` = ``value`` (its table; other names pass)."""
+    return name in FT_TABLE and param_refusal(FT_TABLE[name], value)
 
 
 def check_ft_parameter(name: str, value: Any) -> bool:
@@ -313,9 +366,46 @@ def check_ft_parameter(name: str, value: Any) -> bool:
     return bool(result.successful)
 
 
-@given(st.sampled_from(FT_NAMES), ros_values)
-def test_ft_sensor_validate_parameters_of_any_ros_value(name: str, value: Any) -> None:
-    check_ft_parameter(name, value)
+@given(ft_parameters())
+def test_ft_sensor_validate_parameters_of_any_ros_value(name_value: tuple[str, Any]) -> None:
+    """Any ROS value, and numbers at and just past the bounds (either type)."""
+    check_ft_parameter(*name_value)
+
+
+@pytest.mark.parametrize("name, value, refused", [
+    ("port", [], True), ("port", 0, True), ("port", 65536, True), ("port", 8.0, True),
+    ("port", True, True), ("port", 49152, False),
+    ("publish_rate", 0.5, True), ("publish_rate", 1000, True), ("publish_rate", math.nan, True),
+    ("publish_rate", 10_000.0, False),
+    ("counts_per_force", 40, True), ("counts_per_force", math.inf, True),
+    ("counts_per_force", -1.0, True), ("counts_per_force", 1e-9, False),
+    ("tare_samples", 0, True), ("rdt_sample_count", -1, True), ("rdt_sample_count", 0, False),
+    ("frame_id", " ", True), ("frame_id", 3, True), ("address", "box", False),
+    ("sensor", "elbow", True), ("sensor", "upper", False), ("other", [], False)])
+def test_the_ft_oracle_and_the_node_agree_on_documented_values(name: str, value: Any,
+                                                               refused: bool) -> None:
+    """The oracle can fail (it is no model of ``accept everything``), and the
+    documented limits are the table's: wrong types, out-of-range scalars."""
+    assert ft_refusal(name, value) is refused
+    assert check_ft_parameter(name, value) is not refused
+
+
+def test_every_bound_is_where_the_table_says() -> None:
+    """At, just inside and just past each bound of every bounded scalar of
+    ft_sensor and joint_can (of either type of number for ft_sensor): refused
+    exactly where the table's bounds say."""
+    checked = {"ft_sensor": 0, "joint_can": 0}
+    for name, param in FT_TABLE.items():
+        for value in bound_points(param):
+            check_ft_parameter(name, value)
+            checked["ft_sensor"] += 1
+    for name, param in JOINT_CAN.items():
+        for value in bound_points(param, other_type=False):
+            refused = joint_can_validate({name: value}) is not None
+            assert refused is param_refusal(param, value), \
+                f"joint_can {name} = {value!r} {'refused' if refused else 'accepted'}"
+            checked["joint_can"] += 1
+    assert all(checked.values()), f"no bound checked: {checked}"
 
 
 # =========================================================================== reach
@@ -329,14 +419,13 @@ _FIND = settings(max_examples=3000, phases=[Phase.generate], database=None)
 def test_the_strategies_reach_both_outcomes(tmp_path: Path, name: str, accepted: bool) -> None:
     """No property above is vacuous: each one's inputs are accepted and refused."""
     outcome = {
-        "check_value": (specs.flatmap(lambda s: st.tuples(st.just(s), near_valid(s))),
+        "check_value": (names.flatmap(lambda n: st.tuples(st.just(n), near_valid(PARAMETERS[n]))),
                         lambda sv: check_value_outcome(*sv)),
         "check_update": (changes(), check_update_outcome),
         "validate": (changes().map(lambda c: {**defaults(), **c}), check_validate_outcome),
         "parameter_file": (parameter_files, lambda t: check_parameter_file(t, tmp_path)),
         "joint_can": (joint_can_values(), check_joint_can_values),
-        "ft_sensor": (st.tuples(st.sampled_from(FT_NAMES), ros_values),
-                      lambda nv: check_ft_parameter(*nv)),
+        "ft_sensor": (ft_parameters(), lambda nv: check_ft_parameter(*nv)),
     }
     strategy, check = outcome[name]
     find(strategy, lambda v: check(v) is accepted, settings=_FIND)

@@ -19,9 +19,12 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from can_helpers import NODE_IDS, drives, start_emulators, unique_buses
+from exo_core import names
 from exo_drivers.cia402 import JointScaling
 from exo_drivers.joint_can_node import JointCanNode
-from exo_drivers.joint_can_params import JOINT_NAMES, validate_parameters
+from exo_drivers.joint_can_params import validate_parameters
+
+JOINT_NAMES = list(names.JOINT_NAMES)
 
 COUNTS_PER_RAD = 1000.0
 GEAR = 50.0

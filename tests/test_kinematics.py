@@ -8,8 +8,9 @@ import pinocchio as pin
 import pytest
 
 from conftest import random_posture
+from exo_core.names import SENSORS
 from exo_fusion.kinematics import wrench_to_spatial
-from exo_fusion.sensors import DEFAULT_SENSOR_DOFS, SENSOR_NAMES
+from exo_fusion.sensors import DEFAULT_SENSOR_DOFS
 
 SETS = [("upper", "lower", "wrist"), ("lower", "wrist"), ("upper", "wrist")]
 
@@ -27,7 +28,7 @@ def test_adjoint_matches_pinocchio_force_action(arm, rng):
                                    atol=1e-12)
 
 
-@pytest.mark.parametrize("sensor", SENSOR_NAMES)
+@pytest.mark.parametrize("sensor", SENSORS)
 def test_spatial_form_equals_body_jacobian_form(arm, rng, sensor):
     for _ in range(50):
         q = random_posture(arm, rng)
@@ -38,7 +39,7 @@ def test_spatial_form_equals_body_jacobian_form(arm, rng, sensor):
         np.testing.assert_allclose(gamma, (body.T @ wrench)[:n], atol=1e-10)
 
 
-@pytest.mark.parametrize("sensor", SENSOR_NAMES)
+@pytest.mark.parametrize("sensor", SENSORS)
 def test_virtual_work_by_finite_differences(arm, rng, sensor):
     """⟨F_b, δx_b⟩ = ⟨Γ, δθ⟩, with δx_b = log(g(θ)⁻¹ g(θ + δθ)) from forward kinematics only."""
     fid = arm.frame_ids[sensor]
@@ -91,7 +92,7 @@ def test_stacked_and_padded_layouts_agree_with_the_literal_form(arm, rng, sensor
                                z[:DEFAULT_SENSOR_DOFS[sensors[0]]], atol=1e-12)
 
 
-@pytest.mark.parametrize("sensor", SENSOR_NAMES)
+@pytest.mark.parametrize("sensor", SENSORS)
 def test_power_is_the_same_in_every_frame(arm, rng, sensor):
     """⟨F_sp, v_sp⟩ = ⟨F_b, v_b⟩ = ⟨Γ_s, θ̇⟩ (eq. 27's integrand)."""
     for _ in range(20):
@@ -122,7 +123,7 @@ def test_twist_matches_finite_difference_of_the_pose(arm, rng):
 
 
 def test_joint_vector_orders_and_keeps_the_last_good_values(arm):
-    from exo_fusion.kinematics import joint_vector
+    from exo_core.names import joint_vector
 
     names = list(arm.joint_names)
     index = {n: j for j, n in enumerate(names)}

@@ -66,7 +66,7 @@ def test_emulate_points_the_drivers_at_the_twin():
     assert can["command_timeout"] == PROCESS_TWIN_OVERRIDES["joint_can"]["command_timeout"]
     assert by_name["pd_bridge"]["gravity_compensation"] is False  # the twin is weightless
     assert plan.twin is not None
-    assert plan.twin[1:] == ("-m", "exo_tools.cli", "twin", plan.params, "--namespace", "right",
+    assert plan.twin[1:] == ("-m", "exo_bringup.twin", plan.params, "--namespace", "right",
                              "--port-base", "30000")
     default = arm_plan(CONFIG / "config_b.yaml", "left", emulate=True)
     assert default.twin[-1] == "27200"  # the namespace's own base, spelt out for both sides
@@ -235,7 +235,7 @@ def test_arm_launch_with_emulate_starts_the_twin_then_the_nodes():
               emulate="true", port_base="30000")
     (twin,) = v.processes
     cmd = [v.launch.utilities.perform_substitutions(v.context, part) for part in twin.cmd]
-    assert cmd[1:] == ["-m", "exo_tools.cli", "twin", str((CONFIG / "config_b.yaml").resolve()),
+    assert cmd[1:] == ["-m", "exo_bringup.twin", str((CONFIG / "config_b.yaml").resolve()),
                        "--namespace", "right", "--port-base", "30000"]
     assert not v.nodes  # the drivers wait for the twin's ready line
     v.twin_ready()

@@ -9,12 +9,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from conftest import CONFIG
+from exo_core.params import table_values
 from exo_fusion.params import (
     PARAMETERS,
-    SPECS,
     ParameterError,
     check_value,
-    defaults,
     load_config,
     read_parameter_file,
     validate,
@@ -32,16 +31,16 @@ def test_shipped_files_load(name, sensors):
 
 def test_embedded_defaults_are_config_a():
     from_file = read_parameter_file(CONFIG / "config_a.yaml")
-    assert set(from_file) == set(SPECS)
-    for name, value in defaults().items():
+    assert set(from_file) == set(PARAMETERS)
+    for name, value in table_values(PARAMETERS).items():
         assert from_file[name] == pytest.approx(value) if isinstance(value, list) \
             and value and isinstance(value[0], float) else from_file[name] == value
 
 
 def test_every_parameter_is_documented():
-    for spec in PARAMETERS:
-        assert spec.description and spec.kind
-        assert check_value(spec, spec.default) == spec.default
+    for name, param in PARAMETERS.items():
+        assert param.description and param.kind
+        assert check_value(name, param.default) == param.default
 
 
 @pytest.mark.parametrize("values, message", [
@@ -69,7 +68,7 @@ def test_bad_values_are_refused_with_the_parameter_name(values, message):
 def test_unknown_names_are_ignored_and_partial_sets_take_defaults():
     config = validate({"sensors": ["wrist", "upper"], "can_channel": "can0"})
     assert config.sensors == ("upper", "wrist")
-    assert config.process_noise == tuple(SPECS["process_noise"].default)
+    assert config.process_noise == tuple(PARAMETERS["process_noise"].default)
 
 
 def test_exponent_floats_read_as_ros_reads_them(tmp_path):
@@ -120,9 +119,9 @@ values = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=
                                                            st.integers()), max_size=8))
 
 
-@given(st.sampled_from(PARAMETERS), values)
-def test_any_value_is_accepted_or_refused_with_parameter_error(spec, value):
+@given(st.sampled_from(list(PARAMETERS)), values)
+def test_any_value_is_accepted_or_refused_with_parameter_error(name, value):
     try:
-        check_value(spec, value)
+        check_value(name, value)
     except ParameterError as exc:
-        assert spec.name in str(exc)
+        assert name in str(exc)

@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from conftest import CONFIG, free_port_base
 from exo_bringup.launch_plan import arm_plan
 from exo_bringup.twin import TwinProcess
-from exo_drivers.shutdown import StopOnSignals
+from exo_core.shutdown import StopOnSignals
 from ros_processes import Probe, Process, assert_clean_exit, console_script
 
 SIGNALS = [pytest.param(signal.SIGINT, id="SIGINT"), pytest.param(signal.SIGTERM, id="SIGTERM")]
@@ -202,7 +202,7 @@ def test_a_signal_during_start_up_interrupts_it(sig):
     """run_node while the node is being built (a device that does not answer): the
     signal interrupts the wait, and the process still ends with status 0, quietly."""
     code = ("import sys, time\n"
-            "from exo_drivers.executor import run_node\n"
+            "from exo_core.executor import run_node\n"
             "def hangs():\n"
             "    print('building', file=sys.stderr, flush=True)\n"
             "    time.sleep(60)\n"

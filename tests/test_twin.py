@@ -23,7 +23,7 @@ from exo_drivers.cia402 import State, joint_scalings
 from exo_drivers.joint_can_params import PARAMETERS
 from exo_drivers.netft import NetFTClient
 
-DEFAULTS = {k: v[0] for k, v in PARAMETERS.items()}
+DEFAULTS = {k: p.default for k, p in PARAMETERS.items()}
 PARAMS = CONFIG / "config_a.yaml"
 
 

@@ -7,15 +7,16 @@
   <maintainer email="exo-ul8-stack@users.noreply.github.com">EXO-UL8 stack maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>exo_core</exec_depend>
   <exec_depend>exo_drivers</exec_depend>
   <exec_depend>exo_fusion</exec_depend>
   <exec_depend>exo_admittance</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

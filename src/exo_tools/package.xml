@@ -7,9 +7,10 @@
   <maintainer email="exo-ul8-stack@users.noreply.github.com">EXO-UL8 stack maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>exo_core</exec_depend>
   <exec_depend>exo_bag</exec_depend>
+  <exec_depend>exo_drivers</exec_depend>
   <exec_depend>exo_fusion</exec_depend>
-  <exec_depend>exo_admittance</exec_depend>
   <exec_depend>exo_bringup</exec_depend>
   <exec_depend>exo_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>

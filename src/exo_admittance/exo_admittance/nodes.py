@@ -16,53 +16,26 @@
 
 from __future__ import annotations
 
-import array
-import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from exo_drivers.executor import run_node
-from exo_fusion.kinematics import ArmKinematics, joint_vector
-from exo_fusion.params import SPECS, ParameterError, check_value
+from exo_core import topics
+from exo_core.executor import run_node
+from exo_core.names import N_JOINTS, joint_vector
+from exo_core.params import check_values
+from exo_core.ros import declare_table, parameter_result, qos
+from exo_fusion.kinematics import ArmKinematics
 
 from .admittance import AdmittanceError, FirstOrderAdmittance
 from .pd import PDController
 from .stages import AdmittanceStage, PdStage, admittance_parameters, pd_parameters
-
-N = 7
-RELIABLE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-#: ``safety/stop`` (std_msgs/Bool) as the fusion node latches it.
-SAFETY = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-def _vector_check(name: str, value: Any, positive: bool = True) -> str | None:
-    """Why a 7-vector parameter is refused, or None (pure; never raises)."""
-    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, array.array)):
-        return f"{name} needs a list of {N} numbers, not a {type(value).__name__}"
-    if len(value) != N:
-        return f"{name} needs {N} values, not {len(value)}"
-    for v in value:
-        if not isinstance(v, float) or not math.isfinite(v) or (v <= 0 if positive else v < 0):
-            shown = f"a {type(v).__name__}" if not isinstance(v, float) else repr(v)
-            return f"{name} values must be finite doubles {'> 0' if positive else '>= 0'}: {shown}"
-    return None
-
-
-def _declare(node: Node, name: str, default: Any, text: str, read_only: bool = False,
-             bounds: tuple[float, float] | None = None) -> None:
-    d = ParameterDescriptor(description=text, read_only=read_only)
-    if bounds is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=bounds[0], to_value=bounds[1])]
-    node.declare_parameter(name, default, d)
 
 
 def _positions(node: Any, msg: JointState, out: np.ndarray, field: str) -> bool:
@@ -82,30 +55,27 @@ class AdmittanceNode(Node):
     def __init__(self, composed: bool = False, **kwargs: Any) -> None:
         super().__init__("admittance", **kwargs)
         self.add_on_set_parameters_callback(self._on_set)
-        for name in ("time_constant", "gain", "sample_period"):
-            spec = SPECS[name]
-            _declare(self, name, spec.default, spec.description, spec.read_only)
         self.arm = ArmKinematics()
-        for name, (default, text, read_only, bounds) in admittance_parameters(self.arm).items():
-            _declare(self, name, default, text, read_only, bounds)
-        p = {n: self.get_parameter(n).value
-             for n in ("time_constant", "gain", "sample_period", "velocity_limit")}
+        self.table = admittance_parameters(self.arm)
+        p = declare_table(self, self.table)
         self.stage = AdmittanceStage(p["time_constant"], p["gain"], p["sample_period"],
                                      p["velocity_limit"], self.arm.lower_limits,
                                      self.arm.upper_limits)
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
-        self._scratch = np.zeros(N)
-        self._torque = np.zeros(N)
-        self._measured = np.zeros(N)
+        self._scratch = np.zeros(N_JOINTS)
+        self._torque = np.zeros(N_JOINTS)
+        self._measured = np.zeros(N_JOINTS)
         self.rejected = 0
-        self._pub = self.create_publisher(JointState, "admittance/reference", RELIABLE)
+        self._pub = self.create_publisher(JointState, topics.REFERENCE, qos(topics.COMMAND))
         self._msg = JointState(name=list(self.arm.joint_names))
         if not composed:
-            self.create_subscription(JointState, "fusion/joint_torques", self._on_torque,
-                                     RELIABLE)
-            self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                     qos_profile_sensor_data)
-            self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+            # Depth 1: one step per fused torque, on the newest (never a backlog).
+            self.create_subscription(JointState, topics.FUSED_TORQUES, self._on_torque,
+                                     qos(topics.COMMAND))
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
+                                     qos(topics.SENSOR_DATA))
+            self.create_subscription(Bool, topics.SAFETY_STOP, self._on_safety,
+                                     qos(topics.SAFETY))
 
     @property
     def model(self) -> FirstOrderAdmittance:
@@ -132,21 +102,14 @@ class AdmittanceNode(Node):
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         values = {p.name: p.value for p in params}
-        for name, value in values.items():
-            try:
-                if name in SPECS:
-                    check_value(SPECS[name], value)
-                elif name == "velocity_limit" and (why := _vector_check(name, value)):
-                    raise ParameterError(why)
-            except ParameterError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-        if hasattr(self, "stage"):
+        reason = check_values(self.table, values)
+        if reason is None and hasattr(self, "stage"):
             try:  # from the next step on
                 self.stage.set_parameters(values.get("time_constant"), values.get("gain"),
                                           values.get("velocity_limit"))
             except AdmittanceError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
+                reason = str(exc)
+        return parameter_result(reason)
 
     def _on_joint_state(self, msg: JointState) -> None:
         if not self.stage.started and _positions(self, msg, self._measured, "position"):
@@ -157,7 +120,7 @@ class AdmittanceNode(Node):
             return
         if not _positions(self, msg, self._torque, "effort"):
             self.rejected += 1
-            self.get_logger().warning("fusion/joint_torques: bad names or values",
+            self.get_logger().warning(f"{topics.FUSED_TORQUES}: bad names or values",
                                       throttle_duration_sec=1.0)
             return
         reference = self.stage.step(self._torque)
@@ -185,30 +148,29 @@ class PdBridgeNode(Node):
         super().__init__("pd_bridge", **kwargs)
         self.add_on_set_parameters_callback(self._on_set)
         self.arm = ArmKinematics()
-        table = pd_parameters(self.arm)
-        for name, (default, text, read_only, bounds) in table.items():
-            _declare(self, name, default, text, read_only, bounds)
-        g = {n: self.get_parameter(n).value for n in table}
+        self.table = pd_parameters(self.arm)
+        g = declare_table(self, self.table)
         self.stage = PdStage(g["stiffness"], g["damping"], g["torque_limit"],
                              g["hold_torque_limit"], g["gravity_compensation"], self.arm)
         self._timeout = int(g["input_timeout"] * 1e9)
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
-        self._scratch = np.zeros(N)
-        self._ref_pos, self._ref_vel = np.zeros(N), np.zeros(N)
-        self._next_pos, self._next_vel = np.zeros(N), np.zeros(N)
-        self._q, self._dq = np.zeros(N), np.zeros(N)
+        self._scratch = np.zeros(N_JOINTS)
+        self._ref_pos, self._ref_vel = np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+        self._next_pos, self._next_vel = np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+        self._q, self._dq = np.zeros(N_JOINTS), np.zeros(N_JOINTS)
         self._ref_time: int | None = None
         self._js_time: int | None = None  # arrival of the newest valid joint state [ns]
         self._js_stamp: Any = None
         self.rejected = 0
-        self._pub = self.create_publisher(JointState, "joint_commands", RELIABLE)
+        self._pub = self.create_publisher(JointState, topics.JOINT_COMMANDS, qos(topics.COMMAND))
         self._msg = JointState(name=list(self.arm.joint_names))
         if not composed:
-            self.create_subscription(JointState, "admittance/reference", self._on_reference,
-                                     RELIABLE)
-            self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                     qos_profile_sensor_data)
-            self.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
+            self.create_subscription(JointState, topics.REFERENCE, self._on_reference,
+                                     qos(topics.COMMAND))
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
+                                     qos(topics.SENSOR_DATA))
+            self.create_subscription(Bool, topics.SAFETY_STOP, self._on_safety,
+                                     qos(topics.SAFETY))
 
     @property
     def pd(self) -> PDController:
@@ -231,22 +193,18 @@ class PdBridgeNode(Node):
         return self.stage.hold_at
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            if p.name in ("stiffness", "damping", "torque_limit", "hold_torque_limit"):
-                why = _vector_check(p.name, p.value, positive=p.name.endswith("limit"))
-                if why:
-                    return SetParametersResult(successful=False, reason=why)
-        if hasattr(self, "stage"):
-            v = {p.name: p.value for p in params}
+        v = {p.name: p.value for p in params}
+        reason = check_values(self.table, v)
+        if reason is None and hasattr(self, "stage"):
             try:
                 self.stage.set_parameters(v.get("stiffness"), v.get("damping"),
                                           v.get("torque_limit"), v.get("hold_torque_limit"),
                                           v.get("gravity_compensation"))
             except AdmittanceError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
+                return parameter_result(str(exc))
             if "input_timeout" in v:
                 self._timeout = int(v["input_timeout"] * 1e9)
-        return SetParametersResult(successful=True)
+        return parameter_result(reason)
 
     def _on_safety(self, msg: Bool) -> None:
         stop = bool(msg.data)
@@ -267,7 +225,7 @@ class PdBridgeNode(Node):
         if not (_positions(self, msg, pos, "position")
                 and _positions(self, msg, vel, "velocity")):
             self.rejected += 1
-            self.get_logger().warning("admittance/reference: bad names or values",
+            self.get_logger().warning(f"{topics.REFERENCE}: bad names or values",
                                       throttle_duration_sec=1.0)
             return
         self._ref_pos, self._next_pos = pos, self._ref_pos  # swap the buffers

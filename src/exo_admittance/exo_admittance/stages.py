@@ -11,57 +11,80 @@
 
 ``admittance_node`` and ``pd_bridge_node`` wrap them (one per message);
 :class:`exo_bringup.cycle.ControlCycle` runs them in Procedure 1's order.
-The parameter tables below give each node's declaration and each stage's
-defaults.
+The parameter tables below (:mod:`exo_core.params`'s shape) give each
+node's declaration and checks and each stage's defaults.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import array
+import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from exo_core.names import N_JOINTS
+from exo_core.params import Param, Rule, Table
 from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.params import PARAMETERS as CONTRACT
 
 from .admittance import FirstOrderAdmittance, limit_reference, stop_at_limits
 from .pd import DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS, PDController
 
-#: A node parameter: name -> (default, description, read_only, range or None).
-Table = dict[str, tuple[Any, str, bool, "tuple[float, float] | None"]]
+
+def vector_check(name: str, value: Any, positive: bool = True) -> str | None:
+    """Why a 7-vector parameter is refused, or None (pure; never raises).
+
+    :param positive: values > 0 (else >= 0).
+    """
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, array.array)):
+        return f"{name} needs a list of {N_JOINTS} numbers, not a {type(value).__name__}"
+    if len(value) != N_JOINTS:
+        return f"{name} needs {N_JOINTS} values, not {len(value)}"
+    for v in value:
+        if not isinstance(v, float) or not math.isfinite(v) or (v <= 0 if positive else v < 0):
+            shown = f"a {type(v).__name__}" if not isinstance(v, float) else repr(v)
+            return f"{name} values must be finite doubles {'> 0' if positive else '>= 0'}: {shown}"
+    return None
+
+
+#: Seven finite doubles > 0 (limits), or >= 0 (gains).
+POSITIVE_VECTOR = Rule(f"{N_JOINTS} finite values > 0", vector_check)
+NON_NEGATIVE_VECTOR = Rule(f"{N_JOINTS} finite values >= 0",
+                           lambda name, value: vector_check(name, value, positive=False))
 
 
 def admittance_parameters(arm: ArmKinematics) -> Table:
-    """``admittance_node``'s own parameters (besides the contract's ``time_constant``,
-    ``gain`` and ``sample_period``)."""
-    return {"velocity_limit": (arm.velocity_limits.tolist(), "Reference velocity limit "
-                               "[rad/s] per joint (URDF velocity limits).", False, None)}
+    """``admittance_node``'s parameters: the contract's ``time_constant``, ``gain`` and
+    ``sample_period`` (:data:`exo_fusion.params.PARAMETERS`), then its own."""
+    return {
+        **{name: CONTRACT[name] for name in ("time_constant", "gain", "sample_period")},
+        "velocity_limit": Param(arm.velocity_limits.tolist(), "Reference velocity limit "
+                                "[rad/s] per joint (URDF velocity limits).",
+                                rule=POSITIVE_VECTOR),
+    }
 
 
 def pd_parameters(arm: ArmKinematics) -> Table:
     """``pd_bridge_node``'s parameters."""
     return {
-        "stiffness": (list(DEFAULT_STIFFNESS), "PD stiffness K_p [N·m/rad] per joint.",
-                      False, None),
-        "damping": (list(DEFAULT_DAMPING), "PD damping K_d [N·m·s/rad] per joint.", False, None),
-        "torque_limit": (arm.effort_limits.tolist(), "PD torque saturation [N·m] per joint "
-                         "(URDF effort limits).", False, None),
-        "hold_torque_limit": (list(DEFAULT_HOLD_TORQUE_LIMIT), "Torque bound [N·m] while "
-                              "holding on stale input.", False, None),
-        "gravity_compensation": (True, "Add the arm's own gravity torque g(θ) (URDF masses) "
-                                 "to the PD torque: the non-back-drivable joints still lift "
-                                 "the arm.", False, None),
+        "stiffness": Param(list(DEFAULT_STIFFNESS), "PD stiffness K_p [N·m/rad] per joint.",
+                           rule=NON_NEGATIVE_VECTOR),
+        "damping": Param(list(DEFAULT_DAMPING), "PD damping K_d [N·m·s/rad] per joint.",
+                         rule=NON_NEGATIVE_VECTOR),
+        "torque_limit": Param(arm.effort_limits.tolist(), "PD torque saturation [N·m] per joint "
+                              "(URDF effort limits).", rule=POSITIVE_VECTOR),
+        "hold_torque_limit": Param(list(DEFAULT_HOLD_TORQUE_LIMIT), "Torque bound [N·m] while "
+                                   "holding on stale input.", rule=POSITIVE_VECTOR),
+        "gravity_compensation": Param(True, "Add the arm's own gravity torque g(θ) (URDF "
+                                      "masses) to the PD torque: the non-back-drivable joints "
+                                      "still lift the arm."),
         # Shorter than joint_can's command_timeout (10 ms): the hold (with the arm's
         # weight) goes out before the drives would fall back to zero torque.
-        "input_timeout": (0.005, "A reference or joint state older than this [s] is stale: "
-                          "hold position.", False, (0.001, 1.0)),
+        "input_timeout": Param(0.005, "A reference or joint state older than this [s] is "
+                               "stale: hold position.", bounds=(0.001, 1.0)),
     }
-
-
-def table_values(table: Table, values: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """A table's defaults, overridden by ``values`` (other names are ignored)."""
-    values = values or {}
-    return {name: values.get(name, spec[0]) for name, spec in table.items()}
 
 
 class AdmittanceStage:

@@ -28,7 +28,6 @@ from .composed import ComposedArm
 from .realtime import apply_realtime
 from .twin import TWIN_OVERRIDES, TwinProcess, twin_overrides  # noqa: F401 (re-exported)
 
-SENSORS = ("upper", "lower", "wrist")
 #: Longest wait at start-up for the F/T sensors to tare themselves (tare_on_start) [s].
 TARE_WAIT = 10.0
 
@@ -148,7 +147,7 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
 
     :raises FusionError, DriverError, TwinError: for a refused start-up.
     """
-    from exo_drivers.shutdown import StopOnSignals
+    from exo_core.shutdown import StopOnSignals
 
     with StopOnSignals() as stop:
         try:

@@ -39,15 +39,19 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
+from exo_core.executor import spin_until_shutdown
+from exo_core.names import ft_node
+from exo_core.params import Param, Table
+from exo_core.ros import declare_table
+from exo_core.shutdown import StopOnSignals
+from exo_core.topics import COMPOSED_READY
 from exo_drivers.canopen_master import JointFeedback
 from exo_drivers.errors import DriverError
-from exo_drivers.executor import spin_until_shutdown
 from exo_drivers.ft_sensor_node import FtSensorNode
 from exo_drivers.joint_can_node import JointCanNode
 from exo_fusion.fusion_node import FusionNode
@@ -58,14 +62,13 @@ from .realtime import apply_realtime, declare_realtime
 
 #: Node parameter overrides: node key (``ft_upper``, ``joint_can``, ``fusion`` ...) -> values.
 Overrides = Mapping[str, Sequence[tuple[str, Any]]]
-#: The composed arm's own parameters (on ``joint_can``, read only): name -> (default, text).
-PARAMETERS: dict[str, tuple[Any, str]] = {
-    "tare_on_start": (False, "Tare each F/T sensor by itself once its tare buffer is full "
-                      "(tare_samples) at start-up. Only with the arm at rest and the cuffs "
-                      "unloaded; until every sensor is tared the drives get zero torque."),
+#: The composed arm's own parameters (declared on ``joint_can``).
+PARAMETERS: Table = {
+    "tare_on_start": Param(False, "Tare each F/T sensor by itself once its tare buffer is full "
+                           "(tare_samples) at start-up. Only with the arm at rest and the cuffs "
+                           "unloaded; until every sensor is tared the drives get zero torque.",
+                           read_only=True),
 }
-#: Logged by joint_can once the cycle hook is in (what a supervisor may wait for).
-READY = "composed: the control path runs on the CAN cycle"
 #: Longest wait of a cycle for /clock to move on under use_sim_time [s] (wall).
 SIM_CLOCK_WAIT = 1.0
 
@@ -96,7 +99,7 @@ class ComposedArm:
             self.fusion = self._add(FusionNode(composed=True, parameter_overrides=over("fusion"),
                                                **ns))
             self.ft = {s: self._add(FtSensorNode(s, composed=True, parameter_overrides=[
-                Parameter("sensor", value=s)] + over(f"ft_{s}"), **ns))
+                Parameter("sensor", value=s)] + over(ft_node(s)), **ns))
                 for s in self.fusion.config.sensors}
             self.admittance = self._add(AdmittanceNode(
                 composed=True, parameter_overrides=over("admittance"), **ns))
@@ -112,15 +115,12 @@ class ComposedArm:
             self._sim_time = bool(self.can.get_parameter("use_sim_time").value)
             self._last_stamp = -1
             self._fresh = {s: False for s in self.ft}
-            for name, (default, text) in PARAMETERS.items():
-                self.can.declare_parameter(name, default, ParameterDescriptor(
-                    description=text, read_only=True))
-            self.tare_on_start = bool(self.can.get_parameter("tare_on_start").value)
+            self.tare_on_start = bool(declare_table(self.can, PARAMETERS)["tare_on_start"])
             #: What the process asks of the interpreter and the OS (``realtime.*``).
             self.realtime = declare_realtime(self.can)
             self.can.cycle_hook = self._on_cycle
             self.can.get_logger().info(
-                f"{READY} ({', '.join(n.get_name() for n in self.nodes)})")
+                f"{COMPOSED_READY} ({', '.join(n.get_name() for n in self.nodes)})")
         except BaseException:
             self.close()
             raise
@@ -194,14 +194,12 @@ def main(args: Sequence[str] | None = None) -> None:
     Names, namespace and parameters are ROS's (``-r __ns:=/right``,
     ``--params-file``). SIGINT and SIGTERM stop it with status 0: the torque
     off first (:meth:`ComposedArm.close`), then the nodes and the context (see
-    :class:`exo_drivers.shutdown.StopOnSignals`).
+    :class:`exo_core.shutdown.StopOnSignals`).
 
     :param args: the command line (default ``sys.argv``), ROS arguments included.
     :raises SystemExit: status 1 for refused parameters or devices that do not answer.
     """
     from rclpy.experimental import EventsExecutor
-
-    from exo_drivers.shutdown import StopOnSignals
 
     context = rclpy.Context()
     arm = None

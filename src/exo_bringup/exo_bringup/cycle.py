@@ -41,9 +41,11 @@ from typing import Any
 
 import numpy as np
 
-from exo_admittance.stages import (AdmittanceStage, PdStage, admittance_parameters,
-                                   pd_parameters, table_values)
+from exo_admittance.stages import AdmittanceStage, PdStage, admittance_parameters, pd_parameters
+from exo_core.names import N_JOINTS, ft_node
+from exo_core.params import table_values
 from exo_drivers.cia402 import joint_scalings
+from exo_drivers.ft_sensor_params import parameter_table as ft_parameters
 from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
 from exo_drivers.stages import DriveCommandStage, FtStage
 from exo_fusion.health import limits_from
@@ -52,7 +54,7 @@ from exo_fusion.params import FusionConfig, load_config, read_parameter_file
 from exo_fusion.stage import FusionStage
 
 #: ft_sensor_node's default tare size (its ``tare_samples`` parameter).
-TARE_SAMPLES = 100
+TARE_SAMPLES: int = ft_parameters()["tare_samples"].default
 #: The nodes whose stages make the cycle, as named in parameter files.
 NODES = ("ft", "fusion", "admittance", "pd_bridge", "joint_can")
 
@@ -63,7 +65,8 @@ def node_values(path: str | Path) -> dict[str, dict[str, Any]]:
 
     :raises ParameterError: for a file that does not parse.
     """
-    names = {"ft": "ft_wrist", "fusion": "fusion", "admittance": "admittance",
+    # The wrist sensor is in every feasible set.
+    names = {"ft": ft_node("wrist"), "fusion": "fusion", "admittance": "admittance",
              "pd_bridge": "pd_bridge", "joint_can": "joint_can"}
     return {key: read_parameter_file(path, node) for key, node in names.items()}
 
@@ -110,7 +113,7 @@ class ControlCycle:
         pd = PdStage(p["stiffness"], p["damping"], p["torque_limit"], p["hold_torque_limit"],
                      p["gravity_compensation"], arm)
         can = table_values(CAN_PARAMETERS, values.get("joint_can"))
-        drive = DriveCommandStage(can["torque_limit"], joint_scalings(can, 7))
+        drive = DriveCommandStage(can["torque_limit"], joint_scalings(can, N_JOINTS))
         tare = int(values.get("ft", {}).get("tare_samples", TARE_SAMPLES))
         return cls(fusion, admittance, pd, drive, {s: FtStage(tare) for s in config.sensors})
 

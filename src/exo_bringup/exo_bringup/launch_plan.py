@@ -23,6 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from exo_core.files import shipped_file
+from exo_core.names import ft_node
+
 from .twin import port_base_of, twin_addresses, twin_overrides
 
 #: The separate processes besides the F/T nodes: (package, executable, node name).
@@ -79,19 +82,8 @@ def parse_port_base(text: str | int | None) -> int | None:
 def default_params() -> Path:
     """The shipped ``config_a.yaml``: ``share/exo_bringup/config/`` of a ROS install,
     else ``config/`` of the source tree."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        try:
-            share = Path(get_package_share_directory("exo_bringup"))
-            installed = share / "config" / "config_a.yaml"
-            if installed.is_file():
-                return installed
-        except (PackageNotFoundError, ValueError, LookupError, OSError):
-            pass
-    except ImportError:
-        pass
-    return Path(__file__).resolve().parents[3] / "config" / "config_a.yaml"
+    return shipped_file("exo_bringup", "config/config_a.yaml",
+                        Path(__file__).resolve().parents[3] / "config" / "config_a.yaml")
 
 
 @dataclass(frozen=True)
@@ -136,7 +128,7 @@ class ArmPlan:
     @property
     def node_names(self) -> list[str]:
         """Every node the arm's processes create (``ft_lower``, ..., ``pd_bridge``)."""
-        return [f"ft_{s}" for s in self.sensors] + [name for _, _, name in CONTROL_NODES]
+        return [ft_node(s) for s in self.sensors] + [name for _, _, name in CONTROL_NODES]
 
     def overrides_document(self) -> dict[str, Any]:
         """The overrides as a ROS 2 parameter file, keyed by fully qualified node
@@ -193,7 +185,7 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     sensors = tuple(load_config(path).sensors)
     ns = twin_addresses(namespace, port_base).namespace  # checks the namespace and the base
     base = port_base_of(ns) if port_base is None else int(port_base)
-    overrides: dict[str, dict[str, Any]] = {f"ft_{s}": {"sensor": s} for s in sensors}
+    overrides: dict[str, dict[str, Any]] = {ft_node(s): {"sensor": s} for s in sensors}
     for _, _, name in CONTROL_NODES:
         overrides[name] = {}
     if emulate:
@@ -206,13 +198,13 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     if composed:
         nodes: tuple[NodeSpec, ...] = (NodeSpec(*COMPOSED, None),)
     else:
-        nodes = tuple(NodeSpec("exo_drivers", "ft_sensor_node", f"ft_{s}", overrides[f"ft_{s}"])
+        nodes = tuple(NodeSpec("exo_drivers", "ft_sensor_node", ft_node(s), overrides[ft_node(s)])
                       for s in sensors) + tuple(
             NodeSpec(package, executable, name, overrides[name])
             for package, executable, name in CONTROL_NODES)
     twin = None
     if emulate:
-        twin = (python or sys.executable, "-m", "exo_tools.cli", "twin", path,
+        twin = (python or sys.executable, "-m", "exo_bringup.twin", path,
                 "--namespace", ns, "--port-base", str(base))
     return ArmPlan(params=path, namespace=ns, sensors=sensors, emulate=emulate,
                    composed=composed, port_base=base, nodes=nodes, node_overrides=overrides,

@@ -30,21 +30,26 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor
+from exo_core.params import Param, Table
 
 MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
 
-#: name -> (default, description)
-PARAMETERS: dict[str, tuple[Any, str]] = {
-    "realtime.switch_interval": (0.0005, "sys.setswitchinterval [s]: longest wait of a thread "
-                                 "for the GIL (CPython's default 0.005 is five cycles)."),
-    "realtime.gc_freeze": (True, "gc.freeze() after start-up: the collector leaves the "
-                           "start-up objects alone."),
-    "realtime.sched_fifo_priority": (0, "SCHED_FIFO priority 1-99 of every thread (0: the "
-                                     "default scheduler). Needs CAP_SYS_NICE or rtprio limits."),
-    "realtime.lock_memory": (False, "mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in "
-                             "the cycle. Needs CAP_IPC_LOCK or a large RLIMIT_MEMLOCK."),
-    "realtime.cpus": ([-1], "CPU affinity of every thread, e.g. [1] ([-1]: all CPUs)."),
+#: The ``realtime.*`` parameters (read only; a value the OS or the interpreter refuses is
+#: reported by :func:`apply_realtime`, not refused at the declaration).
+PARAMETERS: Table = {
+    "realtime.switch_interval": Param(0.0005, "sys.setswitchinterval [s]: longest wait of a "
+                                      "thread for the GIL (CPython's default 0.005 is five "
+                                      "cycles).", read_only=True),
+    "realtime.gc_freeze": Param(True, "gc.freeze() after start-up: the collector leaves the "
+                                "start-up objects alone.", read_only=True),
+    "realtime.sched_fifo_priority": Param(0, "SCHED_FIFO priority 1-99 of every thread (0: the "
+                                          "default scheduler). Needs CAP_SYS_NICE or rtprio "
+                                          "limits.", read_only=True),
+    "realtime.lock_memory": Param(False, "mlockall(MCL_CURRENT | MCL_FUTURE): no page faults "
+                                  "in the cycle. Needs CAP_IPC_LOCK or a large "
+                                  "RLIMIT_MEMLOCK.", read_only=True),
+    "realtime.cpus": Param([-1], "CPU affinity of every thread, e.g. [1] ([-1]: all CPUs).",
+                           read_only=True),
 }
 
 
@@ -52,20 +57,22 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
 class RealtimeSettings:
     """The ``realtime.*`` values (defaults: the table's)."""
 
-    switch_interval: float = PARAMETERS["realtime.switch_interval"][0]  # [s]
-    gc_freeze: bool = PARAMETERS["realtime.gc_freeze"][0]
-    sched_fifo_priority: int = PARAMETERS["realtime.sched_fifo_priority"][0]
-    lock_memory: bool = PARAMETERS["realtime.lock_memory"][0]
+    switch_interval: float = PARAMETERS["realtime.switch_interval"].default  # [s]
+    gc_freeze: bool = PARAMETERS["realtime.gc_freeze"].default
+    sched_fifo_priority: int = PARAMETERS["realtime.sched_fifo_priority"].default
+    lock_memory: bool = PARAMETERS["realtime.lock_memory"].default
     cpus: tuple[int, ...] = field(default_factory=tuple)  # empty: all
 
 
 def declare_realtime(node: Any) -> RealtimeSettings:
-    """Declare the ``realtime.*`` parameters on ``node`` (read only) and read them."""
-    values = {}
-    for name, (default, text) in PARAMETERS.items():
-        node.declare_parameter(name, default, ParameterDescriptor(description=text,
-                                                                  read_only=True))
-        values[name.split(".", 1)[1]] = node.get_parameter(name).value
+    """Declare the ``realtime.*`` parameters on ``node`` (an rclpy node) and read them.
+
+    :raises rclpy.exceptions.ParameterException: for a value of the wrong type.
+    """
+    from exo_core.ros import declare_table  # ROS only here: apply_realtime needs none
+
+    values = {name.split(".", 1)[1]: value
+              for name, value in declare_table(node, PARAMETERS).items()}
     cpus = tuple(int(c) for c in values.pop("cpus") if int(c) >= 0)
     return RealtimeSettings(cpus=cpus, **values)
 

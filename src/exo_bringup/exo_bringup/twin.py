@@ -16,12 +16,12 @@ It measures, per cycle, the time from the SYNC to each drive's RPDO.
 Addresses are a pure function of the namespace (:func:`twin_addresses`), so
 a host started later for the same arm finds the twin; :func:`host_overrides`
 gives the host nodes' parameters for them. No rclpy here: the drive defaults
-come from ``exo_drivers.joint_can_node.PARAMETERS`` (that import loads the
-rclpy package, without initialising it).
+come from ``exo_drivers.joint_can_params.PARAMETERS`` (pure).
 """
 
 from __future__ import annotations
 
+import argparse
 import gc
 import json
 import math
@@ -41,10 +41,12 @@ from typing import IO, Any
 
 import numpy as np
 
+from exo_core.names import SENSORS, ft_node
+from exo_core.shutdown import StopOnSignals
+
 from .plant import JointPlant
 
 LOCALHOST = "127.0.0.1"
-SENSORS = ("upper", "lower", "wrist")
 #: Drives on each CAN bus (node ids): 7 drives at 1 kHz, at most 3 a bus.
 BUS_LAYOUT: tuple[tuple[int, ...], ...] = ((1, 2, 3), (4, 5, 6), (7,))
 #: Default port base per namespace. Below Linux's ephemeral range (32768-60999),
@@ -152,7 +154,7 @@ def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]
     """What the host's nodes need to talk to the twin: node name -> [(parameter, value)]
     (``ft_<sensor>``: address, port; ``joint_can``: can_interface, buses, sync_producer)."""
     out: dict[str, list[tuple[str, Any]]] = {
-        f"ft_{sensor}": [("address", host), ("port", port)]
+        ft_node(sensor): [("address", host), ("port", port)]
         for sensor, (host, port) in addresses.ft.items()}
     out["joint_can"] = [("can_interface", "exo_udp"), ("buses", addresses.bus_specs),
                         ("sync_producer", False)]
@@ -186,7 +188,7 @@ def drive_defaults() -> dict[str, list[Any]]:
     counts_per_rad, gear_ratio, direction, offset)."""
     from exo_drivers.joint_can_params import PARAMETERS
 
-    return {k: list(PARAMETERS[k][0]) for k in
+    return {k: list(PARAMETERS[k].default) for k in
             ("node_ids", "rated_torque", "counts_per_rad", "gear_ratio", "direction", "offset")}
 
 
@@ -542,20 +544,22 @@ def run(params: str, namespace: str = "right", port_base: int | None = None,
     """``exo twin``: run the twin until SIGINT/SIGTERM, ``{"stop": true}`` on stdin
     or ``seconds``; print the ready line, and with ``json_out`` one JSON object at
     the end. Returns the exit status (2: refused parameters or a port taken)."""
+    stop = threading.Event()
+    # A signal only sets ``stop`` (also one the exo command's handler took before).
+    with StopOnSignals(stop, armed=True):
+        return _run(params, namespace, port_base, json_out, seconds, stop,
+                    sys.stdin if stdin is None else stdin,
+                    sys.stdout if stdout is None else stdout,
+                    sys.stderr if stderr is None else stderr)
+
+
+def _run(params: str, namespace: str, port_base: int | None, json_out: bool,
+         seconds: float | None, stop: threading.Event, stdin: IO[str], stdout: IO[str],
+         stderr: IO[str]) -> int:
     import can
     from exo_drivers.errors import DriverError
     from exo_fusion.sensors import FusionError
 
-    stdin = sys.stdin if stdin is None else stdin
-    stdout = sys.stdout if stdout is None else stdout
-    stderr = sys.stderr if stderr is None else stderr
-    from exo_drivers.shutdown import stop_pending
-
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            if stop_pending(signal.signal(sig, lambda *_: stop.set())):
-                stop.set()  # the exo command's handler took a signal before this one
     try:
         twin = Twin(params, namespace, port_base=port_base)
         twin.start()
@@ -644,7 +648,7 @@ class TwinProcess:
         :raises TwinError: when it exits or is not ready within ``ready_timeout``
             (the message carries its stderr); the child is reaped.
         """
-        cmd = [sys.executable, "-m", "exo_tools.cli", "twin", self.params,
+        cmd = [sys.executable, "-m", "exo_bringup.twin", self.params,
                "--namespace", self.namespace, "--json"]
         if self.port_base is not None:
             cmd += ["--port-base", str(self.port_base)]
@@ -750,3 +754,34 @@ class TwinProcess:
                 pass
         for t in self._readers:
             t.join(timeout=5)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The twin's command line: ``exo twin``'s and ``python -m exo_bringup.twin``'s."""
+    parser.add_argument("params", help="ROS 2 parameter file (its sensors decide the F/T boxes)")
+    parser.add_argument("--namespace", default="right", help="arm namespace (default right)")
+    parser.add_argument("--port-base", type=int, default=None,
+                        help="first port (default: fixed per namespace, right 27100)")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object (drive states, cycles) at the end")
+    parser.add_argument("--seconds", type=float, default=None, help="stop after this long")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m exo_bringup.twin PARAMS [...]``: :func:`run` from its command line
+    (what ``exo twin`` runs; the bringup and the launch files start the twin so, with
+    no dependency on the ``exo`` command's package). SIGINT and SIGTERM stop it with
+    status 0; once it is done both are ignored (the process is ending).
+
+    :returns: the exit status of :func:`run`.
+    """
+    parser = argparse.ArgumentParser(prog="exo twin",
+                                     description="the emulated robot of one arm")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    with StopOnSignals(armed=True, ignore_after=argv is None):
+        return run(args.params, args.namespace, args.port_base, args.json, args.seconds)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

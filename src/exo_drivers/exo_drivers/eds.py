@@ -19,6 +19,8 @@ from canopen import objectdictionary as od
 from canopen.objectdictionary import datatypes as dt
 from canopen.objectdictionary import eds as eds_format
 
+from exo_core.files import shipped_file
+
 from . import cia402
 
 
@@ -106,18 +108,8 @@ def build_object_dictionary() -> od.ObjectDictionary:
 
 def default_eds_path() -> Path:
     """The shipped EDS: ``share/exo_drivers/`` when installed, else ``config/`` of the repo."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        try:
-            installed = Path(get_package_share_directory("exo_drivers")) / "cia402_drive.eds"
-            if installed.is_file():
-                return installed
-        except (PackageNotFoundError, ValueError, LookupError, OSError):
-            pass
-    except ImportError:
-        pass
-    return Path(__file__).resolve().parents[3] / "config" / "cia402_drive.eds"
+    return shipped_file("exo_drivers", "cia402_drive.eds",
+                        Path(__file__).resolve().parents[3] / "config" / "cia402_drive.eds")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,38 +41,33 @@ is the upper sensor's node of the right arm.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_srvs.srv import Trigger
 
-from .errors import DriverError, DriverOperationError
-from .executor import run_node
-from .netft import NetFTClient
-from .stages import FtStage
-from .rdt import RDT_PORT, Calibration, RdtStatus
+from exo_core import topics
+from exo_core.executor import run_node
+from exo_core.names import SENSORS, ft_node
+from exo_core.ros import declare_table, parameter_result, qos
 
-SENSORS: tuple[str, ...] = ("upper", "lower", "wrist")
-DEFAULT_SENSOR = "wrist"
+from .errors import DriverError, DriverOperationError
+from .ft_sensor_params import DEFAULT_SENSOR, parameter_table, validate
+from .netft import NetFTClient
+from .rdt import Calibration, RdtStatus
+from .stages import FtStage
+
 DEFAULT_NODE_NAME = "ft_sensor"
 """The node's name unless ROS remaps it (``main``) or a caller names it."""
 STALE_AFTER = 0.1
@@ -82,76 +77,10 @@ RESTART_AFTER = 1.0
 LOG_THROTTLE = 5.0  # [s] between two log lines about the same kind of bad input
 
 
-def _descriptor(description: str, *, read_only: bool = False,
-                floating: tuple[float, float] | None = None,
-                integer: tuple[int, int] | None = None) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, read_only=read_only)
-    if floating is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=floating[0], to_value=floating[1])]
-    if integer is not None:
-        d.integer_range = [IntegerRange(from_value=integer[0], to_value=integer[1])]
-    return d
-
-
-def sensor_parameter(sensor: str) -> tuple[str, Any, ParameterDescriptor]:
-    """(name, default, descriptor) of the ``sensor`` parameter, declared first: the
-    other parameters' defaults and the topic follow it."""
-    return ("sensor", sensor, _descriptor(
-        f"Which F/T sensor this node serves: one of {', '.join(SENSORS)}. Decides the "
-        "topic ft/<sensor>/wrench and the default frame_id; the node name is ROS's "
-        "(ft_sensor unless remapped, ft_<sensor> in the launch files).", read_only=True))
-
-
-def parameter_table(sensor: str) -> list[tuple[str, Any, ParameterDescriptor]]:
-    """(name, default, descriptor) of every parameter of the node serving ``sensor``."""
-    return [
-        sensor_parameter(sensor),
-        ("frame_id", f"{sensor}_ft", _descriptor(
-            "frame_id of the wrench: the sensor frame of the URDF.")),
-        ("address", "127.0.0.1", _descriptor(
-            "IPv4 address or host name of the Net F/T box.", read_only=True)),
-        ("port", RDT_PORT, _descriptor(
-            "RDT UDP port of the box.", read_only=True, integer=(1, 65535))),
-        ("counts_per_force", 1_000_000.0, _descriptor(
-            "Counts per N (cfgcpf of the box's netftapi2.xml), > 0. Applies from the next "
-            "sample.")),
-        ("counts_per_torque", 1_000_000.0, _descriptor(
-            "Counts per N·m (cfgcpt, when the box's torque unit is N·m; ×1000 for N·mm), > 0. "
-            "Applies from the next sample.")),
-        ("publish_rate", 1000.0, _descriptor(
-            "Rate [Hz] at which the socket is drained and the newest sample published.",
-            read_only=True, floating=(1.0, 10_000.0))),
-        ("rdt_sample_count", 0, _descriptor(
-            "Records the box is asked to stream (0 = without end).",
-            read_only=True, integer=(0, 2**31 - 1))),
-        ("tare_samples", 100, _descriptor(
-            "Number of the latest valid samples ~/tare averages into the bias. A change "
-            "restarts their collection.", integer=(1, 10_000))),
-        ("diagnostics_period", 1.0, _descriptor(
-            "Period [s] of the diagnostics report.", read_only=True, floating=(0.01, 60.0))),
-    ]
-
-
-def _check(name: str, value: Any) -> str | None:
-    if name == "sensor" and value not in SENSORS:
-        return f"sensor must be one of {', '.join(SENSORS)}, not {value!r}"
-    if name in ("frame_id", "address") and (not isinstance(value, str) or not value.strip()):
-        return f"{name} must be a non-empty string"
-    if name in ("counts_per_force", "counts_per_torque", "publish_rate", "diagnostics_period"):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value) or value <= 0:
-            return f"{name} must be a positive finite number, not {value!r}"
-    return None
-
-
 def validate_parameters(parameters: Sequence[Parameter]) -> SetParametersResult:
-    """Refuse a bad value, naming the parameter (types and ranges are checked
-    by rclpy from the descriptors first). Other names pass."""
-    for parameter in parameters:
-        reason = _check(parameter.name, parameter.value)
-        if reason is not None:
-            return SetParametersResult(successful=False, reason=reason)
-    return SetParametersResult(successful=True)
+    """Refuse a bad value, naming the parameter (:func:`~.ft_sensor_params.validate`;
+    rclpy checks types and ranges from the descriptors first). Other names pass."""
+    return parameter_result(validate({p.name: p.value for p in parameters}))
 
 
 class FtSensorNode(Node):
@@ -179,7 +108,7 @@ class FtSensorNode(Node):
         if sensor is not None and sensor not in SENSORS:
             raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, not {sensor!r}")
         if node_name is None:
-            node_name = DEFAULT_NODE_NAME if sensor is None else f"ft_{sensor}"
+            node_name = DEFAULT_NODE_NAME if sensor is None else ft_node(sensor)
         super().__init__(node_name, **kwargs)
         self._client: NetFTClient | None = None
         # Composed: the control cycle drains the socket (:meth:`read`, :meth:`publish_wrench`)
@@ -194,12 +123,10 @@ class FtSensorNode(Node):
     def _set_up(self, default_sensor: str) -> None:
         self.add_on_set_parameters_callback(validate_parameters)
         # The sensor first: the other defaults (frame_id) follow the one in force.
-        self.declare_parameter(*sensor_parameter(default_sensor))
-        sensor = self.get_parameter("sensor").value
-        table = parameter_table(sensor)[1:]
-        for name, default, descriptor in table:
-            self.declare_parameter(name, default, descriptor)
-        p = {name: self.get_parameter(name).value for name, _, _ in table}
+        sensor = declare_table(self, {"sensor": parameter_table(default_sensor)["sensor"]})[
+            "sensor"]
+        p = declare_table(self, {name: param for name, param in parameter_table(sensor).items()
+                                 if name != "sensor"})
         #: The sensor this node serves (its ``sensor`` parameter).
         self.sensor: str = sensor
         self._address = f"{p['address']}:{p['port']}"
@@ -229,9 +156,10 @@ class FtSensorNode(Node):
         # Sensor-data QoS (best effort); a parameter file may make it reliable
         # (qos_overrides./<ns>/ft/<sensor>/wrench.publisher.reliability), e.g. to record.
         self._wrench_pub = self.create_publisher(
-            WrenchStamped, f"ft/{sensor}/wrench", qos_profile_sensor_data,
+            WrenchStamped, topics.wrench(sensor), qos(topics.SENSOR_DATA),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                               qos(topics.RELIABLE))
         self.create_service(Trigger, "~/tare", self._on_tare)
         # Steady clock: the driver keeps draining the socket under sim time too.
         steady = Clock(clock_type=ClockType.STEADY_TIME)

@@ -19,45 +19,30 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.time import Time
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from exo_core import topics
+from exo_core.executor import run_node
+from exo_core.names import N_JOINTS
+from exo_core.ros import declare_table, parameter_result, qos
+
 from .canopen_master import CiA402Master, JointFeedback, parse_buses
 from .cia402 import State, joint_scalings
 from .errors import DriverError, DriverInitializationError
-from .executor import run_node
-from .joint_can_params import PARAMETERS, N, validate_parameters
+from .joint_can_params import PARAMETERS, validate_parameters
 from .stages import DriveCommandStage
 
 STOP_WAIT = 0.5  # [s] longest wait at shutdown for the drives to confirm the torque off
 #: [s] without a complete cycle at shutdown: no SYNC is coming (a robot's drives answer
 #: within two SYNC periods; the margin is for a loaded machine's stalls)
 STOP_QUIET = 0.05
-
-
-def _descriptor(name: str) -> ParameterDescriptor:
-    default, text, read_only, bounds = PARAMETERS[name]
-    d = ParameterDescriptor(description=text, read_only=read_only)
-    if bounds is not None:
-        sample = default[0] if isinstance(default, list) else default
-        if isinstance(sample, float):
-            d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
-                                                         to_value=float(bounds[1]))]
-        elif isinstance(sample, int):
-            d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]))]
-    return d
 
 
 class JointCanNode(Node):
@@ -76,15 +61,13 @@ class JointCanNode(Node):
         #: The composed control cycle, called from the CAN receive thread.
         self.cycle_hook: Callable[[JointFeedback], Any] | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        for name, (default, *_rest) in PARAMETERS.items():
-            self.declare_parameter(name, default, _descriptor(name))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_table(self, PARAMETERS)
         problem = validate_parameters(p)
         if problem:
             raise DriverInitializationError(problem)
         self.joint_names: list[str] = list(p["joint_names"])
         self._name_index = {n: i for i, n in enumerate(self.joint_names)}
-        scalings = joint_scalings(p, N)
+        scalings = joint_scalings(p, N_JOINTS)
         self.stage = DriveCommandStage(p["torque_limit"], scalings)
         buses = [f"{p['can_channel']}=" + ",".join(str(n) for n in p["node_ids"])] \
             if p["can_channel"] else p["buses"]
@@ -102,15 +85,15 @@ class JointCanNode(Node):
         # Sensor-data QoS (best effort); a parameter file may make it reliable
         # (qos_overrides./<ns>/joint_states.publisher.reliability), e.g. to record.
         self._state_pub = self.create_publisher(
-            JointState, "joint_states", qos_profile_sensor_data,
+            JointState, topics.JOINT_STATES, qos(topics.SENSOR_DATA),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
-        self._estop_pub = self.create_publisher(String, "safety/emergency_stop", QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        # Reliable, depth 1: a backlog of old commands is never replayed.
-        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                               qos(topics.RELIABLE))
+        self._estop_pub = self.create_publisher(String, topics.EMERGENCY_STOP,
+                                                qos(topics.RELIABLE))
         if not composed:
-            self.create_subscription(JointState, "joint_commands", self._on_command, reliable)
+            self.create_subscription(JointState, topics.JOINT_COMMANDS, self._on_command,
+                                     qos(topics.COMMAND))
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._msg = JointState()
         self._msg.name = list(self.joint_names)
@@ -133,7 +116,7 @@ class JointCanNode(Node):
                    if self.has_parameter(n)}
         problem = validate_parameters({**current, **values})
         if problem:
-            return SetParametersResult(successful=False, reason=problem)
+            return parameter_result(problem)
         if hasattr(self, "master"):
             if "command_timeout" in values:
                 self.master.command_timeout = values["command_timeout"]
@@ -144,7 +127,7 @@ class JointCanNode(Node):
                                                 2 * self.master.sync_period)
             if "torque_limit" in values:
                 self.stage.set_torque_limit(values["torque_limit"])
-        return SetParametersResult(successful=True)
+        return parameter_result(None)
 
     # --- cyclic (CAN receive thread) --------------------------------------
     def _on_cycle(self, fb: JointFeedback) -> None:
@@ -165,9 +148,9 @@ class JointCanNode(Node):
 
     def _on_command(self, msg: JointState) -> None:
         names, effort = list(msg.name), msg.effort
-        if len(effort) != N or len(names) != N:
+        if len(effort) != N_JOINTS or len(names) != N_JOINTS:
             self._reject(f"joint_commands with {len(names)} names and {len(effort)} efforts; "
-                         f"expected {N} of each")
+                         f"expected {N_JOINTS} of each")
             return
         stamp = msg.header.stamp
         if stamp.sec or stamp.nanosec:  # unstamped commands count from their arrival
@@ -178,7 +161,7 @@ class JointCanNode(Node):
         if names == self.joint_names:
             torque = np.array(effort, dtype=float)
         else:
-            if len(set(names)) != N:
+            if len(set(names)) != N_JOINTS:
                 self._reject("joint_commands names a joint twice")
                 return
             try:
@@ -186,7 +169,7 @@ class JointCanNode(Node):
             except KeyError as exc:
                 self._reject(f"joint_commands names unknown joint {exc}")
                 return
-            torque = np.empty(N)
+            torque = np.empty(N_JOINTS)
             torque[order] = effort
         if not np.all(np.isfinite(torque)):
             self._reject("joint_commands effort is not finite")

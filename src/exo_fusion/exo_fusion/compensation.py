@@ -12,12 +12,12 @@ from typing import Literal
 
 import numpy as np
 
+from exo_core.names import N_JOINTS, SENSORS
+
 from .kalman import FilterModel, SteadyState, steady_state
 from .sensors import (
     DEFAULT_SENSOR_DOFS,
     FULL_SET,
-    N_JOINTS,
-    SENSOR_NAMES,
     CompensationError,
     FusionError,
     canonical_sensor_set,
@@ -149,7 +149,7 @@ def contributions(noise: np.ndarray, sensors: Sequence[str]) -> dict[str, list[f
     """
     rows = measurement_rows(sensors)
     variance = np.diag(noise)
-    out: dict[str, list[float | None]] = {s: [None] * N_JOINTS for s in SENSOR_NAMES}
+    out: dict[str, list[float | None]] = {s: [None] * N_JOINTS for s in SENSORS}
     for joint in range(1, N_JOINTS + 1):
         idx = [i for i, (_, j) in enumerate(rows) if j == joint]
         total = float(np.sum(1.0 / variance[idx]))

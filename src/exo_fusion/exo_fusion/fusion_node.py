@@ -36,51 +36,28 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from std_msgs.msg import Bool, String
-from std_srvs.srv import Trigger
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, String
+from std_srvs.srv import Trigger
 
-from exo_drivers.executor import run_node
+from exo_core import topics
+from exo_core.executor import run_node
+from exo_core.names import N_JOINTS, SENSORS, joint_vector
+from exo_core.params import Table, check_values
+from exo_core.ros import declare_table, parameter_result, qos
 
 from .health import HEALTH_PARAMETERS, FaultTolerantFusion, HealthLimits
-from .kinematics import ArmKinematics, joint_vector
-from .params import PARAMETERS, SPECS, FusionConfig, ParameterSpec, check_value, validate
-from .sensors import SENSOR_NAMES, FusionError
+from .kinematics import ArmKinematics
+from .params import NODE_PARAMETERS, PARAMETERS, FusionConfig, validate
+from .sensors import FusionError
 from .stage import FusionStage
 
-#: Node parameters besides the contract: name -> (default, description, read_only, range).
-NODE_PARAMETERS: dict[str, tuple[Any, str, bool, tuple[float, float] | None]] = {
-    "sensor_timeout": (HealthLimits.timeout, "A sensor whose newest sample is older than this [s] at a joint "
-                       "state is faulty: it leaves the set (compensated R̃ for the rest).",
-                       False, (1e-4, 10.0)),
-    "recovery_time": (HealthLimits.recovery_time, "A faulty sensor comes back after this long [s] of good samples.",
-                      False, (0.0, 600.0)),
-    "fault_compensation": (True, "A degraded set runs the compensated R̃ of eq. 24 (false: "
-                           "the lost rows are only dropped, for comparison).", True, None),
-    "stress_limit": (HealthLimits.stress_limit, "Actuation stress (eq. 28) [% of Table I] at "
-                     "which the fused torque is clamped and reported.", False, (1.0, 1000.0)),
-    "stress_time": (HealthLimits.stress_time, "Clamped for longer than this [s] in a row: "
-                    "the safe state.", False, (0.0, 60.0)),
-    "freeze_samples": (HealthLimits.freeze_samples, "This many identical samples in a row: the sensor is frozen "
-                       "(faulty); 0 turns the check off.", False, None),
-    "side": ("right", "Arm (right or left): the shipped URDF to load.", True, None),
-    "urdf": ("", "URDF file of the arm (default: the shipped one of `side`).", True, None),
-    "diagnostics_period": (1.0, "Period of the diagnostics message [s].", True, (0.01, 60.0)),
-}
-
-
-def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
-    """The ROS 2 descriptor of a contract parameter (description, bounds, read_only)."""
-    d = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
-    if spec.kind == "double" and spec.low is not None and spec.high is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high)]
-    return d
+#: Every parameter of the node: the contract, then its own.
+TABLE: Table = {**PARAMETERS, **NODE_PARAMETERS}
 
 
 def check_update(current: dict[str, Any], changes: dict[str, Any]
@@ -89,7 +66,7 @@ def check_update(current: dict[str, Any], changes: dict[str, Any]
 
     :returns: (the new config, "") or (None, the reason it is refused).
     """
-    merged = {**current, **{k: v for k, v in changes.items() if k in SPECS}}
+    merged = {**current, **{k: v for k, v in changes.items() if k in PARAMETERS}}
     try:
         config = validate(merged)
         config.build()  # an infeasible compensation is refused here, not mid-cycle
@@ -108,15 +85,8 @@ class FusionNode(Node):
         super().__init__("fusion", **kwargs)
         self._contract: dict[str, Any] = {}
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        for spec in PARAMETERS:
-            self.declare_parameter(spec.name, spec.default, descriptor(spec))
-        for name, (default, text, read_only, bounds) in NODE_PARAMETERS.items():
-            d = ParameterDescriptor(description=text, read_only=read_only)
-            if bounds is not None:
-                d.floating_point_range = [FloatingPointRange(from_value=bounds[0],
-                                                             to_value=bounds[1])]
-            self.declare_parameter(name, default, d)
-        self._contract = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        values = declare_table(self, TABLE)
+        self._contract = {name: values[name] for name in PARAMETERS}
         config, reason = check_update({}, self._contract)
         if config is None:
             raise FusionError(f"refused parameters: {reason}")
@@ -133,37 +103,37 @@ class FusionNode(Node):
         self.cycles = 0
         self._last_log = -1.0
         if not composed:
-            for sensor in SENSOR_NAMES:
-                self.create_subscription(WrenchStamped, f"ft/{sensor}/wrench",
+            for sensor in SENSORS:
+                self.create_subscription(WrenchStamped, topics.wrench(sensor),
                                          lambda msg, s=sensor: self._on_wrench(s, msg),
-                                         qos_profile_sensor_data)
-            self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                     qos_profile_sensor_data)
-        self._out_pub = self.create_publisher(JointState, "fusion/joint_torques", 10)
-        self._sensor_pubs = {s: self.create_publisher(JointState, f"fusion/sensor_torques/{s}", 10)
-                             for s in SENSOR_NAMES}
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+                                         qos(topics.SENSOR_DATA))
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
+                                     qos(topics.SENSOR_DATA))
+        self._out_pub = self.create_publisher(JointState, topics.FUSED_TORQUES,
+                                              qos(topics.RELIABLE))
+        self._sensor_pubs = {s: self.create_publisher(JointState, topics.sensor_torques(s),
+                                                      qos(topics.RELIABLE))
+                             for s in SENSORS}
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                               qos(topics.RELIABLE))
         # Sensor-set switches and safe states, for people and bags (reliable, kept).
-        self._event_pub = self.create_publisher(String, "fusion/events", QoSProfile(
-            depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self._event_pub = self.create_publisher(String, topics.FUSION_EVENTS, qos(topics.EVENTS))
         # The safe state, latched: late joiners (the PD bridge restarting) see it too.
-        self._safety_pub = self.create_publisher(Bool, "safety/stop", QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._safety_pub = self.create_publisher(Bool, topics.SAFETY_STOP, qos(topics.SAFETY))
         # Nothing is published at start: a stop latched before a restart of this node
         # stays in force at the admittance and PD nodes until an operator's ~/reset.
         self.create_service(Trigger, "~/reset", self._on_reset)
         # Any node or person: a reason on safety/emergency_stop, or this service.
-        self.create_subscription(String, "safety/emergency_stop",
+        self.create_subscription(String, topics.EMERGENCY_STOP,
                                  lambda msg: self._emergency_stop(msg.data or "no reason given"),
-                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                                 qos(topics.RELIABLE))
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self._out = JointState(name=list(self.arm.joint_names))
         self._sensor_msgs = {s: JointState(name=list(self.arm.joint_names[:self.arm.sensor_dofs[s]]))
-                             for s in SENSOR_NAMES}
-        self._q = np.zeros(7)
+                             for s in SENSORS}
+        self._q = np.zeros(N_JOINTS)
         self._sample = np.zeros(6)
-        self._scratch = np.zeros(7)
+        self._scratch = np.zeros(N_JOINTS)
         self.create_timer(self.get_parameter("diagnostics_period").value, self._diagnostics)
 
     @property
@@ -191,12 +161,10 @@ class FusionNode(Node):
     # --- parameters -------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
+        reason = check_values(TABLE, changes)  # each value on its own (declaring too)
+        if reason is not None:
+            return parameter_result(reason)
         health = {k: v for k, v in changes.items() if k in HEALTH_PARAMETERS}
-        if "freeze_samples" in health and (isinstance(health["freeze_samples"], bool) or
-                                           not isinstance(health["freeze_samples"], int) or
-                                           health["freeze_samples"] < 0):
-            return SetParametersResult(successful=False,
-                                       reason="freeze_samples must be an integer >= 0")
         limits = None
         if health and hasattr(self, "stage"):
             base = self.stage.pending_limits or self.fusion.limits  # a change not yet in
@@ -205,32 +173,26 @@ class FusionNode(Node):
             try:
                 limits = HealthLimits(**values)
             except FusionError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-        if not any(name in SPECS for name in changes):
+                return parameter_result(str(exc))
+        if not any(name in PARAMETERS for name in changes):
             if limits is not None:
                 self.stage.request(limits=limits)
-            return SetParametersResult(successful=True)
-        if not self._contract:  # declaring: checked once all are declared
-            spec_changes = {k: v for k, v in changes.items() if k in SPECS}
-            for name, value in spec_changes.items():
-                try:
-                    check_value(SPECS[name], value)
-                except FusionError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            return SetParametersResult(successful=True)
+            return parameter_result(None)
+        if not self._contract:  # declaring: the set is checked once all are declared
+            return parameter_result(None)
         config, reason = check_update(self._contract, changes)
         if config is None:
-            return SetParametersResult(successful=False, reason=reason)
-        self._contract.update({k: v for k, v in changes.items() if k in SPECS})
+            return parameter_result(reason)
+        self._contract.update({k: v for k, v in changes.items() if k in PARAMETERS})
         # Taken in at the start of the next cycle (health limits only with the rest of
         # the accepted change).
         self.stage.request(config, limits)
-        return SetParametersResult(successful=True)
+        return parameter_result(None)
 
     # --- inputs -------------------------------------------------------------
     def _on_wrench(self, sensor: str, msg: WrenchStamped) -> None:
         if msg.header.frame_id != self.arm.frame_names[sensor]:
-            self._reject("frame_id", f"ft/{sensor}/wrench has frame_id "
+            self._reject("frame_id", f"{topics.wrench(sensor)} has frame_id "
                          f"{msg.header.frame_id!r}, expected {self.arm.frame_names[sensor]!r}")
             return
         f, t = msg.wrench.force, msg.wrench.torque
@@ -243,7 +205,7 @@ class FusionNode(Node):
         the composed cycle). The health watch sees every sample (a NaN makes the sensor
         faulty)."""
         if not np.all(np.isfinite(wrench)):
-            self._reject("not_finite", f"ft/{sensor}/wrench is not finite")
+            self._reject("not_finite", f"{topics.wrench(sensor)} is not finite")
         self.stage.sample(sensor, stamp, wrench)
 
     @property
@@ -339,7 +301,7 @@ class FusionNode(Node):
         status = DiagnosticStatus(name=f"{self.get_name()}: fusion", hardware_id="fusion")
         status.level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
         status.message = f"sensors {', '.join(self.sensors)}; {self.config.filter}" + (
-            "" if self.sensors == SENSOR_NAMES else
+            "" if self.sensors == SENSORS else
             f"; {'compensated' if self.config.compensate else 'uncompensated'}")
         if self.fusion.safe:
             status.level = DiagnosticStatus.ERROR

@@ -25,10 +25,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from exo_core.names import SENSORS
+
 from .compensation import build_model
 from .kalman import FilterModel, KalmanFusion, SteadyState, steady_state
 from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
-from .sensors import SENSOR_NAMES, FusionError, canonical_sensor_set
+from .sensors import FusionError, canonical_sensor_set
 
 if TYPE_CHECKING:
     from .kinematics import ArmKinematics
@@ -211,8 +213,8 @@ class FaultTolerantFusion:
                  degrade_compensated: bool = True) -> None:
         self.limits = limits
         self.degrade_compensated = degrade_compensated
-        self.monitors = {s: SensorMonitor(limits) for s in SENSOR_NAMES}
-        self.wrenches = {s: np.zeros(6) for s in SENSOR_NAMES}  # newest good sample each
+        self.monitors = {s: SensorMonitor(limits) for s in SENSORS}
+        self.wrenches = {s: np.zeros(6) for s in SENSORS}  # newest good sample each
         self.events: list[tuple[int, str]] = []
         self.safe = ""  # why the safe state is latched ("" when it is not)
         self.timeouts = 0  # sensors lost for want of a fresh sample

@@ -17,9 +17,10 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dposv
 
+from exo_core.names import N_JOINTS
+
 from .sensors import (
     DEFAULT_SENSOR_DOFS,
-    N_JOINTS,
     FusionError,
     measurement_matrix,
     measurement_rows,

@@ -11,13 +11,15 @@ Pure module (pinocchio, numpy): no ROS.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from .sensors import N_JOINTS, SENSOR_NAMES, FusionError
+from exo_core.names import N_JOINTS, SENSORS, sensor_frame
+
+from .sensors import FusionError
 
 
 def skew(p: np.ndarray) -> np.ndarray:
@@ -35,36 +37,6 @@ def wrench_to_spatial(rotation: np.ndarray, translation: np.ndarray) -> np.ndarr
     ad[3:, 3:] = rotation
     ad[3:, :3] = skew(translation) @ rotation
     return ad
-
-
-def joint_vector(names: Sequence[str], values: Sequence[float], joint_names: list[str],
-                 index: Mapping[str, int], out: np.ndarray, scratch: np.ndarray) -> bool:
-    """Put a message's per-joint ``values`` into ``out`` in the arm's joint order
-    (``joint_names``; ``index`` maps each to its position).
-
-    ``out`` changes only when the names are the arm's joints (each once) and the
-    values are finite, so a bad message leaves the last good state. ``scratch`` is
-    a buffer of the same size (no allocation on the 1 kHz path).
-
-    :returns: whether ``out`` was updated.
-    """
-    n = out.size
-    if len(names) != n or len(values) != n:
-        return False
-    try:
-        if names == joint_names:  # the usual case: already in joint order
-            scratch[:] = values
-        else:
-            order = [index[name] for name in names]
-            if len(set(order)) != n:
-                return False
-            scratch[order] = values
-    except (KeyError, ValueError, TypeError):
-        return False
-    if not np.all(np.isfinite(scratch)):
-        return False
-    out[:] = scratch
-    return True
 
 
 class ArmKinematics:
@@ -93,8 +65,8 @@ class ArmKinematics:
         self.joint_names: list[str] = list(self.model.names)[1:]
         self.frame_ids: dict[str, int] = {}
         self.sensor_dofs: dict[str, int] = {}
-        for sensor in SENSOR_NAMES:
-            frame = f"{sensor}_ft"
+        for sensor in SENSORS:
+            frame = sensor_frame(sensor)
             if not self.model.existFrame(frame):
                 raise FusionError(f"{self.urdf}: no frame {frame!r}")
             fid = self.model.getFrameId(frame)
@@ -102,7 +74,7 @@ class ArmKinematics:
             # The joints supporting the sensor's link are 1..parentJoint: this
             # is where the structure of H (eq. 6) comes from.
             self.sensor_dofs[sensor] = int(self.model.frames[fid].parentJoint)
-        self.frame_names = {sensor: f"{sensor}_ft" for sensor in SENSOR_NAMES}
+        self.frame_names = {sensor: sensor_frame(sensor) for sensor in SENSORS}
         self.lower_limits = np.array(self.model.lowerPositionLimit)
         self.upper_limits = np.array(self.model.upperPositionLimit)
         self.effort_limits = np.array(self.model.effortLimit)

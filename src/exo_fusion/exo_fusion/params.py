@@ -1,10 +1,12 @@
-"""The parameter contract of the fusion and admittance nodes.
+"""The parameter contract of the fusion and admittance nodes, and the fusion node's own.
 
-One table (:data:`PARAMETERS`) describes every parameter: type, default,
-bounds and description. The nodes turn it into ROS 2 ``ParameterDescriptor``s,
-``exo tune`` and the tests read parameter files with it, and
-:func:`validate` is the one pure check behind all of them, so a bad value is
-refused the same way in a YAML file at start-up and in ``ros2 param set``.
+One table (:data:`PARAMETERS`, :mod:`exo_core.params`'s shape) describes
+every parameter of the contract: type, default, bounds and description.
+The nodes declare it (:func:`exo_core.ros.declare_table`), ``exo tune`` and
+the tests read parameter files with it, and :func:`validate` is the one pure
+check behind all of them, so a bad value is refused the same way in a YAML
+file at start-up and in ``ros2 param set``. :data:`NODE_PARAMETERS` are the
+fusion node's own (the sensor watch, the arm, diagnostics).
 
 Parameter files are ROS 2 files: ``/**: ros__parameters: {...}`` (or a node
 name instead of ``/**``); nested keys are the dotted names
@@ -17,9 +19,8 @@ reasoning behind each value is in that file.
 from __future__ import annotations
 
 import difflib
-import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,36 +28,17 @@ from typing import Any
 import numpy as np
 import yaml
 
+from exo_core.names import N_JOINTS, SENSORS
+from exo_core.params import Param, Rule, Table, normalized, refusal, table_values
+
 from .compensation import TAKEOVER_RULES, build_model
+from .health import HealthLimits
 from .kalman import FILTER_MODES, FilterModel, SteadyState, steady_state
-from .sensors import DEFAULT_SENSOR_DOFS, N_JOINTS, SENSOR_NAMES, FusionError, canonical_sensor_set
+from .sensors import DEFAULT_SENSOR_DOFS, FusionError, canonical_sensor_set
 
 
 class ParameterError(FusionError):
     """A parameter value, or a parameter file, that the contract refuses."""
-
-
-@dataclass(frozen=True)
-class ParameterSpec:
-    """One parameter of the contract.
-
-    :param kind: ``bool``, ``double``, ``string``, ``double_array`` or ``string_array``.
-    :param length: fixed length of an array, if any.
-    :param low, high: inclusive bounds of a double or of every array element.
-    :param positive: values must be > 0 (strictly).
-    :param choices: allowed values of a string or of every string-array element.
-    """
-
-    name: str
-    kind: str
-    default: Any
-    description: str
-    length: int | None = None
-    low: float | None = None
-    high: float | None = None
-    positive: bool = False
-    choices: tuple[str, ...] | None = None
-    read_only: bool = False
 
 
 # Config A defaults; see config/config_a.yaml for the reasoning.
@@ -66,40 +48,67 @@ DEFAULT_NOISE: Mapping[str, tuple[float, ...]] = {
     "wrist": (1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4),
 }
 
-PARAMETERS: tuple[ParameterSpec, ...] = (
-    ParameterSpec("sensors", "string_array", list(SENSOR_NAMES),
-                  "Active F/T sensors (subset of upper, lower, wrist; wrist and one of "
-                  "upper/lower required, paper §III-B).", choices=SENSOR_NAMES),
-    ParameterSpec("compensate", "bool", True,
-                  "Re-tune the measurement covariance of a reduced set so the admittance "
-                  "feel equals the full set's (paper eq. 24)."),
-    ParameterSpec("filter", "string", "time_varying",
-                  "Kalman filter form: time_varying (eqs. 8-13) or steady_state (eq. 14).",
-                  choices=FILTER_MODES),
-    ParameterSpec("compensation.takeover", "string", "proximal",
-                  "Which remaining sensor takes over a missing sensor's rows in E (eq. 22) "
-                  "when two could: proximal (paper's eq. 22 for config B) or distal.",
-                  choices=TAKEOVER_RULES),
-    ParameterSpec("sample_period", "double", 1e-3,
-                  "Control period Δt [s] of the fusion and admittance steps.",
-                  low=1e-5, high=0.1, read_only=True),
-    ParameterSpec("process_noise", "double_array", [40.0, 40.0, 40.0, 15.0, 15.0, 1.6, 1.6],
-                  "diag Q_Γ of the random-walk torque model (eq. 4) [N²·m²/s²], joints 1-7.",
-                  length=N_JOINTS, positive=True, high=1e9),
-    *(ParameterSpec(f"noise.{s}", "double_array", list(DEFAULT_NOISE[s]),
-                    f"Baseline (full-set) measurement variance of the {s} sensor's joint "
-                    f"torques, joints 1-{DEFAULT_SENSOR_DOFS[s]} [N²·m²] (diag R_{s[0]}, eq. 7).",
-                    length=DEFAULT_SENSOR_DOFS[s], positive=True, high=1e6)
-      for s in SENSOR_NAMES),
-    ParameterSpec("time_constant", "double_array", [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05],
-                  "Admittance time constant τ_j [s] per joint (eq. 15).",
-                  length=N_JOINTS, positive=True, high=100.0),
-    ParameterSpec("gain", "double_array", [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0],
+PARAMETERS: Table = {
+    "sensors": Param(list(SENSORS),
+                     "Active F/T sensors (subset of upper, lower, wrist; wrist and one of "
+                     "upper/lower required, paper §III-B)."),
+    "compensate": Param(True, "Re-tune the measurement covariance of a reduced set so the "
+                        "admittance feel equals the full set's (paper eq. 24)."),
+    "filter": Param("time_varying", "Kalman filter form: time_varying (eqs. 8-13) or "
+                    "steady_state (eq. 14).", choices=FILTER_MODES),
+    "compensation.takeover": Param("proximal", "Which remaining sensor takes over a missing "
+                                   "sensor's rows in E (eq. 22) when two could: proximal "
+                                   "(paper's eq. 22 for config B) or distal.",
+                                   choices=TAKEOVER_RULES),
+    "sample_period": Param(1e-3, "Control period Δt [s] of the fusion and admittance steps.",
+                           read_only=True, bounds=(1e-5, 0.1)),
+    "process_noise": Param([40.0, 40.0, 40.0, 15.0, 15.0, 1.6, 1.6],
+                           "diag Q_Γ of the random-walk torque model (eq. 4) [N²·m²/s²], "
+                           "joints 1-7.", length=N_JOINTS, positive=True, bounds=(0.0, 1e9)),
+    **{f"noise.{s}": Param(list(DEFAULT_NOISE[s]),
+                           f"Baseline (full-set) measurement variance of the {s} sensor's joint "
+                           f"torques, joints 1-{DEFAULT_SENSOR_DOFS[s]} [N²·m²] (diag "
+                           f"R_{s[0]}, eq. 7).", length=DEFAULT_SENSOR_DOFS[s], positive=True,
+                           bounds=(0.0, 1e6))
+       for s in SENSORS},
+    "time_constant": Param([0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05],
+                           "Admittance time constant τ_j [s] per joint (eq. 15).",
+                           length=N_JOINTS, positive=True, bounds=(0.0, 100.0)),
+    "gain": Param([0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0],
                   "Admittance DC gain a_j [rad/(N·m)] per joint (eq. 15).",
-                  length=N_JOINTS, positive=True, high=100.0),
-)
+                  length=N_JOINTS, positive=True, bounds=(0.0, 100.0)),
+}
 
-SPECS: Mapping[str, ParameterSpec] = {p.name: p for p in PARAMETERS}
+
+def _count(name: str, value: Any) -> str | None:
+    return None if value >= 0 else f"{name} must be an integer >= 0"
+
+
+#: The fusion node's parameters besides the contract (the sensor watch's defaults are
+#: :class:`~exo_fusion.health.HealthLimits`'s).
+NODE_PARAMETERS: Table = {
+    "sensor_timeout": Param(HealthLimits.timeout, "A sensor whose newest sample is older than "
+                            "this [s] at a joint state is faulty: it leaves the set "
+                            "(compensated R̃ for the rest).", bounds=(1e-4, 10.0)),
+    "recovery_time": Param(HealthLimits.recovery_time, "A faulty sensor comes back after this "
+                           "long [s] of good samples.", bounds=(0.0, 600.0)),
+    "fault_compensation": Param(True, "A degraded set runs the compensated R̃ of eq. 24 (false: "
+                                "the lost rows are only dropped, for comparison).",
+                                read_only=True),
+    "stress_limit": Param(HealthLimits.stress_limit, "Actuation stress (eq. 28) [% of Table I] "
+                          "at which the fused torque is clamped and reported.",
+                          bounds=(1.0, 1000.0)),
+    "stress_time": Param(HealthLimits.stress_time, "Clamped for longer than this [s] in a row: "
+                         "the safe state.", bounds=(0.0, 60.0)),
+    "freeze_samples": Param(HealthLimits.freeze_samples, "This many identical samples in a "
+                            "row: the sensor is frozen (faulty); 0 turns the check off.",
+                            rule=Rule(">= 0", _count)),
+    "side": Param("right", "Arm (right or left): the shipped URDF to load.", read_only=True),
+    "urdf": Param("", "URDF file of the arm (default: the shipped one of `side`).",
+                  read_only=True),
+    "diagnostics_period": Param(1.0, "Period of the diagnostics message [s].", read_only=True,
+                                bounds=(0.01, 60.0)),
+}
 
 RECURSION_RANGE = 1e12
 """Largest ratio of the state covariance (max of P∞ and 2 (Δt)² Q_Γ, times the
@@ -109,79 +118,19 @@ H P Hᵀ + R of eqs. 10-13 is not positive definite in double precision and
 the recursion fails mid-cycle (the fuzz run found failures from a ratio of
 about 4e16 on, never below 1e14)."""
 
-_SHOW_MAX = 80  # [characters] of a refused value quoted in a message
 
-
-def _show(value: Any) -> str:
-    """A refused value for a message: its repr, shortened; never an error itself
-    (an int of more than ``sys.get_int_max_str_digits()`` digits has no repr)."""
-    try:
-        text = repr(value)
-    except ValueError:
-        if isinstance(value, int):
-            return f"an integer of {value.bit_length()} bits"
-        return f"a {type(value).__name__} holding an integer too long to print"
-    return text if len(text) <= _SHOW_MAX else text[:_SHOW_MAX - 3] + "..."
-
-
-def defaults() -> dict[str, Any]:
-    """The embedded default value of every parameter (fresh copies)."""
-    return {p.name: list(p.default) if isinstance(p.default, list) else p.default
-            for p in PARAMETERS}
-
-
-def check_value(spec: ParameterSpec, value: Any) -> Any:
-    """Check one value against its spec and return it normalised.
+def check_value(name: str, value: Any) -> Any:
+    """Check one value of the contract's parameter ``name`` and return it normalised
+    (a list for an array).
 
     :raises ParameterError: naming the parameter and what is wrong.
+    :raises KeyError: for a name outside the contract.
     """
-    name = spec.name
-    if spec.kind == "bool":
-        if not isinstance(value, bool):
-            raise ParameterError(f"{name} must be true or false, not {_show(value)}")
-        return value
-    if spec.kind == "string":
-        if not isinstance(value, str):
-            raise ParameterError(f"{name} must be a string, not {_show(value)}")
-        if spec.choices and value not in spec.choices:
-            raise ParameterError(f"{name} must be one of {', '.join(spec.choices)}, not {_show(value)}")
-        return value
-    if spec.kind == "string_array":
-        if isinstance(value, str) or not isinstance(value, Sequence) \
-                or not all(isinstance(v, str) for v in value):
-            raise ParameterError(f"{name} must be a list of strings, not {_show(value)}")
-        return list(value)
-    if spec.kind == "double":
-        return _check_number(spec, value, name)
-    if spec.kind == "double_array":
-        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
-            raise ParameterError(f"{name} must be a list of numbers, not {_show(value)}")
-        if spec.length is not None and len(value) != spec.length:
-            raise ParameterError(f"{name} must have {spec.length} values, not {len(value)}")
-        return [_check_number(spec, v, f"{name}[{i}]") for i, v in enumerate(value)]
-    raise AssertionError(f"unknown kind {spec.kind}")
-
-
-def _check_number(spec: ParameterSpec, value: Any, label: str) -> float:
-    if isinstance(value, int) and not isinstance(value, bool):
-        # ROS 2 types parameters by their YAML form: 40 is an integer and would be
-        # refused by a double parameter of the node, so it is refused here too.
-        shown = _show(value)
-        if shown.isdigit() or shown[1:].isdigit():
-            raise ParameterError(f"{label} must be a double: write {value}.0, not {value}")
-        raise ParameterError(f"{label} must be a double, not {shown}")
-    if not isinstance(value, float):
-        raise ParameterError(f"{label} must be a number, not {_show(value)}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParameterError(f"{label} must be finite, not {value!r}")
-    if spec.positive and v <= 0:
-        raise ParameterError(f"{label} must be > 0, not {value!r}")
-    if spec.low is not None and v < spec.low:
-        raise ParameterError(f"{label} must be >= {spec.low:g}, not {value!r}")
-    if spec.high is not None and v > spec.high:
-        raise ParameterError(f"{label} must be <= {spec.high:g}, not {value!r}")
-    return v
+    param = PARAMETERS[name]
+    why = refusal(name, param, value)
+    if why is not None:
+        raise ParameterError(why)
+    return normalized(param, value)
 
 
 @dataclass(frozen=True)
@@ -240,10 +189,10 @@ def validate(values: Mapping[str, Any]) -> FusionConfig:
     :raises ParameterError: for a bad value, naming the parameter.
     :raises InfeasibleSensorSetError: for an infeasible sensor set, with the reason.
     """
-    merged = defaults()
-    for name, spec in SPECS.items():
+    merged = table_values(PARAMETERS)
+    for name in PARAMETERS:
         if name in values:
-            merged[name] = check_value(spec, values[name])
+            merged[name] = check_value(name, values[name])
     sensors = canonical_sensor_set(merged["sensors"])
     return FusionConfig(
         sensors=sensors,
@@ -252,7 +201,7 @@ def validate(values: Mapping[str, Any]) -> FusionConfig:
         takeover=merged["compensation.takeover"],
         sample_period=merged["sample_period"],
         process_noise=tuple(merged["process_noise"]),
-        noise={s: tuple(merged[f"noise.{s}"]) for s in SENSOR_NAMES},
+        noise={s: tuple(merged[f"noise.{s}"]) for s in SENSORS},
         time_constant=tuple(merged["time_constant"]),
         gain=tuple(merged["gain"]),
     )
@@ -276,8 +225,8 @@ def near_misses(values: Mapping[str, Any]) -> dict[str, str]:
     """
     misses: dict[str, str] = {}
     for name in values:
-        if name not in SPECS:
-            close = difflib.get_close_matches(name, SPECS, n=1, cutoff=0.8)
+        if name not in PARAMETERS:
+            close = difflib.get_close_matches(name, PARAMETERS, n=1, cutoff=0.8)
             if close:
                 misses[name] = close[0]
     return misses

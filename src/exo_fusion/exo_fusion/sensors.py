@@ -1,8 +1,9 @@
 """Sensor sets, their feasibility and the measurement matrix H (paper eqs. 6, 19).
 
-Pure module: no ROS, no kinematics library. The number of joints that move
-each sensor (``dofs``) comes from the arm model; the defaults are those of
-the shipped URDF (a test checks that they agree).
+Pure module: no ROS, no kinematics library; the sensors' and joints' names
+are :mod:`exo_core.names`'s. The number of joints that move each sensor
+(``dofs``) comes from the arm model; the defaults are those of the shipped
+URDF (a test checks that they agree).
 """
 
 from __future__ import annotations
@@ -11,10 +12,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
-N_JOINTS = 7
-
-#: Sensors from proximal to distal (the paper's u, l, w).
-SENSOR_NAMES: tuple[str, ...] = ("upper", "lower", "wrist")
+from exo_core.names import N_JOINTS, SENSORS
 
 #: Joints that move each sensor, counted from the shoulder (Fig. 1): the
 #: upper-arm sensor acts on joints 1-3, the forearm sensor on 1-5, the wrist
@@ -22,7 +20,7 @@ SENSOR_NAMES: tuple[str, ...] = ("upper", "lower", "wrist")
 DEFAULT_SENSOR_DOFS: Mapping[str, int] = {"upper": 3, "lower": 5, "wrist": 7}
 
 #: The full (baseline) set, configuration A.
-FULL_SET: tuple[str, ...] = SENSOR_NAMES
+FULL_SET: tuple[str, ...] = SENSORS
 
 
 class FusionError(ValueError):
@@ -46,7 +44,7 @@ def canonical_sensor_set(sensors: Iterable[str],
     and at least two sensors are present (one 6-axis sensor maps onto a
     six-dimensional subspace of the seven joint torques).
 
-    :param sensors: names out of :data:`SENSOR_NAMES`.
+    :param sensors: names out of :data:`SENSORS`.
     :param dofs: joints that move each sensor.
     :raises InfeasibleSensorSetError: with the reason, for an empty set, an
         unknown or duplicated name, or an infeasible set.
@@ -59,11 +57,11 @@ def canonical_sensor_set(sensors: Iterable[str],
     for name in names:
         if not isinstance(name, str) or name not in dofs:
             raise InfeasibleSensorSetError(
-                f"unknown sensor {name!r} (known: {', '.join(SENSOR_NAMES)})")
+                f"unknown sensor {name!r} (known: {', '.join(SENSORS)})")
         if name in seen:
             raise InfeasibleSensorSetError(f"sensor {name!r} is listed twice")
         seen.add(name)
-    ordered = tuple(s for s in SENSOR_NAMES if s in seen)
+    ordered = tuple(s for s in SENSORS if s in seen)
     covered = max(dofs[s] for s in ordered)
     if covered < N_JOINTS:
         missing = ", ".join(str(j) for j in range(covered + 1, N_JOINTS + 1))

@@ -6,10 +6,12 @@ from typing import Any
 
 import numpy as np
 
+from exo_core.names import N_JOINTS, SENSORS
+
 from .compensation import contributions, dynamics_error
 from .kalman import steady_state
 from .params import FusionConfig
-from .sensors import FULL_SET, N_JOINTS, SENSOR_NAMES, controllability_rank
+from .sensors import FULL_SET, controllability_rank
 
 
 def tune_report(config: FusionConfig) -> dict[str, Any]:
@@ -55,7 +57,7 @@ def _matrix(rows: list[list[float]], fmt: str = "{:10.3e}") -> list[str]:
 
 def _contribution_table(title: str, table: dict[str, list[float | None]]) -> list[str]:
     lines = [title, "  sensor  " + " ".join(f"{'J' + str(j):>6}" for j in range(1, N_JOINTS + 1))]
-    for s in SENSOR_NAMES:
+    for s in SENSORS:
         cells = ["     -" if v is None else f"{v:6.3f}" for v in table[s]]
         lines.append(f"  {s:<7} " + " ".join(cells))
     return lines

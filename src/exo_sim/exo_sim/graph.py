@@ -55,9 +55,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
-from exo_admittance.nodes import SAFETY
-from exo_bringup.composed import READY
 from exo_bringup.twin import BUS_LAYOUT, LOCALHOST
+from exo_core import topics
+from exo_core.names import ft_node
+from exo_core.ros import qos
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 from exo_drivers.netft_emulator import NetFTEmulator
 from exo_fusion.params import FusionConfig
@@ -66,7 +67,7 @@ from .trial import SCALINGS, Fault, Metrics, Models, Plant, TrialResult, tare_st
 
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 START_WAIT = 60.0  # [s] wall: longest wait for the stack's process to come up
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+RELIABLE = qos(topics.RELIABLE)  # the stack's outputs, as the stack publishes them
 #: The streams (joint_states, ft/<sensor>/wrench), made reliable by :func:`stack_parameters`.
 STREAM = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -92,16 +93,16 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
     out: dict[str, Any] = {"/**": {"ros__parameters": {"use_sim_time": True}}}
     # The streams reliable: the lock-step and its bag lose no period.
     for sensor, (host, port) in ft.items():
-        out[f"{ns}/ft_{sensor}"] = {"ros__parameters": {
+        out[f"{ns}/{ft_node(sensor)}"] = {"ros__parameters": {
             "address": host, "port": port,
-            f"qos_overrides.{ns}/ft/{sensor}/wrench.publisher.reliability": "reliable",
-            f"qos_overrides.{ns}/ft/{sensor}/wrench.publisher.depth": 100}}
+            f"qos_overrides.{ns}/{topics.wrench(sensor)}.publisher.reliability": "reliable",
+            f"qos_overrides.{ns}/{topics.wrench(sensor)}.publisher.depth": 100}}
     out[f"{ns}/joint_can"] = {"ros__parameters": {
         "can_interface": "exo_udp",
         "buses": [f"udp://{LOCALHOST}:{port}={','.join(map(str, ids))}" for port, ids in buses],
         "sync_producer": False, "sync_period": config.sample_period,
-        f"qos_overrides.{ns}/joint_states.publisher.reliability": "reliable",
-        f"qos_overrides.{ns}/joint_states.publisher.depth": 100,
+        f"qos_overrides.{ns}/{topics.JOINT_STATES}.publisher.reliability": "reliable",
+        f"qos_overrides.{ns}/{topics.JOINT_STATES}.publisher.depth": 100,
         # Wall-clock watchdogs: a slow or loaded machine only slows the run down.
         "cycle_timeout": 5.0, "heartbeat_timeout": 5.0, "command_timeout": 1.0}}
     out[f"{ns}/fusion"] = {"ros__parameters": {
@@ -239,70 +240,70 @@ class LockstepGraph:
     def _start_sim_node(self) -> None:
         node = Node("simulation", context=self.context, namespace=self.namespace)
         self.sim = node
-        self._clock_pub = node.create_publisher(Clock, "/clock", 10)
+        self._clock_pub = node.create_publisher(Clock, topics.CLOCK, RELIABLE)
         self.wrenches: dict[str, WrenchStamped | None] = {s: None for s in self.config.sensors}
         for s in self.config.sensors:
-            node.create_subscription(WrenchStamped, f"ft/{s}/wrench",
+            node.create_subscription(WrenchStamped, topics.wrench(s),
                                      lambda m, s=s: self.wrenches.__setitem__(s, m), STREAM)
         self.last: dict[str, JointState | None] = {"gamma": None, "js": None, "command": None}
         self.sensor_rows: dict[str, JointState | None] = {s: None for s in self.config.sensors}
         self._subs = {
-            "gamma": node.create_subscription(JointState, "fusion/joint_torques",
+            "gamma": node.create_subscription(JointState, topics.FUSED_TORQUES,
                                               lambda m: self.last.__setitem__("gamma", m),
                                               RELIABLE),
-            "js": node.create_subscription(JointState, "joint_states",
+            "js": node.create_subscription(JointState, topics.JOINT_STATES,
                                            lambda m: self.last.__setitem__("js", m), STREAM),
-            "command": node.create_subscription(JointState, "joint_commands",
+            "command": node.create_subscription(JointState, topics.JOINT_COMMANDS,
                                                 lambda m: self.last.__setitem__("command", m),
                                                 RELIABLE)}
         for s in self.config.sensors:
-            node.create_subscription(JointState, f"fusion/sensor_torques/{s}",
+            node.create_subscription(JointState, topics.sensor_torques(s),
                                      lambda m, s=s: self.sensor_rows.__setitem__(s, m), RELIABLE)
         self.stopped = False
-        node.create_subscription(Bool, "safety/stop", self._on_safety, SAFETY)
-        node.create_subscription(String, "fusion/events", self._on_event, RELIABLE)
+        node.create_subscription(Bool, topics.SAFETY_STOP, self._on_safety, qos(topics.SAFETY))
+        node.create_subscription(String, topics.FUSION_EVENTS, self._on_event, RELIABLE)
         if self.writer is not None:
             self._record_topics(node)
-        # Last: /rosout is transient local, so the stack's READY line reaches this
+        # Last: /rosout is transient local, so the stack's ready line reaches this
         # reader once the stack has matched it, and with it (discovery announces
         # readers in the order they were made) every reader above.
         self._ready = False
-        node.create_subscription(Log, "/rosout", self._on_log, QoSProfile(
+        node.create_subscription(Log, topics.ROSOUT, self._on_log, QoSProfile(
             depth=100, reliability=ReliabilityPolicy.RELIABLE,
             durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL))
         self.executor.add_node(node)
 
     def _on_log(self, msg: Log) -> None:
-        if READY in msg.msg and msg.name == f"{self.namespace}.joint_can":
+        if topics.COMPOSED_READY in msg.msg and msg.name == f"{self.namespace}.joint_can":
             self._ready = True
 
     def _record_topics(self, node: Node) -> None:
         """Raw subscriptions of the arm's topics into the bag, stamped with sim time."""
         ns = f"/{self.namespace}"
         sensor, reliable = STREAM, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        topics = [(f"{ns}/joint_states", JointState, sensor),
-                  (f"{ns}/fusion/joint_torques", JointState, reliable),
-                  (f"{ns}/admittance/reference", JointState, reliable),
-                  (f"{ns}/joint_commands", JointState, reliable),
-                  (f"{ns}/fusion/events", String, reliable),
-                  (f"{ns}/safety/stop", Bool, SAFETY),
-                  ("/clock", Clock, reliable)]
+        recorded = [(f"{ns}/{topics.JOINT_STATES}", JointState, sensor),
+                    (f"{ns}/{topics.FUSED_TORQUES}", JointState, reliable),
+                    (f"{ns}/{topics.REFERENCE}", JointState, reliable),
+                    (f"{ns}/{topics.JOINT_COMMANDS}", JointState, reliable),
+                    (f"{ns}/{topics.FUSION_EVENTS}", String, reliable),
+                    (f"{ns}/{topics.SAFETY_STOP}", Bool, qos(topics.SAFETY)),
+                    (topics.CLOCK, Clock, reliable)]
         for s in self.config.sensors:
-            topics += [(f"{ns}/ft/{s}/wrench", WrenchStamped, sensor),
-                       (f"{ns}/fusion/sensor_torques/{s}", JointState, reliable)]
+            recorded += [(f"{ns}/{topics.wrench(s)}", WrenchStamped, sensor),
+                         (f"{ns}/{topics.sensor_torques(s)}", JointState, reliable)]
         from exo_bag import type_name_of
 
-        for name, kind, qos in topics:
-            channel = self.writer.add_topic(name, type_name_of(kind), [qos])
+        for name, kind, profile in recorded:
+            channel = self.writer.add_topic(name, type_name_of(kind), [profile])
             node.create_subscription(kind, name, lambda data, c=channel: self.writer.write(
-                c, self._now, data), qos, raw=True)
+                c, self._now, data), profile, raw=True)
 
     def _wait_for_stack(self) -> None:
         """Until the stack's nodes are up: its cycle runs on the CAN cycle (its
         ``/rosout`` says so, see :meth:`_start_sim_node`), every box streams to its F/T node, and the stack's cycle topics and
         services are matched."""
         deadline = time.monotonic() + START_WAIT
-        tare = {s: self.sim.create_client(Trigger, f"ft_{s}/tare") for s in self.boxes}
+        tare = {s: self.sim.create_client(Trigger, f"{ft_node(s)}/tare") for s in self.boxes}
         self._tare_clients = tare
 
         def up() -> bool:
@@ -347,9 +348,9 @@ class LockstepGraph:
     def _tare(self) -> None:
         for s, client in self._tare_clients.items():
             future = client.call_async(Trigger.Request())
-            self.wait(future.done, f"ft_{s}/tare answer")
+            self.wait(future.done, f"{ft_node(s)}/tare answer")
             if not future.result().success:
-                raise LockstepError(f"ft_{s}/tare refused: {future.result().message}")
+                raise LockstepError(f"{ft_node(s)}/tare refused: {future.result().message}")
 
     def run(self) -> TrialResult:
         """The whole trial; the same metrics as :func:`exo_sim.trial.run_trial`."""
@@ -440,8 +441,12 @@ class LockstepGraph:
             self.sim.destroy_node()
             self.sim = None
         self.executor.shutdown()
-        for bus in self.buses:
-            bus.close()
+        # In parallel: each network's receive thread may wait out its 1 s read.
+        closers = [threading.Thread(target=bus.close, daemon=True) for bus in self.buses]
+        for t in closers:
+            t.start()
+        for t in closers:
+            t.join(timeout=5)
         self.buses.clear()
         for box in self.boxes.values():
             box.__exit__(None, None, None)

@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from exo_core.names import SENSORS
 from exo_fusion.compensation import contributions
 from exo_fusion.metrics import TORQUE_LIMITS
-from exo_fusion.sensors import SENSOR_NAMES
 
 from .task import markers
 from .trial import TrialResult
@@ -55,7 +55,7 @@ def figure_contributions(out: Path) -> str:
     for ax, case in zip(axes, cases):
         share = _contributions(case)
         bottom = np.zeros(7)
-        for s in SENSOR_NAMES:
+        for s in SENSORS:
             v = np.array([x or 0.0 for x in share[s]])
             ax.bar(np.arange(1, 8), v, bottom=bottom, label=s, color=SENSOR_COLOURS[s])
             bottom += v
@@ -198,10 +198,10 @@ def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], ou
              f"Settings: {', '.join(f'{k} {v}' for k, v in data.get('settings', {}).items())}.",
              "",
              "## Power exchange (eq. 27), mean ± s.d. over trials [mW]", "",
-             "| case | " + " | ".join(SENSOR_NAMES) + " |", "|---|" + "---|" * len(SENSOR_NAMES)]
+             "| case | " + " | ".join(SENSORS) + " |", "|---|" + "---|" * len(SENSORS)]
     for case, rs in results.items():
         cells = []
-        for s in SENSOR_NAMES:
+        for s in SENSORS:
             if s in rs[0].power_exchange:
                 v = np.array([r.power_exchange[s] for r in rs]) * 1e3
                 cells.append(f"{v.mean():.2f} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2f}")

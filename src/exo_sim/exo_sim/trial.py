@@ -34,16 +34,15 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from exo_admittance.stages import table_values
-from exo_bringup.cycle import TARE_SAMPLES
-from exo_bringup.cycle import ControlCycle
+from exo_bringup.cycle import TARE_SAMPLES, ControlCycle
+from exo_core.names import N_JOINTS, SENSORS
+from exo_core.params import table_values
 from exo_drivers.cia402 import FeedbackDecoder, joint_scalings
 from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
 from exo_drivers.stages import DriveCommandStage
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
-from exo_fusion.sensors import SENSOR_NAMES
 
 from . import plant
 from .task import JointPath, hand_path, joint_path
@@ -67,9 +66,9 @@ class Fault(NamedTuple):
         :raises ValueError: naming what is wrong.
         """
         sensor, _, when = text.partition("@")
-        if sensor not in SENSOR_NAMES or not when:
+        if sensor not in SENSORS or not when:
             raise ValueError(f"fault {text!r}: expected SENSOR@SECONDS[-SECONDS] with a sensor "
-                             f"of {', '.join(SENSOR_NAMES)}")
+                             f"of {', '.join(SENSORS)}")
         # START-END, where a '-' after an exponent's 'e' is the exponent's sign.
         start, end = (re.split(r"(?<![eE])-", when, maxsplit=1) + [""])[:2]
         try:
@@ -131,7 +130,7 @@ class Models:
 
 
 #: The drives' unit conversions, as joint_can builds them from its defaults.
-SCALINGS = joint_scalings(table_values(CAN_PARAMETERS), 7)
+SCALINGS = joint_scalings(table_values(CAN_PARAMETERS), N_JOINTS)
 RAD_PER_COUNT = np.array([sc.rad_per_count for sc in SCALINGS])
 
 
@@ -163,7 +162,7 @@ class Plant:
         # One random stream per box, independent of the path and of the other boxes: a
         # seed gives each sensor the same noise level, bias and noise in every configuration.
         self.ft = {}
-        for i, s in enumerate(SENSOR_NAMES):
+        for i, s in enumerate(SENSORS):
             rng = np.random.default_rng([seed, 1, i])
             level, bias = rng.uniform(1.2, 2.2), rng.normal(0.0, 1.0, 6) * np.array(
                 [0.5, 0.5, 1.0, 0.02, 0.02, 0.02])

@@ -128,7 +128,7 @@ def _sim(args: argparse.Namespace) -> int:
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
-    from exo_drivers.shutdown import StopOnSignals
+    from exo_core.shutdown import StopOnSignals
 
     models = Models()
     faulty = {"faults": faults, "detach": args.detach,
@@ -339,13 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
     bringup.set_defaults(func=_bringup)
     twin = sub.add_parser("twin", help="the emulated robot of one arm, as its own process")
-    twin.add_argument("params", help="ROS 2 parameter file (its sensors decide the F/T boxes)")
-    twin.add_argument("--namespace", default="right", help="arm namespace (default right)")
-    twin.add_argument("--port-base", type=int, default=None,
-                      help="first port (default: fixed per namespace, right 27100)")
-    twin.add_argument("--json", action="store_true",
-                      help="print one JSON object (drive states, cycles) at the end")
-    twin.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    from exo_bringup.twin import add_arguments as twin_arguments
+
+    twin_arguments(twin)  # python -m exo_bringup.twin takes the same
     twin.set_defaults(func=_twin)
     sim = sub.add_parser("sim", help="one trial of the paper's task on the simulated arm")
     sim.add_argument("params", help="ROS 2 parameter file (sensor set, filter)")
@@ -411,7 +407,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Once the subcommand is done, both signals are ignored (the process is ending).
     """
     args = build_parser().parse_args(argv)
-    from exo_drivers.shutdown import StopOnSignals
+    from exo_core.shutdown import StopOnSignals
 
     try:
         with StopOnSignals(armed=args.command in STOPS_ITSELF, ignore_after=argv is None):

@@ -23,6 +23,8 @@ import rclpy
 from rclpy.node import Node
 
 from exo_bag import BagError, BagReader, message_class, playback_qos
+from exo_core.ros import qos
+from exo_core.topics import CLOCK, CLOCK_QOS
 
 DEFAULT_CLOCK_HZ = 40.0  # rosbag2's --clock default [Hz]
 
@@ -85,12 +87,10 @@ class Player(Node):
             for name in self.topics}
         self.clock_publisher = None
         if clock_hz is not None:
-            from rclpy.qos import QoSProfile, ReliabilityPolicy
             from rosgraph_msgs.msg import Clock
 
             self._clock_msg = Clock()
-            self.clock_publisher = self.create_publisher(
-                Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+            self.clock_publisher = self.create_publisher(Clock, CLOCK, qos(CLOCK_QOS))
 
     def matched(self) -> bool:
         """Whether every publisher has at least one subscription."""
@@ -161,14 +161,14 @@ def run_play(bag: str | Path, *, rate: float = 1.0, loop: bool = False,
     """
     from rclpy.signals import SignalHandlerOptions
 
-    from .record import StopOnSignals
+    from exo_core.shutdown import StopOnSignals
 
     stop = stop if stop is not None else threading.Event()
     with BagReader(bag, strict=strict, on_problem=on_problem) as reader:
         context = rclpy.Context()
         # The handlers stay until the context is down: its shutdown calls back into
         # Python, where a KeyboardInterrupt of a second signal would abort.
-        with StopOnSignals(stop):
+        with StopOnSignals(stop, armed=True):
             rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
             try:
                 player = Player(reader, rate=rate, loop=loop, topics=topics,

@@ -16,7 +16,6 @@ deep history (``depth``, 1000 = 1 s at 1 kHz) to make them unlikely.
 
 from __future__ import annotations
 
-import signal
 import threading
 import time
 from collections import deque
@@ -29,11 +28,12 @@ import rclpy
 from rclpy.node import Node
 
 from exo_bag import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD, BagError, BagWriter, message_class
+from exo_core.executor import SPIN_TIMEOUT
+from exo_core.shutdown import StopOnSignals
 
 DEFAULT_DEPTH = 1000  # DDS history of each subscription [messages]
 DEFAULT_QUEUE = 200_000  # callback -> writer queue bound [messages] (~40 MB of 200-byte messages)
 DISCOVERY_PERIOD = 0.5  # [s] between looks at the graph for new topics
-SPIN_TIMEOUT = 0.1  # [s] one spin_once (EventsExecutor.spin() never dispatches here)
 WRITER_IDLE = 0.002  # [s] writer thread's sleep when the queue is empty
 
 
@@ -232,29 +232,6 @@ class Recorder(Node):
         return self.stats
 
 
-class StopOnSignals:
-    """SIGINT/SIGTERM set ``event`` (main thread only); the previous handlers come back after."""
-
-    def __init__(self, event: threading.Event) -> None:
-        self.event = event
-        self.previous: dict[int, Any] = {}
-
-    def __enter__(self) -> StopOnSignals:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self.previous[sig] = signal.signal(sig, lambda *_: self.event.set())
-                # The exo command's own handler (exo_drivers.shutdown.StopOnSignals) may
-                # have taken a signal before this one was installed: stop at once.
-                outer = getattr(getattr(self.previous[sig], "__self__", None), "event", None)
-                if isinstance(outer, threading.Event) and outer.is_set():
-                    self.event.set()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-
-
 def run_record(out: str | Path, *, topics: Sequence[str] = (), namespaces: Sequence[str] = (),
                seconds: float | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE,
                flush_period: float = DEFAULT_FLUSH_PERIOD, compression: str = "none",
@@ -275,7 +252,7 @@ def run_record(out: str | Path, *, topics: Sequence[str] = (), namespaces: Seque
     context = rclpy.Context()
     # The handlers stay until the context is down: its shutdown calls back into Python
     # (the executor's wake), where a KeyboardInterrupt of a second signal would abort.
-    with StopOnSignals(stop):
+    with StopOnSignals(stop, armed=True):
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         try:
             with BagWriter(out, chunk_size=chunk_size, flush_period=flush_period,

@@ -24,17 +24,20 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from geometry_msgs.msg import WrenchStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from exo_bag import (BagError, BagReader, BagWriter, CorruptBagError, MissingTopicsError,
                      cdr_bytes, type_name_of)
 from exo_bringup.cycle import ControlCycle
-from exo_fusion.kinematics import ArmKinematics, joint_vector
+from exo_core.names import N_JOINTS, SENSORS, joint_vector
+from exo_core.ros import qos
+from exo_core.topics import (FUSED_TORQUES, JOINT_COMMANDS, JOINT_STATES, REFERENCE,
+                             SENSOR_DATA, sensor_torques, wrench)
+from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
-from exo_fusion.sensors import SENSOR_NAMES
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
@@ -56,10 +59,10 @@ def find_namespace(reader: BagReader, namespace: str | None) -> str:
     """
     if namespace is not None:
         ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-        reader.require({f"{ns}/joint_states": JOINT_STATE})
+        reader.require({f"{ns}/{JOINT_STATES}": JOINT_STATE})
         return ns
-    found = sorted(t[:-len("/joint_states")] for t, info in reader.topics.items()
-                   if t.endswith("/joint_states") and info.type == JOINT_STATE)
+    found = sorted(t[:-len(f"/{JOINT_STATES}")] for t, info in reader.topics.items()
+                   if t.endswith(f"/{JOINT_STATES}") and info.type == JOINT_STATE)
     if len(found) != 1:
         raise MissingTopicsError(reader.path, "no single arm to replay: joint_states topics "
                                  f"{found or 'none'} (give --namespace)")
@@ -100,10 +103,11 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
     cycle.assume_tared()  # the recorded wrenches are the F/T nodes' tared ones
     with BagReader(bag) as reader:
         ns = find_namespace(reader, namespace)
-        inputs = {f"{ns}/joint_states": JOINT_STATE}
-        inputs.update({f"{ns}/ft/{s}/wrench": WRENCH for s in config.sensors})
+        wrench_topics = {f"{ns}/{wrench(s)}": s for s in config.sensors}
+        inputs = {f"{ns}/{JOINT_STATES}": JOINT_STATE}
+        inputs.update(dict.fromkeys(wrench_topics, WRENCH))
         reader.require(inputs)
-        recorded_topic = f"{ns}/fusion/joint_torques"
+        recorded_topic = f"{ns}/{FUSED_TORQUES}"
         has_recorded = recorded_topic in reader.topics
         if has_recorded:
             reader.require({recorded_topic: JOINT_STATE})
@@ -116,14 +120,13 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
         new: dict[int, np.ndarray] = {}
         wrenches: dict[str, np.ndarray] = {}
         index = {n: j for j, n in enumerate(arm.joint_names)}
-        q, dq, scratch = np.zeros(7), np.zeros(7), np.zeros(7)
+        q, dq, scratch = np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         with BagWriter(out) as writer:
-            ch = {t: writer.add_topic(t, k, [qos_profile_sensor_data]) for t, k in inputs.items()}
+            ch = {t: writer.add_topic(t, k, [qos(SENSOR_DATA)]) for t, k in inputs.items()}
             outs = {name: writer.add_topic(f"{ns}/{name}", JOINT_STATE, [reliable])
-                    for name in ["fusion/joint_torques", "admittance/reference",
-                                 "joint_commands"]
-                    + [f"fusion/sensor_torques/{s}" for s in config.sensors]}
+                    for name in [FUSED_TORQUES, REFERENCE, JOINT_COMMANDS]
+                    + [sensor_torques(s) for s in config.sensors]}
             topics = list(inputs)
             classes = {JOINT_STATE: JointState, WRENCH: WrenchStamped}
             for raw in reader.raw_messages(topics):
@@ -134,8 +137,8 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                     raise CorruptBagError(Path(bag), f"message on {topic} at {log_time} ns does "
                                           f"not deserialise: {exc}") from None
                 writer.write(ch[topic], log_time, raw.data)
-                if topic.endswith("/wrench"):
-                    sensor = topic.split("/")[-2]
+                sensor = wrench_topics.get(topic)
+                if sensor is not None:
                     wrenches[sensor] = _wrench(msg)
                     cycle.sample_tared(sensor, _stamp(msg), wrenches[sensor])
                     continue
@@ -150,17 +153,17 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                     continue
                 torque = cycle.step(_stamp(msg), q, dq)
                 result.cycles += 1
-                _write_state(writer, outs["joint_commands"], log_time, msg, arm, effort=torque)
+                _write_state(writer, outs[JOINT_COMMANDS], log_time, msg, arm, effort=torque)
                 if cycle.gamma is None:
                     continue  # no fused output (the replayed loop's safe state)
                 new[_stamp(msg)] = cycle.gamma.copy()
-                _write_state(writer, outs["fusion/joint_torques"], log_time, msg, arm,
+                _write_state(writer, outs[FUSED_TORQUES], log_time, msg, arm,
                              effort=cycle.gamma)
                 if cycle.reference is not None:
-                    _write_state(writer, outs["admittance/reference"], log_time, msg, arm,
+                    _write_state(writer, outs[REFERENCE], log_time, msg, arm,
                                  position=cycle.reference[0], velocity=cycle.reference[1])
                 for s, row in cycle.fusion.active_rows:
-                    _write_state(writer, outs[f"fusion/sensor_torques/{s}"], log_time, msg,
+                    _write_state(writer, outs[sensor_torques(s)], log_time, msg,
                                  arm, effort=cycle.sensor_torques[row, :arm.sensor_dofs[s]])
         result.events = [(t * 1e-9, e) for t, e in cycle.fusion.fusion.events]
     common = sorted(set(new) & set(recorded))
@@ -206,12 +209,14 @@ def bag_metrics(bag: str | Path, namespace: str | None = None) -> BagMetrics:
     model, data = arm.model, arm.model.createData()
     with BagReader(bag) as reader:
         ns = find_namespace(reader, namespace)
-        sensors = [s for s in SENSOR_NAMES if f"{ns}/ft/{s}/wrench" in reader.topics]
+        wrench_topics = {f"{ns}/{wrench(s)}": s for s in SENSORS
+                         if f"{ns}/{wrench(s)}" in reader.topics}
+        sensors = list(wrench_topics.values())
         if not sensors:
-            raise MissingTopicsError(reader.path, f"no {ns}/ft/<sensor>/wrench topic")
-        reader.require({f"{ns}/ft/{s}/wrench": WRENCH for s in sensors})
-        fused = f"{ns}/fusion/joint_torques"
-        topics = [f"{ns}/joint_states"] + [f"{ns}/ft/{s}/wrench" for s in sensors]
+            raise MissingTopicsError(reader.path, f"no {ns}/{wrench('<sensor>')} topic")
+        reader.require(dict.fromkeys(wrench_topics, WRENCH))
+        fused = f"{ns}/{FUSED_TORQUES}"
+        topics = [f"{ns}/{JOINT_STATES}"] + list(wrench_topics)
         if fused in reader.topics:
             reader.require({fused: JOINT_STATE})
             topics.append(fused)
@@ -220,12 +225,12 @@ def bag_metrics(bag: str | Path, namespace: str | None = None) -> BagMetrics:
         times: list[float] = []
         power: dict[str, list[float]] = {s: [] for s in sensors}
         stress: list[np.ndarray] = []
-        q, dq = np.zeros(7), np.zeros(7)
+        q, dq = np.zeros(N_JOINTS), np.zeros(N_JOINTS)
         for topic, msg, _ in reader.messages(topics):
             if topic == fused:
                 stress.append(actuation_stress(np.array(msg.effort)))
-            elif topic.endswith("/wrench"):
-                wrenches[topic.split("/")[-2]] = _wrench(msg)
+            elif topic in wrench_topics:
+                wrenches[wrench_topics[topic]] = _wrench(msg)
             elif all(s in wrenches for s in sensors):
                 try:
                     order = [index[n] for n in msg.name]
@@ -261,10 +266,10 @@ def write_report(metrics: list[BagMetrics], out: Path) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.5))
     width = 0.8 / len(metrics)
     for i, m in enumerate(metrics):
-        x = np.arange(len(SENSOR_NAMES)) + (i - len(metrics) / 2 + 0.5) * width
-        ax.bar(x, [m.power_exchange.get(s, np.nan) * 1e3 for s in SENSOR_NAMES], width,
+        x = np.arange(len(SENSORS)) + (i - len(metrics) / 2 + 0.5) * width
+        ax.bar(x, [m.power_exchange.get(s, np.nan) * 1e3 for s in SENSORS], width,
                label=labels[i])
-    ax.set_xticks(range(len(SENSOR_NAMES)), SENSOR_NAMES)
+    ax.set_xticks(range(len(SENSORS)), SENSORS)
     ax.set_ylabel("mean power exchange [mW]")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -282,12 +287,12 @@ def write_report(metrics: list[BagMetrics], out: Path) -> None:
     fig.savefig(out / "actuation_stress.png", dpi=110)
     plt.close(fig)
     lines = ["# Bag report (eqs. 27-28)", "", "| bag | namespace | duration [s] | "
-             + " | ".join(f"P {s} [mW]" for s in SENSOR_NAMES) + " | "
+             + " | ".join(f"P {s} [mW]" for s in SENSORS) + " | "
              + " | ".join(f"S J{j} [%]" for j in range(1, 8)) + " |",
-             "|---" * (3 + len(SENSOR_NAMES) + 7) + "|"]
+             "|---" * (3 + len(SENSORS) + 7) + "|"]
     for label, m in zip(labels, metrics):
         p = [f"{m.power_exchange[s] * 1e3:.3f}" if s in m.power_exchange else "-"
-             for s in SENSOR_NAMES]
+             for s in SENSORS]
         st = [f"{v:.2f}" for v in m.actuation_stress] if m.actuation_stress else ["-"] * 7
         lines.append(f"| {label} | {m.namespace} | {m.duration:.1f} | " + " | ".join(p + st)
                      + " |")

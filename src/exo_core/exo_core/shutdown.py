@@ -1,4 +1,5 @@
-"""SIGINT and SIGTERM as a stop request (no rclpy here: the ``exo`` command uses it too)."""
+"""SIGINT and SIGTERM as a stop request (pure: no rclpy here; the ``exo`` command and the
+recorder use it too)."""
 
 from __future__ import annotations
 

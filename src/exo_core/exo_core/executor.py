@@ -14,7 +14,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from .shutdown import StopOnSignals
 
-__all__ = ["SPIN_TIMEOUT", "StopOnSignals", "run_node", "spin_until_shutdown"]
+__all__ = ["SPIN_TIMEOUT", "run_node", "spin_until_shutdown"]
 
 SPIN_TIMEOUT = 0.1  # [s] longest wait of one spin_once (also the shutdown latency)
 

@@ -1,0 +1,15 @@
+"""What every layer of the EXO-UL8 stack shares: the bottom package.
+
+Pure (no ROS; importable by the simulation's fast path and the tools):
+
+* :mod:`.names`: the joints and F/T sensors by name, ``joint_vector``;
+* :mod:`.topics`: topic names and their QoS as data (the latched safety stop once);
+* :mod:`.params`: one parameter table shape (:class:`~.params.Param`), its
+  validation and its Markdown docs;
+* :mod:`.shutdown`: SIGINT and SIGTERM as a stop request.
+
+ROS glue (rclpy):
+
+* :mod:`.ros`: descriptors, ``declare_table``, parameter results, QoS profiles;
+* :mod:`.executor`: every node's ``main()`` (``run_node``) and the spin loop.
+"""
