@@ -178,10 +178,14 @@ def parameters_block(parts_of: list[tuple[str, str, str, Mapping[str, Any]]] | N
     return "\n".join(rows) + "\n"
 
 
-def readme_blocks() -> dict[str, str]:
-    """The README's generated blocks by name."""
-    parts = sections()
-    return {"nodes": nodes_block(), "topics": topics_block(), "parameters": parameters_block(parts)}
+def readme_blocks(parts_of: list[tuple[str, str, str, Mapping[str, Any]]] | None = None
+                  ) -> dict[str, str]:
+    """The README's generated blocks by name, each with a blank line either side (so the
+    marker comments stay blocks of their own in any Markdown renderer)."""
+    parts = parts_of if parts_of is not None else sections()
+    blocks = {"nodes": nodes_block(), "topics": topics_block(),
+              "parameters": parameters_block(parts)}
+    return {name: f"\n{text}\n" for name, text in blocks.items()}
 
 
 def blocks_of(text: str) -> dict[str, str]:
@@ -208,8 +212,7 @@ def stale(page: Path = PAGE, readme: Path = README) -> list[str]:
     out = []
     if not page.is_file() or page.read_text(encoding="utf-8") != document(parts):
         out.append(f"{page} is not the tables' rendering")
-    blocks = {"nodes": nodes_block(), "topics": topics_block(),
-              "parameters": parameters_block(parts)}
+    blocks = readme_blocks(parts)
     found = blocks_of(readme.read_text(encoding="utf-8")) if readme.is_file() else {}
     for name in sorted(set(blocks) | set(found)):
         if found.get(name) != blocks.get(name):
@@ -229,10 +232,8 @@ def main(argv: list[str]) -> int:
     PAGE.write_text(document(parts), encoding="utf-8")
     print(f"parameter_docs: wrote {PAGE}")
     readme = README.read_text(encoding="utf-8")
-    blocks = {"nodes": nodes_block(), "topics": topics_block(),
-              "parameters": parameters_block(parts)}
     try:
-        new = splice(readme, blocks)
+        new = splice(readme, readme_blocks(parts))
     except ValueError as exc:
         print(f"parameter_docs: {exc}", file=sys.stderr)
         return 1
