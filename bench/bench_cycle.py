@@ -24,6 +24,9 @@ own; this process only orchestrates and sleeps):
 * **stack**: ``ArmGraph(config, emulate=False, twin=True, port_base=P)``, the
   composed nodes of one arm; the control cycle runs in the CAN master's receive
   thread, the main thread spins the executor.
+* **stack_no_realtime**: the same with ``realtime=False``: none of the
+  ``realtime.*`` settings (CPython's 5 ms GIL switch interval, no
+  ``gc.freeze``), the "before" of those settings.
 
 Per run: wait for the child's ready line (every drive in Operation Enabled,
 cycles running), ``--warmup`` seconds (3), then ``--seconds`` (60) of steady
@@ -71,7 +74,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "config_a.yaml"
 NAMESPACE = "bench_cycle"
-RUNS = ("floor", "stack")
+#: floor, the composed stack, and the stack without its realtime.* settings (CPython's
+#: 5 ms GIL switch interval, no gc.freeze): the before/after of those settings.
+RUNS = ("floor", "stack", "stack_no_realtime")
 WARMUP = 3.0  # [s]
 READY_TIMEOUT = 120.0  # [s] a child importing rclpy/pinocchio and configuring 7 drives
 STOP_TIMEOUT = 20.0  # [s] between "stop" and SIGTERM, and SIGTERM and SIGKILL
@@ -331,8 +336,12 @@ class _Timer:
         return out
 
 
-def stack_child(port_base: int, profile: bool) -> int:
-    """The composed stack against the twin; runs until ``stop`` on stdin."""
+def stack_child(port_base: int, profile: bool, realtime: bool = True) -> int:
+    """The composed stack against the twin; runs until ``stop`` on stdin.
+
+    :param realtime: apply the ``realtime.*`` parameters (False: the interpreter's
+        defaults, for the before/after figures).
+    """
     from exo_bringup.bringup import ArmGraph
     from exo_drivers.cia402 import State
 
@@ -343,7 +352,8 @@ def stack_child(port_base: int, profile: bool) -> int:
         return {"cycles": arm.cycles if arm is not None else 0}
 
     commands = _Commands(counters)
-    graph = ArmGraph(CONFIG, namespace=NAMESPACE, emulate=False, twin=True, port_base=port_base)
+    graph = ArmGraph(CONFIG, namespace=NAMESPACE, emulate=False, twin=True, port_base=port_base,
+                     realtime=realtime)
     timer = _Timer()
     result: dict[str, Any] = {}
     try:
@@ -511,7 +521,7 @@ def measure(kind: str, seconds: float, warmup: float, logs: Path, profile: bool 
     """One run: a fresh twin, the control process, ``warmup`` + ``seconds``; the figures."""
     from exo_bringup.twin import TwinError, TwinProcess
 
-    start = PORT_BASE_RANGE[0] + (0 if kind == "floor" else 100)
+    start = PORT_BASE_RANGE[0] + 100 * RUNS.index(kind)
     for attempt in range(3):  # a port taken between the check and the twin's bind: next base
         base = free_port_base(start)
         twin = TwinProcess(CONFIG, NAMESPACE, port_base=base)
@@ -643,8 +653,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.child == "floor":
         return floor_child(args.port_base, args.profile)
-    if args.child == "stack":
-        return stack_child(args.port_base, args.profile)
+    if args.child in ("stack", "stack_no_realtime"):
+        return stack_child(args.port_base, args.profile, realtime=args.child == "stack")
     if args.seconds <= 0 or args.warmup < 0:
         parser.error("--seconds must be > 0 and --warmup >= 0")
     signal.signal(signal.SIGTERM, _unwinding)  # SIGTERM unwinds as Ctrl-C does

@@ -5,7 +5,7 @@ Processes (all on 127.0.0.1, each in its own process group):
 * one python-can-remote server per CAN bus (``python -m can_remote -i
   virtual``): by default one bus for all seven drives, as the single-process
   bringup has, where ``joint_can`` accepts its load (periods from 2.6 ms),
-  else the stack's default layout ``1,2 | 3,4 | 5,6 | 7`` (``joint_can``
+  else a four-bus layout ``1,2 | 3,4 | 5,6 | 7`` (``joint_can``
   refuses a real bus above 90 %: seven drives at 1 kHz are 233 %, and
   python-can-remote is not ``virtual`` to it). With four servers the four
   SYNC producers are independent threads, so under load their TPDOs
@@ -14,15 +14,15 @@ Processes (all on 127.0.0.1, each in its own process group):
   share of SYNCs that never reached the drives;
 * one emulator process: a Net F/T emulator per active sensor and the CiA 402
   drives (``EmulatedDriveBus`` per bus, interface ``remote``) with the
-  ``JointPlant`` behind them, as in ``ArmGraph._start``; it takes
+  ``JointPlant`` behind them; it takes
   ``wrench <sensor> fx fy fz tx ty tz`` lines on stdin;
 * ``ft_sensor_node`` per active sensor, ``joint_can_node``, ``fusion_node``,
   ``admittance_node``, ``pd_bridge_node``: the console scripts, with
   ``--ros-args -r __ns:=/bench --params-file config/config_a.yaml`` and the
-  period-dependent ``-p`` overrides ``ArmGraph`` sets.
+  period-dependent ``-p`` overrides of :func:`emulated_overrides`.
 
-The probe (:class:`bench_graph.Probe`) runs in this process and gives the
-same figures as ``bench_graph.py``, plus ``cpu_cores`` per process (from
+The probe (:class:`graph_probe.Probe`) runs in this process and gives the
+figures of :mod:`graph_probe`, plus ``cpu_cores`` per process (from
 ``/proc/<pid>/stat``). Every child is stopped on every way out (SIGTERM to
 its group, SIGKILL after a grace period; with ``setpriv`` they also get
 SIGTERM if this process dies). The last line printed is JSON.
@@ -52,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "config_a.yaml"
 BIN = Path(sys.executable).parent  # the venv's console scripts
 NAMESPACE = "bench"
-#: The joint_can default layout: one 1 Mbit/s bus carries 2 drives at 1 kHz.
+#: Bus layouts of this harness (python-can-remote): one bus, or four of at most 2 drives.
 LAYOUTS: dict[int, tuple[tuple[int, ...], ...]] = {
     1: ((1, 2, 3, 4, 5, 6, 7),),
     4: ((1, 2), (3, 4), (5, 6), (7,)),
@@ -82,9 +82,9 @@ def serve_emulators(period: float, channels: Sequence[str], layout: Sequence[Seq
     sensors = load_config(CONFIG).sensors
     arm = ArmKinematics()
     plant = JointPlant(period, lower=arm.lower_limits, upper=arm.upper_limits)
-    scaling = JointScaling(CAN_PARAMETERS["counts_per_rad"][0][0], 1.0,
-                           CAN_PARAMETERS["gear_ratio"][0][0])
-    ids = list(CAN_PARAMETERS["node_ids"][0])
+    scaling = JointScaling(CAN_PARAMETERS["counts_per_rad"].default[0], 1.0,
+                           CAN_PARAMETERS["gear_ratio"].default[0])
+    ids = list(CAN_PARAMETERS["node_ids"].default)
     drives = {}
     with contextlib.ExitStack() as stack:
         boxes = {s: stack.enter_context(NetFTEmulator(rate=1.0 / period, records_per_packet=1))
@@ -215,7 +215,7 @@ def emulator_stats(emulator: subprocess.Popen) -> dict:
 
 
 def ros_args(*overrides: tuple[str, object]) -> list[str]:
-    """``--ros-args`` as ArmGraph sets them: namespace, the parameter file, ``-p`` overrides."""
+    """``--ros-args``: namespace, the parameter file, ``-p`` overrides."""
     args = ["--ros-args", "-r", f"__ns:=/{NAMESPACE}", "--params-file", str(CONFIG)]
     for name, value in overrides:
         # YAML as rcl reads it: 250.0 stays a double, lists are flow sequences.
@@ -271,18 +271,40 @@ NODES = ("ft", "joint_can", "fusion", "admittance", "pd_bridge")
 
 
 def default_buses(period: float) -> int:
-    """One bus where joint_can accepts its load, else the four-bus default layout."""
+    """One bus where joint_can accepts its load, else the four-bus layout."""
     from exo_drivers.canopen_master import MAX_BUS_LOAD
     from exo_drivers.cia402 import bus_load
 
     return 1 if bus_load(len(LAYOUTS[1][0]), period, 1_000_000) <= MAX_BUS_LOAD else 4
 
 
+def emulated_overrides(period: float, sample_period: float) -> dict[str, list[tuple[str, object]]]:
+    """The nodes' overrides for emulated devices on a shared machine (device addresses and
+    channels aside): ``ft``, ``joint_can``, ``fusion``, ``admittance``, ``pd_bridge``.
+
+    :param period: the control period [s] of this run.
+    :param sample_period: the parameter file's (the loop's is overridden when they differ).
+    """
+    loop = [("sample_period", period)] if period != sample_period else []
+    return {
+        "ft": [("publish_rate", 1.0 / period)],
+        # Timing stalls of a shared machine are not hardware faults.
+        "joint_can": [("cycle_timeout", 1.0), ("heartbeat_timeout", 2.0),
+                      ("sync_period", period), ("command_timeout", 10 * period)],
+        # Samples may be late without a sensor being faulty; the emulators stream exact
+        # constants (no noise), which is not a frozen sensor here.
+        "fusion": loop + [("sensor_timeout", max(0.25, 25 * period)), ("freeze_samples", 0)],
+        "admittance": loop,
+        # The emulated JointPlant is weightless: no gravity feed-forward; the hold goes
+        # out before joint_can's command_timeout.
+        "pd_bridge": [("input_timeout", 5 * period), ("gravity_compensation", False)],
+    }
+
+
 def start_graph(children: Children, period: float, buses: int,
                 nodes: Sequence[str] = NODES) -> subprocess.Popen:
     """Servers, emulators and ``nodes`` (``ft`` = every active sensor's); returns the
     emulator process."""
-    from exo_bringup.bringup import emulated_overrides
     from exo_fusion.params import load_config
 
     config = load_config(CONFIG)
@@ -300,7 +322,7 @@ def start_graph(children: Children, period: float, buses: int,
         "--channels", *channels, "--buses", str(buses)], pipes=True)
     ft = json.loads(read_line(emulator.stdout, emulator, 60.0))["ft"]
 
-    shared = emulated_overrides(period, config.sample_period)  # exactly as ArmGraph
+    shared = emulated_overrides(period, config.sample_period)
     for sensor in config.sensors if "ft" in nodes else ():
         host, port = ft[sensor]
         children.start(f"ft_{sensor}", [str(BIN / "ft_sensor_node"), *ros_args(
@@ -331,7 +353,7 @@ def measure(period: float, seconds: float, buses: int | None = None,
     import rclpy
     from rclpy.experimental import EventsExecutor
 
-    from bench_graph import WRENCH, Probe, cpu_seconds
+    from graph_probe import WRENCH, Probe, cpu_seconds
 
     buses = buses or default_buses(period)
     with contextlib.ExitStack() as stack:
@@ -405,7 +427,7 @@ def run(seconds: float = 30.0, periods: Sequence[float] = (0.001, 0.004),
         buses: int | None = None,
         logs: Path | None = None, nodes: Sequence[str] = NODES) -> dict:
     """Both periods; returns ``{"procs_1ms": {...}, "procs_4ms": {...}}``."""
-    from bench_graph import print_figures
+    from graph_probe import print_figures
 
     figures = {f"procs_{p * 1e3:g}ms": measure(
         p, seconds, buses, None if logs is None else logs / f"{p * 1e3:g}ms", nodes)
@@ -433,7 +455,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.emulators:  # the emulator child process
         return serve_emulators(args.period, args.channels, LAYOUTS[args.buses or 4])
-    sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_graph
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # graph_probe
     periods = [float(p) * 1e-3 for p in args.periods.split(",")]
     nodes = args.nodes.split(",")
     if unknown := set(nodes) - set(NODES):

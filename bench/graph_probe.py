@@ -1,31 +1,24 @@
-"""One arm's graph in one process against the emulators (``exo bringup --emulate``).
+"""The probe of ``bench_graph_procs.py`` (one arm's nodes, one process per node, over topics).
 
-For each control period, measured by a probe node in the same process:
+A node in the benchmark's process that measures, for a control period:
 
 * ``missed_cycles``: share of the SYNC cycles (``elapsed / period``) whose
   joint state never reached the probe (joint-state arrival rate against the
-  SYNC rate); ``drive_missed_cycles``: the same from the master's count of
-  complete CAN cycles;
+  SYNC rate);
 * ``missed_slots``: share of the SYNC cycles without a torque command back
   within one period of the cycle's joint state (the loop missed its slot);
-* ``ft_missed_samples``: share of the F/T node's polls (one per period) that
-  published no wrench, for the worst sensor (from the nodes' counters);
 * the latency from a joint state's stamp (taken by ``joint_can`` when the
   cycle's TPDOs are in) to the arrival of the admittance reference computed
-  from it (fusion + admittance) and of the torque command (PD bridge) [ms];
-* ``cpu_cores``: CPU time of the process over the window / wall time.
+  from it (fusion + admittance) and of the torque command (PD bridge) [ms].
 
-The one-process-per-node variant is ``bench_graph_procs.py``, which shares
-:class:`Probe`. The last line printed is JSON.
+(The one-process graph it was first written for is gone: the composed arm
+runs the cycle per SYNC, measured by ``bench_cycle.py``.)
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -137,57 +130,7 @@ class Probe:
         self.node.destroy_node()
 
 
-def measure(period: float, seconds: float) -> dict[str, float]:
-    """One period: warm up 1 s, apply :data:`WRENCH`, measure for ``seconds``."""
-    from exo_bringup.bringup import ArmGraph  # heavy import, only where it runs
-
-    graph = ArmGraph(CONFIG, namespace="bench", period=period)
-    probe = Probe(graph.context, "bench", period)
-    graph.executor.add_node(probe.node)
-    try:
-        graph.spin_for(1.0)
-        graph.apply_wrench("wrist", WRENCH)
-        master = graph.node("joint_can").master
-        ft = [graph.node(f"ft_{s}") for s in graph.config.sensors]
-        probe.reset()
-        c0, cpu0, p0 = master.cycles, cpu_seconds(), [n.published for n in ft]
-        graph.spin_for(seconds)
-        cycles, elapsed = master.cycles - c0, time.monotonic() - probe.t0
-        cpu = cpu_seconds() - cpu0
-        published = [n.published - p for n, p in zip(ft, p0)]
-    finally:
-        graph.executor.remove_node(probe.node)
-        probe.destroy()
-        graph.close()
-    out = probe.figures(elapsed)
-    # The nodes' own counters (their diagnostics timers starve at 1 ms in one process).
-    out["drive_missed_cycles"] = max(0.0, 1 - cycles * period / elapsed)
-    out["ft_missed_samples"] = max(0.0, 1 - min(published) * period / elapsed)
-    out["cpu_cores"] = cpu / elapsed
-    return out
-
-
 def print_figures(figures: dict[str, dict]) -> None:
     for name, value in figures.items():
         print(f"{name}: " + ", ".join(f"{k} {v:.3g}" for k, v in value.items()
                                       if isinstance(v, float)), flush=True)
-
-
-def run(seconds: float = 30.0, periods: Sequence[float] = (0.001, 0.004)) -> dict:
-    figures = {f"single_process_{p * 1e3:g}ms": measure(p, seconds) for p in periods}
-    print_figures(figures)
-    return figures
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=30.0, help="window per period [s]")
-    parser.add_argument("--periods", default="1,4", help="control periods [ms], comma-separated")
-    args = parser.parse_args(argv)
-    periods = [float(p) * 1e-3 for p in args.periods.split(",")]
-    print(json.dumps(run(args.seconds, periods)))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

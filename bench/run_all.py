@@ -2,8 +2,8 @@
 
 The fusion figures sit at the top level (``fusion_step_*_us``,
 ``filterpy_update_us``, ...), the drivers' under ``drivers``, the one-arm
-graph's in one process under ``graph`` and with one process per node under
-``graph_procs`` (``--graph-seconds`` per period, 30 s by default), the
+graph with one process per node (over topics) under ``graph_procs``
+(``--graph-seconds`` per period, 30 s by default), the
 simulation's (fast path and lock-step graph, simulated seconds per wall
 second) under ``sim``, the upper sensor unplugged mid-trial under ``faults``,
 the 1 kHz cycle against ``exo twin`` (a bare floor and the composed stack,
@@ -24,7 +24,6 @@ import bench_cycle  # noqa: E402
 import bench_drivers  # noqa: E402
 import bench_faults  # noqa: E402
 import bench_fusion  # noqa: E402
-import bench_graph  # noqa: E402
 import bench_graph_procs  # noqa: E402
 import bench_sim  # noqa: E402
 
@@ -37,15 +36,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="steady-state window of each run of bench_cycle [s]")
     args = parser.parse_args(argv)
     drivers = bench_drivers.run([])
-    # The two graph variants back to back, so they see the same machine state.
-    graph = bench_graph.run(args.graph_seconds)
     graph_procs = bench_graph_procs.run(args.graph_seconds)
     cycle = bench_cycle.run(args.cycle_seconds)  # floor, then stack, each against its twin
     sim = bench_sim.run()
     faults = bench_faults.run()
     figures = bench_fusion.run([])
     figures["drivers"] = drivers
-    figures["graph"] = graph
     figures["graph_procs"] = graph_procs
     figures["cycle"] = cycle
     figures["sim"] = sim

@@ -1,6 +1,7 @@
-"""Smoke test of ``bench/bench_cycle.py``: a real (short) run of both, floor and stack,
-each against its own ``exo twin``. Only the JSON's shape and that cycles were
-delivered are checked, never a timing (the machine is shared)."""
+"""Smoke test of ``bench/bench_cycle.py``: a real (short) run of each (floor, stack,
+stack without its realtime settings), each against its own ``exo twin``. Only the
+JSON's shape and that cycles were delivered are checked, never a timing (the machine
+is shared)."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def test_bench_cycle_runs_both_and_ends_with_one_json_line():
     assert len(lines) == 1, proc.stdout  # --json: the JSON line only
     out = json.loads(lines[0])
     assert set(out) == {"cycle"}
-    assert set(out["cycle"]) == {"floor", "stack"}
+    assert set(out["cycle"]) == {"floor", "stack", "stack_no_realtime"}
     for name, run in out["cycle"].items():
         assert set(run) == KEYS, name
         assert set(run["latency_ms"]) == {"median", "p99", "max"}, name
