@@ -1,7 +1,7 @@
 # ROS 2 Jazzy image with the workspace built by colcon.
 #   docker build -f docker/Dockerfile -t exo-ul8 .
 #   docker run --rm -it --network host --cap-add NET_ADMIN exo-ul8
-# (see the README, "Docker", for the host's CAN interface)
+# (see docs/docker.md for the host's CAN interface)
 FROM ros:jazzy
 
 SHELL ["/bin/bash", "-o", "pipefail", "-c"]

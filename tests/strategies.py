@@ -1,4 +1,4 @@
-"""Hypothesis strategies for what reaches the stack from outside (issue 7).
+"""Hypothesis strategies for what reaches the stack from outside.
 
 Imported by the ``tests/test_fuzz_*.py`` property tests as a plain module
 (``tests/`` is on ``sys.path``, as for ``can_helpers``). Each strategy mixes

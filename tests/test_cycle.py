@@ -83,25 +83,32 @@ def test_the_cycle_waits_for_every_sensor_then_runs_eq_16_from_the_measured_post
         atol=1e-6)
 
 
-def test_until_every_sensor_is_tared_the_cycle_commands_nothing_and_fuses_nothing():
-    """An untared sensor reads its cuff's weight as a push: no torque, no Γ̂ until
-    every F/T stage has a bias; then the bias is gone from what the fusion sees."""
+def test_until_every_sensor_is_tared_the_cycle_only_holds_and_fuses_nothing():
+    """An untared sensor reads its cuff's weight as a push: until every F/T stage has a
+    bias, no Γ̂ and no reference, only the hold where the arm was (its weight carried:
+    enabled drives must not let it sag); then the bias is gone from what the fusion sees."""
     path = CONFIG / "config_a.yaml"
     cycle = ControlCycle.build(load_config(path), node_values(path))
     q = np.array([0.1, 0.2, 0.0, 0.5, 0.0, 0.0, 0.0])
     weight = {"upper": [0, 0, -9.0, 0, 0, 0], "lower": [0, 0, -6.0, 0, 0, 0],
               "wrist": [1.0, 0, -3.0, 0, 0.2, 0]}
+    gravity = cycle.pd.arm.gravity(q)
+    assert cycle.pd.gravity_compensation and np.abs(gravity).max() > 0.1
     for k in range(150):
         torque = _run(cycle, k, q, weight)
         assert not cycle.ready and cycle.gamma is None and cycle.reference is None
-        np.testing.assert_array_equal(torque, np.zeros(7))
+        np.testing.assert_allclose(torque, gravity, atol=1e-9)  # at rest: its weight only
+    moved = q + 0.02
+    torque = _run(cycle, 150, moved, weight)
+    # Displaced: pulled back toward the first posture (beyond its weight there).
+    assert np.all(np.sign(torque - cycle.pd.arm.gravity(moved))[:4] == -1)
     assert all(m.last_sample is None for m in cycle.fusion.fusion.monitors.values())
     cycle.ft["upper"].tare()
     cycle.ft["lower"].tare()
-    _run(cycle, 150, q, weight)
+    _run(cycle, 151, q, weight)
     assert not cycle.ready and cycle.gamma is None  # the wrist still untared
     cycle.tare()  # all of them (what the nodes' ~/tare does one by one)
-    _run(cycle, 151, q, weight)
+    _run(cycle, 152, q, weight)
     assert cycle.ready and cycle.gamma is not None
     np.testing.assert_allclose(cycle.gamma, 0.0, atol=1e-12)  # the weight was the bias
     np.testing.assert_allclose(cycle.ft["wrist"].wrench, 0.0, atol=1e-12)

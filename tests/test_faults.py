@@ -134,7 +134,7 @@ def test_upper_sensor_unplugged_mid_trial(models):
     """Configuration A, the upper box stops streaming at 4 s (its cuff stays on): the
     fusion drops it 5 ms later, runs (lower, wrist) compensated, and Γ̂ does not jump.
     The rest of the trial's power exchange, against the same trial without the fault, is
-    printed for compensated and plain drops (see the README: with the shipped tuning
+    printed for compensated and plain drops (see docs/faults.md: with the shipped tuning
     compensation does not bring it closer)."""
     config = load_config(CONFIG / "config_a.yaml")
     base = run_trial(models, config, 3, record=True, segments=3)

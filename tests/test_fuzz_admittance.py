@@ -1,4 +1,4 @@
-"""Property tests of the parameters of the admittance and PD nodes (issue 7):
+"""Property tests of the parameters of the admittance and PD nodes:
 ``exo_admittance.stages.vector_check``, and any ROS value for any declared
 parameter of real ``admittance`` and ``pd_bridge`` nodes through
 ``set_parameters`` (descriptors, then the nodes' callbacks).
@@ -6,7 +6,7 @@ parameter of real ``admittance`` and ``pd_bridge`` nodes through
 A value is accepted and taken by the node's stage, or refused with a reason
 while every parameter and the stage keep their last good values.
 Strategies: ``tests/strategies.py``; a long run: ``HYPOTHESIS_PROFILE=long``
-(see README, Fault tolerance and safety).
+(see docs/testing.md).
 """
 
 from __future__ import annotations

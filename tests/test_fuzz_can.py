@@ -1,4 +1,4 @@
-"""Property tests of what reaches the joints from the CAN buses (issue 7): the
+"""Property tests of what reaches the joints from the CAN buses: the
 CiA 402 codecs, and frames injected on real python-can ``virtual`` buses
 into a running :class:`~exo_drivers.canopen_master.CiA402Master` with
 emulated drives.
@@ -7,7 +7,7 @@ The master's receive threads keep running, no exception escapes a callback
 (canopen logs those), every malformed, error and 29-bit frame is counted
 and nothing else is, and after a reset the drives cycle and take commands
 again. Strategies: ``tests/strategies.py``; a long run:
-``HYPOTHESIS_PROFILE=long`` (see README, Fault tolerance and safety).
+``HYPOTHESIS_PROFILE=long`` (see docs/testing.md).
 """
 
 from __future__ import annotations

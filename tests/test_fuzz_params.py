@@ -1,4 +1,4 @@
-"""Property tests of the parameter values that reach the stack (issue 7): the
+"""Property tests of the parameter values that reach the stack: the
 contract (``check_value``, ``validate``, ``read_parameter_file``), the
 fusion node's ``check_update`` and the drivers' parameter checks.
 
@@ -6,7 +6,7 @@ Any value gives a clear refusal (a ParameterError / FusionError or a reason
 naming the parameter or the file) or a value that fits the contract; an
 accepted fusion configuration also runs its filter recursion; nothing
 passed in is changed. Strategies: ``tests/strategies.py``; a long run:
-``HYPOTHESIS_PROFILE=long`` (see README, Fault tolerance and safety).
+``HYPOTHESIS_PROFILE=long`` (see docs/testing.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Property tests of what reaches the F/T path from the network (issue 7):
+"""Property tests of what reaches the F/T path from the network:
 RDT datagrams into the codec and a real :class:`NetFTClient`, requests into
 the codec and a real :class:`NetFTEmulator`, over UDP sockets on 127.0.0.1.
 
@@ -6,7 +6,7 @@ Garbage from the box is counted as malformed, datagrams from elsewhere as
 foreign, and neither changes what the client reports afterwards: a twin
 client that gets only the well-formed datagrams reports the same samples
 and statistics. Strategies: ``tests/strategies.py``; a long run:
-``HYPOTHESIS_PROFILE=long`` (see README, Fault tolerance and safety).
+``HYPOTHESIS_PROFILE=long`` (see docs/testing.md).
 """
 
 from __future__ import annotations

@@ -39,13 +39,18 @@ class ArmGraph:
     :param emulate: start the twin as a process and point the drivers at it.
     :param twin: use a twin already running for ``namespace`` (and ``port_base``).
     :param realtime: apply the ``realtime.*`` parameters to this process.
+    :param wait_tared: with ``tare_on_start``, return only once every sensor is tared
+        (:meth:`wait_until_tared`; ``exo bringup`` waits itself, with its stop flag).
     :raises FusionError: for a refused parameter file.
+    :raises DriverInitializationError: when the sensors do not tare within
+        :data:`TARE_WAIT`.
     :raises TwinError: when the twin does not start.
     """
 
     def __init__(self, params: str | Path, *, namespace: str = "right", emulate: bool = True,
                  twin: bool = False, port_base: int | None = None,
-                 context: rclpy.Context | None = None, realtime: bool = True) -> None:
+                 context: rclpy.Context | None = None, realtime: bool = True,
+                 wait_tared: bool = True) -> None:
         self.config = load_config(params)  # refuse a bad file before anything starts
         self.namespace = namespace
         self.twin: TwinProcess | None = None
@@ -66,15 +71,17 @@ class ArmGraph:
             self.executor = EventsExecutor(context=self.context)
             for node in self.arm.nodes:
                 self.executor.add_node(node)
-            if self.arm.tare_on_start:
-                self._wait_until_tared()
+            if wait_tared and self.arm.tare_on_start:
+                self.wait_until_tared()
         except BaseException:
             self.close()
             raise
 
-    def _wait_until_tared(self) -> None:
+    def wait_until_tared(self, stop: Any = None) -> None:
         """Spin until every F/T sensor has tared itself (``tare_on_start``): a load
         applied before that would go into the bias.
+
+        :param stop: a stop request (``StopOnSignals``): return when it is set.
 
         :raises DriverInitializationError: after :data:`TARE_WAIT` s without.
         """
@@ -82,7 +89,7 @@ class ArmGraph:
 
         cycle = self.arm.cycle
         deadline = time.monotonic() + TARE_WAIT
-        while not cycle.ready:
+        while not cycle.ready and not (stop is not None and stop.is_set()):
             if time.monotonic() > deadline:
                 missing = [s for s, st in cycle.ft.items() if not st.tared]
                 raise DriverInitializationError(
@@ -152,11 +159,15 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
     with StopOnSignals() as stop:
         try:
             graph = ArmGraph(params, namespace=namespace, emulate=emulate, twin=twin,
-                             port_base=port_base)
+                             port_base=port_base, wait_tared=False)
         except KeyboardInterrupt:
             return 0  # stopped during start-up: ArmGraph has cleaned up
-        stop.arm()
+        stop.arm()  # the executor spins from here on: a signal only sets the flag
         try:
+            if graph.arm.tare_on_start:
+                graph.wait_until_tared(stop)
+                if stop.is_set():
+                    return 0
             against = " against its twin (a process of its own)" if emulate else (
                 " against a running twin" if twin else "")
             print(f"exo bringup: /{namespace} running "
@@ -169,7 +180,7 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
                 left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
                 if left <= 0:
                     break
-                graph.spin_for(left)  # returns within 0.05 s of a signal
+                graph.spin_for(left)
         finally:
             graph.close()
     return 0

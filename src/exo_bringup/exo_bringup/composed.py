@@ -14,7 +14,7 @@ cycle (every drive's TPDO of SYNC k, in its receive thread) runs
    Γ̂ and Γ_s, the reference, the command, events, ``safety/stop``).
 
 Until every F/T node is tared (its ``~/tare``; with ``tare_on_start``, by
-itself once its tare buffer is full) the cycle commands zero torque
+itself once its tare buffer is full) the cycle only holds the arm where it is
 (:attr:`~exo_bringup.cycle.ControlCycle.ready`).
 
 With ``use_sim_time`` (the simulation's lock-step graph, :mod:`exo_sim.graph`)
@@ -39,10 +39,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from exo_admittance.admittance import AdmittanceError
 from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
 from exo_core.executor import spin_until_shutdown
 from exo_core.names import ft_node
@@ -66,7 +68,7 @@ Overrides = Mapping[str, Sequence[tuple[str, Any]]]
 PARAMETERS: Table = {
     "tare_on_start": Param(False, "Tare each F/T sensor by itself once its tare buffer is full "
                            "(tare_samples) at start-up. Only with the arm at rest and the cuffs "
-                           "unloaded; until every sensor is tared the drives get zero torque.",
+                           "unloaded; until every sensor is tared the drives only hold the arm.",
                            read_only=True),
 }
 #: Longest wait of a cycle for /clock to move on under use_sim_time [s] (wall).
@@ -157,17 +159,17 @@ class ComposedArm:
         stamp = now.nanoseconds
         stamp_msg = now.to_msg()
         cycle, fresh = self.cycle, self._fresh
-        for s, node in self.ft.items():  # 1. the newest sample of every box
-            wrench = node.read()
-            fresh[s] = wrench is not None
-            if wrench is not None:
-                cycle.sample_tared(s, stamp, wrench)
-        if self.tare_on_start and not cycle.ready:
+        if self.tare_on_start and not cycle.ready:  # on the samples of the cycles before
             for s, stage in cycle.ft.items():
                 buffer = stage.buffer
                 if not stage.tared and len(buffer) == buffer.capacity:
                     stage.tare()
                     self.ft[s].get_logger().info(f"tared on start: bias {stage.bias.round(3)}")
+        for s, node in self.ft.items():  # 1. the newest sample of every box
+            wrench = node.read()
+            fresh[s] = wrench is not None
+            if wrench is not None:
+                cycle.sample_tared(s, stamp, wrench)
         torque = cycle.step(stamp, fb.position, fb.velocity)  # 2. Procedure 1
         self.can.master.command(torque)  # 3. the RPDOs, for SYNC k+1
         self.cycles += 1
@@ -217,7 +219,7 @@ def main(args: Sequence[str] | None = None) -> None:
             spin_until_shutdown(executor, context, stop)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass  # a signal during start-up, or a shutdown from elsewhere: a normal end
-        except (FusionError, DriverError) as exc:
+        except (FusionError, DriverError, AdmittanceError, ParameterException) as exc:
             rclpy.logging.get_logger("composed_arm").fatal(str(exc))
             raise SystemExit(1) from exc
         finally:

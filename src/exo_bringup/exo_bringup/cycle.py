@@ -12,9 +12,10 @@ in that order; it is the only copy of the per-cycle glue:
 * nodes started one per process run the same stages per message.
 
 Until every F/T stage is tared (``~/tare``, or :meth:`ControlCycle.tare`)
-the cycle commands zero torque and the fusion sees no sample: an untared
-sensor reads its cuff's weight and its offset as an interaction wrench,
-which the admittance model would follow (:attr:`ControlCycle.ready`).
+the cycle only holds the arm where it is (the PD bridge's bounded hold plus
+g(θ): enabled drives do not let it sag) and the fusion sees no sample: an
+untared sensor reads its cuff's weight and its offset as an interaction
+wrench, which the admittance model would follow (:attr:`ControlCycle.ready`).
 
 Per cycle (:meth:`ControlCycle.step`, on the joint state of SYNC k):
 
@@ -89,7 +90,6 @@ class ControlCycle:
         self.reference: tuple[np.ndarray, np.ndarray] | None = None
         self.stopped = False  # the safe state as the admittance and PD stages saw it
         self._ready = False
-        self._zero = np.zeros(drive.torque_limit.size)
 
     @classmethod
     def build(cls, config: FusionConfig, values: Mapping[str, Mapping[str, Any]] | None = None,
@@ -174,9 +174,9 @@ class ControlCycle:
         :returns: the command [N·m] for the drives (the drive stage's buffer).
         """
         self.admittance.observe(q)  # the admittance model starts from the measured posture
-        if not self.ready:
+        if not self.ready:  # hold where the arm is (plus its weight), fuse nothing
             self.gamma, self.reference = None, None
-            return self.drive.limit(self._zero)
+            return self.drive.limit(self.pd.hold(q, dq))
         gamma = self.fusion.cycle(stamp, q)
         safe = self.fusion.state == "safe"
         if safe and not self.stopped:  # safety/stop = true: stop integrating, hold here

@@ -3,7 +3,7 @@
 Each joint is an inertia with viscous friction driven by its drive's torque,
 J_j θ̈_j = τ_j − b_j θ̇_j, integrated (semi-implicit Euler) at every SYNC; the
 joints are decoupled and gravity is taken as compensated. It is enough to
-see the loop close; the simulation of the paper's experiment (issue 5) uses
+see the loop close; the simulation of the paper's experiment (exo_sim) uses
 the full pinocchio dynamics instead.
 """
 

@@ -6,6 +6,8 @@ Pure (no ROS; importable by the simulation's fast path and the tools):
 * :mod:`.topics`: topic names and their QoS as data (the latched safety stop once);
 * :mod:`.params`: one parameter table shape (:class:`~.params.Param`), its
   validation and its Markdown docs;
+* :mod:`.contract`: the nodes, their topics and services as data (the README's tables);
+* :mod:`.files`: files a package ships (its ROS share directory, else the source tree);
 * :mod:`.shutdown`: SIGINT and SIGTERM as a stop request.
 
 ROS glue (rclpy):

@@ -51,7 +51,7 @@ DEFAULT_NOISE: Mapping[str, tuple[float, ...]] = {
 PARAMETERS: Table = {
     "sensors": Param(list(SENSORS),
                      "Active F/T sensors (subset of upper, lower, wrist; wrist and one of "
-                     "upper/lower required, paper §III-B)."),
+                     "upper/lower required, paper §III-B).", choices=SENSORS),
     "compensate": Param(True, "Re-tune the measurement covariance of a reduced set so the "
                         "admittance feel equals the full set's (paper eq. 24)."),
     "filter": Param("time_varying", "Kalman filter form: time_varying (eqs. 8-13) or "

@@ -17,8 +17,10 @@ Each period k this process
    reading, then sends the SYNC on every bus: the drives apply the torque of
    the last RPDO and report their positions; the stack's cycle runs on them
    (sensors, fusion, admittance, PD, limit) and its RPDOs come back;
-3. waits for every drive's RPDO and for the cycle's topics (``joint_states``
-   is published last), takes Γ̂, Γ_s and the wrenches from them for eqs. 27-28;
+3. waits for every drive's RPDO and for the cycle's ``joint_commands``
+   (reliable; the stack publishes it after the cycle's wrenches, Γ̂ and Γ_s,
+   and DDS keeps one writer process's order on loopback in practice), then
+   takes Γ̂, Γ_s and the wrenches of that stamp for eqs. 27-28;
 4. advances the plant one period with the applied torques.
 
 With ``realtime`` the periods are paced to the wall clock (never faster
@@ -32,12 +34,14 @@ to round-off (tests/test_sim_graph.py).
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -122,12 +126,19 @@ class StackProcess:
         fd, self.overrides = tempfile.mkstemp(prefix="exo-sim-", suffix=".yaml")
         with os.fdopen(fd, "w") as f:
             yaml.safe_dump(overrides, f)
-        self.lines: list[str] = []
-        cmd = [sys.executable, "-m", "exo_bringup.composed", "--ros-args",
+        self.lines: deque[str] = deque(maxlen=200)  # the tail, for error messages
+        # The stack dies with this process, even on SIGKILL (setpriv where it exists).
+        prefix = ["setpriv", "--pdeathsig", "TERM"] if shutil.which("setpriv") else []
+        cmd = [*prefix, sys.executable, "-m", "exo_bringup.composed", "--ros-args",
                "--params-file", str(params), "--params-file", self.overrides,
                "-r", f"__ns:=/{namespace.strip('/')}"]
-        self.process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                        stderr=subprocess.PIPE, text=True)
+        try:
+            self.process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                            text=True, errors="replace")
+        except BaseException:
+            os.unlink(self.overrides)
+            raise
         self._reader = threading.Thread(target=self._read, args=(self.process.stderr,),
                                         daemon=True, name="stack stderr")
         self._reader.start()
@@ -141,7 +152,7 @@ class StackProcess:
         code = self.process.poll()
         if code is not None:
             self._reader.join(timeout=1)
-            tail = "\n".join(self.lines[-15:])
+            tail = "\n".join(list(self.lines)[-15:])
             raise LockstepError(f"the stack's process exited with {code}:\n{tail}")
 
     def close(self) -> int | None:
@@ -316,7 +327,7 @@ class LockstepGraph:
             self.stack.check()
             if time.monotonic() > deadline:
                 raise LockstepError(f"the stack's process was not up within {START_WAIT} s:\n"
-                                    + "\n".join(self.stack.lines[-15:]))
+                                    + "\n".join(list(self.stack.lines)[-15:]))
             self.executor.spin_once(timeout_sec=0.01)
 
     # --- running ------------------------------------------------------------
@@ -328,12 +339,18 @@ class LockstepGraph:
         """
         if condition():
             return
-        deadline = time.monotonic() + WAIT
+        start = time.monotonic()
+        deadline, check = start + WAIT, start + 0.1
         spin = self.executor.spin_once
         while not condition():
+            now = time.monotonic()
+            if now > check:  # a dead stack, or a lost /clock (republished: same time)
+                check = now + 0.1
+                self.stack.check()
+                self._publish_clock(self._now)
             if time.monotonic() > deadline:
                 self.stack.check()
-                tail = "\n".join(self.stack.lines[-10:])
+                tail = "\n".join(list(self.stack.lines)[-10:])
                 seen = {k: None if m is None else _stamp_ns(m) for k, m in self.last.items()}
                 raise LockstepError(f"step {self.plant.k}: no {what} within {WAIT} s "
                                     f"(last stamps {seen}); the stack's last lines:\n{tail}")

@@ -225,6 +225,6 @@ def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], ou
                      f"{joint1_error(rs[0], case):.4f} |")
     lines += ["", "## Against the paper", ""] + findings(results, data) + [
         "", "Why the simulation differs where it does, with sensitivity runs "
-        "(`--operator-strength`, `--config-dir`): README, section 'The experiment'."]
+        "(`--operator-strength`, `--config-dir`): docs/experiment.md."]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     (out / "report.md").write_text("\n".join(lines) + "\n")

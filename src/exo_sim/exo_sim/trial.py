@@ -373,7 +373,7 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
     for k in range(p.steps):
         p.measure()
         readings = p.delivered()
-        if k == rest:  # the brakes release on tared sensors (zero torque until then)
+        if k == rest:  # the brakes release on tared sensors (the cycle holds until then)
             cycle.tare()
             p.released = True
         applied = drives.applied()
