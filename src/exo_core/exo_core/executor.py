@@ -3,6 +3,7 @@ stopping it cleanly on SIGINT and SIGTERM."""
 
 from __future__ import annotations
 
+import faulthandler
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -17,6 +18,7 @@ from .shutdown import StopOnSignals
 __all__ = ["SPIN_TIMEOUT", "run_node", "spin_until_shutdown"]
 
 SPIN_TIMEOUT = 0.1  # [s] longest wait of one spin_once (also the shutdown latency)
+CLEANUP_REPORT = 5.0  # [s] a clean-up still running after this dumps every thread's stack
 
 
 def spin_until_shutdown(executor: Any, context: rclpy.Context | None = None,
@@ -71,8 +73,13 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
             raise SystemExit(1) from exc
         finally:
             stop.arm()  # a second Ctrl-C must not cut the torque-off short
-            if executor is not None:
-                executor.shutdown()
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
+            # A clean-up that hangs says where, on stderr, instead of hanging silently.
+            faulthandler.dump_traceback_later(CLEANUP_REPORT, exit=False)
+            try:
+                if executor is not None:
+                    executor.shutdown()
+                if node is not None:
+                    node.destroy_node()
+                rclpy.try_shutdown()
+            finally:
+                faulthandler.cancel_dump_traceback_later()
