@@ -190,7 +190,7 @@ def _loaded(code: str) -> list[str]:
 
 @pytest.mark.parametrize("module", [
     "exo_core.names", "exo_core.topics", "exo_core.params", "exo_core.shutdown",
-    "exo_core.contract", "exo_core.files",
+    "exo_core.contract", "exo_core.files", "exo_core.messages",
     "exo_drivers.joint_can_params", "exo_drivers.ft_sensor_params", "exo_fusion.params",
     "exo_admittance.stages", "exo_bringup.cycle", "exo_bringup.realtime", "exo_sim.trial",
 ])

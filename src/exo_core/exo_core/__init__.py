@@ -7,6 +7,7 @@ Pure (no ROS; importable by the simulation's fast path and the tools):
 * :mod:`.params`: one parameter table shape (:class:`~.params.Param`), its
   validation and its Markdown docs;
 * :mod:`.contract`: the nodes, their topics and services as data (the README's tables);
+* :mod:`.messages`: a message's stamp [ns] and wrench as numbers;
 * :mod:`.files`: files a package ships (its ROS share directory, else the source tree);
 * :mod:`.shutdown`: SIGINT and SIGTERM as a stop request.
 

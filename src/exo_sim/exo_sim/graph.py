@@ -61,7 +61,8 @@ from std_srvs.srv import Trigger
 
 from exo_bringup.twin import BUS_LAYOUT, LOCALHOST
 from exo_core import topics
-from exo_core.names import ft_node
+from exo_core.messages import stamp_ns, wrench_vector
+from exo_core.names import N_JOINTS, ft_node
 from exo_core.ros import qos
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 from exo_drivers.netft_emulator import NetFTEmulator
@@ -72,16 +73,13 @@ from .trial import SCALINGS, Fault, Metrics, Models, Plant, TrialResult, tare_st
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 START_WAIT = 60.0  # [s] wall: longest wait for the stack's process to come up
 RELIABLE = qos(topics.RELIABLE)  # the stack's outputs, as the stack publishes them
-#: The streams (joint_states, ft/<sensor>/wrench), made reliable by :func:`stack_parameters`.
-STREAM = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+#: The streams (joint_states, ft/<sensor>/wrench), made reliable by :func:`stack_parameters`
+#: (reliable, keep last 100, as the stack's events).
+STREAM = topics.EVENTS
 
 
 class LockstepError(RuntimeError):
     """The stack did not answer within :data:`WAIT` (its process died or a message was lost)."""
-
-
-def _stamp_ns(msg: Any) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[str, int]],
@@ -206,8 +204,8 @@ class LockstepGraph:
         self.stack: StackProcess | None = None
         self.executor = EventsExecutor(context=self.context)
         self.sim: Node | None = None
-        self._counts = np.zeros(7)  # the plant's joint positions [counts]
-        self._applied = np.zeros(7)  # the torque the drives apply this period [N·m]
+        self._counts = np.zeros(N_JOINTS)  # the plant's joint positions [counts]
+        self._applied = np.zeros(N_JOINTS)  # the torque the drives apply this period [N·m]
         self.writer: Any = None  # exo_bag.BagWriter with a bag
         self.events: list[tuple[float, str]] = []
         self._now = 0
@@ -255,7 +253,7 @@ class LockstepGraph:
         self.wrenches: dict[str, WrenchStamped | None] = {s: None for s in self.config.sensors}
         for s in self.config.sensors:
             node.create_subscription(WrenchStamped, topics.wrench(s),
-                                     lambda m, s=s: self.wrenches.__setitem__(s, m), STREAM)
+                                     lambda m, s=s: self.wrenches.__setitem__(s, m), qos(STREAM))
         self.last: dict[str, JointState | None] = {"gamma": None, "js": None, "command": None}
         self.sensor_rows: dict[str, JointState | None] = {s: None for s in self.config.sensors}
         self._subs = {
@@ -263,7 +261,7 @@ class LockstepGraph:
                                               lambda m: self.last.__setitem__("gamma", m),
                                               RELIABLE),
             "js": node.create_subscription(JointState, topics.JOINT_STATES,
-                                           lambda m: self.last.__setitem__("js", m), STREAM),
+                                           lambda m: self.last.__setitem__("js", m), qos(STREAM)),
             "command": node.create_subscription(JointState, topics.JOINT_COMMANDS,
                                                 lambda m: self.last.__setitem__("command", m),
                                                 RELIABLE)}
@@ -291,7 +289,7 @@ class LockstepGraph:
     def _record_topics(self, node: Node) -> None:
         """Raw subscriptions of the arm's topics into the bag, stamped with sim time."""
         ns = f"/{self.namespace}"
-        sensor, reliable = STREAM, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        sensor, reliable = qos(STREAM), qos(topics.EVENTS)
         recorded = [(f"{ns}/{topics.JOINT_STATES}", JointState, sensor),
                     (f"{ns}/{topics.FUSED_TORQUES}", JointState, reliable),
                     (f"{ns}/{topics.REFERENCE}", JointState, reliable),
@@ -351,7 +349,7 @@ class LockstepGraph:
             if time.monotonic() > deadline:
                 self.stack.check()
                 tail = "\n".join(list(self.stack.lines)[-10:])
-                seen = {k: None if m is None else _stamp_ns(m) for k, m in self.last.items()}
+                seen = {k: None if m is None else stamp_ns(m) for k, m in self.last.items()}
                 raise LockstepError(f"step {self.plant.k}: no {what} within {WAIT} s "
                                     f"(last stamps {seen}); the stack's last lines:\n{tail}")
             spin(timeout_sec=0.001)
@@ -401,13 +399,14 @@ class LockstepGraph:
             self.wait(lambda: self._fresh("command", now), "command of this period")
             self._publish_clock(now + self.dt_ns)  # the stack takes it while the plant steps
             if p.released:
-                wrenches = {s: self._wrench(s) for s in sending if self._fresh_wrench(s, now)}
+                wrenches = {s: wrench_vector(self.wrenches[s]) for s in sending
+                            if self._fresh_wrench(s, now)}
                 fresh = not self.stopped and self._fresh("gamma", now)
-                gamma = np.array(self.last["gamma"].effort) if fresh else np.zeros(7)
-                padded = np.zeros((len(self.config.sensors), 7))
+                gamma = np.array(self.last["gamma"].effort) if fresh else np.zeros(N_JOINTS)
+                padded = np.zeros((len(self.config.sensors), N_JOINTS))
                 for i, s in enumerate(self.config.sensors):
                     row = self.sensor_rows[s]
-                    if row is not None and _stamp_ns(row) == now:
+                    if row is not None and stamp_ns(row) == now:
                         padded[i, :len(row.effort)] = row.effort
                 metrics.add(p, wrenches, gamma, padded, self._applied)
             # 3. the plant advances
@@ -434,15 +433,11 @@ class LockstepGraph:
 
     def _fresh(self, key: str, now: int) -> bool:
         msg = self.last[key]
-        return msg is not None and _stamp_ns(msg) == now
+        return msg is not None and stamp_ns(msg) == now
 
     def _fresh_wrench(self, sensor: str, now: int) -> bool:
         msg = self.wrenches[sensor]
-        return msg is not None and _stamp_ns(msg) == now
-
-    def _wrench(self, sensor: str) -> np.ndarray:
-        w = self.wrenches[sensor].wrench
-        return np.array([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z])
+        return msg is not None and stamp_ns(msg) == now
 
     def close(self) -> int | None:
         """Stop the stack (its drives off first), then the devices (idempotent).

@@ -24,32 +24,23 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from geometry_msgs.msg import WrenchStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from exo_bag import (BagError, BagReader, BagWriter, CorruptBagError, MissingTopicsError,
                      cdr_bytes, type_name_of)
 from exo_bringup.cycle import ControlCycle
+from exo_core.messages import stamp_ns, wrench_vector
 from exo_core.names import N_JOINTS, SENSORS, joint_vector
 from exo_core.ros import qos
 from exo_core.topics import (FUSED_TORQUES, JOINT_COMMANDS, JOINT_STATES, REFERENCE,
-                             SENSOR_DATA, sensor_torques, wrench)
+                             EVENTS, SENSOR_DATA, sensor_torques, wrench)
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
-
-
-def _stamp(msg: Any) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-
-def _wrench(msg: WrenchStamped) -> np.ndarray:
-    f, t = msg.wrench.force, msg.wrench.torque
-    return np.array([f.x, f.y, f.z, t.x, t.y, t.z])
 
 
 def find_namespace(reader: BagReader, namespace: str | None) -> str:
@@ -115,13 +106,13 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
         recorded: dict[int, np.ndarray] = {}
         if has_recorded:  # the recorded loop's outputs; replay from its first cycle on
             for _, msg, _ in reader.messages([recorded_topic]):
-                recorded[_stamp(msg)] = np.array(msg.effort)
+                recorded[stamp_ns(msg)] = np.array(msg.effort)
         start = min(recorded) if recorded else None
         new: dict[int, np.ndarray] = {}
         wrenches: dict[str, np.ndarray] = {}
         index = {n: j for j, n in enumerate(arm.joint_names)}
         q, dq, scratch = np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        reliable = qos(EVENTS)
         with BagWriter(out) as writer:
             ch = {t: writer.add_topic(t, k, [qos(SENSOR_DATA)]) for t, k in inputs.items()}
             outs = {name: writer.add_topic(f"{ns}/{name}", JOINT_STATE, [reliable])
@@ -139,8 +130,8 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                 writer.write(ch[topic], log_time, raw.data)
                 sensor = wrench_topics.get(topic)
                 if sensor is not None:
-                    wrenches[sensor] = _wrench(msg)
-                    cycle.sample_tared(sensor, _stamp(msg), wrenches[sensor])
+                    wrenches[sensor] = wrench_vector(msg)
+                    cycle.sample_tared(sensor, stamp_ns(msg), wrenches[sensor])
                     continue
                 if not (joint_vector(msg.name, msg.position, arm.joint_names, index, q, scratch)
                         and joint_vector(msg.name, msg.velocity, arm.joint_names, index, dq,
@@ -148,15 +139,15 @@ def replay(bag: str | Path, config: FusionConfig, out: str | Path,
                     raise BagError(Path(bag), f"{topic} at {log_time} ns does not name the "
                                    f"arm's 7 joints with positions and velocities")
                 if any(s not in wrenches for s in config.sensors) or \
-                        (start is not None and _stamp(msg) < start):
+                        (start is not None and stamp_ns(msg) < start):
                     result.skipped += 1
                     continue
-                torque = cycle.step(_stamp(msg), q, dq)
+                torque = cycle.step(stamp_ns(msg), q, dq)
                 result.cycles += 1
                 _write_state(writer, outs[JOINT_COMMANDS], log_time, msg, arm, effort=torque)
                 if cycle.gamma is None:
                     continue  # no fused output (the replayed loop's safe state)
-                new[_stamp(msg)] = cycle.gamma.copy()
+                new[stamp_ns(msg)] = cycle.gamma.copy()
                 _write_state(writer, outs[FUSED_TORQUES], log_time, msg, arm,
                              effort=cycle.gamma)
                 if cycle.reference is not None:
@@ -230,7 +221,7 @@ def bag_metrics(bag: str | Path, namespace: str | None = None) -> BagMetrics:
             if topic == fused:
                 stress.append(actuation_stress(np.array(msg.effort)))
             elif topic in wrench_topics:
-                wrenches[wrench_topics[topic]] = _wrench(msg)
+                wrenches[wrench_topics[topic]] = wrench_vector(msg)
             elif all(s in wrenches for s in sensors):
                 try:
                     order = [index[n] for n in msg.name]
@@ -239,7 +230,7 @@ def bag_metrics(bag: str | Path, namespace: str | None = None) -> BagMetrics:
                     raise BagError(Path(bag), f"{topic} does not name the arm's 7 joints "
                                    "with positions and velocities") from None
                 pin.computeJointJacobians(model, data, q)
-                t = _stamp(msg) * 1e-9
+                t = stamp_ns(msg) * 1e-9
                 if times and t <= times[-1]:
                     continue  # a repeated stamp: eq. 27 integrates over time
                 times.append(t)
