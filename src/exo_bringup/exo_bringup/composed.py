@@ -17,10 +17,10 @@ Until every F/T node is tared (its ``~/tare``; with ``tare_on_start``, by
 itself once its tare buffer is full) the cycle only holds the arm where it is
 (:attr:`~exo_bringup.cycle.ControlCycle.ready`).
 
-With ``use_sim_time`` (the simulation's lock-step graph, :mod:`exo_sim.graph`)
-each cycle waits for ``/clock`` to move past the previous cycle's stamp: the
-simulation publishes the period's time before its SYNC, and the SYNC (UDP)
-overtakes the clock (DDS).
+With ``use_sim_time`` and ``sim_clock_wait`` > 0 (the simulation's lock-step
+graph, :mod:`exo_sim.graph`) each cycle waits up to that long for ``/clock``
+to move past the previous cycle's stamp: the simulation publishes the
+period's time before its SYNC, and the SYNC (UDP) overtakes the clock (DDS).
 
 The executor (main thread) serves parameters, services and the diagnostics
 timers only; a parameter change is taken in at the start of the next cycle
@@ -70,9 +70,12 @@ PARAMETERS: Table = {
                            "(tare_samples) at start-up. Only with the arm at rest and the cuffs "
                            "unloaded; until every sensor is tared the drives only hold the arm.",
                            read_only=True),
+    "sim_clock_wait": Param(0.0, "With use_sim_time, the longest wait of a cycle for /clock "
+                            "to move past the previous cycle's stamp [s, wall]: the lock-step "
+                            "simulation sends each period's /clock before its SYNC. 0: no "
+                            "wait (a bag's or a free-running simulator's clock).",
+                            read_only=True, bounds=(0.0, 60.0)),
 }
-#: Longest wait of a cycle for /clock to move on under use_sim_time [s] (wall).
-SIM_CLOCK_WAIT = 1.0
 
 
 class ComposedArm:
@@ -114,10 +117,14 @@ class ComposedArm:
             self.cycle = ControlCycle(self.fusion.stage, self.admittance.stage, self.pd.stage,
                                       self.can.stage, {s: n.stage for s, n in self.ft.items()})
             self._clock = self.can.get_clock()
-            self._sim_time = bool(self.can.get_parameter("use_sim_time").value)
             self._last_stamp = -1
             self._fresh = {s: False for s in self.ft}
-            self.tare_on_start = bool(declare_table(self.can, PARAMETERS)["tare_on_start"])
+            own = declare_table(self.can, PARAMETERS)
+            self.tare_on_start = bool(own["tare_on_start"])
+            sim_time = bool(self.can.get_parameter("use_sim_time").value)
+            #: [s] wall: how long a cycle waits for /clock to move on (0: never).
+            self.clock_wait = float(own["sim_clock_wait"]) if sim_time else 0.0
+            self._clock_late = False
             #: What the process asks of the interpreter and the OS (``realtime.*``).
             self.realtime = declare_realtime(self.can)
             self.can.cycle_hook = self._on_cycle
@@ -146,11 +153,17 @@ class ComposedArm:
 
     def _now(self) -> Any:
         now = self._clock.now()
-        if self._sim_time:  # lock-step: this period's /clock is on its way
-            deadline = time.monotonic() + SIM_CLOCK_WAIT
+        if self.clock_wait > 0 and now.nanoseconds <= self._last_stamp:
+            # Lock-step: this period's /clock is on its way (it left before the SYNC).
+            deadline = time.monotonic() + self.clock_wait
             while now.nanoseconds <= self._last_stamp and time.monotonic() < deadline:
                 time.sleep(20e-6)
                 now = self._clock.now()
+            if now.nanoseconds <= self._last_stamp and not self._clock_late:
+                self._clock_late = True  # once: the simulation says which period hung
+                self.can.get_logger().warning(
+                    f"/clock did not move past {self._last_stamp} ns within "
+                    f"{self.clock_wait} s: this cycle repeats the stamp")
         self._last_stamp = now.nanoseconds
         return now
 

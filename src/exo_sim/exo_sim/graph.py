@@ -103,6 +103,9 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
         "can_interface": "exo_udp",
         "buses": [f"udp://{LOCALHOST}:{port}={','.join(map(str, ids))}" for port, ids in buses],
         "sync_producer": False, "sync_period": config.sample_period,
+        # Each cycle waits for its period's /clock (sent before the SYNC); under
+        # WAIT, so a clock that never comes shows as this process's LockstepError.
+        "sim_clock_wait": WAIT / 2,
         f"qos_overrides.{ns}/{topics.JOINT_STATES}.publisher.reliability": "reliable",
         f"qos_overrides.{ns}/{topics.JOINT_STATES}.publisher.depth": 100,
         # Wall-clock watchdogs: a slow or loaded machine only slows the run down.
@@ -315,8 +318,16 @@ class LockstepGraph:
         tare = {s: self.sim.create_client(Trigger, f"{ft_node(s)}/tare") for s in self.boxes}
         self._tare_clients = tare
 
+        # The cycle's stamps are joint_can's clock: its /clock reader must be matched
+        # (best effort, depth 1: a period's clock sent before the match is lost).
+        stack_clock = (f"/{self.namespace}", "joint_can")
+
         def up() -> bool:
-            return (self._ready
+            if not self._ready:
+                return False
+            self._publish_clock(0)  # until the stack's reader has it (the cycle ignores 0)
+            return (any((i.node_namespace, i.node_name) == stack_clock
+                        for i in self.sim.get_subscriptions_info_by_topic(topics.CLOCK))
                     and all(box.streaming for box in self.boxes.values())
                     and all(sub.get_publisher_count() > 0 for sub in self._subs.values())
                     and all(c.service_is_ready() for c in tare.values()))
