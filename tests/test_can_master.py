@@ -105,12 +105,14 @@ def test_velocity_is_derived_from_changing_positions_on_the_default_layout():
     expected = np.array([s.rad_per_count * k / period for s, k in zip(scalings, steps)])
     # Both senses, with direction -1 on joints 2, 4 and 6.
     assert expected[0] > 0 > expected[1] and expected[2] < 0 < expected[5]
-    # The cycles in which every drive's previous sample was on its ramp already.
+    # The cycles whose previous cycle saw every drive on its ramp already (under
+    # load a lagging bus can bring a drive's first ramp samples in one cycle: its
+    # difference then spans the jump from 0 counts to the ramp's origin).
     counts = np.array([[s.position_counts(q) for s, q in zip(scalings, pos)]
                        for pos, _ in cycles])
-    start = np.array(origins) + 2 * np.array(steps)
-    on_ramp = [i for i in range(len(cycles))
-               if np.all((counts[i] - start) * np.sign(steps) >= 0)]
+    start = np.array(origins) + np.array(steps)  # the first sample on the ramp
+    on = [bool(np.all((c - start) * np.sign(steps) >= 0)) for c in counts]
+    on_ramp = [i for i in range(1, len(cycles)) if on[i - 1]]
     assert len(on_ramp) > 100
     for i in on_ramp:
         np.testing.assert_allclose(cycles[i][1], expected, rtol=1e-9, atol=1e-12)
