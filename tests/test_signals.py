@@ -29,6 +29,7 @@ from conftest import CONFIG, free_port_base
 from exo_bringup.launch_plan import arm_plan
 from exo_bringup.twin import TwinProcess
 from exo_core.shutdown import StopOnSignals
+from exo_drivers.netft_emulator import NetFTEmulator
 from ros_processes import Probe, Process, assert_clean_exit, console_script
 
 SIGNALS = [pytest.param(signal.SIGINT, id="SIGINT"), pytest.param(signal.SIGTERM, id="SIGTERM")]
@@ -213,6 +214,82 @@ def test_a_signal_during_start_up_interrupts_it(sig):
             time.sleep(0.01)
         assert_clean_exit(process, process.stop(sig))
         assert process.stderr.strip() == "building"
+
+
+#: The node processes of the signal-at-any-moment test: (module, ROS arguments).
+ANY_MOMENT_NODES = [("exo_drivers.ft_sensor_node", ["-p", "sensor:=wrist"]),
+                    ("exo_fusion.fusion_node", ["--params-file", str(PARAMS)])]
+
+
+def test_a_signal_at_any_moment_of_a_node_s_life_ends_it_cleanly():
+    """SIGINT (once, or twice as ``ros2 launch`` sends it) or SIGTERM at moments
+    spread over run_node's whole life: the context's init, the node being built,
+    the executor created, the spin; every process ends with status 0, quietly.
+
+    A signal in the wrong place used to leave a process that never ended (the
+    handler blocked on the event's lock held by the code it interrupted), a
+    KeyboardInterrupt printed from a ``__del__`` or from the clean-up. No timing
+    is asserted: the 20 s bound only turns a hang into a failure with stacks."""
+    # The moment the module's imports are done: signals before that are Python's own.
+    code = ("import importlib, sys\n"
+            "main = importlib.import_module(sys.argv[1]).main\n"
+            "print('imported', file=sys.stderr, flush=True)\n"
+            "main(sys.argv[1:])\n")
+    cases = []  # (node, delay after the imports [s], signals)
+    for i in range(12):
+        sigs = [signal.SIGINT, signal.SIGINT] if i % 3 == 1 else [
+            signal.SIGTERM if i % 3 == 2 else signal.SIGINT]
+        cases.append((ANY_MOMENT_NODES[1 if i % 4 == 3 else 0], 0.1 * i, sigs))
+    with contextlib.ExitStack() as stack:
+        box = stack.enter_context(NetFTEmulator())
+        device = ["-p", f"address:={box.address[0]}", "-p", f"port:={box.address[1]}"]
+        started = []
+        for k, ((module, ros_args), delay, sigs) in enumerate(cases):
+            extra = device if "ft_sensor" in module else []
+            process = stack.enter_context(Process([
+                sys.executable, "-c", code, module, "--ros-args", "-r", f"__node:=any_{k}",
+                "-r", "__ns:=/any_moment", *ros_args, *extra]))
+            started.append((process, delay, sigs))
+        pending = list(started)
+        imported: dict[int, float] = {}
+        deadline = time.monotonic() + START_TIMEOUT
+        while pending and time.monotonic() < deadline:
+            now = time.monotonic()
+            for item in list(pending):
+                process, delay, sigs = item
+                if process.pid not in imported and "imported" in process.stderr:
+                    imported[process.pid] = now
+                if process.pid in imported and now >= imported[process.pid] + delay:
+                    process.send(sigs[0])
+                    if len(sigs) > 1:
+                        time.sleep(0.02)
+                        process.send(sigs[1])
+                    pending.remove(item)
+            time.sleep(0.005)
+        assert not pending, [p.stderr for p, _, _ in pending]
+        for process, delay, sigs in started:
+            code_ = process.wait(timeout=20.0)  # a hang: killed, with its stacks
+            assert_clean_exit(process, code_)
+            assert process.stderr.startswith("imported"), (delay, sigs, process.stderr)
+
+
+def test_a_signal_while_the_interrupted_code_holds_the_event_s_lock():
+    """The handler interrupts the main thread inside the stop event's own lock (as
+    within ``Event.wait()``, or the handler's own ``set()`` when a second signal
+    comes): it must not wait for that lock (a process that never ended), and the
+    event is set once the lock is free. A process of its own: a deadlock is a
+    failure after 20 s, not a hung test run."""
+    code = ("import signal\n"
+            "from exo_core.shutdown import StopOnSignals\n"
+            "with StopOnSignals(armed=True) as stop:\n"
+            "    with stop.event._cond:  # CPython's Event: a Condition on a plain Lock\n"
+            "        signal.raise_signal(signal.SIGTERM)\n"
+            "    assert stop.event.wait(10.0) and stop.signum == signal.SIGTERM\n"
+            "    signal.raise_signal(signal.SIGINT)  # set already: no wait at all\n"
+            "print('stopped', flush=True)\n")
+    with Process([sys.executable, "-c", code]) as process:
+        assert_clean_exit(process, process.wait(timeout=20.0))
+        assert process.stdout == "stopped\n"
 
 
 def test_stop_on_signals_raises_until_armed_then_only_sets_the_flag():

@@ -19,6 +19,10 @@ __all__ = ["SPIN_TIMEOUT", "run_node", "spin_until_shutdown"]
 
 SPIN_TIMEOUT = 0.1  # [s] longest wait of one spin_once (also the shutdown latency)
 CLEANUP_REPORT = 5.0  # [s] a clean-up still running after this dumps every thread's stack
+EXECUTOR_SHUTDOWN = 5.0  # [s] longest wait of executor.shutdown() for a spin to end
+#: [s] the process's end (interpreter finalization, the middleware's threads) still
+#: running after this dumps every thread's stack and exits with status 1: loud, not hung.
+EXIT_WATCHDOG = 20.0
 
 
 def spin_until_shutdown(executor: Any, context: rclpy.Context | None = None,
@@ -50,16 +54,23 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
     that is ignored (the process is ending). An exception of a ``fatal``
     type (a refused start-up) is logged and exits with status 1.
 
+    Nothing of the end can hang silently: the executor, the node and the
+    context (the middleware's participant) are all torn down within the
+    clean-up, which dumps every thread's stack after :data:`CLEANUP_REPORT`;
+    the rest of the process's end (interpreter finalization) is watched by
+    :data:`EXIT_WATCHDOG` (stacks, then status 1).
+
     :param factory: builds the node (in the default context, from the ROS
         arguments: its name, namespace and parameters are ROS's).
     :raises SystemExit: status 1 for an exception of a ``fatal`` type.
     """
-    from rclpy.experimental import EventsExecutor
-
     with StopOnSignals(ignore_after=True) as stop:  # the process ends with this call
         node = None
         executor = None
         try:
+            # Imported here, within the handlers: a signal during it is a normal end.
+            from rclpy.experimental import EventsExecutor
+
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
             node = factory()
             executor = EventsExecutor()
@@ -76,10 +87,18 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
             # A clean-up that hangs says where, on stderr, instead of hanging silently.
             faulthandler.dump_traceback_later(CLEANUP_REPORT, exit=False)
             try:
+                context = rclpy.get_default_context()
                 if executor is not None:
-                    executor.shutdown()
+                    executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN)
                 if node is not None:
                     node.destroy_node()
                 rclpy.try_shutdown()
+                # The last references go here, not when this frame ends: the C++
+                # executor's threads and the DDS participant (rcl_context_fini) end
+                # within the watched clean-up.
+                executor = node = None
+                context.destroy()
             finally:
                 faulthandler.cancel_dump_traceback_later()
+                # From here to the exit (atexit, the interpreter's finalization).
+                faulthandler.dump_traceback_later(EXIT_WATCHDOG, exit=True)

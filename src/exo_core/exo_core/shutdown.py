@@ -3,12 +3,18 @@ recorder use it too)."""
 
 from __future__ import annotations
 
+import _thread
 import signal
+import sys
 import threading
 from types import FrameType
 from typing import Any
 
 STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)
+#: [s] longest wait of a signal handler for its helper thread to set the event: at once
+#: as a rule (a loaded machine: a few ms); this long only when the interrupted main
+#: thread holds the event's lock, which it releases once the handler returns.
+SET_WITHIN = 1.0
 
 
 class StopOnSignals:
@@ -22,9 +28,19 @@ class StopOnSignals:
     exception. rclpy's own handlers (``SignalHandlerOptions.ALL``) chain to
     Python's, with the same result. So within this context manager both
     signals only set :attr:`event` once :meth:`arm` was called (the loop
-    polls it); before that (a node being built, no callback running) they
-    raise ``KeyboardInterrupt``, so that a start-up which hangs on a device
-    can still be interrupted. The previous handlers come back on exit.
+    polls it); before that (a node being built, no callback running) the
+    first one raises ``KeyboardInterrupt``, so that a start-up which hangs on
+    a device can still be interrupted, and arms (a second signal, such as
+    ``ros2 launch``'s own after the terminal's, must not cut the clean-up
+    short). A ``KeyboardInterrupt`` that lands where Python drops exceptions
+    (a ``__del__``, a weakref callback: "Exception ignored in") is not printed
+    and does not arm: the event is set, the start-up's end sees it, and the
+    next signal interrupts again. The previous handlers come back on exit.
+
+    The handler never blocks: ``Event.set()`` takes the event's lock, which
+    the interrupted main thread may hold (inside ``Event.wait()``, or inside
+    this handler's own ``set()`` when a second signal comes), so it is set
+    from a helper thread; a deadlock there was a process that never ended.
 
     Nested (``exo record`` inside the ``exo`` command's own), a signal the
     outer one took before the inner one was entered is not lost: the inner
@@ -50,10 +66,14 @@ class StopOnSignals:
         self.ignore_after = ignore_after
         self.signum: int | None = None  #: the first signal received
         self._previous: dict[int, Any] = {}
+        self._setting = False  # within the handler's set of the event
+        self._auto_armed = False  # armed by the handler's own KeyboardInterrupt
+        self._previous_hook: Any = None
 
     def arm(self) -> None:
         """From now on a signal sets :attr:`event` and raises nothing."""
         self.armed = True
+        self._auto_armed = False
 
     def is_set(self) -> bool:
         return self.event.is_set()
@@ -61,9 +81,25 @@ class StopOnSignals:
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is None:
             self.signum = signum
-        self.event.set()
+        if not self._setting:  # a nested signal: the outer handler sets the event
+            self._setting = True
+            try:
+                _set_without_blocking(self.event)
+            finally:
+                self._setting = False
         if not self.armed:
+            self.armed = self._auto_armed = True  # one KeyboardInterrupt: a clean clean-up
             raise KeyboardInterrupt
+
+    def _on_unraisable(self, unraisable: Any) -> None:
+        """``sys.unraisablehook`` while entered: drop this handler's own
+        ``KeyboardInterrupt`` where Python could not raise it (the stop is in the
+        event), un-arm so that the next signal interrupts; anything else goes to the
+        previous hook."""
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and self._auto_armed:
+            self.armed = self._auto_armed = False
+            return
+        self._previous_hook(unraisable)
 
     def __enter__(self) -> StopOnSignals:
         if threading.current_thread() is threading.main_thread():
@@ -73,6 +109,7 @@ class StopOnSignals:
                 self._previous[sig] = signal.signal(sig, self._handle)
             if any(stop_pending(h) for h in self._previous.values()):
                 self.event.set()  # a signal came before: stop at the first look
+            self._previous_hook, sys.unraisablehook = sys.unraisablehook, self._on_unraisable
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -81,6 +118,33 @@ class StopOnSignals:
                 handler = signal.SIG_IGN
             signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
         self._previous.clear()
+        if self._previous_hook is not None:
+            if sys.unraisablehook == self._on_unraisable:
+                sys.unraisablehook = self._previous_hook
+            self._previous_hook = None
+
+
+def _set_without_blocking(event: threading.Event) -> None:
+    """``event.set()`` from a signal handler, which must not wait for a lock the main
+    thread it interrupted may hold: set by a raw thread (no ``threading`` lock taken to
+    start it), waited for :data:`SET_WITHIN` at most (it ends once the lock is free)."""
+    if event.is_set():
+        return
+    done = _thread.allocate_lock()
+    done.acquire()
+
+    def setter() -> None:
+        try:
+            event.set()
+        finally:
+            done.release()
+
+    try:
+        _thread.start_new_thread(setter, ())
+    except RuntimeError:  # no new thread at interpreter shutdown: nothing else runs then
+        event.set()
+        return
+    done.acquire(timeout=SET_WITHIN)
 
 
 def stop_pending(handler: Any) -> bool:
