@@ -6,6 +6,7 @@ graph with one process per node (over topics) under ``graph_procs``
 (``--graph-seconds`` per period, 30 s by default), the
 simulation's (fast path and lock-step graph, simulated seconds per wall
 second) under ``sim``, the upper sensor unplugged mid-trial under ``faults``,
+faults inside a running trial through the node graph under ``trial_faults``,
 the 1 kHz cycle against ``exo twin`` (a bare floor and the composed stack,
 ``--cycle-seconds`` each, 60 s by default) under ``cycle``.
 """
@@ -26,6 +27,7 @@ import bench_faults  # noqa: E402
 import bench_fusion  # noqa: E402
 import bench_graph_procs  # noqa: E402
 import bench_sim  # noqa: E402
+import bench_trial_faults  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -40,12 +42,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     cycle = bench_cycle.run(args.cycle_seconds)  # floor, then stack, each against its twin
     sim = bench_sim.run()
     faults = bench_faults.run()
+    trial_faults = bench_trial_faults.run()
     figures = bench_fusion.run([])
     figures["drivers"] = drivers
     figures["graph_procs"] = graph_procs
     figures["cycle"] = cycle
     figures["sim"] = sim
     figures["faults"] = faults
+    figures["trial_faults"] = trial_faults
     print(json.dumps(figures))
     return 0
 

@@ -11,7 +11,8 @@ from exo_fusion.compensation import contributions, dynamics_error
 from exo_fusion.health import FaultTolerantFusion, HealthLimits, SensorMonitor, SubsetBank
 from exo_fusion.kalman import KalmanFusion
 from exo_fusion.params import load_config
-from exo_sim.trial import Fault, Models, run_trial
+from exo_sim.faults import DriveFault, Fault, parse_fault
+from exo_sim.trial import Models, run_trial
 
 MS = 1_000_000  # [ns]
 
@@ -210,6 +211,36 @@ def test_fault_parsing():
     for bad in ("elbow@1", "upper", "upper@x", "upper@3-2"):
         with pytest.raises(ValueError, match="fault"):
             Fault.parse(bad)
+    assert parse_fault("corrupt:lower@2-2.5") == Fault("lower", 2.0, 2.5, "corrupt")
+    assert parse_fault("flood:wrist@3") == Fault("wrist", 3.0, None, "flood")
+    assert parse_fault("drive:J3@2.5") == DriveFault(3, 2.5)
+    for bad, why in (("melt:upper@1", "'melt' is not one of unplug, freeze"),
+                     ("drive:J8@1", r"J<1-7>@SECONDS"), ("drive:J0@1", "J<1-7>"),
+                     ("drive:3@1", "J<1-7>"), ("drive:J2@1-2", "lasts until ~/reset"),
+                     ("drive:J2@-1", "times must be numbers")):
+        with pytest.raises(ValueError, match=why):
+            parse_fault(bad)
+
+
+def test_the_fast_path_acts_out_a_sensor_fault_by_its_effect(models):
+    """No datagrams in the fast path: a corrupt or flagged box is a box without
+    samples (the F/T node refuses them), a flood changes nothing; drive faults
+    need the graph's drives."""
+    config = load_config(CONFIG / "config_a.yaml")
+    quiet = run_trial(models, config, 3, record=True, segments=1,
+                      faults=[Fault("lower", 2.0, 2.3)])
+    for kind in ("corrupt", "status", "burst"):
+        r = run_trial(models, config, 3, record=True, segments=1,
+                      faults=[Fault("lower", 2.0, 2.3, kind)])
+        assert r.events == quiet.events and len(r.events) == 2
+        np.testing.assert_array_equal(r.trace["gamma_hat"], quiet.trace["gamma_hat"])
+    clean = run_trial(models, config, 3, record=True, segments=1)
+    flood = run_trial(models, config, 3, record=True, segments=1,
+                      faults=[Fault("lower", 2.0, 2.3, "flood")])
+    assert flood.events == clean.events == []
+    np.testing.assert_array_equal(flood.trace["gamma_hat"], clean.trace["gamma_hat"])
+    with pytest.raises(ValueError, match="drive faults need the node graph"):
+        run_trial(models, config, 3, segments=1, faults=[DriveFault(2, 2.0)])
 
 
 def test_stress_above_table_one_is_clamped_then_stops_safely(arm):
@@ -281,3 +312,36 @@ def test_reset_after_a_nan_fault_succeeds_once_the_sensor_is_good_again(arm, rng
         fusion.cycle(k * MS)
     assert "wrist" in fusion.safe  # lost at 100 ms, good again from 200 ms
     assert fusion.reset(300 * MS) == ""  # 100 ms of good samples: the first reset works
+
+
+def test_fault_figures_of_a_stop_from_hand_made_traces():
+    """The table's figures, on traces whose answers are known: the hand leaves the
+    clean path by 3 mm, the stop at 2.010 s holds it within 1 mm, the torque peaks
+    at 9 N·m in the window, and one topic lost 5 messages (/clock and a topic that
+    gained one are no losses)."""
+    from types import SimpleNamespace
+
+    from exo_sim.faults import fault_figures
+
+    t = np.arange(3000) * 1e-3
+    clean_hand = np.zeros((t.size, 3))
+    hand = clean_hand.copy()
+    hand[t >= 2.0, 0] = 0.003  # [m] off the clean path from the fault on
+    hand[t >= 2.5, 0] = 0.004  # and 1 mm more after the stop
+    torque = np.ones((t.size, 7))
+    torque[(t >= 2.2) & (t < 2.3), 4] = -9.0
+    torque[t >= 2.6, 2] = 50.0  # outside the peak window
+    faulty = SimpleNamespace(trace={"t": t, "pointer_exo": hand, "torque": torque},
+                             events=[(1.5, "lower lost"), (2.010, "safe state: wrist lost")])
+    clean = SimpleNamespace(trace={"t": t, "pointer_exo": clean_hand,
+                                   "torque": np.ones((t.size, 7))}, events=[])
+    figures = fault_figures(2.0, faulty, clean, {"/a": 10, "/b": 5, "/clock": 1, "/c": 9},
+                            {"/a": 10, "/b": 10, "/clock": 5, "/c": 8})
+    assert figures["detected_ms"] == pytest.approx(10.0)
+    assert figures["event"] == "safe state: wrist lost"
+    assert figures["deviation_mm"] == pytest.approx(3.0)  # within the 0.5 s window
+    assert figures["hold_mm"] == pytest.approx(1.0)
+    assert figures["peak_torque_nm"] == 9.0 and figures["clean_peak_torque_nm"] == 1.0
+    assert figures["lost"] == {"/b": 5}
+    with pytest.raises(ValueError, match="same periods"):
+        fault_figures(2.0, faulty, SimpleNamespace(trace={"t": t[:10]}, events=[]))

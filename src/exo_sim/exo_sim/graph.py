@@ -49,6 +49,7 @@ from typing import IO, Any
 import numpy as np
 import rclpy
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -65,10 +66,13 @@ from exo_core.messages import stamp_ns, wrench_vector
 from exo_core.names import N_JOINTS, ft_node
 from exo_core.ros import qos
 from exo_drivers.cia402_emulator import EmulatedDriveBus
+from exo_drivers.cia402 import State
 from exo_drivers.netft_emulator import NetFTEmulator
+from exo_drivers.rdt import RECORD_STRUCT, STATUS_ERROR_SUMMARY
 from exo_fusion.params import FusionConfig
 
-from .trial import SCALINGS, Fault, Metrics, Models, Plant, TrialResult, tare_steps
+from .faults import FLOOD_DATAGRAMS, DriveFault, Fault
+from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, tare_steps
 
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 START_WAIT = 60.0  # [s] wall: longest wait for the stack's process to come up
@@ -76,6 +80,10 @@ RELIABLE = qos(topics.RELIABLE)  # the stack's outputs, as the stack publishes t
 #: The streams (joint_states, ft/<sensor>/wrench), made reliable by :func:`stack_parameters`
 #: (reliable, keep last 100, as the stack's events).
 STREAM = topics.EVENTS
+#: [s] wall: the F/T nodes' diagnostics period (the trial's end waits for one report).
+DIAGNOSTICS_PERIOD = 0.1
+#: A ``corrupt`` fault's datagram: a byte short of one RDT record (refused by its length).
+CORRUPT_DATAGRAM = bytes(RECORD_STRUCT.size - 1)
 
 
 class LockstepError(RuntimeError):
@@ -96,7 +104,7 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
     # The streams reliable: the lock-step and its bag lose no period.
     for sensor, (host, port) in ft.items():
         out[f"{ns}/{ft_node(sensor)}"] = {"ros__parameters": {
-            "address": host, "port": port,
+            "address": host, "port": port, "diagnostics_period": DIAGNOSTICS_PERIOD,
             f"qos_overrides.{ns}/{topics.wrench(sensor)}.publisher.reliability": "reliable",
             f"qos_overrides.{ns}/{topics.wrench(sensor)}.publisher.depth": 100}}
     out[f"{ns}/joint_can"] = {"ros__parameters": {
@@ -109,7 +117,11 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
         f"qos_overrides.{ns}/{topics.JOINT_STATES}.publisher.reliability": "reliable",
         f"qos_overrides.{ns}/{topics.JOINT_STATES}.publisher.depth": 100,
         # Wall-clock watchdogs: a slow or loaded machine only slows the run down.
-        "cycle_timeout": 5.0, "heartbeat_timeout": 5.0, "command_timeout": 1.0}}
+        "cycle_timeout": 5.0, "heartbeat_timeout": 5.0, "command_timeout": 1.0,
+        # The drives' RPDO deadline is wall time too, and this process paces the SYNCs.
+        # The drives' consumer heartbeat counts wall time in this process, whose
+        # receive threads share the GIL with the plant: at 150 ms it tripped under load.
+        "rpdo_timeout": 0.0, "consumer_heartbeat_time": 5.0}}
     out[f"{ns}/fusion"] = {"ros__parameters": {
         "compensate": config.compensate, "fault_compensation": fault_compensation}}
     return out
@@ -190,7 +202,8 @@ class LockstepGraph:
 
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
                  segments: int = 16, record: bool = False, namespace: str = "sim",
-                 bag: str | Path | None = None, faults: Sequence[Fault] = (),
+                 bag: str | Path | None = None,
+                 faults: Sequence[Fault | DriveFault] = (),
                  detach: bool = False, fault_compensation: bool = True,
                  realtime: bool = False) -> None:
         self.realtime = realtime
@@ -211,6 +224,7 @@ class LockstepGraph:
         self._applied = np.zeros(N_JOINTS)  # the torque the drives apply this period [N·m]
         self.writer: Any = None  # exo_bag.BagWriter with a bag
         self.events: list[tuple[float, str]] = []
+        self._faulted: list[DriveFault] = []
         self._now = 0
         try:
             if bag is not None:
@@ -274,6 +288,11 @@ class LockstepGraph:
         self.stopped = False
         node.create_subscription(Bool, topics.SAFETY_STOP, self._on_safety, qos(topics.SAFETY))
         node.create_subscription(String, topics.FUSION_EVENTS, self._on_event, RELIABLE)
+        #: Diagnostic status name -> its newest key values (the F/T nodes' counters).
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        self._reports = 0
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                                 RELIABLE)
         if self.writer is not None:
             self._record_topics(node)
         # Last: /rosout is transient local, so the stack's ready line reaches this
@@ -334,12 +353,17 @@ class LockstepGraph:
 
         while not up():
             self.stack.check()
+            self.poll_stop()
             if time.monotonic() > deadline:
                 raise LockstepError(f"the stack's process was not up within {START_WAIT} s:\n"
                                     + "\n".join(list(self.stack.lines)[-15:]))
             self.executor.spin_once(timeout_sec=0.01)
 
     # --- running ------------------------------------------------------------
+    def poll_stop(self) -> None:
+        """Called in every wait, start-up included: a subclass raises here to end the
+        trial (``exo sim`` on a signal); the graph closes as after a whole trial."""
+
     def wait(self, condition: Callable[[], Any], what: str) -> None:
         """Spin until ``condition`` holds.
 
@@ -352,6 +376,7 @@ class LockstepGraph:
         deadline, check = start + WAIT, start + 0.1
         spin = self.executor.spin_once
         while not condition():
+            self.poll_stop()
             now = time.monotonic()
             if now > check:  # a dead stack, or a lost /clock (republished: same time)
                 check = now + 0.1
@@ -392,12 +417,15 @@ class LockstepGraph:
             if k == rest:  # the sensors tared (the stack commands from now on), brakes off
                 self._tare()
                 p.released = True
-            now = self._now
+            now, t = self._now, k * p.dt
             # 1. the F/T boxes that are plugged in send this period's sample
-            sending = [s for s in self.boxes if p.streaming(s, k * p.dt)]
-            for s in sending:
-                self.boxes[s].set_wrench(p.readings[s])
-                self.boxes[s].emit()
+            sending = [s for s in self.boxes if p.streaming(s, t)]
+            for s, box in self.boxes.items():
+                self._send_sample(box, p, s, t, s in sending)
+            for f in p.drive_faults:  # a drive faults: EMCY, then Fault in its TPDO1
+                if f.start <= t and f not in self._faulted:
+                    self._faulted.append(f)
+                    self.drives[f.joint - 1].fault(f.code)
             # 2. SYNC; the drives answer; the stack's cycle commands
             self._counts = p.encoder_counts()
             rpdos = [d.rpdos for d in self.drives]
@@ -405,6 +433,8 @@ class LockstepGraph:
                 bus.sync()
             self.wait(lambda: all(d.rpdos > n for d, n in zip(self.drives, rpdos)),
                       "command at every drive after the SYNC")
+            if p.released:  # a drive out of Operation Enabled brakes its joint
+                p.braked[:] = [d.state != State.OPERATION_ENABLED for d in self.drives]
             # The cycle's topics: joint_commands is the last of its cycle (reliable;
             # publication order is kept), joint_states (best effort) follows it.
             self.wait(lambda: self._fresh("command", now), "command of this period")
@@ -422,11 +452,45 @@ class LockstepGraph:
                 metrics.add(p, wrenches, gamma, padded, self._applied)
             # 3. the plant advances
             p.advance(self._applied.copy())
+        self._drain(now)
+        result = metrics.result(p, self.config, self.seed, [])
+        result.diagnostics = {name: dict(values) for name, values in self.diagnostics.items()}
+        return result
+
+    def _drain(self, now: int) -> None:
+        """After the last period (stamp ``now`` [ns]): its joint state, what else is in
+        flight (the bag's subscriptions), and the F/T nodes' counters."""
         self.wait(lambda: self._fresh("js", now), "joint state of the last period")
-        end = time.monotonic() + 0.2  # what else is in flight (the bag's subscriptions)
+        end = time.monotonic() + 0.2
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.01)
-        return metrics.result(p, self.config, self.seed, [])
+        # Two reports of every node from now on (the first may have been taken before
+        # the last datagrams).
+        reports = self._reports + 2 * len(self.boxes)
+        self.wait(lambda: self._reports >= reports, "diagnostics of the F/T nodes")
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+            if ": Net F/T" in status.name:
+                self._reports += 1
+
+    @staticmethod
+    def _send_sample(box: NetFTEmulator, p: Plant, sensor: str, t: float, sending: bool) -> None:
+        """What one box puts on the wire this period (:data:`~exo_sim.trial.SENSOR_FAULTS`)."""
+        kinds = p.fault_kinds(sensor, t)
+        if sending:
+            box.set_wrench(p.readings[sensor])
+            if "corrupt" in kinds:
+                box.send_raw(CORRUPT_DATAGRAM)
+            else:
+                box.set_status(STATUS_ERROR_SUMMARY if "status" in kinds else 0)
+                box.emit()
+        elif "burst" in kinds:
+            box.skip_sequence(1)  # sent and lost: the next datagram's number jumps
+        if "flood" in kinds:
+            for i in range(FLOOD_DATAGRAMS):
+                box.send_raw(CORRUPT_DATAGRAM[:1 + i % len(CORRUPT_DATAGRAM)])
 
     def result_events(self) -> list[tuple[float, str]]:
         return list(self.events)
@@ -483,13 +547,15 @@ class LockstepGraph:
 
 def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, seed: int,
                     segments: int = 16, record: bool = False, bag: str | Path | None = None,
-                    faults: Sequence[Fault] = (), detach: bool = False,
+                    faults: Sequence[Fault | DriveFault] = (),
+                    detach: bool = False,
                     fault_compensation: bool = True, realtime: bool = False) -> TrialResult:
     """One trial through the composed stack in its own process, lock-step (see the
     module docstring).
 
     :param bag: record the arm's topics (and ``/clock``) into this new bag directory.
-    :param faults: sensors unplugged for a while: their boxes stop sending.
+    :param faults: sensor faults (what the boxes send, :data:`~exo_sim.trial.SENSOR_FAULTS`)
+        and drive faults (the drive emulator goes to Fault with an EMCY).
     :param realtime: pace the periods to the wall clock (1 kHz at most; the
         results are the same, the stack only waits).
     :raises LockstepError: when the stack's process does not come up or stops answering.

@@ -26,10 +26,9 @@ node graph gives the same outputs):
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -45,43 +44,10 @@ from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
 
 from . import plant
+from .faults import NO_SAMPLE, DriveFault, Fault
 from .task import JointPath, hand_path, joint_path
 
 TARE_TIME = 0.5  # [s] at rest, controller holding, before the admittance starts
-
-
-class Fault(NamedTuple):
-    """A sensor fault from ``start`` [s] to ``end`` [s] (None: for good): ``unplug``
-    (the box stops sending) or ``freeze`` (it keeps sending its last sample)."""
-
-    sensor: str
-    start: float
-    end: float | None = None
-    kind: str = "unplug"
-
-    @classmethod
-    def parse(cls, text: str, kind: str = "unplug") -> Fault:
-        """``SENSOR@SECONDS`` or ``SENSOR@SECONDS-SECONDS``.
-
-        :raises ValueError: naming what is wrong.
-        """
-        sensor, _, when = text.partition("@")
-        if sensor not in SENSORS or not when:
-            raise ValueError(f"fault {text!r}: expected SENSOR@SECONDS[-SECONDS] with a sensor "
-                             f"of {', '.join(SENSORS)}")
-        # START-END, where a '-' after an exponent's 'e' is the exponent's sign.
-        start, end = (re.split(r"(?<![eE])-", when, maxsplit=1) + [""])[:2]
-        try:
-            fault = cls(sensor, float(start), float(end) if end else None, kind)
-        except ValueError:
-            raise ValueError(f"fault {text!r}: times must be numbers [s]") from None
-        if not (math.isfinite(fault.start) and fault.start >= 0) or \
-                (fault.end is not None and not fault.end > fault.start):
-            raise ValueError(f"fault {text!r}: need 0 <= start < end")
-        return fault
-
-    def active(self, t: float) -> bool:
-        return t >= self.start and (self.end is None or t < self.end)
 
 
 @dataclass
@@ -98,6 +64,8 @@ class TrialResult:
     saturation: float  # share of the task's periods with an operator joint at its Table I limit
     trace: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[tuple[float, str]] = field(default_factory=list)  # [s], the fusion's switches
+    #: The node graph's diagnostics at the end (status name -> key values; graph only).
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         return {"sensors": list(self.sensors), "compensate": self.compensate, "seed": self.seed,
@@ -142,13 +110,17 @@ class Plant:
     """
 
     def __init__(self, models: Models, config: FusionConfig, seed: int, segments: int,
-                 faults: Sequence[Fault] = (), detach: bool = False) -> None:
+                 faults: Sequence[Fault | DriveFault] = (), detach: bool = False) -> None:
         arm, exo, human = models.arm, models.exo, models.human
-        self.faults, self.detach = list(faults), detach
-        for f in self.faults:  # the tare needs every box before the brakes release
+        for f in faults:  # the tare needs every box before the brakes release
             if f.start < TARE_TIME:
-                raise ValueError(f"fault {f.sensor}@{f.start:g}: faults start after the tare "
+                raise ValueError(f"fault {f.label}: faults start after the tare "
                                  f"and release at {TARE_TIME:g} s")
+        self.faults = [f for f in faults if isinstance(f, Fault)]
+        self.drive_faults = [f for f in faults if isinstance(f, DriveFault)]
+        self.detach = detach
+        #: Joints whose drive is out of Operation Enabled: their brake holds them.
+        self.braked = np.zeros(N_JOINTS, dtype=bool)
         self.arm, self.exo, self.human = arm, exo, human
         self.path = models.path(seed, segments)
         self.dt = config.sample_period
@@ -197,7 +169,7 @@ class Plant:
             fext[j] = pin.Force.Zero()
         t = self.k * self.dt
         for s, cuff in self.cuffs.items():
-            cuff.attached = not (self.detach and not self.streaming(s, t))
+            cuff.attached = not (self.detach and self._active(s, ("unplug",), t))
             w = cuff.wrench(self.exo_data, self.human_data, exo, human)
             self.true_wrench[s] = w
             fext[cuff.human_joint] = fext[cuff.human_joint] + cuff.human_force(
@@ -209,19 +181,25 @@ class Plant:
                 self._frozen_at.pop(s, None)
             self.readings[s] = reading
 
+    def _active(self, sensor: str, kinds: Sequence[str], t: float) -> bool:
+        return any(f.sensor == sensor and f.kind in kinds and f.active(t) for f in self.faults)
+
+    def fault_kinds(self, sensor: str, t: float) -> set[str]:
+        """The kinds of the sensor's faults active at ``t`` [s]."""
+        return {f.kind for f in self.faults if f.sensor == sensor and f.active(t)}
+
     def streaming(self, sensor: str, t: float) -> bool:
-        """Whether a sensor's box sends at ``t`` [s] (not unplugged)."""
-        return not any(f.sensor == sensor and f.kind == "unplug" and f.active(t)
-                       for f in self.faults)
+        """Whether a sensor's box has a datagram on its way at ``t`` [s] (not unplugged,
+        its packets not lost)."""
+        return not self._active(sensor, ("unplug", "burst"), t)
 
     def _frozen(self, sensor: str, t: float) -> bool:
-        return any(f.sensor == sensor and f.kind == "freeze" and f.active(t)
-                   for f in self.faults)
+        return self._active(sensor, ("freeze",), t)
 
     def delivered(self) -> dict[str, np.ndarray]:
-        """This period's readings of the boxes that send."""
+        """This period's readings that reach the stack as samples."""
         t = self.k * self.dt
-        return {s: r for s, r in self.readings.items() if self.streaming(s, t)}
+        return {s: r for s, r in self.readings.items() if not self._active(s, NO_SAMPLE, t)}
 
     def stamp(self) -> int:
         """This period's time [ns] (the simulated clock)."""
@@ -240,12 +218,16 @@ class Plant:
         """One period under the drives' applied torques [N·m] (ignored while braked)."""
         dt, k = self.dt, self.k
         if self.released:
+            q_before = self.q_e
             a_e = pin.aba(self.exo, self.exo_data, self.q_e, self.v_e,
                           torque - plant.friction(self.v_e))
             self.v_e = self.v_e + dt * a_e
             q = self.q_e + dt * self.v_e
             self.q_e = np.clip(q, self.arm.lower_limits, self.arm.upper_limits)
             self.v_e = np.where(q == self.q_e, self.v_e, 0.0)  # a hard stop stops the joint
+            if self.braked.any():  # a drive out of Operation Enabled: its brake holds
+                self.q_e = np.where(self.braked, q_before, self.q_e)
+                self.v_e = np.where(self.braked, 0.0, self.v_e)
         g_h = pin.computeGeneralizedGravity(self.human, self._human_gravity, self.q_h)
         tau_h = self.operator.torque(self.q_h, self.v_h, self._q_d[k], self._dq_d[k], g_h)
         a_h = pin.aba(self.human, self.human_data, self.q_h, self.v_h, tau_h, self._fext)
@@ -359,10 +341,14 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
         noise and bias (the same seed gives the same trial in every configuration).
     :param record: keep the time series (for the report's figures).
     :param segments: moves of the task (16 in the paper; fewer for short tests).
-    :param faults: sensors unplugged for a while (they stop streaming).
+    :param faults: sensor faults (:class:`Fault`; drive faults need the node graph).
     :param detach: an unplugged sensor's cuff comes off too.
     :param fault_compensation: the fusion's degraded sets compensated (eq. 24), or not.
+    :raises ValueError: for a drive fault, or a fault before the tare.
     """
+    if any(isinstance(f, DriveFault) for f in faults):
+        raise ValueError("drive faults need the node graph (exo sim without --fast): "
+                         "the fast path has no drives")
     p = Plant(models, config, seed, segments, faults, detach)
     cycle = ControlCycle.build(config, {"fusion": {"fault_compensation": fault_compensation}},
                                models.arm)

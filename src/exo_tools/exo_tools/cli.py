@@ -111,7 +111,8 @@ def _sim(args: argparse.Namespace) -> int:
 
     from exo_fusion.sensors import FusionError
     from exo_sim.task import TaskError
-    from exo_sim.trial import TARE_TIME, Fault, Models, run_trial
+    from exo_sim.faults import DriveFault, Fault, parse_fault
+    from exo_sim.trial import TARE_TIME, Models, run_trial
 
     try:
         config = _config(args)
@@ -119,12 +120,15 @@ def _sim(args: argparse.Namespace) -> int:
             raise FusionError("--bag records the node graph's topics: not with --fast")
         if not 1 <= args.segments <= 16:
             raise TaskError(f"--segments must be 1-16, not {args.segments}")
-        faults = [Fault.parse(text) for text in args.fault] + [
+        faults = [parse_fault(text) for text in args.fault] + [
             Fault.parse(text, "freeze") for text in args.freeze]
         for f in faults:
             if f.start < TARE_TIME:
-                raise TaskError(f"fault {f.sensor}@{f.start:g}: faults start after the tare "
+                raise TaskError(f"fault {f.label}: faults start after the tare "
                                 f"and release at {TARE_TIME:g} s")
+        if args.fast and any(isinstance(f, DriveFault) for f in faults):
+            raise TaskError("--fault drive:...: the fast path has no drives (run the graph, "
+                            "without --fast)")
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
@@ -205,9 +209,10 @@ def _graph_trial(stop: Any, models: Any, params: str, config: Any, seed: int,
                  **kwargs: Any) -> Any:
     """:func:`exo_sim.graph.run_graph_trial`, ended by ``stop`` (a threading.Event).
 
-    The lock-step loop spins the executor only inside ``LockstepGraph.wait``,
-    outside every callback: there ``stop`` ends it, and ``close`` stops the
-    nodes and closes the bag as after a whole trial.
+    The lock-step loop spins the executor only inside its waits (start-up
+    included), outside every callback: there ``stop`` ends it
+    (``LockstepGraph.poll_stop``), and ``close`` stops the nodes and closes the
+    bag as after a whole trial.
 
     :raises SimStopped: when ``stop`` was set.
     :raises exo_sim.graph.LockstepError: when the graph does not answer.
@@ -215,8 +220,7 @@ def _graph_trial(stop: Any, models: Any, params: str, config: Any, seed: int,
     from exo_sim.graph import LockstepGraph
 
     class StoppableGraph(LockstepGraph):
-        def wait(self, condition: Any, what: str) -> None:
-            super().wait(lambda: stop.is_set() or condition(), what)
+        def poll_stop(self) -> None:  # start-up included
             if stop.is_set():
                 raise SimStopped(self.plant.k)
 
@@ -355,8 +359,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--bag", default=None, help="record the graph's topics into this new bag")
     sim.add_argument("--realtime", action="store_true",
                      help="pace the graph to the wall clock (never faster than real time)")
-    sim.add_argument("--fault", action="append", default=[], metavar="SENSOR@S[-S]",
-                     help="unplug a sensor at S seconds (until the second S); repeatable")
+    from exo_sim.faults import SENSOR_FAULTS
+
+    sim.add_argument("--fault", action="append", default=[], metavar="[KIND:]SENSOR@S[-S]",
+                     help="a sensor fault from S seconds (until the second S), KIND one of "
+                          f"{', '.join(SENSOR_FAULTS)} (default unplug; see docs/faults.md), "
+                          "or drive:J<1-7>@S (that drive faults, with an EMCY); repeatable")
     sim.add_argument("--freeze", action="append", default=[], metavar="SENSOR@S[-S]",
                      help="a sensor's box repeats its last sample from S seconds on; repeatable")
     sim.add_argument("--detach", action="store_true",

@@ -1,0 +1,100 @@
+"""Faults inside a running trial, through the node graph (lock-step, real RDT datagrams
+and CANopen frames): what each does to the trial, and what the drivers count."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import CONFIG
+from exo_fusion.params import load_config
+from exo_sim.faults import FLOOD_DATAGRAMS, DriveFault, Fault
+from exo_sim.graph import run_graph_trial
+from exo_sim.trial import Models, run_trial
+
+#: One sensor fault of every kind that has datagrams, one after the other in one
+#: trial of configuration A (each sensor back before the next one goes).
+PROTOCOL_FAULTS = [Fault("lower", 2.0, 2.1, "corrupt"), Fault("wrist", 2.2, 2.4, "flood"),
+                   Fault("upper", 2.7, 2.8, "status"), Fault("lower", 3.5, 3.503, "burst")]
+
+
+@pytest.fixture(scope="module")
+def models() -> Models:
+    return Models()
+
+
+def _periods(fault: Fault, steps: int, dt: float) -> int:
+    """The periods in which the fault is active (its window on the trial's clock)."""
+    return sum(fault.active(k * dt) for k in range(steps))
+
+
+def test_protocol_faults_in_a_trial_are_what_the_fast_path_makes_of_them(models):
+    """Malformed datagrams, flagged samples, a flood and a burst of lost packets reach
+    the F/T nodes as datagrams; the trial is the fast path's, which models each by
+    its effect (no sample, or none at all), to round-off. The nodes count each
+    datagram: the corrupt window's (and the flood's that fit its receive buffer) as
+    malformed, the flagged ones as invalid, the burst as lost (too short for the
+    sensor_timeout: no switch)."""
+    params = CONFIG / "config_a.yaml"
+    config = load_config(params)
+    graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
+                            faults=PROTOCOL_FAULTS)
+    fast = run_trial(models, config, seed=8, segments=1, record=True, faults=PROTOCOL_FAULTS)
+    events = [e for _, e in graph.events]
+    assert events == [e for _, e in fast.events]
+    assert [e.split(" ")[:2] for e in events] == [["lower", "lost"], ["lower", "back:"],
+                                                  ["upper", "lost"], ["upper", "back:"]]
+    assert [t for t, _ in graph.events][::2] == pytest.approx([2.005, 2.705])
+    for key in ("gamma_hat", "gamma_sensors", "pointer_exo", "torque"):
+        np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)
+    steps, dt = 5000, config.sample_period
+    assert graph.trace["t"][-1] == pytest.approx((steps - 1) * dt)
+    corrupt, flood, status, burst = (_periods(f, steps, dt) for f in PROTOCOL_FAULTS)
+    assert (corrupt, flood, status, burst) == (100, 200, 100, 3)
+    counts = {name.split(":")[0]: values for name, values in graph.diagnostics.items()}
+    assert int(counts["ft_lower"]["malformed"]) == corrupt
+    assert int(counts["ft_lower"]["lost"]) == burst
+    # The flood follows each sample: the node's small receive buffer (about 20
+    # datagrams) keeps the sample and the first of the flood, the kernel drops the rest.
+    assert flood <= int(counts["ft_wrist"]["malformed"]) <= FLOOD_DATAGRAMS * flood
+    assert int(counts["ft_wrist"]["lost"]) == 0
+    assert int(counts["ft_upper"]["invalid"]) == status
+    assert int(counts["ft_upper"]["malformed"]) == 0
+
+
+def test_a_drive_fault_in_a_trial_stops_the_arm_where_it_is(models):
+    """Drive 3 faults mid-motion (EMCY 0x2310, then Fault in its statusword): joint_can
+    takes the torque off every drive and stops the fusion (safe state) before the next
+    SYNC; every brake holds, so the hand moves by less than a millimetre from there on
+    and no drive applies torque. Up to the fault the trial is the fast path's."""
+    params = CONFIG / "config_a.yaml"
+    config = load_config(params)
+    graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
+                            faults=[DriveFault(3, 2.0)])
+    fast = run_trial(models, config, seed=8, segments=1, record=True)
+    (t, event), = graph.events
+    assert event.startswith("safe state: emergency stop: joint_can: EMCY 0x2310") \
+        and "drive 3" in event
+    assert 1.998 <= t <= 2.0  # the EMCY came before the period's SYNC
+    time = graph.trace["t"]
+    before, after = time < 2.0, time >= 2.0
+    for key in ("gamma_hat", "pointer_exo", "torque"):
+        np.testing.assert_allclose(graph.trace[key][before], fast.trace[key][before],
+                                   rtol=0, atol=1e-9)
+    hand = graph.trace["pointer_exo"][after]
+    assert np.linalg.norm(hand - hand[0], axis=1).max() < 1e-3  # [m]
+    assert not np.any(graph.trace["torque"][after][1:])  # the fault period's RPDO aside
+    moving = fast.trace["pointer_exo"][after]
+    assert np.linalg.norm(moving - moving[0], axis=1).max() > 0.05  # without it: 5 cm on
+
+
+def test_the_fast_path_refuses_a_drive_fault_on_the_command_line():
+    result = subprocess.run([sys.executable, "-m", "exo_tools.cli", "sim",
+                             str(CONFIG / "config_a.yaml"), "--fast", "--segments", "1",
+                             "--fault", "drive:J3@2"], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 2
+    assert "the fast path has no drives" in result.stderr
