@@ -21,7 +21,11 @@ def arm():
     faults: list[str] = []
     master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual",
                           sync_period=0.002, command_timeout=0.05, heartbeat_period=0.05,
-                          heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=faults.append)
+                          heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=faults.append,
+                          # Master and drives share this process on a loaded machine: the
+                          # drives' watchdogs get the margin its other timeouts have (the
+                          # RPDO deadline defaults to twice cycle_timeout: 2 s).
+                          consumer_heartbeat_time=1.0)
     master.open()
     assert wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states))
     yield master, drives(emulators), faults
@@ -207,6 +211,10 @@ def test_a_silent_drive_takes_the_torque_off(arm):
     # The master no longer hears the arm: Quick Stop, the drives brake and hold.
     assert wait_for(lambda: all(by_id[n].state == State.QUICK_STOP_ACTIVE for n in NODE_IDS))
     by_id[6].muted = False
+    # A reset is refused while drive 6 is still silent, then goes.
+    with pytest.raises(DriverOperationError, match="drive 6 silent"):
+        master.reset()
+    assert wait_for(lambda: not master.stop_causes())
     master.reset()  # quick stop active -> disable voltage -> walked back up
     assert wait_for(lambda: master.command(np.ones(7)) and by_id[6].applied_torque == 10)
 
@@ -268,3 +276,40 @@ def test_the_default_three_bus_layout_is_accepted_on_a_real_interface():
     master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(PARAMETERS["buses"].default),
                           interface="socketcan")
     assert master.bus_loads == pytest.approx({"can0": 0.745, "can1": 0.745, "can2": 0.285})
+
+
+@pytest.mark.parametrize("index, what", [
+    (cia402.MODES_OF_OPERATION_DISPLAY, "0x6061"),  # mode 10 not taken up
+    (cia402.ABORT_CONNECTION_OPTION, "0x6007"),  # a drive that keeps its own reaction
+])
+def test_a_value_that_does_not_read_back_is_refused_at_start_up(index, what):
+    specs = unique_buses()
+    emulators = start_emulators(specs)
+    # Drive 5 answers 0 for the object, whatever was written (a firmware that ignores it).
+    drives(emulators)[5].node._read_callbacks.insert(
+        0, lambda index_=index, **kw: 0 if kw["index"] == index_ else None)
+    try:
+        master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual")
+        with pytest.raises(DriverInitializationError, match=f"drive 5: object {what}.* reads back 0"):
+            master.open()
+    finally:
+        for e in emulators:
+            e.close()
+
+
+def test_the_master_heartbeat_is_watched_by_every_drive(arm):
+    master, by_id, _ = arm
+    assert wait_for(lambda: all(d.master_heartbeats > 3 for d in by_id.values()))
+    for d in by_id.values():
+        entry = int.from_bytes(d.node.get_data(cia402.CONSUMER_HEARTBEAT_TIME, 1), "little")
+        assert cia402.parse_consumer_heartbeat_entry(entry) == (127, 1000)
+    # A closed master beats no more: each drive reacts by itself (from Operation
+    # Enabled: Quick Stop Active), with an EMCY 0x8130.
+    master.close()
+    assert wait_for(lambda: all(d.watchdog_events for d in by_id.values()))
+    for d in by_id.values():
+        event = d.watchdog_events[0]
+        assert event.cause == "heartbeat"
+        assert event.detection_delay <= event.limit + event.tick
+        assert d.state != State.OPERATION_ENABLED and d.applied_torque == 0
+        assert cia402.EMCY_HEARTBEAT_ERROR in d.emcy_sent

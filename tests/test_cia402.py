@@ -351,3 +351,40 @@ def test_feedback_decoder_refuses_bad_arguments():
         decoder.decode(np.zeros(1), np.zeros(1), p, v, e, periods=0)
     with pytest.raises(ValueError):
         decoder.decode(np.zeros(2), np.zeros(2), p, v, e)
+
+
+# --- watchdog objects ---------------------------------------------------------
+
+def test_consumer_heartbeat_entries_pack_node_id_and_time():
+    assert cia402.consumer_heartbeat_entry(127, 150) == 0x007F0096
+    assert cia402.parse_consumer_heartbeat_entry(0x007F0096) == (127, 150)
+    # CiA 301: time 0, node id 0 or above 127: the entry is not used.
+    for unused in (0x007F0000, 0x00000096, 0x00800096):
+        assert cia402.parse_consumer_heartbeat_entry(unused) == (0, 0)
+    for bad in ((0, 150), (128, 150), (1, 0), (1, 65536)):
+        with pytest.raises(ValueError):
+            cia402.consumer_heartbeat_entry(*bad)
+
+
+@pytest.mark.parametrize("option, start, end", [
+    (cia402.ABORT_QUICK_STOP, State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE),
+    (cia402.ABORT_QUICK_STOP, State.SWITCHED_ON, State.SWITCH_ON_DISABLED),
+    (cia402.ABORT_QUICK_STOP, State.QUICK_STOP_ACTIVE, State.QUICK_STOP_ACTIVE),
+    (cia402.ABORT_DISABLE_VOLTAGE, State.OPERATION_ENABLED, State.SWITCH_ON_DISABLED),
+    (cia402.ABORT_FAULT, State.OPERATION_ENABLED, State.FAULT),
+    (cia402.ABORT_NO_ACTION, State.OPERATION_ENABLED, State.OPERATION_ENABLED),
+    (cia402.ABORT_QUICK_STOP, State.FAULT, State.FAULT),
+])
+def test_abort_connection_reactions(option, start, end):
+    assert cia402.abort_connection_state(start, option) == end
+
+
+def test_the_eds_lists_the_watchdog_objects():
+    import canopen
+
+    from exo_drivers.eds import default_eds_path
+
+    od = canopen.LocalNode(5, str(default_eds_path())).object_dictionary
+    assert od[cia402.CONSUMER_HEARTBEAT_TIME][1].access_type == "rw"
+    assert od[cia402.ABORT_CONNECTION_OPTION].default == cia402.ABORT_FAULT  # CiA 402 default
+    assert od[cia402.RPDO1_COMMUNICATION][cia402.EVENT_TIMER_SUBINDEX].access_type == "rw"

@@ -45,6 +45,7 @@ class Harness:
             Parameter("gear_ratio", value=[GEAR] * 7), Parameter("diagnostics_period", value=0.1),
             # The shared test machine stalls for tens of ms at times.
             Parameter("cycle_timeout", value=1.0), Parameter("heartbeat_timeout", value=2.0),
+            Parameter("rpdo_timeout", value=2.0), Parameter("consumer_heartbeat_time", value=1.0),
         ])
         self.peer = Node("peer", context=self.context, namespace="right")
         self.states: list[JointState] = []
@@ -206,6 +207,44 @@ def test_bad_parameter_values_are_refused_and_the_old_kept(h):
     ({"buses": ["can0"]}, "channel=id"), ({"direction": [1] * 6 + [0]}, "+1 or -1"),
     ({"node_ids": [1, 2, 3]}, "7 values"), ({"joint_names": ["a"] * 7}, "distinct"),
     ({"heartbeat_period": 0.5, "heartbeat_timeout": 0.4}, "longer than"),
+    ({"consumer_heartbeat_time": 0.04, "master_heartbeat_period": 0.025}, "twice"),
+    ({"master_node_id": 3, "node_ids": [1, 2, 3, 4, 5, 6, 7]}, "a drive's node id"),
+    ({"abort_connection_option": 0}, "abort_connection_option"),
+    ({"rpdo_timeout": 0.01, "command_timeout": 0.01}, "longer than command_timeout"),
+    ({"rpdo_timeout": 0.02, "command_timeout": 0.01, "sync_period": 0.01}, "3 sync periods"),
 ])
 def test_parameter_validation_is_a_pure_function(values: dict[str, Any], message: str):
     assert message in validate_parameters(values)
+
+
+def test_the_drives_watchdogs_are_configured_from_the_parameters(h):
+    """Consumer heartbeat for the master (node 127, 1 s here), abort connection = quick
+    stop, RPDO1 deadline (2 s here): written and read back at start-up."""
+    from exo_drivers import cia402
+
+    for d in h.drives.values():
+        od = d.node
+        assert int.from_bytes(od.get_data(cia402.CONSUMER_HEARTBEAT_TIME, 1), "little") == \
+            127 << 16 | 1000
+        assert int.from_bytes(od.get_data(cia402.ABORT_CONNECTION_OPTION, 0), "little") == 3
+        assert int.from_bytes(od.get_data(cia402.RPDO1_COMMUNICATION, 5), "little") == 2000
+    assert h.wait(lambda: all(d.master_heartbeats > 3 for d in h.drives.values()))
+
+
+def test_reset_is_refused_while_a_drives_heartbeat_is_missing(h):
+    assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+    h.drives[4].stop_heartbeat()
+    assert h.wait(lambda: (s := arm_status(h)) is not None and
+                  "heartbeat of drive 4 lost" in s.message, timeout=20)
+    assert h.reset.wait_for_service(timeout_sec=5)
+    future = h.reset.call_async(Trigger.Request())
+    assert h.wait(future.done)
+    reply = future.result()
+    assert not reply.success and "heartbeat of drive 4 missing" in reply.message
+    assert h.node.master.fault is not None  # still latched
+    h.drives[4].heartbeat_enabled = True  # back on the bus
+    assert h.wait(lambda: not h.node.master.stop_causes(), timeout=10)
+    future = h.reset.call_async(Trigger.Request())
+    assert h.wait(future.done) and future.result().success
+    assert h.wait(lambda: (h.command([1.0] * 7), h.drives[4].applied_torque)[1] == 20,
+                  timeout=10)

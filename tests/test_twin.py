@@ -113,9 +113,18 @@ def test_the_host_runs_against_the_twin():
             master.close()
             for c in clients.values():
                 c.close()
+        # The drives watch the master's heartbeat (0.15 s): closed, it beats no more.
+        time.sleep(1.0)
         summary = twin.stop(signal.SIGINT)
         assert_clean(twin.stderr)
     drives = summary["drives"]
+    for nid, drive in drives.items():
+        assert drive["master_heartbeats"] > 10
+        (event,) = drive["watchdog"]
+        assert event["cause"] == "heartbeat" and event["limit"] == 0.15
+        assert event["limit"] < event["detection_delay"] <= event["limit"] + event["tick"]
+        assert event["detection_delay"] <= event["delay"]
+        assert event["last_seen"] < event["time"] and event["new"] != "operation enabled"
     assert sorted(drives, key=int) == [str(n) for n in range(1, 8)]
     for nid, drive in drives.items():
         states = [s for _, s in drive["events"]]

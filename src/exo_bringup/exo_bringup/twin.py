@@ -454,9 +454,20 @@ class Twin:
     # --- results --------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
         """The run as JSON-able data: every drive's state and state changes
-        (``time.time()`` [s]), the cycle counters and the SYNC → RPDO latencies [ms]."""
+        (``time.time()`` [s]), its watchdog events (the master's heartbeat or RPDOs
+        lost: when, the last one seen, the delay [s]) and the master heartbeats it
+        received, the cycle counters and the SYNC → RPDO latencies [ms]."""
         drives = {str(nid): {"state": d.state.value,
-                             "events": [[t, s] for t, s in list(self.events[nid])]}
+                             "events": [[t, s] for t, s in list(self.events[nid])],
+                             # The drive's own watchdogs (0x1016, 0x1400 sub 5): when, why,
+                             # the last frame watched (time.time() [s]) and the delay [s].
+                             "watchdog": [{"cause": e.cause, "time": e.time,
+                                           "last_seen": e.time - e.delay, "delay": e.delay,
+                                           "detection_delay": e.detection_delay,
+                                           "limit": e.limit, "tick": e.tick,
+                                           "old": e.old.value, "new": e.new.value}
+                                          for e in list(d.watchdog_events)],
+                             "master_heartbeats": d.master_heartbeats}
                   for nid, d in sorted(self.drives.items())}
         return {
             "namespace": self.namespace,

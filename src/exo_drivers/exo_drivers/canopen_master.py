@@ -106,28 +106,55 @@ def check_bus_loads(buses: Sequence[BusConfig], sync_period: float, bitrate: flo
     return loads
 
 
+@dataclass(frozen=True)
+class DriveWatchdogs:
+    """What every drive is told to watch, and how it reacts (CiA 301 / CiA 402).
+
+    :param master_node_id: the master's node id: its heartbeat is COB-ID 0x700 + it.
+    :param consumer_time: the drive's consumer heartbeat time for the master (0x1016
+        sub 1) [s]: a heartbeat missing for longer than this is a heartbeat event.
+    :param abort_option: the 0x6007 abort connection option code (3 quick stop).
+    :param rpdo_timeout: RPDO1 event timer (0x1400 sub 5) [s], the RPDO's reception
+        deadline on the drive; 0 = not monitored.
+    """
+
+    master_node_id: int = 127
+    consumer_time: float = 0.15
+    abort_option: int = cia402.ABORT_QUICK_STOP
+    rpdo_timeout: float = 0.2
+
+
 def configure_drive(node: canopen.RemoteNode, sync_period: float,
-                    heartbeat_period: float) -> None:
+                    heartbeat_period: float, watchdogs: DriveWatchdogs | None = None) -> None:
     """Configure one drive over SDO for the cyclic path (it must be pre-operational):
     only the PDOs of :data:`cia402.MAPPED_PDOS`, synchronous (every SYNC), cyclic
-    synchronous torque (mode 10), its heartbeat and the communication cycle period.
+    synchronous torque (mode 10), its heartbeat, the communication cycle period and
+    the watchdogs (consumer heartbeat 0x1016 sub 1, abort connection 0x6007, RPDO1
+    deadline 0x1400 sub 5). Every value the cyclic path and the watchdogs rely on is
+    read back: the mode through 0x6061 (modes of operation display).
 
     canopen subscribes the node's PDO maps to their COB-IDs when they are saved; the
     master decodes the TPDOs itself, so those listeners (a lock and a notify per
     frame on the 1 kHz path) are removed again.
 
-    :raises SdoError: when the drive refuses a write.
+    :raises SdoError: when the drive refuses a write or a read.
+    :raises DriverInitializationError: when a value reads back other than written
+        (the message names the drive and the object).
     """
+    wd = watchdogs or DriveWatchdogs()
     node.tpdo.read(from_od=True)
     node.rpdo.read(from_od=True)
     for pdo in list(node.tpdo.map.values()) + list(node.rpdo.map.values()):
         pdo.clear()
         pdo.enabled = False
+    rpdo_ms = int(round(wd.rpdo_timeout * 1000))
     for kind, number, entries in cia402.MAPPED_PDOS:
         pdo = (node.tpdo if kind == "tpdo" else node.rpdo)[number]
         for e in entries:
             pdo.add_variable(e.index, e.subindex)
         pdo.trans_type = 1  # synchronous, every SYNC
+        if kind == "rpdo":
+            pdo.event_timer = rpdo_ms  # 0x1400 sub 5: the reception deadline [ms]
         pdo.enabled = True
     node.tpdo.save()
     node.rpdo.save()
@@ -135,9 +162,27 @@ def configure_drive(node: canopen.RemoteNode, sync_period: float,
     for pdo in node.tpdo.map.values():  # read() and save() may each have subscribed it
         listeners = subscribers.get(pdo.cob_id, [])
         listeners[:] = [cb for cb in listeners if cb != pdo.on_message]
-    node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CYCLIC_SYNC_TORQUE
-    node.sdo[cia402.PRODUCER_HEARTBEAT_TIME].raw = int(round(heartbeat_period * 1000))
-    node.sdo[cia402.COMMUNICATION_CYCLE_PERIOD].raw = int(round(sync_period * 1e6))
+    entry = cia402.consumer_heartbeat_entry(wd.master_node_id,
+                                            int(round(wd.consumer_time * 1000)))
+    writes = (
+        (cia402.MODES_OF_OPERATION, None, cia402.MODE_CYCLIC_SYNC_TORQUE,
+         cia402.MODES_OF_OPERATION_DISPLAY),
+        (cia402.PRODUCER_HEARTBEAT_TIME, None, int(round(heartbeat_period * 1000)), None),
+        (cia402.COMMUNICATION_CYCLE_PERIOD, None, int(round(sync_period * 1e6)), None),
+        (cia402.CONSUMER_HEARTBEAT_TIME, 1, entry, None),
+        (cia402.ABORT_CONNECTION_OPTION, None, wd.abort_option, None),
+    )
+    for index, sub, value, _ in writes:
+        (node.sdo[index] if sub is None else node.sdo[index][sub]).raw = value
+    checks = [(index if shown is None else shown, sub, value) for index, sub, value, shown in writes]
+    checks.append((cia402.RPDO1_COMMUNICATION, cia402.EVENT_TIMER_SUBINDEX, rpdo_ms))
+    for index, sub, value in checks:
+        got = (node.sdo[index] if sub is None else node.sdo[index][sub]).raw
+        if got != value:
+            where = f"0x{index:04X}" + ("" if sub is None else f" sub {sub}")
+            raise DriverInitializationError(
+                f"drive {node.id}: object {where} reads back {got} (0x{got:X}) after "
+                f"{value} (0x{value:X}) was written")
 
 
 @dataclass
@@ -155,7 +200,8 @@ class JointFeedback:
 class DriveStatus:
     node_id: int
     state: State = State.NOT_READY_TO_SWITCH_ON
-    last_heartbeat: float = 0.0
+    last_heartbeat: float = 0.0  # time.monotonic() [s]
+    last_tpdo: float = 0.0  # time.monotonic() of its last TPDO1 [s]
     nmt_state: int | None = None
     emcy: list[tuple[int, int]] = field(default_factory=list)
 
@@ -196,6 +242,13 @@ class CiA402Master:
     :param buses: channels and the node ids on each.
     :param on_cycle: called from a receive thread with each complete cycle.
     :param on_fault: called (once per fault) with a reason string.
+    :param master_node_id: the master's node id (its heartbeat: COB-ID 0x700 + it).
+    :param master_heartbeat_period: period of the master's heartbeat [s].
+    :param consumer_heartbeat_time: each drive's consumer heartbeat time for the
+        master (0x1016 sub 1) [s].
+    :param abort_connection_option: each drive's 0x6007 (3: quick stop).
+    :param rpdo_timeout: each drive's RPDO1 deadline (0x1400 sub 5) [s]; 0 off;
+        None: twice ``cycle_timeout``. Not written (0) without ``sync_producer``.
     :raises DriverInitializationError: for an inconsistent configuration.
     """
 
@@ -208,9 +261,19 @@ class CiA402Master:
                  sdo_timeout: float = 0.5, bus_options: Mapping[str, object] | None = None,
                  on_cycle: Callable[[JointFeedback], None] | None = None,
                  on_fault: Callable[[str], None] | None = None,
-                 sync_producer: bool = True) -> None:
+                 sync_producer: bool = True, master_node_id: int = 127,
+                 master_heartbeat_period: float = 0.025, consumer_heartbeat_time: float = 0.15,
+                 abort_connection_option: int = cia402.ABORT_QUICK_STOP,
+                 rpdo_timeout: float | None = None) -> None:
         if len(node_ids) != len(scalings):
             raise DriverInitializationError("one scaling per joint is needed")
+        if not 1 <= master_node_id <= 127 or master_node_id in node_ids:
+            raise DriverInitializationError(
+                f"master_node_id {master_node_id} must be in 1-127 and no drive's")
+        if not 0 < master_heartbeat_period < consumer_heartbeat_time <= 65.535:
+            raise DriverInitializationError(
+                f"the drives' consumer heartbeat time ({consumer_heartbeat_time} s) must be "
+                f"longer than the master's heartbeat period ({master_heartbeat_period} s)")
         on_buses = [nid for b in buses for nid in b.node_ids]
         if sorted(on_buses) != sorted(node_ids):
             raise DriverInitializationError(
@@ -225,6 +288,16 @@ class CiA402Master:
         self.sync_producer = sync_producer
         self.heartbeat_period = heartbeat_period
         self.heartbeat_timeout = heartbeat_timeout
+        self.master_node_id = master_node_id
+        self.master_heartbeat_period = master_heartbeat_period  # [s]
+        # The drives' own watchdogs. The RPDO deadline only when this master sets the
+        # pace (another node's SYNC, a lock-step simulator's, may pause for any time);
+        # by default twice cycle_timeout, so the master's own watchdog speaks first.
+        if rpdo_timeout is None:
+            rpdo_timeout = min(2 * max(cycle_timeout, 2 * sync_period), 65.535)
+        self.watchdogs = DriveWatchdogs(master_node_id, consumer_heartbeat_time,
+                                        abort_connection_option,
+                                        rpdo_timeout if sync_producer else 0.0)
         self.command_timeout = command_timeout
         self.cycle_timeout = max(cycle_timeout, 2 * sync_period)
         self.eds = str(eds or default_eds_path())
@@ -287,6 +360,10 @@ class CiA402Master:
         self._io_thread: threading.Thread | None = None  # the one reader of every bus
         self._io_stop = threading.Event()
         self.io_error: Exception | None = None
+        self._hb_thread: threading.Thread | None = None  # the master's heartbeat
+        self._hb_stop = threading.Event()
+        self._nmt_state = cia402.NMT_STATE_PRE_OPERATIONAL
+        self.heartbeats_sent = 0
 
     # --- lifecycle ------------------------------------------------------------
     def __enter__(self) -> CiA402Master:
@@ -314,6 +391,9 @@ class CiA402Master:
                 net.connect(interface=self.interface, channel=bus.channel, bitrate=self.bitrate,
                             **self.bus_options)
                 self._networks[bus.channel] = net
+            self._start_heartbeat()
+            for bus in self.buses:
+                net = self._networks[bus.channel]
                 for nid in bus.node_ids:
                     self._network_of[nid] = net
                     try:
@@ -325,6 +405,7 @@ class CiA402Master:
             now = time.monotonic()
             for nid, net in self._network_of.items():
                 self.status[nid].last_heartbeat = now
+                self.status[nid].last_tpdo = now
                 # The master handles EMCY and heartbeats itself; canopen's own
                 # consumers raise on a frame that is not 8 (EMCY) or 1+ (heartbeat)
                 # bytes, which keeps the master's handler from running at all
@@ -337,6 +418,11 @@ class CiA402Master:
                 net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
                 net.subscribe(cia402.heartbeat_cob(nid), self._on_heartbeat)
             self._start_io_thread()
+            self._nmt_state = cia402.NMT_STATE_OPERATIONAL
+            # A drive's consumer heartbeat starts watching at the first heartbeat after
+            # it was configured (CiA 301): one goes out before the drives are started,
+            # so that none can be enabled unwatched (a master dying in between).
+            self._send_heartbeat()
             self.enabled = True
             for net in self._networks.values():
                 net.nmt.send_command(0x01)  # start remote nodes (broadcast)
@@ -361,7 +447,46 @@ class CiA402Master:
             raise DriverInitializationError(
                 f"drive {nid} reports a rated torque of {rated:g} N·m, the parameters say "
                 f"{expected:g} N·m")
-        configure_drive(node, self.sync_period, self.heartbeat_period)
+        configure_drive(node, self.sync_period, self.heartbeat_period, self.watchdogs)
+
+    def _start_heartbeat(self) -> None:
+        """The master's own heartbeat (CiA 301: COB-ID 0x700 + master node id, one byte
+        NMT state), which every drive's consumer heartbeat (0x1016) watches.
+
+        Sent from a thread of this process, not as a periodic task: socketcan's is
+        the kernel's (BCM), which would go on beating for a frozen process. It stops
+        with the master's receive path (a master that no longer hears its drives
+        must not tell them it is alive).
+        """
+        self._hb_stop.clear()
+        self._hb_thread = threading.Thread(target=self._heartbeat_loop, daemon=True,
+                                           name="CiA402Master heartbeat")
+        self._hb_thread.start()
+
+    def _send_heartbeat(self) -> None:
+        """One heartbeat on every bus (from the heartbeat thread, and once from open())."""
+        msg = can.Message(arbitration_id=cia402.heartbeat_cob(self.master_node_id),
+                          data=bytes((self._nmt_state,)), is_extended_id=False)
+        for net in list(self._networks.values()):
+            try:
+                with net.send_lock:
+                    net.bus.send(msg)
+            except (can.CanError, OSError, AttributeError):
+                pass  # a bus gone or closing: nothing to tell
+        self.heartbeats_sent += 1
+
+    def _heartbeat_loop(self) -> None:
+        period = self.master_heartbeat_period
+        deadline = time.monotonic()
+        while not self._hb_stop.is_set():
+            io = self._io_thread
+            if io is not None and io.ident is not None and not io.is_alive():
+                return  # the receive path died: let the drives' watchdogs act
+            self._send_heartbeat()
+            deadline += period
+            # A late wake-up sends once, no burst (the consumer wants liveness, not a count).
+            deadline = max(deadline, time.monotonic())
+            self._hb_stop.wait(deadline - time.monotonic())
 
     def _start_io_thread(self) -> None:
         """After the SDO start-up: one thread reads every bus (when every bus can be
@@ -413,7 +538,9 @@ class CiA402Master:
                         self._count("rejected_frames")
 
     def close(self) -> None:
-        """Torque off, stop SYNC, put the nodes to pre-operational, disconnect."""
+        """Torque off, stop SYNC, put the nodes to pre-operational, stop the heartbeat,
+        disconnect (the drives' consumer heartbeat then ends in their 0x6007 reaction,
+        which from the states a closed master leaves is Switch On Disabled)."""
         self.enabled = False
         self._operational = False  # leaving Operation Enabled is expected from here on
         for nid, net in list(self._network_of.items()):
@@ -429,6 +556,11 @@ class CiA402Master:
                 net.nmt.send_command(0x80)
             except (can.CanError, OSError):
                 pass
+        self._hb_stop.set()
+        if self._hb_thread is not None:
+            self._hb_thread.join(timeout=1.0)
+            self._hb_thread = None
+        self._nmt_state = cia402.NMT_STATE_PRE_OPERATIONAL
         self._io_stop.set()
         if self._io_thread is not None:
             self._io_thread.join(timeout=1.0)
@@ -511,17 +643,43 @@ class CiA402Master:
         if self.on_fault is not None:
             self.on_fault(reason)
 
-    def reset(self) -> None:
+    def stop_causes(self, now: float | None = None) -> list[str]:
+        """What would take the torque off again at once: a drive whose heartbeat is
+        older than ``heartbeat_timeout``, a drive silent (no TPDO1) for
+        ``cycle_timeout``, the receive path stopped. Empty: a reset may go. (A drive in
+        Fault is no cause: the reset is its fault reset; one that does not clear
+        within :data:`RESET_GRACE` latches again, with its state in the reason.)"""
+        now = time.monotonic() if now is None else now
+        causes = []
+        if self._networks and not self.receiving:
+            causes.append(f"CAN receive stopped ({self.io_error or 'its thread ended'})")
+        for nid, st in self.status.items():
+            if now - st.last_heartbeat > self.heartbeat_timeout:
+                causes.append(f"heartbeat of drive {nid} missing for "
+                              f"{now - st.last_heartbeat:.3f} s")
+            if self.cycles and now - st.last_tpdo > self.cycle_timeout:
+                causes.append(f"drive {nid} silent (no TPDO1) for {now - st.last_tpdo:.3f} s")
+        return causes
+
+    def reset(self, force: bool = False) -> None:
         """Clear the latched fault: drives are walked back to Operation Enabled
-        (fault reset included); a drive still failing latches again."""
+        (fault reset included); a drive still failing latches again.
+
+        :param force: reset even while a stop cause is present (:meth:`stop_causes`).
+        :raises DriverOperationError: when a stop cause is still present (the
+            message lists them); nothing is cleared then.
+        """
         now = time.monotonic()
+        if not force:
+            causes = self.stop_causes(now)
+            if causes:
+                raise DriverOperationError("reset refused: " + "; ".join(causes))
         with self._tx_lock:
             self._reset_until = now + RESET_GRACE
             self.fault = None
             self._operational = False
             for st in self.status.values():
                 st.emcy.clear()
-                st.last_heartbeat = now
 
     def check_heartbeats(self, now: float | None = None) -> None:
         """Torque off when a drive's heartbeat is older than ``heartbeat_timeout``, or
@@ -555,7 +713,9 @@ class CiA402Master:
             self._count("rejected_frames")
             return
         self.feedback.states[j] = state
-        self.status[nid].state = state
+        st = self.status[nid]
+        st.state = state
+        st.last_tpdo = time.monotonic()
         if state != State.OPERATION_ENABLED and self._operational and self.enabled \
                 and self.fault is None:
             # Once the arm is up, a drive leaves Operation Enabled only on a fault, a

@@ -29,8 +29,68 @@ MOTOR_RATED_TORQUE = 0x6076
 TORQUE_ACTUAL = 0x6077
 PRODUCER_HEARTBEAT_TIME = 0x1017
 COMMUNICATION_CYCLE_PERIOD = 0x1006
+#: CiA 301 consumer heartbeat time, ARRAY of UNSIGNED32: sub n = producer node id
+#: (bits 23-16) | consumer time [ms] (bits 15-0).
+CONSUMER_HEARTBEAT_TIME = 0x1016
+#: CiA 301 RPDO1 communication parameter; sub 5 event timer [ms] = the RPDO's
+#: reception deadline on drives that monitor it (EMCY 0x8250 when it expires).
+RPDO1_COMMUNICATION = 0x1400
+EVENT_TIMER_SUBINDEX = 5
+#: CiA 402 abort connection option code (INTEGER16): the drive's reaction to a
+#: lost connection (heartbeat or RPDO deadline).
+ABORT_CONNECTION_OPTION = 0x6007
 
 MODE_CYCLIC_SYNC_TORQUE = 10
+
+# 0x6007 values (CiA 402; negative ones are manufacturer-specific).
+ABORT_NO_ACTION = 0
+ABORT_FAULT = 1
+ABORT_DISABLE_VOLTAGE = 2
+ABORT_QUICK_STOP = 3
+
+# CiA 301 EMCY error codes of the communication watchdogs.
+EMCY_HEARTBEAT_ERROR = 0x8130  # life guard error or heartbeat error
+EMCY_RPDO_TIMEOUT = 0x8250  # RPDO timeout (deadline monitoring)
+
+#: NMT state bytes of a heartbeat (CiA 301).
+NMT_STATE_OPERATIONAL = 0x05
+NMT_STATE_PRE_OPERATIONAL = 0x7F
+
+
+def consumer_heartbeat_entry(producer_id: int, time_ms: int) -> int:
+    """One 0x1016 sub-entry: producer node id in bits 23-16, consumer time [ms] in 15-0.
+
+    :raises ValueError: for a node id out of 1-127 or a time out of 1-65535 ms.
+    """
+    if not 1 <= producer_id <= 127:
+        raise ValueError(f"producer node id {producer_id} is not in 1-127")
+    if not 1 <= time_ms <= 0xFFFF:
+        raise ValueError(f"consumer heartbeat time {time_ms} ms is not in 1-65535 ms")
+    return producer_id << 16 | time_ms
+
+
+def parse_consumer_heartbeat_entry(value: int) -> tuple[int, int]:
+    """(producer node id, consumer time [ms]) of a 0x1016 sub-entry; CiA 301: an entry
+    with time 0, node id 0 or node id above 127 is not used (returned as (0, 0))."""
+    producer, time_ms = value >> 16 & 0xFF, value & 0xFFFF
+    if time_ms == 0 or not 1 <= producer <= 127:
+        return 0, 0
+    return producer, time_ms
+
+
+def abort_connection_state(state: State, option: int) -> State:
+    """The drive's state after a lost connection, per its 0x6007 option code: 0 no
+    action, 1 fault signal (Fault), 2 disable voltage, 3 quick stop (Operation
+    Enabled -> Quick Stop Active; in the lower states a quick stop command ends in
+    Switch On Disabled, transitions 7 and 10). Other values (manufacturer-specific):
+    treated as fault."""
+    if option == ABORT_NO_ACTION or state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+        return state
+    if option == ABORT_QUICK_STOP:
+        return drive_transition(state, CW_QUICK_STOP)
+    if option == ABORT_DISABLE_VOLTAGE:
+        return drive_transition(state, CW_DISABLE_VOLTAGE)
+    return State.FAULT
 
 # Default COB-IDs.
 NMT_COB = 0x000

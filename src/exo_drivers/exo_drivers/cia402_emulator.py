@@ -4,19 +4,29 @@ Each drive has the real object dictionary of ``config/cia402_drive.eds``, an
 SDO server (the master configures PDOs, mode and heartbeat through it), the
 NMT slave, the CiA 402 state machine, SYNC-driven TPDOs in the mapping the
 master wrote, synchronous RPDOs applied at the next SYNC, EMCY on a fault
-and a heartbeat. Position and velocity come from a callback; the target
+and a heartbeat. Its watchdogs are a real drive's: the consumer heartbeat
+(0x1016: the master's heartbeat missing for longer than the consumer time)
+and the RPDO1 deadline (0x1400 sub 5 event timer), each armed by the first
+frame it watches (CiA 301), each ending in the 0x6007 abort connection
+reaction (quick stop: torque zero at once) and an EMCY (0x8130 heartbeat
+error, 0x8250 RPDO timeout). Every state change and watchdog event is
+recorded with a monotonic and a Unix time (:attr:`EmulatedDrive.events`,
+:attr:`EmulatedDrive.watchdog_events`). Position and velocity come from a callback; the target
 torque goes to one. The cyclic path packs and unpacks with precompiled
 ``struct``s: canopen's per-variable PDO objects cost too much at 1 kHz.
 """
 
 from __future__ import annotations
 
+import select
 import struct
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
+import can
 import canopen
 
 from . import cia402
@@ -34,6 +44,63 @@ StateSource = Callable[[], tuple[int, int]]
 TorqueSink = Callable[[int], None]
 #: Called with (node id, old state, new state) on every CiA 402 state change.
 StateHook = Callable[[int, State, State], None]
+
+#: Period of the bus's monitoring thread (heartbeats out, watchdogs checked) [s].
+MONITOR_TICK = 0.005
+#: A monitoring tick this much later than the previous one means the emulator's
+#: own process stalled (a real drive does not): its checks are skipped once, so
+#: the receive thread first takes the frames that queued meanwhile [s].
+MONITOR_STALL = 0.05
+
+
+@dataclass(frozen=True)
+class StateEvent:
+    """A CiA 402 state change: when (``time.monotonic()`` and ``time.time()`` [s]),
+    from, to, and why (``"controlword"``, ``"fault"``, ``"heartbeat"``, ``"rpdo"``...)."""
+
+    monotonic: float
+    time: float
+    old: State
+    new: State
+    cause: str
+
+
+@dataclass(frozen=True)
+class WatchdogEvent:
+    """A watchdog of the drive expired.
+
+    :param cause: ``"heartbeat"`` (0x1016) or ``"rpdo"`` (0x1400 sub 5).
+    :param monotonic, time: when the reaction was in effect (``time.monotonic()``,
+        ``time.time()``) [s].
+    :param detected: ``time.monotonic()`` of the check that found it expired [s].
+    :param last_seen: ``time.monotonic()`` of the last frame watched (the master's last
+        heartbeat, or the last RPDO1) [s].
+    :param limit: the configured time (consumer heartbeat time, event timer) [s].
+    :param tick: time since the monitor's previous check [s]: the detection is at most
+        ``limit + tick`` after ``last_seen`` (the previous check found the frame fresh).
+    :param old, new: the state before and after the 0x6007 reaction.
+    """
+
+    cause: str
+    monotonic: float
+    time: float
+    detected: float
+    last_seen: float
+    limit: float
+    tick: float
+    old: State
+    new: State
+
+    @property
+    def delay(self) -> float:
+        """From the last frame watched to the reaction [s]."""
+        return self.monotonic - self.last_seen
+
+    @property
+    def detection_delay(self) -> float:
+        """From the last frame watched to the check that found it expired [s]
+        (<= ``limit + tick``)."""
+        return self.detected - self.last_seen
 
 
 class EmulatedDrive:
@@ -87,6 +154,23 @@ class EmulatedDrive:
         self.muted = False  # a drive that stops sending TPDOs (e.g. cable loss)
         self._layout_dirty = True
         self.on_state_change: StateHook | None = on_state_change
+        self.events: list[StateEvent] = [
+            StateEvent(time.monotonic(), time.time(), self.state, self.state, "boot")]
+        self.watchdog_events: list[WatchdogEvent] = []
+        self.emcy_sent: list[int] = []  # error codes of the EMCYs this drive sent
+        self._cause = "controlword"
+        # Consumer heartbeat (0x1016 sub 1): producer, time [s], armed by its first
+        # heartbeat, time.monotonic() of its last one.
+        self._hb_producer = 0
+        self._hb_time = 0.0
+        self._hb_armed = False
+        self.master_heartbeat_at = 0.0
+        self.master_heartbeats = 0
+        # RPDO1 deadline (0x1400 sub 5), armed by the first RPDO1.
+        self._rpdo_armed = False
+        self.rpdo_at = 0.0
+        self._last_tick = 0.0  # time.monotonic() of the monitor's last tick
+        self._last_check = 0.0  # ... and of its last check (not skipped)
         if listen_sync:
             network.subscribe(cia402.SYNC_COB, self._on_sync)
 
@@ -109,6 +193,10 @@ class EmulatedDrive:
             self._apply_controlword(_U16.unpack(data)[0])
         elif index == cia402.MODES_OF_OPERATION:
             self.mode = struct.unpack("<b", data)[0]
+        elif index == cia402.CONSUMER_HEARTBEAT_TIME and subindex == 1:
+            self._watch_heartbeat(*cia402.parse_consumer_heartbeat_entry(_U32.unpack(data)[0]))
+        elif index == cia402.RPDO1_COMMUNICATION and subindex == cia402.EVENT_TIMER_SUBINDEX:
+            self._rpdo_armed = False  # a new deadline: armed again by the next RPDO1
         elif 0x1400 <= index <= 0x1403 or 0x1600 <= index <= 0x1603 \
                 or 0x1800 <= index <= 0x1803 or 0x1A00 <= index <= 0x1A03:
             # Recompile after the write lands in the data store.
@@ -150,6 +238,70 @@ class EmulatedDrive:
             entries.append(PdoEntry(m >> 16, (m >> 8) & 0xFF, m & 0xFF, signed))
         return entries
 
+    # --- watchdogs (CiA 301 0x1016 / 0x1400 sub 5, CiA 402 0x6007) -----------
+    def _watch_heartbeat(self, producer: int, time_ms: int) -> None:
+        """(Re)configure the consumer heartbeat: monitoring waits for the producer's
+        first heartbeat (CiA 301)."""
+        if self._hb_producer:
+            self.network.unsubscribe(cia402.heartbeat_cob(self._hb_producer),
+                                     self._on_producer_heartbeat)
+        self._hb_armed = False
+        self._hb_producer, self._hb_time = producer, time_ms / 1000.0
+        if producer:
+            self.network.subscribe(cia402.heartbeat_cob(producer), self._on_producer_heartbeat)
+
+    def _on_producer_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self.master_heartbeat_at = time.monotonic()
+        self.master_heartbeats += 1
+        self._hb_armed = True  # also again after a heartbeat event
+
+    def check_watchdogs(self, now: float | None = None) -> WatchdogEvent | None:
+        """One monitoring tick (the bus's thread calls it every :data:`MONITOR_TICK`):
+        the consumer heartbeat, then the RPDO1 deadline (in NMT Operational only, as
+        PDOs). An expired one disarms until its next frame and gets the 0x6007 reaction.
+
+        :returns: the event, if one expired now.
+        """
+        now = time.monotonic() if now is None else now
+        late, self._last_tick = now - self._last_tick, now
+        if late > MONITOR_STALL:
+            return None  # the emulator itself stalled: let the queued frames in first
+        # Since the last check, which found the frames fresh: detection <= limit + tick.
+        tick, self._last_check = now - self._last_check, now
+        if self._hb_armed and self._hb_time and now - self.master_heartbeat_at > self._hb_time:
+            self._hb_armed = False
+            return self._connection_lost("heartbeat", cia402.EMCY_HEARTBEAT_ERROR,
+                                         self.master_heartbeat_at, self._hb_time, now, tick)
+        if self._rpdo_armed and self.node.nmt.state == "OPERATIONAL":
+            limit = self._value(cia402.RPDO1_COMMUNICATION, cia402.EVENT_TIMER_SUBINDEX) / 1000.0
+            if limit and now - self.rpdo_at > limit:
+                self._rpdo_armed = False
+                return self._connection_lost("rpdo", cia402.EMCY_RPDO_TIMEOUT, self.rpdo_at,
+                                             limit, now, tick)
+        return None
+
+    def _connection_lost(self, cause: str, code: int, last_seen: float, limit: float,
+                         now: float, tick: float) -> WatchdogEvent:
+        """The 0x6007 reaction: the state per the option code, torque zero at once (a
+        quick stop brakes; it does not wait for a SYNC that may never come), an EMCY."""
+        option = struct.unpack("<h", self.node.get_data(cia402.ABORT_CONNECTION_OPTION, 0))[0]
+        with self._lock:
+            old = self.state
+            self.state = cia402.abort_connection_state(old, option)
+            if self.state != State.OPERATION_ENABLED:
+                self._pending = None
+                self.target_torque = 0
+                self.applied_torque = 0
+        event = WatchdogEvent(cause, time.monotonic(), time.time(), now, last_seen, limit,
+                              tick, old, self.state)
+        self.watchdog_events.append(event)
+        if self.state != State.OPERATION_ENABLED and self.torque_sink is not None:
+            self.torque_sink(0)
+        self._changed(old, cause)
+        if option != cia402.ABORT_NO_ACTION:
+            self._emcy(code, 0x11)  # error register: generic + communication
+        return event
+
     # --- state machine ----------------------------------------------------
     def _apply_controlword(self, word: int) -> None:
         with self._lock:
@@ -158,10 +310,20 @@ class EmulatedDrive:
             self.controlword = word
         self._changed(old)
 
-    def _changed(self, old: State) -> None:
+    def _changed(self, old: State, cause: str = "controlword") -> None:
+        if self.state == old:
+            return
+        self.events.append(StateEvent(time.monotonic(), time.time(), old, self.state, cause))
         hook = self.on_state_change
-        if hook is not None and self.state != old:
+        if hook is not None:
             hook(self.node_id, old, self.state)
+
+    def _emcy(self, code: int, register: int) -> None:
+        self.emcy_sent.append(code)
+        try:
+            self.node.emcy.send(code, register)
+        except (can.CanError, OSError):
+            pass  # no bus to tell it on (the reaction stands all the same)
 
     def fault(self, code: int = 0x2310) -> None:
         """Enter Fault (e.g. 0x2310 over-current) and send an EMCY with ``code``."""
@@ -169,8 +331,14 @@ class EmulatedDrive:
             old = self.state
             self.state = State.FAULT
             self.applied_torque = 0
-        self._changed(old)
-        self.node.emcy.send(code, 0x01)
+        self._changed(old, "fault")
+        self._emcy(code, 0x01)
+
+    def set_state(self, state: State, cause: str = "test") -> None:
+        """Change state by itself, without EMCY (e.g. an STO released)."""
+        with self._lock:
+            old, self.state = self.state, state
+        self._changed(old, cause)
 
     def stop_heartbeat(self) -> None:
         """Stop producing heartbeats (a drive that dropped off the bus)."""
@@ -198,6 +366,8 @@ class EmulatedDrive:
             return  # a real drive ignores (or EMCYs) a PDO of the wrong length
         values = rpdo[1].unpack(data)
         self.rpdos += 1
+        self.rpdo_at = time.monotonic()
+        self._rpdo_armed = True  # deadline monitoring starts with the first RPDO
         # Synchronous RPDO: takes effect at the next SYNC.
         self._pending = (values[0], values[1]) if len(values) > 1 else (values[0], 0)
 
@@ -265,11 +435,31 @@ class EmulatedDriveBus:
         for drive in self.drives.values():
             drive.sync()
 
+    def _backlogged(self) -> bool:
+        """Frames wait in this bus's receive queue: the emulator's receive thread is
+        behind (a real drive's is not), so a watched frame may be among them."""
+        bus = self.network.bus
+        queue = getattr(bus, "queue", None)  # python-can's virtual bus
+        if queue is not None:
+            return not queue.empty()
+        try:
+            return bool(select.select([bus.fileno()], [], [], 0)[0])
+        except (OSError, ValueError, NotImplementedError, AttributeError):
+            return False
+
     def _heartbeat_loop(self) -> None:
-        while not self._stop.wait(0.005):
+        """Every :data:`MONITOR_TICK`: the drives' heartbeats out, their watchdogs checked
+        (not while the receive thread is behind: its queue is taken first)."""
+        while not self._stop.wait(MONITOR_TICK):
             now = time.monotonic()
+            check = not self._backlogged()
             for drive in self.drives.values():
-                drive.heartbeat_due(now)
+                try:
+                    drive.heartbeat_due(now)
+                except (can.CanError, OSError):
+                    pass  # the bus is gone (a cut cable): the drive lives on
+                if check:
+                    drive.check_watchdogs(now)
 
     def __enter__(self) -> EmulatedDriveBus:
         return self

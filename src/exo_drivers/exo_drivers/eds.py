@@ -5,7 +5,9 @@
 The objects are the CiA 301 communication objects the driver configures and
 the CiA 402 objects of cyclic synchronous torque mode (see
 ``docs/reference/cia402.md`` and canopen's ``examples/eds/e35.eds``): four
-RPDOs and four TPDOs, heartbeat, and 0x6040-0x6077.
+RPDOs and four TPDOs (sub 5: the event timer, on RPDOs their reception
+deadline), producer and consumer heartbeat (0x1017, 0x1016), the abort
+connection option code (0x6007) and 0x6040-0x6077.
 """
 
 from __future__ import annotations
@@ -59,6 +61,13 @@ def build_object_dictionary() -> od.ObjectDictionary:
         _var("Producer heartbeat time", 0x1017, 0, dt.UNSIGNED16, "rw", 0),
     ):
         d.add_object(obj)
+    # CiA 301: the master's heartbeat, watched by the drive (one producer is enough).
+    consumer = od.ODArray("Consumer heartbeat time", cia402.CONSUMER_HEARTBEAT_TIME)
+    consumer.add_member(_var("Highest sub-index supported", cia402.CONSUMER_HEARTBEAT_TIME, 0,
+                             dt.UNSIGNED8, "ro", 1))
+    consumer.add_member(_var("Consumer heartbeat time 1", cia402.CONSUMER_HEARTBEAT_TIME, 1,
+                             dt.UNSIGNED32, "rw", 0))
+    d.add_object(consumer)
     d.add_object(_record("Identity object", 0x1018, [
         _var("Number of entries", 0x1018, 0, dt.UNSIGNED8, "ro", 4),
         _var("Vendor-ID", 0x1018, 1, dt.UNSIGNED32, "ro", 0),
@@ -84,6 +93,9 @@ def build_object_dictionary() -> od.ObjectDictionary:
                         for k in range(1, 9)]
             d.add_object(_record(f"{kind} mapping parameter {n + 1}", mindex, mapping))
     for obj in (
+        # CiA 402 default 1 (fault); the master writes 3 (quick stop).
+        _var("Abort connection option code", cia402.ABORT_CONNECTION_OPTION, 0, dt.INTEGER16,
+             "rw", cia402.ABORT_FAULT),
         _var("Controlword", cia402.CONTROLWORD, 0, dt.UNSIGNED16, "rw", 0, pdo=True),
         _var("Statusword", cia402.STATUSWORD, 0, dt.UNSIGNED16, "ro", 0, pdo=True),
         _var("Modes of operation", cia402.MODES_OF_OPERATION, 0, dt.INTEGER8, "rw", 0, pdo=True),

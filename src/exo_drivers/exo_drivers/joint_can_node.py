@@ -4,7 +4,10 @@ Publishes ``joint_states`` (sensor_msgs/JointState: position [rad], velocity
 [rad/s], effort [N·m] measured; sensor-data QoS) once per SYNC cycle and
 ``diagnostics``; subscribes ``joint_commands`` (sensor_msgs/JointState,
 effort = torque command [N·m]; reliable). Service ``~/reset``
-(std_srvs/Trigger) clears a latched fault. All CANopen work is in
+(std_srvs/Trigger) clears a latched fault, and refuses (success false, the
+cause in the message) while a stop cause is still present: a drive's
+heartbeat missing, a drive silent, the receive path stopped (a drive in
+Fault is reset; one that does not clear latches again). All CANopen work is in
 :mod:`exo_drivers.canopen_master`; this node validates at the boundary.
 
 Run: ``ros2 run exo_drivers joint_can_node --ros-args -p can_interface:=socketcan``.
@@ -35,8 +38,8 @@ from exo_core.ros import declare_table, parameter_result, qos
 
 from .canopen_master import CiA402Master, JointFeedback, parse_buses
 from .cia402 import State, joint_scalings
-from .errors import DriverError, DriverInitializationError
-from .joint_can_params import PARAMETERS, validate_parameters
+from .errors import DriverError, DriverInitializationError, DriverOperationError
+from .joint_can_params import CROSS_CHECKED, PARAMETERS, validate_parameters
 from .stages import DriveCommandStage
 
 STOP_WAIT = 0.5  # [s] longest wait at shutdown for the drives to confirm the torque off
@@ -78,7 +81,11 @@ class JointCanNode(Node):
             heartbeat_timeout=p["heartbeat_timeout"], command_timeout=p["command_timeout"],
             cycle_timeout=p["cycle_timeout"],
             eds=p["eds_file"] or None, on_cycle=self._on_cycle, on_fault=self._on_fault,
-            sync_producer=bool(p["sync_producer"]))
+            sync_producer=bool(p["sync_producer"]), master_node_id=int(p["master_node_id"]),
+            master_heartbeat_period=p["master_heartbeat_period"],
+            consumer_heartbeat_time=p["consumer_heartbeat_time"],
+            abort_connection_option=int(p["abort_connection_option"]),
+            rpdo_timeout=p["rpdo_timeout"])
         for channel, load in self.master.bus_loads.items():
             self.get_logger().info(f"bus {channel}: load {load:.0%} at "
                                    f"{p['sync_period'] * 1e3:g} ms")
@@ -111,8 +118,8 @@ class JointCanNode(Node):
     # --- parameters -------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         values = {p.name: p.value for p in params}
-        # Cross-checks (heartbeat_timeout > heartbeat_period) see the current values too.
-        current = {n: self.get_parameter(n).value for n in ("heartbeat_period", "heartbeat_timeout")
+        # Cross-checks (heartbeat_timeout > heartbeat_period...) see the current values too.
+        current = {n: self.get_parameter(n).value for n in CROSS_CHECKED
                    if self.has_parameter(n)}
         problem = validate_parameters({**current, **values})
         if problem:
@@ -188,7 +195,13 @@ class JointCanNode(Node):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         previous = self.master.fault
-        self.master.reset()
+        try:
+            self.master.reset()  # refused while a stop cause is still present
+        except DriverOperationError as exc:
+            response.success = False
+            response.message = f"{exc} (latched: {previous})" if previous else str(exc)
+            self.get_logger().warning(response.message)
+            return response
         response.success = True
         response.message = f"cleared: {previous}" if previous else "no fault was latched"
         return response
@@ -206,7 +219,14 @@ class JointCanNode(Node):
                       KeyValue(key="rejected_commands", value=str(self.rejected_commands)),
                       KeyValue(key="rejected_frames", value=str(m.rejected_frames)),
                       KeyValue(key="error_frames", value=str(m.error_frames)),
-                      KeyValue(key="foreign_frames", value=str(m.foreign_frames))]
+                      KeyValue(key="foreign_frames", value=str(m.foreign_frames)),
+                      # The drives' own watchdogs (configured and read back at start-up).
+                      KeyValue(key="master_heartbeats_sent", value=str(m.heartbeats_sent)),
+                      KeyValue(key="drive_watchdogs",
+                               value=f"consumer heartbeat {m.watchdogs.consumer_time:g} s for "
+                                     f"node {m.watchdogs.master_node_id}, 0x6007 = "
+                                     f"{m.watchdogs.abort_option}, RPDO deadline "
+                                     f"{m.watchdogs.rpdo_timeout:g} s")]
         arm.values += [KeyValue(key=f"bus_load/{c}", value=f"{v:.3f}")
                        for c, v in m.bus_loads.items()]
         array.status.append(arm)

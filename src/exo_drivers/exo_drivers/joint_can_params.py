@@ -64,6 +64,31 @@ PARAMETERS: Table = {
                               read_only=True, bounds=(0.01, 10.0)),
     "heartbeat_timeout": Param(0.35, "A drive whose heartbeat is older than this [s] takes the "
                                "arm's torque off.", bounds=(0.02, 30.0)),
+    "master_node_id": Param(127, "The master's CANopen node id: its heartbeat (COB-ID 0x700 + "
+                            "it, every master_heartbeat_period) is what each drive's consumer "
+                            "heartbeat (0x1016) watches. Not a drive's id.", read_only=True,
+                            bounds=(1, 127)),
+    "master_heartbeat_period": Param(0.025, "Period of the master's own heartbeat [s].",
+                                     read_only=True, bounds=(0.005, 1.0)),
+    "consumer_heartbeat_time": Param(0.15, "Each drive's consumer heartbeat time for the "
+                                     "master [s] (0x1016 sub 1, in ms): the master's heartbeat "
+                                     "missing this long (the process killed, frozen, the bus "
+                                     "cut) and the drive reacts by itself "
+                                     "(abort_connection_option). At least twice "
+                                     "master_heartbeat_period.", read_only=True,
+                                     bounds=(0.01, 65.535)),
+    "abort_connection_option": Param(3, "Each drive's reaction to a lost connection (0x6007, "
+                                     "CiA 402): 1 fault, 2 disable voltage, 3 quick stop (the "
+                                     "drive brakes and holds). 0, no action, is refused.",
+                                     read_only=True, bounds=(1, 3)),
+    "rpdo_timeout": Param(0.2, "RPDO1 reception deadline on each drive [s] (event timer "
+                          "0x1400 sub 5, in ms; EMCY 0x8250 and the abort connection reaction "
+                          "when it expires): no command frame that long, e.g. a hung control "
+                          "loop whose heartbeat still runs. 0: off. Written only with "
+                          "sync_producer (another node's SYNC may pause); longer than "
+                          "command_timeout and 3 sync periods; longer than cycle_timeout, so "
+                          "that the master's own watchdog speaks first.", read_only=True,
+                          bounds=(0.0, 65.535)),
     "command_timeout": Param(0.01, "A torque command older than this [s] is never applied "
                              "(zero torque instead).", bounds=(0.0005, 1.0)),
     "cycle_timeout": Param(0.1, "No complete cycle (every drive's TPDOs) for this long [s] "
@@ -91,12 +116,34 @@ PARAMETERS: Table = {
 def validate_parameters(values: dict[str, Any]) -> str | None:
     """Why a set of parameter values is refused, or None when it is fine (pure).
 
-    Each value against the table (type, length, bounds, rule), then
-    ``heartbeat_timeout`` > ``heartbeat_period`` when both are given (the node
-    passes the current value of the other one).
+    Each value against the table (type, length, bounds, rule), then the
+    cross-checks of the values given (the node passes the current values of the
+    others, :data:`CROSS_CHECKED`): ``heartbeat_timeout`` > ``heartbeat_period``,
+    ``consumer_heartbeat_time`` >= 2 · ``master_heartbeat_period``, ``master_node_id``
+    no drive's, a non-zero ``rpdo_timeout`` > ``command_timeout`` and >= 3 ·
+    ``sync_period``.
     """
     problem = check_values(PARAMETERS, values)
-    if problem is None and "heartbeat_timeout" in values and "heartbeat_period" in values and \
-            values["heartbeat_timeout"] <= values["heartbeat_period"]:
-        problem = "heartbeat_timeout must be longer than heartbeat_period"
-    return problem
+    if problem is not None:
+        return problem
+    v = values
+    if "heartbeat_timeout" in v and "heartbeat_period" in v and \
+            v["heartbeat_timeout"] <= v["heartbeat_period"]:
+        return "heartbeat_timeout must be longer than heartbeat_period"
+    if "consumer_heartbeat_time" in v and "master_heartbeat_period" in v and \
+            v["consumer_heartbeat_time"] < 2 * v["master_heartbeat_period"]:
+        return "consumer_heartbeat_time must be at least twice master_heartbeat_period"
+    if "master_node_id" in v and "node_ids" in v and v["master_node_id"] in v["node_ids"]:
+        return f"master_node_id {v['master_node_id']} is a drive's node id"
+    if v.get("rpdo_timeout"):
+        if "command_timeout" in v and v["rpdo_timeout"] <= v["command_timeout"]:
+            return "rpdo_timeout must be longer than command_timeout (or 0: off)"
+        if "sync_period" in v and v["rpdo_timeout"] < 3 * v["sync_period"]:
+            return "rpdo_timeout must be at least 3 sync periods (or 0: off)"
+    return None
+
+#: Parameters of :func:`validate_parameters`'s cross-checks (a change of one is checked
+#: against the current values of the others).
+CROSS_CHECKED = ("heartbeat_period", "heartbeat_timeout", "consumer_heartbeat_time",
+                 "master_heartbeat_period", "master_node_id", "node_ids", "rpdo_timeout",
+                 "command_timeout", "sync_period")
