@@ -303,13 +303,103 @@ def test_the_master_heartbeat_is_watched_by_every_drive(arm):
     for d in by_id.values():
         entry = int.from_bytes(d.node.get_data(cia402.CONSUMER_HEARTBEAT_TIME, 1), "little")
         assert cia402.parse_consumer_heartbeat_entry(entry) == (127, 1000)
-    # A closed master beats no more: each drive reacts by itself (from Operation
-    # Enabled: Quick Stop Active), with an EMCY 0x8130.
+    # A closed master beats no more: each drive reacts by itself, with an EMCY 0x8130.
+    # close()'s Shutdown is a synchronous RPDO: applied only if a SYNC comes before the
+    # SYNC stops (then Ready to Switch On, and the 0x6007 quick stop ends in Switch On
+    # Disabled); otherwise the drive is still in Operation Enabled: Quick Stop Active.
     master.close()
     assert wait_for(lambda: all(d.watchdog_events for d in by_id.values()))
     for d in by_id.values():
         event = d.watchdog_events[0]
         assert event.cause == "heartbeat"
         assert event.detection_delay <= event.limit + event.tick
-        assert d.state != State.OPERATION_ENABLED and d.applied_torque == 0
+        assert (event.old, event.new) in ((State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE),
+                                          (State.READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED))
+        assert d.state == event.new and d.applied_torque == 0
         assert cia402.EMCY_HEARTBEAT_ERROR in d.emcy_sent
+
+
+def test_reset_is_refused_while_the_masters_heartbeat_thread_is_dead(arm):
+    master, by_id, _ = arm
+    assert not master.stop_causes()
+    master._hb_stop.set()  # the thread ends (as it would on any unforeseen exit)
+    wait_for(lambda: not master._hb_thread.is_alive(), what="the heartbeat thread's end")
+    master.torque_off("test")
+    with pytest.raises(DriverOperationError,
+                       match=r"the master's heartbeat is not running \(its thread ended\)"):
+        master.reset()
+    assert master.fault == "test"  # still latched
+
+
+def test_a_failing_heartbeat_send_is_a_stop_cause_and_no_silent_death(caplog):
+    """The master's bus closed under it before any cycle (nobody sends SYNC): every
+    heartbeat send fails. The thread goes on (and would beat again), the failure is
+    logged once and refuses a reset."""
+    specs = unique_buses()
+    emulators = start_emulators(specs)
+    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual",
+                          sync_period=0.002, sync_producer=False)
+    try:
+        master.open()
+        assert master.cycles == 0 and master.heartbeat_error is None
+        sent = master.heartbeats_sent
+        for net in master._networks.values():
+            net.bus.shutdown()
+        wait_for(lambda: master.heartbeat_error is not None, what="a failed heartbeat send")
+        assert master._hb_thread.is_alive()
+        causes = "; ".join(master.stop_causes())
+        assert "the master's heartbeat is not running (send failed: " in causes
+        with pytest.raises(DriverOperationError, match="master's heartbeat is not running"):
+            master.reset()
+        time.sleep(3 * master.master_heartbeat_period)  # more failed attempts: one log line
+        assert master.heartbeats_sent == sent
+        assert sum("master heartbeat not sent" in r.message for r in caplog.records) == 1
+    finally:
+        master.close()
+        for e in emulators:
+            e.close()
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"abort_connection_option": 0}, "abort_connection_option 0"),
+    ({"consumer_heartbeat_time": 0.04, "master_heartbeat_period": 0.025}, "at least twice"),
+    ({"consumer_heartbeat_time": 2.5}, "at most 2.0 s"),
+    ({"rpdo_timeout": 0.1, "cycle_timeout": 0.1}, "longer than cycle_timeout"),
+    ({"rpdo_timeout": -1.0}, "not in 0-65.535"),
+])
+def test_watchdog_settings_that_weaken_a_watchdog_are_refused(kwargs, message):
+    specs = unique_buses()
+    with pytest.raises(DriverInitializationError, match=message):
+        CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual", **kwargs)
+
+
+def test_without_sync_producer_the_rpdo_deadline_is_not_written_nor_checked():
+    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(unique_buses()),
+                          interface="virtual", sync_producer=False, rpdo_timeout=0.1,
+                          cycle_timeout=0.5, consumer_heartbeat_time=2.0)
+    assert master.watchdogs.rpdo_timeout == 0.0
+
+
+def test_the_mode_display_may_follow_the_mode_a_few_reads_late():
+    """0x6061 shows mode 10 only at the third read after 0x6060 was written (a drive
+    switching modes): start-up polls it, and goes."""
+    specs = unique_buses()
+    emulators = start_emulators(specs)
+    reads = []
+
+    def lagging(index, **kw):
+        if index == cia402.MODES_OF_OPERATION_DISPLAY:
+            reads.append(index)
+            return 0 if len(reads) < 3 else None
+        return None
+
+    drives(emulators)[5].node._read_callbacks.insert(0, lagging)
+    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual",
+                          consumer_heartbeat_time=1.0)
+    try:
+        master.open()
+        assert len(reads) == 3
+    finally:
+        master.close()
+        for e in emulators:
+            e.close()

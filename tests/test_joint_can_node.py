@@ -32,7 +32,7 @@ SCALING = JointScaling(COUNTS_PER_RAD, 1.0, GEAR)
 
 
 class Harness:
-    def __init__(self) -> None:
+    def __init__(self, overrides: tuple[Parameter, ...] = ()) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         specs = unique_buses()
@@ -46,6 +46,7 @@ class Harness:
             # The shared test machine stalls for tens of ms at times.
             Parameter("cycle_timeout", value=1.0), Parameter("heartbeat_timeout", value=2.0),
             Parameter("rpdo_timeout", value=2.0), Parameter("consumer_heartbeat_time", value=1.0),
+            *overrides,
         ])
         self.peer = Node("peer", context=self.context, namespace="right")
         self.states: list[JointState] = []
@@ -212,6 +213,9 @@ def test_bad_parameter_values_are_refused_and_the_old_kept(h):
     ({"abort_connection_option": 0}, "abort_connection_option"),
     ({"rpdo_timeout": 0.01, "command_timeout": 0.01}, "longer than command_timeout"),
     ({"rpdo_timeout": 0.02, "command_timeout": 0.01, "sync_period": 0.01}, "3 sync periods"),
+    ({"consumer_heartbeat_time": 2.5}, "must be <= 2"),  # a person is strapped in
+    ({"rpdo_timeout": 0.1, "cycle_timeout": 0.1}, "longer than cycle_timeout"),
+    ({"rpdo_timeout": 0.5, "cycle_timeout": 1.0, "sync_producer": True}, "longer than cycle"),
 ])
 def test_parameter_validation_is_a_pure_function(values: dict[str, Any], message: str):
     assert message in validate_parameters(values)
@@ -248,3 +252,27 @@ def test_reset_is_refused_while_a_drives_heartbeat_is_missing(h):
     assert h.wait(future.done) and future.result().success
     assert h.wait(lambda: (h.command([1.0] * 7), h.drives[4].applied_torque)[1] == 20,
                   timeout=10)
+
+
+def test_without_sync_producer_the_rpdo_deadline_is_not_checked_against_cycle_timeout():
+    # Not written then (another node's SYNC may pause): the twin's overrides, e.g.
+    assert validate_parameters({"rpdo_timeout": 0.2, "cycle_timeout": 0.5,
+                                "sync_producer": False}) is None
+
+
+def test_an_rpdo_deadline_off_is_warned_and_a_dead_master_heartbeat_refuses_reset(capfd):
+    h = Harness((Parameter("rpdo_timeout", value=0.0),))
+    try:
+        assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+        err = capfd.readouterr().err
+        assert "the drives' RPDO deadline (0x1400 sub 5) is off: rpdo_timeout is 0" in err
+        h.node.master._hb_stop.set()  # the master's heartbeat thread ends
+        assert h.wait(lambda: not h.node.master._hb_thread.is_alive())
+        assert h.reset.wait_for_service(timeout_sec=5)
+        future = h.reset.call_async(Trigger.Request())
+        assert h.wait(future.done)
+        reply = future.result()
+        assert not reply.success
+        assert "the master's heartbeat is not running (its thread ended)" in reply.message
+    finally:
+        h.close()

@@ -7,11 +7,13 @@ import signal
 import socket
 import time
 
+import can
 import numpy as np
 import pytest
 
 from conftest import CONFIG, free_port_base, wait_for
 from exo_bringup.twin import (
+    TWIN_OVERRIDES,
     TwinError,
     TwinProcess,
     host_overrides,
@@ -19,6 +21,7 @@ from exo_bringup.twin import (
     twin_addresses,
 )
 from exo_drivers.canopen_master import CiA402Master, parse_buses
+from exo_drivers import cia402
 from exo_drivers.cia402 import State, joint_scalings
 from exo_drivers.joint_can_params import PARAMETERS
 from exo_drivers.netft import NetFTClient
@@ -71,8 +74,13 @@ def test_host_overrides():
 def test_the_host_runs_against_the_twin():
     with TwinProcess(PARAMS, "right", port_base=free_port_base()) as twin:
         assert twin.ready_line.startswith("exo twin: /right ready")
-        master = master_for(twin.addresses)
+        # cycle_timeout as the host's against the twin (its clock may stall): the master's
+        # heartbeat stops after it without a complete cycle. The drives' consumer time
+        # stays the default (0.15 s).
+        master = master_for(twin.addresses,
+                            cycle_timeout=dict(TWIN_OVERRIDES["joint_can"])["cycle_timeout"])
         clients = {s: NetFTClient(*twin.addresses.ft[s]) for s in ("upper", "lower", "wrist")}
+        listeners: list[can.BusABC] = []
         try:
             master.open()
             wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
@@ -109,12 +117,28 @@ def test_the_host_runs_against_the_twin():
             assert twin.returncode is None
             time.sleep(0.05)
             assert read_back()
+            # On the twin's buses, each drive's EMCY 0x8130 tells its watchdog reacted.
+            listeners = [can.Bus(interface="exo_udp", channel=c) for c, _ in twin.addresses.buses]
         finally:
             master.close()
             for c in clients.values():
                 c.close()
         # The drives watch the master's heartbeat (0.15 s): closed, it beats no more.
-        time.sleep(1.0)
+        code = cia402.EMCY_HEARTBEAT_ERROR.to_bytes(2, "little")
+        reacted: set[int] = set()
+
+        def every_drive_reacted() -> bool:
+            for bus in listeners:
+                while (msg := bus.recv(0)) is not None:
+                    if 0x81 <= msg.arbitration_id <= 0xFF and bytes(msg.data[:2]) == code:
+                        reacted.add(msg.arbitration_id - 0x80)
+            return len(reacted) == 7
+
+        try:
+            wait_for(every_drive_reacted, timeout=20, what="every drive's EMCY 0x8130")
+        finally:
+            for bus in listeners:
+                bus.shutdown()
         summary = twin.stop(signal.SIGINT)
         assert_clean(twin.stderr)
     drives = summary["drives"]

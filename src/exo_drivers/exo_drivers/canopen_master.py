@@ -16,7 +16,9 @@ difference of the positions over the SYNC period) and ``on_cycle`` gets the
 joint states. Commands go out as RPDOs at once; a command older
 than ``command_timeout`` is never applied (zero torque is sent instead).
 EMCY, a lost heartbeat, a drive in Fault or a missing cycle take the torque
-off the whole arm until :meth:`CiA402Master.reset`.
+off the whole arm until :meth:`CiA402Master.reset`. The master's own heartbeat,
+which every drive watches (0x1016), goes out only while cycles complete
+(:meth:`CiA402Master.heartbeat_gate`): a stuck control path stops the drives.
 """
 
 from __future__ import annotations
@@ -45,6 +47,10 @@ MAX_BUS_LOAD = 0.9
 #: Time a drive has to leave Fault after :meth:`CiA402Master.reset` [s].
 RESET_GRACE = 0.5
 NMT_OPERATIONAL = 0x05
+#: Longest wait for 0x6061 (modes of operation display) to show the mode written to
+#: 0x6060 [s], and the pause between its reads [s].
+MODE_DISPLAY_WAIT = 0.1
+MODE_DISPLAY_POLL = 0.02
 #: Interfaces without a wire (in-process): bus load is reported, not enforced.
 WIRELESS_INTERFACES = frozenset({"virtual"})
 
@@ -131,7 +137,8 @@ def configure_drive(node: canopen.RemoteNode, sync_period: float,
     synchronous torque (mode 10), its heartbeat, the communication cycle period and
     the watchdogs (consumer heartbeat 0x1016 sub 1, abort connection 0x6007, RPDO1
     deadline 0x1400 sub 5). Every value the cyclic path and the watchdogs rely on is
-    read back: the mode through 0x6061 (modes of operation display).
+    read back: the mode through 0x6061 (modes of operation display), polled for up
+    to :data:`MODE_DISPLAY_WAIT`.
 
     canopen subscribes the node's PDO maps to their COB-IDs when they are saved; the
     master decodes the TPDOs itself, so those listeners (a lock and a notify per
@@ -178,6 +185,13 @@ def configure_drive(node: canopen.RemoteNode, sync_period: float,
     checks.append((cia402.RPDO1_COMMUNICATION, cia402.EVENT_TIMER_SUBINDEX, rpdo_ms))
     for index, sub, value in checks:
         got = (node.sdo[index] if sub is None else node.sdo[index][sub]).raw
+        if index == cia402.MODES_OF_OPERATION_DISPLAY:
+            # 0x6061 follows 0x6060 once the drive has switched modes, which need not
+            # be done when the SDO write is acknowledged: a few reads, MODE_DISPLAY_WAIT.
+            deadline = time.monotonic() + MODE_DISPLAY_WAIT
+            while got != value and time.monotonic() < deadline:
+                time.sleep(MODE_DISPLAY_POLL)
+                got = node.sdo[index].raw
         if got != value:
             where = f"0x{index:04X}" + ("" if sub is None else f" sub {sub}")
             raise DriverInitializationError(
@@ -270,10 +284,20 @@ class CiA402Master:
         if not 1 <= master_node_id <= 127 or master_node_id in node_ids:
             raise DriverInitializationError(
                 f"master_node_id {master_node_id} must be in 1-127 and no drive's")
-        if not 0 < master_heartbeat_period < consumer_heartbeat_time <= 65.535:
+        # As joint_can's parameter table: a drive must not wait long for a dead master
+        # (it holds its last torque meanwhile), nor trip on one late heartbeat.
+        if not 0 < master_heartbeat_period or not \
+                2 * master_heartbeat_period <= consumer_heartbeat_time \
+                <= cia402.MAX_CONSUMER_HEARTBEAT_TIME:
             raise DriverInitializationError(
-                f"the drives' consumer heartbeat time ({consumer_heartbeat_time} s) must be "
-                f"longer than the master's heartbeat period ({master_heartbeat_period} s)")
+                f"the drives' consumer heartbeat time ({consumer_heartbeat_time} s) must be at "
+                f"least twice the master's heartbeat period ({master_heartbeat_period} s) and "
+                f"at most {cia402.MAX_CONSUMER_HEARTBEAT_TIME} s")
+        if abort_connection_option not in cia402.ABORT_REACTIONS:
+            raise DriverInitializationError(
+                f"abort_connection_option {abort_connection_option} (0x6007) must be one of "
+                f"{cia402.ABORT_REACTIONS}: 0, no action, leaves a drive applying its last "
+                "torque without a master")
         on_buses = [nid for b in buses for nid in b.node_ids]
         if sorted(on_buses) != sorted(node_ids):
             raise DriverInitializationError(
@@ -293,13 +317,22 @@ class CiA402Master:
         # The drives' own watchdogs. The RPDO deadline only when this master sets the
         # pace (another node's SYNC, a lock-step simulator's, may pause for any time);
         # by default twice cycle_timeout, so the master's own watchdog speaks first.
+        effective_cycle_timeout = max(cycle_timeout, 2 * sync_period)
         if rpdo_timeout is None:
-            rpdo_timeout = min(2 * max(cycle_timeout, 2 * sync_period), 65.535)
+            rpdo_timeout = min(2 * effective_cycle_timeout, 65.535)
+        if not 0 <= rpdo_timeout <= 65.535:
+            raise DriverInitializationError(f"rpdo_timeout {rpdo_timeout} s is not in 0-65.535 s")
+        if sync_producer and rpdo_timeout and rpdo_timeout <= effective_cycle_timeout:
+            # The drives' deadline must not expire before the master's own watchdog
+            # (cycle_timeout) has taken the torque off with its reason.
+            raise DriverInitializationError(
+                f"rpdo_timeout ({rpdo_timeout} s) must be longer than cycle_timeout "
+                f"({effective_cycle_timeout} s), or 0 (off)")
         self.watchdogs = DriveWatchdogs(master_node_id, consumer_heartbeat_time,
                                         abort_connection_option,
                                         rpdo_timeout if sync_producer else 0.0)
         self.command_timeout = command_timeout
-        self.cycle_timeout = max(cycle_timeout, 2 * sync_period)
+        self.cycle_timeout = effective_cycle_timeout
         self.eds = str(eds or default_eds_path())
         self.sdo_timeout = sdo_timeout
         self.bus_options = dict(bus_options or {})
@@ -362,8 +395,14 @@ class CiA402Master:
         self.io_error: Exception | None = None
         self._hb_thread: threading.Thread | None = None  # the master's heartbeat
         self._hb_stop = threading.Event()
+        self._hb_lock = threading.Lock()  # open() and the heartbeat thread both send
         self._nmt_state = cia402.NMT_STATE_PRE_OPERATIONAL
         self.heartbeats_sent = 0
+        #: Why the last heartbeat could not be sent (None: it went out); a stop cause.
+        self.heartbeat_error: str | None = None
+        #: Why the heartbeat is withheld now (None: it is sent), see heartbeat_gate().
+        self.heartbeat_withheld: str | None = None
+        self._cycles_at_open = 0
 
     # --- lifecycle ------------------------------------------------------------
     def __enter__(self) -> CiA402Master:
@@ -379,6 +418,7 @@ class CiA402Master:
         :raises DriverInitializationError: when a bus cannot be opened or a
             drive does not answer or does not accept the configuration.
         """
+        self._cycles_at_open = self.cycles  # heartbeat_gate(): no cycle of this start yet
         with self._lock:  # a fresh start: no velocity across the gap
             self._decoder.reset()
             self._reported = 0
@@ -454,39 +494,112 @@ class CiA402Master:
         NMT state), which every drive's consumer heartbeat (0x1016) watches.
 
         Sent from a thread of this process, not as a periodic task: socketcan's is
-        the kernel's (BCM), which would go on beating for a frozen process. It stops
-        with the master's receive path (a master that no longer hears its drives
-        must not tell them it is alive).
+        the kernel's (BCM), which would go on beating for a frozen process. It is
+        sent only while the control path works (:meth:`heartbeat_gate`): a master
+        that no longer completes cycles must not tell its drives it is alive.
         """
         self._hb_stop.clear()
+        self.heartbeat_error = None
+        self.heartbeat_withheld = None
         self._hb_thread = threading.Thread(target=self._heartbeat_loop, daemon=True,
                                            name="CiA402Master heartbeat")
         self._hb_thread.start()
 
+    def heartbeat_gate(self, now: float | None = None) -> str | None:
+        """Why the master's heartbeat must not go out now, or None when it may.
+
+        Before the first cycle since :meth:`open` it goes out (the drives arm their
+        consumer heartbeat on it, and must be watched before they are started). From
+        the first cycle on, only while a complete cycle came within ``cycle_timeout``
+        and every receive thread runs: a receive thread stuck in a callback, a bus
+        gone quiet or a receive thread ended stops it, and each drive reacts by itself
+        (0x6007) once its consumer time has passed. It resumes with the cycles.
+        """
+        io = self._io_thread
+        if io is not None and io.ident is not None and not io.is_alive():
+            return "the CAN receive thread ended"
+        if self.cycles <= self._cycles_at_open:
+            return None
+        if not self.receiving:
+            return "CAN receive stopped"
+        now = time.monotonic() if now is None else now
+        silence = now - self.feedback.timestamp
+        if silence > self.cycle_timeout:
+            return f"no complete cycle for {silence:.3f} s"
+        return None
+
+    def heartbeat_problem(self, now: float | None = None) -> str | None:
+        """Why the master's heartbeat is not going out (its thread ended or not
+        started, its last send failed, it is withheld: :meth:`heartbeat_gate`), or None."""
+        thread = self._hb_thread
+        if thread is None or not thread.is_alive():
+            return "its thread ended" if thread is not None else "its thread is not started"
+        if self.heartbeat_error is not None:
+            return f"send failed: {self.heartbeat_error}"
+        withheld = self.heartbeat_gate(now)
+        return None if withheld is None else f"withheld: {withheld}"
+
     def _send_heartbeat(self) -> None:
-        """One heartbeat on every bus (from the heartbeat thread, and once from open())."""
+        """One heartbeat on every bus (from the heartbeat thread, and once from open()).
+
+        :raises can.CanError: when a bus refuses it (every bus is tried first).
+        :raises OSError: when a bus's socket fails.
+        """
         msg = can.Message(arbitration_id=cia402.heartbeat_cob(self.master_node_id),
                           data=bytes((self._nmt_state,)), is_extended_id=False)
-        for net in list(self._networks.values()):
-            try:
-                with net.send_lock:
-                    net.bus.send(msg)
-            except (can.CanError, OSError, AttributeError):
-                pass  # a bus gone or closing: nothing to tell
-        self.heartbeats_sent += 1
+        failed: Exception | None = None
+        with self._hb_lock:
+            for net in list(self._networks.values()):
+                try:
+                    with net.send_lock:
+                        net.bus.send(msg)
+                except (can.CanError, OSError) as exc:
+                    failed = failed or exc
+            if failed is not None:
+                raise failed
+            self.heartbeats_sent += 1
 
     def _heartbeat_loop(self) -> None:
+        """Every ``master_heartbeat_period``: one heartbeat, unless withheld. Every
+        exception is caught and recorded (:attr:`heartbeat_error`, a stop cause): the
+        thread never ends silently while the master is open."""
         period = self.master_heartbeat_period
         deadline = time.monotonic()
-        while not self._hb_stop.is_set():
-            io = self._io_thread
-            if io is not None and io.ident is not None and not io.is_alive():
-                return  # the receive path died: let the drives' watchdogs act
-            self._send_heartbeat()
-            deadline += period
-            # A late wake-up sends once, no burst (the consumer wants liveness, not a count).
-            deadline = max(deadline, time.monotonic())
-            self._hb_stop.wait(deadline - time.monotonic())
+        try:
+            while not self._hb_stop.is_set():
+                try:
+                    self._beat()
+                except Exception as exc:  # noqa: BLE001 - recorded: a stop cause
+                    if self.heartbeat_error is None:
+                        logger.error("master heartbeat not sent: %s: %s (the drives' "
+                                     "consumer heartbeat will react)", type(exc).__name__, exc)
+                    self.heartbeat_error = f"{type(exc).__name__}: {exc}"
+                deadline += period
+                # A late wake-up sends once, no burst (the consumer wants liveness, not
+                # a count).
+                deadline = max(deadline, time.monotonic())
+                self._hb_stop.wait(deadline - time.monotonic())
+        finally:
+            if not self._hb_stop.is_set():  # e.g. a BaseException: say so, once
+                self.heartbeat_error = "its thread ended"
+                logger.error("master heartbeat thread ended")
+
+    def _beat(self) -> None:
+        """One pass of the heartbeat thread: decide, then send (or not)."""
+        withheld = self.heartbeat_gate()
+        if (withheld is None) != (self.heartbeat_withheld is None):  # log the changes only
+            if withheld is not None:
+                logger.error("master heartbeat withheld: %s (the drives' consumer "
+                             "heartbeat will react)", withheld)
+            else:
+                logger.warning("master heartbeat resumed")
+            self.heartbeat_withheld = withheld
+        if withheld is not None:
+            return
+        self._send_heartbeat()
+        if self.heartbeat_error is not None:
+            logger.warning("master heartbeat sent again (after: %s)", self.heartbeat_error)
+            self.heartbeat_error = None
 
     def _start_io_thread(self) -> None:
         """After the SDO start-up: one thread reads every bus (when every bus can be
@@ -539,8 +652,12 @@ class CiA402Master:
 
     def close(self) -> None:
         """Torque off, stop SYNC, put the nodes to pre-operational, stop the heartbeat,
-        disconnect (the drives' consumer heartbeat then ends in their 0x6007 reaction,
-        which from the states a closed master leaves is Switch On Disabled)."""
+        disconnect. The drives' consumer heartbeat then ends in their 0x6007 reaction:
+        Switch On Disabled from Ready to Switch On, but the Shutdown sent here is a
+        synchronous RPDO, applied only if a SYNC follows it before the SYNC stops, so a
+        drive may still be in Operation Enabled with its last torque until its consumer
+        time expires (then Quick Stop Active): disable the drives first, as
+        ``joint_can_node`` does."""
         self.enabled = False
         self._operational = False  # leaving Operation Enabled is expected from here on
         for nid, net in list(self._network_of.items()):
@@ -646,13 +763,18 @@ class CiA402Master:
     def stop_causes(self, now: float | None = None) -> list[str]:
         """What would take the torque off again at once: a drive whose heartbeat is
         older than ``heartbeat_timeout``, a drive silent (no TPDO1) for
-        ``cycle_timeout``, the receive path stopped. Empty: a reset may go. (A drive in
+        ``cycle_timeout``, the receive path stopped, the master's own heartbeat not
+        going out (:meth:`heartbeat_problem`: the drives would stop by themselves).
+        Empty: a reset may go. (A drive in
         Fault is no cause: the reset is its fault reset; one that does not clear
         within :data:`RESET_GRACE` latches again, with its state in the reason.)"""
         now = time.monotonic() if now is None else now
         causes = []
         if self._networks and not self.receiving:
             causes.append(f"CAN receive stopped ({self.io_error or 'its thread ended'})")
+        heartbeat = self.heartbeat_problem(now) if self._networks else None
+        if heartbeat is not None:  # the drives' consumer heartbeat would stop them again
+            causes.append(f"the master's heartbeat is not running ({heartbeat})")
         for nid, st in self.status.items():
             if now - st.last_heartbeat > self.heartbeat_timeout:
                 causes.append(f"heartbeat of drive {nid} missing for "

@@ -47,6 +47,14 @@ ABORT_NO_ACTION = 0
 ABORT_FAULT = 1
 ABORT_DISABLE_VOLTAGE = 2
 ABORT_QUICK_STOP = 3
+#: The 0x6007 codes this stack writes (0, no action, would leave a drive applying its
+#: last torque with the master gone).
+ABORT_REACTIONS = (ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP)
+
+#: Longest consumer heartbeat time (0x1016) the stack lets a drive have for the
+#: master [s]: a person is strapped in, and until it expires a drive whose master
+#: died holds its last torque (nothing else stops it when no RPDO deadline runs).
+MAX_CONSUMER_HEARTBEAT_TIME = 2.0
 
 # CiA 301 EMCY error codes of the communication watchdogs.
 EMCY_HEARTBEAT_ERROR = 0x8130  # life guard error or heartbeat error

@@ -51,6 +51,9 @@ MONITOR_TICK = 0.005
 #: own process stalled (a real drive does not): its checks are skipped once, so
 #: the receive thread first takes the frames that queued meanwhile [s].
 MONITOR_STALL = 0.05
+#: Most monitoring ticks in a row whose checks are skipped (a stall, frames queued
+#: for the receive thread): a flooded bus must not hold the watchdogs off for ever.
+MAX_SKIPPED_TICKS = 2
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,9 @@ class WatchdogEvent:
     :param tick: time since the monitor's previous check [s]: the detection is at most
         ``limit + tick`` after ``last_seen`` (the previous check found the frame fresh).
     :param old, new: the state before and after the 0x6007 reaction.
+    :param skipped: monitoring ticks skipped between the previous check and this one
+        (<= :data:`MAX_SKIPPED_TICKS`): ``tick`` spans ``skipped + 1`` ticks of
+        :data:`MONITOR_TICK` each, plus how late the thread woke.
     """
 
     cause: str
@@ -90,6 +96,7 @@ class WatchdogEvent:
     tick: float
     old: State
     new: State
+    skipped: int = 0
 
     @property
     def delay(self) -> float:
@@ -171,6 +178,7 @@ class EmulatedDrive:
         self.rpdo_at = 0.0
         self._last_tick = 0.0  # time.monotonic() of the monitor's last tick
         self._last_check = 0.0  # ... and of its last check (not skipped)
+        self._skipped = 0  # ticks skipped in a row since then
         if listen_sync:
             network.subscribe(cia402.SYNC_COB, self._on_sync)
 
@@ -255,33 +263,42 @@ class EmulatedDrive:
         self.master_heartbeats += 1
         self._hb_armed = True  # also again after a heartbeat event
 
-    def check_watchdogs(self, now: float | None = None) -> WatchdogEvent | None:
+    def check_watchdogs(self, now: float | None = None,
+                        backlogged: bool = False) -> WatchdogEvent | None:
         """One monitoring tick (the bus's thread calls it every :data:`MONITOR_TICK`):
         the consumer heartbeat, then the RPDO1 deadline (in NMT Operational only, as
         PDOs). An expired one disarms until its next frame and gets the 0x6007 reaction.
+
+        The checks are skipped when the emulator's own process stalled (a tick later
+        than :data:`MONITOR_STALL`) or ``backlogged`` (frames wait for its receive
+        thread, a watched one may be among them): a real drive has neither. At most
+        :data:`MAX_SKIPPED_TICKS` in a row, then they run whatever queued.
 
         :returns: the event, if one expired now.
         """
         now = time.monotonic() if now is None else now
         late, self._last_tick = now - self._last_tick, now
-        if late > MONITOR_STALL:
-            return None  # the emulator itself stalled: let the queued frames in first
+        if (late > MONITOR_STALL or backlogged) and self._skipped < MAX_SKIPPED_TICKS:
+            self._skipped += 1  # let the queued frames in first
+            return None
+        skipped, self._skipped = self._skipped, 0
         # Since the last check, which found the frames fresh: detection <= limit + tick.
         tick, self._last_check = now - self._last_check, now
         if self._hb_armed and self._hb_time and now - self.master_heartbeat_at > self._hb_time:
             self._hb_armed = False
             return self._connection_lost("heartbeat", cia402.EMCY_HEARTBEAT_ERROR,
-                                         self.master_heartbeat_at, self._hb_time, now, tick)
+                                         self.master_heartbeat_at, self._hb_time, now, tick,
+                                         skipped)
         if self._rpdo_armed and self.node.nmt.state == "OPERATIONAL":
             limit = self._value(cia402.RPDO1_COMMUNICATION, cia402.EVENT_TIMER_SUBINDEX) / 1000.0
             if limit and now - self.rpdo_at > limit:
                 self._rpdo_armed = False
                 return self._connection_lost("rpdo", cia402.EMCY_RPDO_TIMEOUT, self.rpdo_at,
-                                             limit, now, tick)
+                                             limit, now, tick, skipped)
         return None
 
     def _connection_lost(self, cause: str, code: int, last_seen: float, limit: float,
-                         now: float, tick: float) -> WatchdogEvent:
+                         now: float, tick: float, skipped: int = 0) -> WatchdogEvent:
         """The 0x6007 reaction: the state per the option code, torque zero at once (a
         quick stop brakes; it does not wait for a SYNC that may never come), an EMCY."""
         option = struct.unpack("<h", self.node.get_data(cia402.ABORT_CONNECTION_OPTION, 0))[0]
@@ -293,7 +310,7 @@ class EmulatedDrive:
                 self.target_torque = 0
                 self.applied_torque = 0
         event = WatchdogEvent(cause, time.monotonic(), time.time(), now, last_seen, limit,
-                              tick, old, self.state)
+                              tick, old, self.state, skipped)
         self.watchdog_events.append(event)
         if self.state != State.OPERATION_ENABLED and self.torque_sink is not None:
             self.torque_sink(0)
@@ -449,17 +466,17 @@ class EmulatedDriveBus:
 
     def _heartbeat_loop(self) -> None:
         """Every :data:`MONITOR_TICK`: the drives' heartbeats out, their watchdogs checked
-        (not while the receive thread is behind: its queue is taken first)."""
+        (while the receive thread is behind its queue is taken first, for at most
+        :data:`MAX_SKIPPED_TICKS` ticks in a row)."""
         while not self._stop.wait(MONITOR_TICK):
             now = time.monotonic()
-            check = not self._backlogged()
+            backlogged = self._backlogged()
             for drive in self.drives.values():
                 try:
                     drive.heartbeat_due(now)
                 except (can.CanError, OSError):
                     pass  # the bus is gone (a cut cable): the drive lives on
-                if check:
-                    drive.check_watchdogs(now)
+                drive.check_watchdogs(now, backlogged)
 
     def __enter__(self) -> EmulatedDriveBus:
         return self

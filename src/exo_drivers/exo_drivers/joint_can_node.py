@@ -6,7 +6,8 @@ Publishes ``joint_states`` (sensor_msgs/JointState: position [rad], velocity
 effort = torque command [N·m]; reliable). Service ``~/reset``
 (std_srvs/Trigger) clears a latched fault, and refuses (success false, the
 cause in the message) while a stop cause is still present: a drive's
-heartbeat missing, a drive silent, the receive path stopped (a drive in
+heartbeat missing, a drive silent, the receive path stopped, the master's own
+heartbeat not going out (a drive in
 Fault is reset; one that does not clear latches again). All CANopen work is in
 :mod:`exo_drivers.canopen_master`; this node validates at the boundary.
 
@@ -86,6 +87,15 @@ class JointCanNode(Node):
             consumer_heartbeat_time=p["consumer_heartbeat_time"],
             abort_connection_option=int(p["abort_connection_option"]),
             rpdo_timeout=p["rpdo_timeout"])
+        if not self.master.watchdogs.rpdo_timeout:
+            # Then nothing on the drives catches a hung CAN receive thread but the
+            # master's heartbeat stopping with the cycles (consumer_heartbeat_time).
+            why = "rpdo_timeout is 0" if p["sync_producer"] else \
+                "sync_producer is false (another node's SYNC may pause)"
+            self.get_logger().warning(
+                f"the drives' RPDO deadline (0x1400 sub 5) is off: {why}; a hung CAN "
+                "receive thread is caught on the drives only by the master's heartbeat "
+                f"stopping ({p['consumer_heartbeat_time']:g} s after cycle_timeout)")
         for channel, load in self.master.bus_loads.items():
             self.get_logger().info(f"bus {channel}: load {load:.0%} at "
                                    f"{p['sync_period'] * 1e3:g} ms")

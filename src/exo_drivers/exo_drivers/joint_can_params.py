@@ -13,6 +13,7 @@ from typing import Any
 from exo_core.names import JOINT_NAMES, N_JOINTS
 from exo_core.params import Param, Rule, Table, check_values
 
+from .cia402 import MAX_CONSUMER_HEARTBEAT_TIME
 from .errors import DriverInitializationError
 
 
@@ -75,19 +76,23 @@ PARAMETERS: Table = {
                                      "missing this long (the process killed, frozen, the bus "
                                      "cut) and the drive reacts by itself "
                                      "(abort_connection_option). At least twice "
-                                     "master_heartbeat_period.", read_only=True,
-                                     bounds=(0.01, 65.535)),
+                                     "master_heartbeat_period; at most 2 s: a person is "
+                                     "strapped in, and until it expires a drive whose master "
+                                     "died holds its last torque.", read_only=True,
+                                     bounds=(0.01, MAX_CONSUMER_HEARTBEAT_TIME)),
     "abort_connection_option": Param(3, "Each drive's reaction to a lost connection (0x6007, "
                                      "CiA 402): 1 fault, 2 disable voltage, 3 quick stop (the "
                                      "drive brakes and holds). 0, no action, is refused.",
                                      read_only=True, bounds=(1, 3)),
     "rpdo_timeout": Param(0.2, "RPDO1 reception deadline on each drive [s] (event timer "
                           "0x1400 sub 5, in ms; EMCY 0x8250 and the abort connection reaction "
-                          "when it expires): no command frame that long, e.g. a hung control "
-                          "loop whose heartbeat still runs. 0: off. Written only with "
-                          "sync_producer (another node's SYNC may pause); longer than "
-                          "command_timeout and 3 sync periods; longer than cycle_timeout, so "
-                          "that the master's own watchdog speaks first.", read_only=True,
+                          "when it expires): no RPDO1 that long, i.e. the master's CAN "
+                          "receive/send thread hung (a hung ROS command loop is not caught: "
+                          "that thread goes on sending zero torque). 0: off (a warning at "
+                          "start-up). Written only with sync_producer (another node's SYNC "
+                          "may pause; a warning at start-up); longer than command_timeout "
+                          "and 3 sync periods; with sync_producer longer than cycle_timeout, "
+                          "so that the master's own watchdog speaks first.", read_only=True,
                           bounds=(0.0, 65.535)),
     "command_timeout": Param(0.01, "A torque command older than this [s] is never applied "
                              "(zero torque instead).", bounds=(0.0005, 1.0)),
@@ -121,7 +126,8 @@ def validate_parameters(values: dict[str, Any]) -> str | None:
     others, :data:`CROSS_CHECKED`): ``heartbeat_timeout`` > ``heartbeat_period``,
     ``consumer_heartbeat_time`` >= 2 · ``master_heartbeat_period``, ``master_node_id``
     no drive's, a non-zero ``rpdo_timeout`` > ``command_timeout`` and >= 3 ·
-    ``sync_period``.
+    ``sync_period``, and > ``cycle_timeout`` unless ``sync_producer`` is false (then
+    it is not written).
     """
     problem = check_values(PARAMETERS, values)
     if problem is not None:
@@ -140,10 +146,14 @@ def validate_parameters(values: dict[str, Any]) -> str | None:
             return "rpdo_timeout must be longer than command_timeout (or 0: off)"
         if "sync_period" in v and v["rpdo_timeout"] < 3 * v["sync_period"]:
             return "rpdo_timeout must be at least 3 sync periods (or 0: off)"
+        if "cycle_timeout" in v and v.get("sync_producer", True) and \
+                v["rpdo_timeout"] <= v["cycle_timeout"]:
+            # The drives would stop before the master's own watchdog has said why.
+            return "rpdo_timeout must be longer than cycle_timeout (or 0: off)"
     return None
 
 #: Parameters of :func:`validate_parameters`'s cross-checks (a change of one is checked
 #: against the current values of the others).
 CROSS_CHECKED = ("heartbeat_period", "heartbeat_timeout", "consumer_heartbeat_time",
                  "master_heartbeat_period", "master_node_id", "node_ids", "rpdo_timeout",
-                 "command_timeout", "sync_period")
+                 "command_timeout", "sync_period", "cycle_timeout", "sync_producer")

@@ -121,7 +121,7 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
         # The drives' RPDO deadline is wall time too, and this process paces the SYNCs.
         # The drives' consumer heartbeat counts wall time in this process, whose
         # receive threads share the GIL with the plant: at 150 ms it tripped under load.
-        "rpdo_timeout": 0.0, "consumer_heartbeat_time": 5.0}}
+        "rpdo_timeout": 0.0, "consumer_heartbeat_time": 2.0}}
     out[f"{ns}/fusion"] = {"ros__parameters": {
         "compensate": config.compensate, "fault_compensation": fault_compensation}}
     return out
