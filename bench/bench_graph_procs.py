@@ -289,7 +289,7 @@ def emulated_overrides(period: float, sample_period: float) -> dict[str, list[tu
     return {
         "ft": [("publish_rate", 1.0 / period)],
         # Timing stalls of a shared machine are not hardware faults.
-        "joint_can": [("cycle_timeout", 1.0), ("heartbeat_timeout", 2.0),
+        "joint_can": [("cycle_timeout", 1.0), ("heartbeat_timeout", 2.0), ("rpdo_timeout", 2.0),
                       ("sync_period", period), ("command_timeout", 10 * period)],
         # Samples may be late without a sensor being faulty; the emulators stream exact
         # constants (no noise), which is not a frozen sensor here.
@@ -411,6 +411,7 @@ def measure(period: float, seconds: float, buses: int | None = None,
         syncs1 = emulator_stats(emulator)
         children.check()  # a node that died mid-run makes the figures meaningless
     out = probe.figures(elapsed)
+    out["never_heard"] = {node: list(names) for node, names in probe.never_heard.items() if names}
     # SYNCs that reached the drives, per bus: the CAN transport's own share of the misses.
     dt = syncs1["t"] - syncs0["t"]
     out["bus_missed_syncs"] = [

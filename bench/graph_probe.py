@@ -7,6 +7,9 @@ A node in the benchmark's process that measures, for a control period:
   SYNC rate);
 * ``missed_slots``: share of the SYNC cycles without a torque command back
   within one period of the cycle's joint state (the loop missed its slot);
+* ``never_heard`` (in :mod:`bench_graph_procs`' figures): per node, the inputs its
+  last diagnostics name as never heard from (``inputs/never_heard``), at the end of
+  the window (none: every node connected);
 * the latency from a joint state's stamp (taken by ``joint_can`` when the
   cycle's TPDOs are in) to the arrival of the admittance reference computed
   from it (fusion + admittance) and of the torque command (PD bridge) [ms].
@@ -27,6 +30,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+
+from exo_fusion.inputs import never_heard_of
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "config_a.yaml"
 WRENCH = (2.0, 0.0, 0.0, 0.0, 0.03, 0.0)  # [N, N·m] on the wrist sensor: the arm moves
@@ -55,6 +60,8 @@ class Probe:
         self.joint_states = 0
         self.drive_cycles: list[tuple[float, int]] = []  # (monotonic [s], master cycles)
         self.ft_published: dict[str, list[tuple[float, int]]] = {}  # sensor -> (t, count)
+        #: Per node, the inputs its newest diagnostics name as never heard from.
+        self.never_heard: dict[str, tuple[str, ...]] = {}
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # Sensor-data QoS with a deep history: a late probe does not drop joint states.
         deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -83,6 +90,9 @@ class Probe:
         # wrenches, once per diagnostics_period.
         for status in msg.status:
             values = {kv.key: kv.value for kv in status.values}
+            missing = never_heard_of(values)
+            if missing is not None:
+                self.never_heard[status.name.split(":")[0]] = missing
             if status.name.endswith("joint_can: arm") and "cycles" in values:
                 self.drive_cycles.append((time.monotonic(), int(values["cycles"])))
             elif status.name.endswith(": Net F/T") and "published" in values:

@@ -207,3 +207,48 @@ def test_an_emergency_stop_from_any_node_latches_the_safe_state():
         assert len(h.out) == 1  # nothing fused after the stop
     finally:
         h.close()
+
+
+def test_the_start_up_hold_names_what_it_waits_for_and_refuses_a_reset():
+    """Until every configured sensor is fresh in one cycle the fusion holds (no Γ̂); its
+    diagnostics name the inputs never heard from and their publishers; ~/reset is
+    refused with the cause; a sensor heard once and then stale does not end the hold."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_srvs.srv import Trigger
+
+    from exo_core import topics
+    from exo_fusion.inputs import never_heard_of
+
+    h = Harness(freeze_samples=0, diagnostics_period=0.05)
+    try:
+        reports: list[dict[str, str]] = []
+        h.peer.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS,
+            lambda m: reports.extend({kv.key: kv.value for kv in s.values} for s in m.status),
+            10)
+        client = h.peer.create_client(Trigger, "fusion/reset")
+
+        def call() -> Trigger.Response:
+            assert h.wait(client.service_is_ready)
+            future = client.call_async(Trigger.Request())
+            assert h.wait(future.done)
+            return future.result()
+
+        h.cycle(wrench={"lower": WRENCH["lower"], "wrist": WRENCH["wrist"]})  # no upper
+        assert h.wait(lambda: reports and never_heard_of(reports[-1]) == ("ft/upper/wrench",))
+        assert reports[-1]["input/ft/upper/wrench/publishers"] == "1"
+        assert reports[-1]["input/ft/upper/wrench/received"] == "0"
+        refused = call()
+        assert not refused.success and "ft/upper/wrench" in refused.message
+        assert "upper: no sample yet" in refused.message
+        # Upper sends once, 50 ms old at the next joint state (sensor_timeout 5 ms): stale.
+        h.cycle(wrench={"upper": WRENCH["upper"]}, wrench_age=0.05)
+        h.wait(lambda: False, timeout=0.05)
+        assert not h.out and h.node.stage.state == "wait"
+        assert h.wait(lambda: never_heard_of(reports[-1]) == ())
+        assert "upper" in h.node.fusion.waiting_for(h.node.stage.stamp)
+        h.cycle()  # every sensor fresh in one cycle: the hold ends
+        assert h.wait(lambda: len(h.out) == 1)
+        assert call().success  # nothing to wait for any more
+    finally:
+        h.close()

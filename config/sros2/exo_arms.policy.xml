@@ -156,6 +156,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>admittance/reference</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
@@ -184,6 +185,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>joint_commands</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
@@ -340,6 +342,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>admittance/reference</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
@@ -364,6 +367,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>joint_commands</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
@@ -540,6 +544,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>admittance/reference</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
@@ -568,6 +573,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>joint_commands</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
@@ -724,6 +730,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>admittance/reference</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
@@ -748,6 +755,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>joint_commands</topic>
+            <topic>diagnostics</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/clock</topic>

@@ -12,14 +12,22 @@
   With a reference or joint state older than ``input_timeout`` it holds the
   last measured posture with at most ``hold_torque_limit`` (plus the arm's
   weight, within the effort limits), never a jump.
+
+Started one per process, each publishes ``diagnostics`` (one status, once per
+:data:`DIAGNOSTICS_PERIOD`, and at once when its last input is first heard):
+WARN while an input topic has never been heard from, named in the message and
+in ``inputs/never_heard``; per input its messages so far and its matched
+publishers (a name or QoS that does not match shows as 0 publishers).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -31,11 +39,50 @@ from exo_core.executor import run_node
 from exo_core.names import N_JOINTS, joint_vector
 from exo_core.params import check_values
 from exo_core.ros import declare_table, parameter_result, qos
+from exo_fusion.inputs import InputWatch
 from exo_fusion.kinematics import ArmKinematics
 
 from .admittance import AdmittanceError, FirstOrderAdmittance
 from .pd import PDController
 from .stages import AdmittanceStage, PdStage, admittance_parameters, pd_parameters
+
+
+#: [s] between two diagnostics reports of the admittance and PD nodes.
+DIAGNOSTICS_PERIOD = 1.0
+
+
+class _InputReport:
+    """The inputs part of a node's diagnostics: which topics were heard, their
+    publishers; :meth:`heard` in each subscription's callback."""
+
+    def __init__(self, node: Node, label: str, inputs: Sequence[str], publisher: Any,
+                 state: Callable[[], tuple[int, str, list[tuple[str, str]]]]) -> None:
+        self.node, self.label, self.publisher, self.state = node, label, publisher, state
+        self.watch = InputWatch(inputs)
+        self.subscriptions: dict[str, Any] = {}
+        self.started = time.monotonic()
+
+    def heard(self, topic: str) -> None:
+        if self.watch.heard(topic, time.monotonic()):
+            self.publish()  # every input heard: say so now, not a period later
+
+    def publish(self) -> None:
+        """Publish one status: the node's own ``state()`` (level, message, key-values),
+        then the inputs'."""
+        level, message, values = self.state()
+        status = DiagnosticStatus(name=f"{self.node.get_name()}: {self.label}",
+                                  hardware_id=self.label)
+        if not self.watch.all_heard:
+            level = max(level, int.from_bytes(DiagnosticStatus.WARN, "little"))
+            message = f"{self.watch.describe()}; {message}"
+        status.level = bytes([level])
+        status.message = message
+        publishers = {t: sub.get_publisher_count() for t, sub in self.subscriptions.items()}
+        status.values = [KeyValue(key=k, value=v) for k, v in
+                         values + self.watch.key_values(publishers, self.started)]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.node.get_clock().now().to_msg()
+        self.publisher.publish(array)
 
 
 def _positions(node: Any, msg: JointState, out: np.ndarray, field: str) -> bool:
@@ -68,14 +115,22 @@ class AdmittanceNode(Node):
         self.rejected = 0
         self._pub = self.create_publisher(JointState, topics.REFERENCE, qos(topics.COMMAND))
         self._msg = JointState(name=list(self.arm.joint_names))
+        self.report: _InputReport | None = None
         if not composed:
+            # The streams it needs (safety/stop is latched and only sent on a change).
+            self.report = _InputReport(
+                self, "admittance", (topics.FUSED_TORQUES, topics.JOINT_STATES),
+                self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.RELIABLE)),
+                self._state)
+            subs = self.report.subscriptions
             # Depth 1: one step per fused torque, on the newest (never a backlog).
-            self.create_subscription(JointState, topics.FUSED_TORQUES, self._on_torque,
-                                     qos(topics.COMMAND))
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
-                                     qos(topics.SENSOR_DATA))
+            subs[topics.FUSED_TORQUES] = self.create_subscription(
+                JointState, topics.FUSED_TORQUES, self._on_torque, qos(topics.COMMAND))
+            subs[topics.JOINT_STATES] = self.create_subscription(
+                JointState, topics.JOINT_STATES, self._on_joint_state, qos(topics.SENSOR_DATA))
             self.create_subscription(Bool, topics.SAFETY_STOP, self._on_safety,
                                      qos(topics.SAFETY))
+            self.create_timer(DIAGNOSTICS_PERIOD, self.report.publish)
 
     @property
     def model(self) -> FirstOrderAdmittance:
@@ -111,11 +166,26 @@ class AdmittanceNode(Node):
                 reason = str(exc)
         return parameter_result(reason)
 
+    def _state(self) -> tuple[int, str, list[tuple[str, str]]]:
+        """(level, message, key-values) of the model for the diagnostics."""
+        if self.stage.stopped:
+            level, message = 2, "stopped (safety/stop)"
+        elif not self.stage.started:
+            level, message = 1, "waiting for the first joint state"
+        else:
+            level, message = 0, "running"
+        return level, message, [("rejected", str(self.rejected)),
+                                ("clamped", str(self.stage.clamped))]
+
     def _on_joint_state(self, msg: JointState) -> None:
+        if self.report is not None:
+            self.report.heard(topics.JOINT_STATES)
         if not self.stage.started and _positions(self, msg, self._measured, "position"):
             self.stage.observe(self._measured)  # bumpless start from the measured posture
 
     def _on_torque(self, msg: JointState) -> None:
+        if self.report is not None:
+            self.report.heard(topics.FUSED_TORQUES)
         if not self.stage.started or self.stage.stopped:
             return
         if not _positions(self, msg, self._torque, "effort"):
@@ -164,13 +234,20 @@ class PdBridgeNode(Node):
         self.rejected = 0
         self._pub = self.create_publisher(JointState, topics.JOINT_COMMANDS, qos(topics.COMMAND))
         self._msg = JointState(name=list(self.arm.joint_names))
+        self.report: _InputReport | None = None
         if not composed:
-            self.create_subscription(JointState, topics.REFERENCE, self._on_reference,
-                                     qos(topics.COMMAND))
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
-                                     qos(topics.SENSOR_DATA))
+            self.report = _InputReport(
+                self, "PD bridge", (topics.REFERENCE, topics.JOINT_STATES),
+                self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.RELIABLE)),
+                self._state)
+            subs = self.report.subscriptions
+            subs[topics.REFERENCE] = self.create_subscription(
+                JointState, topics.REFERENCE, self._on_reference, qos(topics.COMMAND))
+            subs[topics.JOINT_STATES] = self.create_subscription(
+                JointState, topics.JOINT_STATES, self._on_joint_state, qos(topics.SENSOR_DATA))
             self.create_subscription(Bool, topics.SAFETY_STOP, self._on_safety,
                                      qos(topics.SAFETY))
+            self.create_timer(DIAGNOSTICS_PERIOD, self.report.publish)
 
     @property
     def pd(self) -> PDController:
@@ -218,7 +295,19 @@ class PdBridgeNode(Node):
             self.stage.resume()
             self._ref_time = None  # only a reference computed after the reset commands
 
+    def _state(self) -> tuple[int, str, list[tuple[str, str]]]:
+        """(level, message, key-values) of the PD law for the diagnostics."""
+        if self.stage.stopped:
+            level, message = 2, "holding (safety/stop)"
+        elif self.stage.holding:
+            level, message = 1, "holding (no fresh reference)"
+        else:
+            level, message = 0, "tracking the reference"
+        return level, message, [("rejected", str(self.rejected))]
+
     def _on_reference(self, msg: JointState) -> None:
+        if self.report is not None:
+            self.report.heard(topics.REFERENCE)
         if self.stage.stopped:
             return
         pos, vel = self._next_pos, self._next_vel  # both fields, or neither, are taken
@@ -238,6 +327,8 @@ class PdBridgeNode(Node):
                 self._ref_pos, self._ref_vel, self._q, self._dq))
 
     def _on_joint_state(self, msg: JointState) -> None:
+        if self.report is not None:
+            self.report.heard(topics.JOINT_STATES)
         if not (_positions(self, msg, self._q, "position")
                 and _positions(self, msg, self._dq, "velocity")):
             self.rejected += 1

@@ -109,7 +109,8 @@ NODES: dict[str, NodeContract] = {
         "exo_admittance", "admittance_node",
         "The joint-space admittance model (eqs. 15-16): Γ̂ to a position and velocity "
         "reference within the joint limits.",
-        publishes=(Endpoint(topics.REFERENCE, JOINT_STATE, topics.COMMAND),),
+        publishes=(Endpoint(topics.REFERENCE, JOINT_STATE, topics.COMMAND),
+                   _per_process(topics.DIAGNOSTICS, DIAGNOSTIC_ARRAY, topics.RELIABLE)),
         subscribes=(_per_process(topics.FUSED_TORQUES, JOINT_STATE, topics.COMMAND),
                     _per_process(topics.JOINT_STATES, JOINT_STATE, topics.SENSOR_DATA),
                     _per_process(topics.SAFETY_STOP, BOOL, topics.SAFETY))),
@@ -117,7 +118,8 @@ NODES: dict[str, NodeContract] = {
         "exo_admittance", "pd_bridge_node",
         "Saturated PD law plus the arm's gravity: the reference to joint torque commands; "
         "holds the posture on a stale reference or a stop.",
-        publishes=(Endpoint(topics.JOINT_COMMANDS, JOINT_STATE, topics.COMMAND),),
+        publishes=(Endpoint(topics.JOINT_COMMANDS, JOINT_STATE, topics.COMMAND),
+                   _per_process(topics.DIAGNOSTICS, DIAGNOSTIC_ARRAY, topics.RELIABLE)),
         subscribes=(_per_process(topics.REFERENCE, JOINT_STATE, topics.COMMAND),
                     _per_process(topics.JOINT_STATES, JOINT_STATE, topics.SENSOR_DATA),
                     _per_process(topics.SAFETY_STOP, BOOL, topics.SAFETY))),

@@ -54,6 +54,9 @@ FUSION_EVENTS = "fusion/events"
 SAFETY_STOP = "safety/stop"
 EMERGENCY_STOP = "safety/emergency_stop"
 DIAGNOSTICS = "diagnostics"
+#: The key-value of a node's :data:`DIAGNOSTICS` status that names its configured inputs
+#: never heard from (comma-separated topics, or a device; empty once all were heard).
+NEVER_HEARD_KEY = "inputs/never_heard"
 #: Absolute: one clock (and one log) for every namespace.
 CLOCK = "/clock"
 ROSOUT = "/rosout"

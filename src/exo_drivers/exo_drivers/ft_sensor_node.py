@@ -7,7 +7,8 @@ Topics and the service are relative, so one arm runs under a namespace:
   force [N] and torque [N·m] in ``frame_id`` (the URDF sensor frame),
   stamped with the node clock when the datagram was drained;
 * ``diagnostics`` (``diagnostic_msgs/DiagnosticArray``), one status
-  ``<node name>: Net F/T``;
+  ``<node name>: Net F/T`` (``inputs/never_heard``: ``netft <address>`` until the
+  box's first record, then empty; the first record is reported at once);
 * ``~/tare`` (``std_srvs/Trigger``): the mean of the last ``tare_samples``
   valid samples becomes a bias subtracted from the next sample on.
 
@@ -147,6 +148,7 @@ class FtSensorNode(Node):
         self._last_error_status = 0
         self._last_status = 0
         self._last_rx: float | None = None  # time.monotonic() [s] of the newest record
+        self._first_record = False  # the record just read was the box's first
         self._last_socket_error = ""
         self._seen_malformed = self._seen_foreign = 0
         self._reported = self._client.statistics
@@ -206,6 +208,9 @@ class FtSensorNode(Node):
     def _on_poll(self) -> None:
         if self.read() is not None:
             self.publish_wrench()
+        if self._first_record:  # the box is heard: say so now, not a period later
+            self._first_record = False
+            self._on_diagnostics()
 
     def read(self) -> np.ndarray | None:
         """Drain the socket: the newest valid sample, tared [N, N·m] (the stage's buffer),
@@ -232,6 +237,7 @@ class FtSensorNode(Node):
                 f"({client.foreign} so far)", throttle_duration_sec=LOG_THROTTLE)
         if sample is None:
             return None
+        self._first_record = self._last_rx is None
         self._last_rx = sample.stamp
         self._last_status = sample.status.word
         if not sample.valid:
@@ -325,6 +331,8 @@ class FtSensorNode(Node):
             "socket_errors": self.socket_errors, "restarts": self.restarts,
             "status": f"0x{self._last_status:08x}",
             "last_sample_age": "none" if age is None else f"{age:.4f}",
+            # The node's one input: the box, until its first record.
+            topics.NEVER_HEARD_KEY: f"netft {self._address}" if self._last_rx is None else "",
         }
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         return status

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -51,6 +51,7 @@ from exo_core.params import Table, check_values
 from exo_core.ros import declare_table, parameter_result, qos
 
 from .health import HEALTH_PARAMETERS, FaultTolerantFusion, HealthLimits
+from .inputs import InputWatch
 from .kinematics import ArmKinematics
 from .params import NODE_PARAMETERS, PARAMETERS, FusionConfig, validate
 from .sensors import FusionError
@@ -102,13 +103,19 @@ class FusionNode(Node):
                                          "stale_wrench": 0}
         self.cycles = 0
         self._last_log = -1.0
+        self._started_at = time.monotonic()
+        #: The subscriptions of the control path, by topic (none when composed).
+        self.input_subscriptions: dict[str, Any] = {}
+        #: Messages per input topic; the configured sensors' and joint_states count.
+        self.inputs = InputWatch()
+        self._configure_inputs(config.sensors)
         if not composed:
             for sensor in SENSORS:
-                self.create_subscription(WrenchStamped, topics.wrench(sensor),
-                                         lambda msg, s=sensor: self._on_wrench(s, msg),
-                                         qos(topics.SENSOR_DATA))
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state,
-                                     qos(topics.SENSOR_DATA))
+                self.input_subscriptions[topics.wrench(sensor)] = self.create_subscription(
+                    WrenchStamped, topics.wrench(sensor),
+                    lambda msg, s=sensor: self._on_wrench(s, msg), qos(topics.SENSOR_DATA))
+            self.input_subscriptions[topics.JOINT_STATES] = self.create_subscription(
+                JointState, topics.JOINT_STATES, self._on_joint_state, qos(topics.SENSOR_DATA))
         self._out_pub = self.create_publisher(JointState, topics.FUSED_TORQUES,
                                               qos(topics.RELIABLE))
         self._sensor_pubs = {s: self.create_publisher(JointState, topics.sensor_torques(s),
@@ -184,13 +191,19 @@ class FusionNode(Node):
         if config is None:
             return parameter_result(reason)
         self._contract.update({k: v for k, v in changes.items() if k in PARAMETERS})
+        self._configure_inputs(config.sensors)  # diagnostics: the new set's topics count
         # Taken in at the start of the next cycle (health limits only with the rest of
         # the accepted change).
         self.stage.request(config, limits)
         return parameter_result(None)
 
     # --- inputs -------------------------------------------------------------
+    def _configure_inputs(self, sensors: Sequence[str]) -> None:
+        self.inputs.configure([topics.JOINT_STATES, *(topics.wrench(s) for s in sensors)])
+
     def _on_wrench(self, sensor: str, msg: WrenchStamped) -> None:
+        if self.inputs.heard(topics.wrench(sensor), time.monotonic()):
+            self._diagnostics()  # every input heard: say so now, not a period later
         if msg.header.frame_id != self.arm.frame_names[sensor]:
             self._reject("frame_id", f"{topics.wrench(sensor)} has frame_id "
                          f"{msg.header.frame_id!r}, expected {self.arm.frame_names[sensor]!r}")
@@ -216,23 +229,45 @@ class FusionNode(Node):
         counts["stale_wrench"] += self.fusion.timeouts
         return counts
 
-    def _reject(self, key: str, why: str) -> None:
+    def _reject(self, key: str, why: str | Callable[[], str]) -> None:
+        """Count an input not used; log why, one line a second (``why`` may be a callable,
+        called only then: the text is built once a second, not at 1 kHz)."""
         self._rejected[key] += 1
         now = time.monotonic()
         if now - self._last_log >= 1.0:  # one line a second (rclpy's throttle is costly at 1 kHz)
             self._last_log = now
-            self.get_logger().warning(f"not used: {why} ({self._rejected[key]} so far)")
+            text = why() if callable(why) else why
+            self.get_logger().warning(f"not used: {text} ({self._rejected[key]} so far)")
 
     def _on_joint_state(self, msg: JointState) -> None:
+        if self.inputs.heard(topics.JOINT_STATES, time.monotonic()):
+            self._diagnostics()
         q = self._q
         if not joint_vector(msg.name, msg.position, self.arm.joint_names, self._index, q,
                             self._scratch):
             self._reject("joint_states", "joint_states needs the arm's 7 joints, each once, "
                          "with finite positions")
             return
+        self._drain_wrenches()
         stamp = Time.from_msg(msg.header.stamp).nanoseconds
         self.stage.cycle(stamp, q)
         self.publish_cycle(msg.header.stamp)
+
+    def _drain_wrenches(self) -> None:
+        """Take the wrenches received but not yet dispatched, before the cycle.
+
+        The executor dispatches in arrival order, one event at a time, and each
+        subscription keeps only its newest few messages (sensor-data QoS). After this
+        process stalled, the first event served is a joint state, whose take gives the
+        newest one, while the newest wrenches wait in their queues behind it: the
+        cycle would find every sensor's last wrench as old as the stall and drop it
+        (on a loaded machine, two at once: the safe state). As the composed cycle
+        drains the sockets before the fusion, this takes them first.
+        """
+        for sensor in self.config.sensors:
+            handle = self.input_subscriptions[topics.wrench(sensor)].handle
+            while (taken := handle.take_message(WrenchStamped, False)) is not None:
+                self._on_wrench(sensor, taken[0])
 
     def publish_cycle(self, stamp: Any) -> None:
         """Publish what the stage's last cycle gave (Γ̂, Γ_s, events, safety/stop), stamped
@@ -241,9 +276,8 @@ class FusionNode(Node):
         self._publish_events()
         if stage.gamma is None:
             if stage.state == "wait":
-                missing = [s for s in self.config.sensors
-                           if self.fusion.monitors[s].last_sample is None]
-                self._reject("stale_wrench", f"no good wrench yet from {', '.join(missing)}")
+                self._reject("stale_wrench", lambda: "start-up hold, waiting for " + "; ".join(
+                    f"{s} ({why})" for s, why in self.fusion.waiting_for(stage.stamp).items()))
             return
         out = self._out
         out.header.stamp = stamp
@@ -283,8 +317,18 @@ class FusionNode(Node):
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """``~/reset``: leave the safe state, if the healthy sensors allow it (an operator's call)."""
+        """``~/reset``: leave the safe state, if the healthy sensors allow it (an operator's
+        call). Refused, with the cause, while one is still there: a configured sensor
+        silent or faulty, or (not in the safe state) the start-up hold still waiting."""
         if not self.fusion.safe:  # (e.g. after a restart of this node): lift any stop
+            causes = [f"{s}: {why}" for s, why in
+                      self.fusion.waiting_for(self.stage.stamp).items()]
+            if self.input_subscriptions and not self.inputs.all_heard:
+                causes.insert(0, self.inputs.describe())
+            if causes:
+                response.success = False
+                response.message = "start-up hold, stop not lifted: " + "; ".join(causes)
+                return response
             self._safety_pub.publish(Bool(data=False))
             response.success, response.message = True, "not in the safe state; stop lifted"
             return response
@@ -303,12 +347,24 @@ class FusionNode(Node):
         status.message = f"sensors {', '.join(self.sensors)}; {self.config.filter}" + (
             "" if self.sensors == SENSORS else
             f"; {'compensated' if self.config.compensate else 'uncompensated'}")
+        waiting = self.fusion.waiting_for(self.stage.stamp)
+        if self.input_subscriptions and not self.inputs.all_heard:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"start-up hold: {self.inputs.describe()}"
+        elif waiting and not self.fusion.safe:
+            status.level = DiagnosticStatus.WARN
+            status.message = "start-up hold, waiting for " + "; ".join(
+                f"{s} ({why})" for s, why in waiting.items())
         if self.fusion.safe:
             status.level = DiagnosticStatus.ERROR
             status.message = f"SAFE STATE: {self.fusion.safe}"
+        publishers = {topic: sub.get_publisher_count()
+                      for topic, sub in self.input_subscriptions.items()}
         status.values = [KeyValue(key="cycles", value=str(self.cycles)),
                          KeyValue(key="switches", value=str(len(self.fusion.events)))] + [
-            KeyValue(key=f"rejected/{k}", value=str(v)) for k, v in self.rejected.items()]
+            KeyValue(key=f"rejected/{k}", value=str(v)) for k, v in self.rejected.items()] + [
+            KeyValue(key=k, value=v) for k, v in self.inputs.key_values(
+                publishers if self.input_subscriptions else None, self._started_at)]
         array.status.append(status)
         self._diag_pub.publish(array)
 

@@ -136,6 +136,24 @@ class SensorMonitor:
         self._good_since = None
         return False
 
+    def fresh(self, now: int) -> bool:
+        """Whether the newest sample is good and no older than the timeout at ``now`` [ns]
+        (what the start-up hold waits for; :attr:`healthy` is not changed)."""
+        return (not self._bad and self.last_sample is not None
+                and now - self.last_sample <= self._timeout)
+
+    def silence(self, now: int) -> str:
+        """Why the sensor is not :meth:`fresh` at ``now`` [ns] ("" when it is)."""
+        if self._bad:
+            return self._bad
+        if self.last_sample is None:
+            return "no sample yet"
+        age = now - self.last_sample
+        if age > self._timeout:
+            return (f"no sample for {age * 1e-9:.3g} s (more than "
+                    f"{self.limits.timeout * 1e3:g} ms)")
+        return ""
+
     def check(self, now: int) -> bool:
         """Health at ``now`` [ns] (the cycle's joint-state stamp); updates :attr:`healthy`."""
         if self._bad:
@@ -250,18 +268,35 @@ class FaultTolerantFusion:
             self.wrenches[sensor][:] = wrench
 
     def cycle(self, stamp: int) -> str:
-        """Health at the start of a cycle: ``"run"``, ``"wait"`` (not every sensor has
-        sent yet; start-up) or ``"safe"`` (latched)."""
+        """Health at the start of a cycle: ``"run"``, ``"wait"`` (the start-up hold: not
+        every configured sensor fresh in this cycle yet) or ``"safe"`` (latched)."""
         self._stamp = stamp
         self.state = self._cycle(stamp)
         return self.state
+
+    def waiting_for(self, stamp: int) -> dict[str, str]:
+        """The configured sensors the start-up hold waits for at ``stamp`` [ns], with why
+        (empty once the fusion runs, or when every one is fresh)."""
+        if self._started:
+            return {}
+        return {s: why for s in self.config.sensors
+                if (why := self.monitors[s].silence(stamp))}
+
+    @property
+    def started(self) -> bool:
+        """The start-up hold is over (every configured sensor was fresh in one cycle)."""
+        return self._started
 
     def _cycle(self, stamp: int) -> str:
         if self.safe:
             return "safe"
         sensors = self.config.sensors
         if not self._started:
-            if any(self.monitors[s].last_sample is None for s in sensors):
+            # Start-up hold: every configured sensor fresh in the same cycle, not merely
+            # heard once. A sensor heard once and then slow (its process, or ours, still
+            # starting on a loaded machine) would otherwise be "lost" at the first check
+            # and, wrist or two sensors, latch the safe state before the arm ever ran.
+            if not all(self.monitors[s].fresh(stamp) for s in sensors):
                 return "wait"
             self._started = True
         healthy = tuple(s for s in sensors if self.monitors[s].check(stamp))
@@ -320,16 +355,24 @@ class FaultTolerantFusion:
             self.events.append((self._stamp, f"safe state: {reason}"))
 
     def reset(self, stamp: int) -> str:
-        """Leave the safe state if the healthy sensors make a feasible set.
+        """Leave the safe state if the healthy sensors make a feasible set, and every
+        configured sensor has delivered since the start (a set that never was whole is
+        not run on an operator's word).
 
-        :returns: "" when done, else why not.
+        :returns: "" when done, else why not: each faulty or silent sensor with its
+            reason, then why the rest is not enough.
         """
         if not self.safe:
             return ""
+        never = [s for s in self.config.sensors if self.monitors[s].last_sample is None]
         healthy = tuple(s for s in self.config.sensors if self.monitors[s].check(stamp))
         entry = self.bank.get(healthy)
-        if entry is None:
-            return f"still unsafe: {self.bank.why_not(healthy)}"
+        if entry is None or never:
+            faulty = "; ".join(f"{s}: {self._why_faulty(s, stamp)}"
+                               for s in self.config.sensors if s not in healthy)
+            why = (f"{', '.join(never)} never delivered" if never and entry is not None
+                   else self.bank.why_not(healthy))
+            return f"still unsafe: {faulty + ' -- ' if faulty else ''}{why}"
         self.filter.configure(entry[0], self.config.filter, entry[1])  # type: ignore[arg-type]
         self.filter.reset()
         self.active = healthy
@@ -337,6 +380,16 @@ class FaultTolerantFusion:
         self._clamped_since = None
         self.events.append((stamp, f"reset: sensors {', '.join(healthy)}"))
         return ""
+
+    def _why_faulty(self, sensor: str, stamp: int) -> str:
+        monitor = self.monitors[sensor]
+        silence = monitor.silence(stamp)
+        if silence:
+            return silence
+        if not monitor.healthy:  # fresh again, but not yet for recovery_time
+            return (f"{monitor.reason}; good again for less than "
+                    f"{self.limits.recovery_time:g} s")
+        return monitor.reason or "faulty"
 
     def set_limits(self, limits: HealthLimits) -> None:
         """New health limits between two cycles (the sensors' watch starts over)."""

@@ -73,7 +73,8 @@ class FusionStage:
         """One cycle on the joint state at ``stamp`` [ns], positions ``q`` [rad].
 
         :returns: Γ̂ [N·m] (the filter's buffer), or None when there is no output
-            (``state`` ``"wait"``: a configured sensor has not sent yet;
+            (``state`` ``"wait"``: the start-up hold, until every configured sensor
+            is fresh in one cycle (:meth:`FaultTolerantFusion.waiting_for`);
             ``"safe"``: the safe state is latched).
         """
         if self._pending is not None:
