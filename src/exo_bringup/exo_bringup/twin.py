@@ -166,11 +166,16 @@ def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]
 #: (not a frozen sensor). The twin is a Python process on a shared machine, not a
 #: real-time robot: a stall of its clock delays the SYNC and the F/T datagrams alike,
 #: and the first cycle after it may be complete before a box's datagram is in, so the
-#: watchdogs get the margin of such stalls (a robot keeps the defaults: 5 ms, 0.1 s).
+#: watchdogs get the margin of such stalls (a robot keeps the defaults: 5 ms, 0.1 s,
+#: 150 ms).
 TWIN_OVERRIDES: dict[str, list[tuple[str, Any]]] = {
     "pd_bridge": [("gravity_compensation", False)],
     "fusion": [("freeze_samples", 0), ("sensor_timeout", 0.05)],
-    "joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0), ("tare_on_start", True)],
+    # The drives' consumer heartbeat too: the master is a Python thread that a GIL-holding
+    # call or the scheduler can hold up for more than 150 ms on a loaded machine (the
+    # composed arm's drives tripped at start-up in the signal tests' load).
+    "joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0),
+                  ("consumer_heartbeat_time", 0.5), ("tare_on_start", True)],
 }
 
 
