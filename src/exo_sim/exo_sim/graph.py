@@ -477,7 +477,7 @@ class LockstepGraph:
 
     @staticmethod
     def _send_sample(box: NetFTEmulator, p: Plant, sensor: str, t: float, sending: bool) -> None:
-        """What one box puts on the wire this period (:data:`~exo_sim.trial.SENSOR_FAULTS`)."""
+        """What one box puts on the wire this period (:data:`~exo_sim.faults.SENSOR_FAULTS`)."""
         kinds = p.fault_kinds(sensor, t)
         if sending:
             box.set_wrench(p.readings[sensor])
@@ -554,7 +554,7 @@ def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, se
     module docstring).
 
     :param bag: record the arm's topics (and ``/clock``) into this new bag directory.
-    :param faults: sensor faults (what the boxes send, :data:`~exo_sim.trial.SENSOR_FAULTS`)
+    :param faults: sensor faults (what the boxes send, :data:`~exo_sim.faults.SENSOR_FAULTS`)
         and drive faults (the drive emulator goes to Fault with an EMCY).
     :param realtime: pace the periods to the wall clock (1 kHz at most; the
         results are the same, the stack only waits).
