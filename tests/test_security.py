@@ -79,7 +79,8 @@ def test_the_operator_may_stop_but_only_the_supervisor_may_restart_or_reconfigur
     operator, supervisor = rights["/exo/operator"], rights["/exo/supervisor"]
     for arm in ("right", "left"):
         stop = f"/{arm}/safety/emergency_stop"
-        assert stop in operator[("topics", "publish")] and stop in supervisor[("topics", "publish")]
+        assert stop in operator[("topics", "publish")]
+        assert stop in supervisor[("topics", "publish")]
         assert f"/{arm}/fusion/emergency_stop" in operator[("services", "request")]
         for node in ("joint_can", "fusion"):
             reset = f"/{arm}/{node}/reset"

@@ -185,5 +185,5 @@ def fault_figures(start: float, faulty: Any, clean: Any,
     }
 
 
-__all__ = ["DriveFault", "FLOOD_DATAGRAMS", "Fault", "NO_SAMPLE", "PEAK_WINDOW", "SENSOR_FAULTS", "fault_figures",
-           "parse_fault"]
+__all__ = ["DriveFault", "FLOOD_DATAGRAMS", "Fault", "NO_SAMPLE", "PEAK_WINDOW", "SENSOR_FAULTS",
+           "fault_figures", "parse_fault"]

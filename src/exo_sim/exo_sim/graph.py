@@ -331,8 +331,9 @@ class LockstepGraph:
 
     def _wait_for_stack(self) -> None:
         """Until the stack's nodes are up: its cycle runs on the CAN cycle (its
-        ``/rosout`` says so, see :meth:`_start_sim_node`), every box streams to its F/T node, and the stack's cycle topics and
-        services are matched."""
+        ``/rosout`` says so, see :meth:`_start_sim_node`), every box streams to its F/T
+        node, the stack's cycle topics and services are matched, and so is its
+        ``/clock`` reader."""
         deadline = time.monotonic() + START_WAIT
         tare = {s: self.sim.create_client(Trigger, f"{ft_node(s)}/tare") for s in self.boxes}
         self._tare_clients = tare
