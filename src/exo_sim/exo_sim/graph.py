@@ -332,8 +332,8 @@ class LockstepGraph:
     def _wait_for_stack(self) -> None:
         """Until the stack's nodes are up: its cycle runs on the CAN cycle (its
         ``/rosout`` says so, see :meth:`_start_sim_node`), every box streams to its F/T
-        node, the stack's cycle topics and services are matched, and so is its
-        ``/clock`` reader."""
+        node, every drive is NMT operational, the stack's cycle topics and services
+        are matched, and so is its ``/clock`` reader."""
         deadline = time.monotonic() + START_WAIT
         tare = {s: self.sim.create_client(Trigger, f"{ft_node(s)}/tare") for s in self.boxes}
         self._tare_clients = tare
@@ -346,8 +346,11 @@ class LockstepGraph:
             if not self._ready:
                 return False
             self._publish_clock(0)  # until the stack's reader has it (the cycle ignores 0)
-            return (any((i.node_namespace, i.node_name) == stack_clock
-                        for i in self.sim.get_subscriptions_info_by_topic(topics.CLOCK))
+            # Every drive started (the master's NMT start is broadcast, not waited for:
+            # a drive still pre-operational ignores the first SYNC, and nothing follows).
+            return (all(d.node.nmt.state == "OPERATIONAL" for d in self.drives)
+                    and any((i.node_namespace, i.node_name) == stack_clock
+                            for i in self.sim.get_subscriptions_info_by_topic(topics.CLOCK))
                     and all(box.streaming for box in self.boxes.values())
                     and all(sub.get_publisher_count() > 0 for sub in self._subs.values())
                     and all(c.service_is_ready() for c in tare.values()))
