@@ -52,28 +52,32 @@ def random_posture(arm, rng: np.random.Generator) -> np.ndarray:
 WAIT_TIMEOUT = 10.0  # [s] generous: the machine is shared
 
 
-def wait_for(condition: Callable[[], Any], timeout: float = WAIT_TIMEOUT,
-             what: str = "condition", period: float = 0.002) -> Any:
-    """Poll ``condition`` until truthy (returned) or fail after ``timeout`` [s] (steady clock)."""
+def poll(condition: Callable[[], Any], timeout: float, step: Callable[[], Any]) -> Any:
+    """Call ``step`` until ``condition()`` is truthy: its value, or None once ``timeout``
+    [s] (steady clock) has passed (the helpers below decide what a time-out means)."""
     deadline = time.monotonic() + timeout
     while True:
         value = condition()
         if value:
             return value
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(period)
+            return None
+        step()
+
+
+def wait_for(condition: Callable[[], Any], timeout: float = WAIT_TIMEOUT,
+             what: str = "condition", period: float = 0.002) -> Any:
+    """Poll ``condition`` until truthy (returned) or fail after ``timeout`` [s] (steady clock)."""
+    value = poll(condition, timeout, lambda: time.sleep(period))
+    if value is None:
+        pytest.fail(f"timed out after {timeout} s waiting for {what}")
+    return value
 
 
 def spin_until(executor: Any, condition: Callable[[], Any], timeout: float = WAIT_TIMEOUT) -> bool:
     """Spin ``executor`` (spin_once with a timeout: EventsExecutor.spin() never dispatches
     here) until ``condition`` holds or ``timeout`` [s] passes on a steady clock."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        executor.spin_once(timeout_sec=0.005)
-    return bool(condition())
+    return poll(condition, timeout, lambda: executor.spin_once(timeout_sec=0.005)) is not None
 
 
 

@@ -19,6 +19,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 
+from conftest import poll
+
 #: What a clean stop never writes to stderr (Python, rclpy's logger, libstdc++, the interpreter).
 UNCLEAN = ("Traceback", "FATAL", "Fatal Python error", "terminate called", "Aborted")
 
@@ -160,14 +162,10 @@ class Probe:
 
         :raises AssertionError: after ``timeout`` [s].
         """
-        deadline = time.monotonic() + timeout
-        while True:
-            value = condition()
-            if value:
-                return value
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.02)
+        value = poll(condition, timeout, lambda: self.executor.spin_once(timeout_sec=0.02))
+        if value is None:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        return value
 
     def node_names(self) -> set[tuple[str, str]]:
         """(namespace, name) of every node in the graph."""

@@ -286,13 +286,12 @@ class CiA402Master:
                 f"master_node_id {master_node_id} must be in 1-127 and no drive's")
         # As joint_can's parameter table: a drive must not wait long for a dead master
         # (it holds its last torque meanwhile), nor trip on one late heartbeat.
-        if not 0 < master_heartbeat_period or not \
-                2 * master_heartbeat_period <= consumer_heartbeat_time \
-                <= cia402.MAX_CONSUMER_HEARTBEAT_TIME:
+        if not 0 < master_heartbeat_period or \
+                consumer_heartbeat_time > cia402.MAX_CONSUMER_HEARTBEAT_TIME:
             raise DriverInitializationError(
                 f"the drives' consumer heartbeat time ({consumer_heartbeat_time} s) must be at "
-                f"least twice the master's heartbeat period ({master_heartbeat_period} s) and "
-                f"at most {cia402.MAX_CONSUMER_HEARTBEAT_TIME} s")
+                f"most {cia402.MAX_CONSUMER_HEARTBEAT_TIME} s, the master's heartbeat "
+                f"period ({master_heartbeat_period} s) > 0")
         if abort_connection_option not in cia402.ABORT_REACTIONS:
             raise DriverInitializationError(
                 f"abort_connection_option {abort_connection_option} (0x6007) must be one of "
@@ -322,12 +321,12 @@ class CiA402Master:
             rpdo_timeout = min(2 * effective_cycle_timeout, 65.535)
         if not 0 <= rpdo_timeout <= 65.535:
             raise DriverInitializationError(f"rpdo_timeout {rpdo_timeout} s is not in 0-65.535 s")
-        if sync_producer and rpdo_timeout and rpdo_timeout <= effective_cycle_timeout:
-            # The drives' deadline must not expire before the master's own watchdog
-            # (cycle_timeout) has taken the torque off with its reason.
-            raise DriverInitializationError(
-                f"rpdo_timeout ({rpdo_timeout} s) must be longer than cycle_timeout "
-                f"({effective_cycle_timeout} s), or 0 (off)")
+        problem = cia402.watchdog_problem({
+            "consumer_heartbeat_time": consumer_heartbeat_time,
+            "master_heartbeat_period": master_heartbeat_period, "rpdo_timeout": rpdo_timeout,
+            "cycle_timeout": effective_cycle_timeout, "sync_producer": sync_producer})
+        if problem is not None:
+            raise DriverInitializationError(problem)
         self.watchdogs = DriveWatchdogs(master_node_id, consumer_heartbeat_time,
                                         abort_connection_option,
                                         rpdo_timeout if sync_producer else 0.0)

@@ -12,6 +12,7 @@ import math
 import struct
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -445,6 +446,36 @@ def permille_of(torque: np.ndarray, nm_per_permille: np.ndarray) -> np.ndarray:
     simulations that must give what it sends.
     """
     return np.clip(np.rint(torque / nm_per_permille), -32768, 32767)
+
+
+def watchdog_problem(values: Mapping[str, object]) -> str | None:
+    """Why a set of the master's watchdog values is refused, or None (pure): the rules
+    that ``joint_can``'s parameters and :class:`~exo_drivers.canopen_master.CiA402Master`
+    share, by ``joint_can`` parameter name. A rule whose values are not all given is
+    not checked.
+
+    - ``consumer_heartbeat_time`` >= 2 · ``master_heartbeat_period`` (one late
+      heartbeat is no lost master);
+    - ``master_node_id`` is none of ``node_ids``;
+    - a non-zero ``rpdo_timeout`` > ``command_timeout``, >= 3 · ``sync_period``,
+      and > ``cycle_timeout`` unless ``sync_producer`` is false (then it is not
+      written): the drives must not stop before the master's own watchdog has said why.
+    """
+    v: Mapping[str, Any] = values
+    if "consumer_heartbeat_time" in v and "master_heartbeat_period" in v and \
+            v["consumer_heartbeat_time"] < 2 * v["master_heartbeat_period"]:
+        return "consumer_heartbeat_time must be at least twice master_heartbeat_period"
+    if "master_node_id" in v and "node_ids" in v and v["master_node_id"] in v["node_ids"]:
+        return f"master_node_id {v['master_node_id']} is a drive's node id"
+    if v.get("rpdo_timeout"):
+        if "command_timeout" in v and v["rpdo_timeout"] <= v["command_timeout"]:
+            return "rpdo_timeout must be longer than command_timeout (or 0: off)"
+        if "sync_period" in v and v["rpdo_timeout"] < 3 * v["sync_period"]:
+            return "rpdo_timeout must be at least 3 sync periods (or 0: off)"
+        if "cycle_timeout" in v and v.get("sync_producer", True) and \
+                v["rpdo_timeout"] <= v["cycle_timeout"]:
+            return "rpdo_timeout must be longer than cycle_timeout (or 0: off)"
+    return None
 
 
 class FeedbackDecoder:

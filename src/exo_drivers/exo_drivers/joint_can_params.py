@@ -13,7 +13,7 @@ from typing import Any
 from exo_core.names import JOINT_NAMES, N_JOINTS
 from exo_core.params import Param, Rule, Table, check_values
 
-from .cia402 import MAX_CONSUMER_HEARTBEAT_TIME
+from .cia402 import MAX_CONSUMER_HEARTBEAT_TIME, watchdog_problem
 from .errors import DriverInitializationError
 
 
@@ -136,21 +136,7 @@ def validate_parameters(values: dict[str, Any]) -> str | None:
     if "heartbeat_timeout" in v and "heartbeat_period" in v and \
             v["heartbeat_timeout"] <= v["heartbeat_period"]:
         return "heartbeat_timeout must be longer than heartbeat_period"
-    if "consumer_heartbeat_time" in v and "master_heartbeat_period" in v and \
-            v["consumer_heartbeat_time"] < 2 * v["master_heartbeat_period"]:
-        return "consumer_heartbeat_time must be at least twice master_heartbeat_period"
-    if "master_node_id" in v and "node_ids" in v and v["master_node_id"] in v["node_ids"]:
-        return f"master_node_id {v['master_node_id']} is a drive's node id"
-    if v.get("rpdo_timeout"):
-        if "command_timeout" in v and v["rpdo_timeout"] <= v["command_timeout"]:
-            return "rpdo_timeout must be longer than command_timeout (or 0: off)"
-        if "sync_period" in v and v["rpdo_timeout"] < 3 * v["sync_period"]:
-            return "rpdo_timeout must be at least 3 sync periods (or 0: off)"
-        if "cycle_timeout" in v and v.get("sync_producer", True) and \
-                v["rpdo_timeout"] <= v["cycle_timeout"]:
-            # The drives would stop before the master's own watchdog has said why.
-            return "rpdo_timeout must be longer than cycle_timeout (or 0: off)"
-    return None
+    return watchdog_problem(v)  # the master's constructor checks the same
 
 #: Parameters of :func:`validate_parameters`'s cross-checks (a change of one is checked
 #: against the current values of the others).

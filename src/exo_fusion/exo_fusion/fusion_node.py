@@ -106,6 +106,10 @@ class FusionNode(Node):
         self._started_at = time.monotonic()
         #: The subscriptions of the control path, by topic (none when composed).
         self.input_subscriptions: dict[str, Any] = {}
+        #: Each sensor's wrench topic (built once: the callbacks run at 1 kHz).
+        self._wrench_topic = {s: topics.wrench(s) for s in SENSORS}
+        #: Each sensor's subscription handle, for the drain before a cycle.
+        self._wrench_handles: dict[str, Any] = {}
         #: Messages per input topic; the configured sensors' and joint_states count.
         self.inputs = InputWatch()
         self._configure_inputs(config.sensors)
@@ -114,6 +118,8 @@ class FusionNode(Node):
                 self.input_subscriptions[topics.wrench(sensor)] = self.create_subscription(
                     WrenchStamped, topics.wrench(sensor),
                     lambda msg, s=sensor: self._on_wrench(s, msg), qos(topics.SENSOR_DATA))
+                self._wrench_handles[sensor] = self.input_subscriptions[
+                    self._wrench_topic[sensor]].handle
             self.input_subscriptions[topics.JOINT_STATES] = self.create_subscription(
                 JointState, topics.JOINT_STATES, self._on_joint_state, qos(topics.SENSOR_DATA))
         self._out_pub = self.create_publisher(JointState, topics.FUSED_TORQUES,
@@ -199,13 +205,13 @@ class FusionNode(Node):
 
     # --- inputs -------------------------------------------------------------
     def _configure_inputs(self, sensors: Sequence[str]) -> None:
-        self.inputs.configure([topics.JOINT_STATES, *(topics.wrench(s) for s in sensors)])
+        self.inputs.configure([topics.JOINT_STATES, *(self._wrench_topic[s] for s in sensors)])
 
     def _on_wrench(self, sensor: str, msg: WrenchStamped) -> None:
-        if self.inputs.heard(topics.wrench(sensor), time.monotonic()):
+        if self.inputs.heard(self._wrench_topic[sensor], time.monotonic()):
             self._diagnostics()  # every input heard: say so now, not a period later
         if msg.header.frame_id != self.arm.frame_names[sensor]:
-            self._reject("frame_id", f"{topics.wrench(sensor)} has frame_id "
+            self._reject("frame_id", f"{self._wrench_topic[sensor]} has frame_id "
                          f"{msg.header.frame_id!r}, expected {self.arm.frame_names[sensor]!r}")
             return
         f, t = msg.wrench.force, msg.wrench.torque
@@ -218,7 +224,7 @@ class FusionNode(Node):
         the composed cycle). The health watch sees every sample (a NaN makes the sensor
         faulty)."""
         if not np.all(np.isfinite(wrench)):
-            self._reject("not_finite", f"{topics.wrench(sensor)} is not finite")
+            self._reject("not_finite", f"{self._wrench_topic[sensor]} is not finite")
         self.stage.sample(sensor, stamp, wrench)
 
     @property
@@ -264,9 +270,9 @@ class FusionNode(Node):
         (on a loaded machine, two at once: the safe state). As the composed cycle
         drains the sockets before the fusion, this takes them first.
         """
+        handles = self._wrench_handles
         for sensor in self.config.sensors:
-            handle = self.input_subscriptions[topics.wrench(sensor)].handle
-            while (taken := handle.take_message(WrenchStamped, False)) is not None:
+            while (taken := handles[sensor].take_message(WrenchStamped, False)) is not None:
                 self._on_wrench(sensor, taken[0])
 
     def publish_cycle(self, stamp: Any) -> None:
