@@ -102,7 +102,9 @@ def test_velocity_is_derived_from_changing_positions_on_the_default_layout():
         with master:
             for nid, ramp in ramps.items():
                 by_id[nid].state_source = ramp
-            assert wait_for(lambda: min(r.calls for r in ramps.values()) > 150, timeout=30)
+            # Drive 7's stalls make a cycle span 1.7 SYNCs on average: 400 SYNCs give
+            # about 230 cycles.
+            assert wait_for(lambda: min(r.calls for r in ramps.values()) > 400, timeout=30)
     finally:
         for e in emulators:
             e.close()
@@ -403,3 +405,36 @@ def test_the_mode_display_may_follow_the_mode_a_few_reads_late():
         master.close()
         for e in emulators:
             e.close()
+
+
+def test_missed_cycles_are_counted_per_drive_and_stop_the_arm_past_the_budget(arm):
+    """Drive 5 loses the TPDO1 of every 10th SYNC (its heartbeat and the other
+    cycles go on): counted for drive 5 only, exactly, then the budget (5 of the
+    last 200 cycles) takes the torque off with a Quick Stop; a reset is refused
+    until the window has passed."""
+    master, by_id, faults = arm
+    master.set_missed_cycle_budget(200, 5)
+    assert master.sync_counted == "sent"  # virtual: no echo, counted as the master sends
+    assert wait_for(lambda: all(n > 50 for n in master.syncs.values()))
+    assert master.missed_cycles == {nid: 0 for nid in NODE_IDS}
+    by_id[5].tpdo_loss_every = 10
+    assert wait_for(lambda: master.fault is not None)
+    assert "drive 5 missed" in master.fault and "of the last 200 cycles" in master.fault
+    # Every drive, also those whose report of this cycle came after the stop (their
+    # walk-down must not replace the Quick Stop before the SYNC applies it).
+    assert wait_for(lambda: all(by_id[n].state == State.QUICK_STOP_ACTIVE for n in NODE_IDS))
+    with pytest.raises(DriverOperationError, match="drive 5 missed"):
+        master.reset()
+    by_id[5].tpdo_loss_every = 0
+    # Every lost frame counted (once the next block of frames confirms it), no other.
+    assert wait_for(lambda: master.missed_cycles[5] == by_id[5].tpdos_lost)
+    assert all(master.missed_cycles[n] == 0 for n in NODE_IDS if n != 5)
+    assert wait_for(lambda: not master.stop_causes(), timeout=10)
+    master.reset()
+    assert wait_for(lambda: master.command(np.ones(7)) and by_id[5].applied_torque == 10)
+
+
+def test_a_missed_cycle_budget_that_can_never_be_exceeded_is_refused():
+    with pytest.raises(DriverInitializationError, match="missed_cycle_budget"):
+        CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(unique_buses()), interface="virtual",
+                     missed_cycle_window=100, missed_cycle_budget=100)

@@ -204,6 +204,36 @@ def test_bad_parameter_values_are_refused_and_the_old_kept(h):
     assert h.node.master.command_timeout == 0.02
 
 
+def test_missed_cycles_in_diagnostics_and_the_budget_is_a_live_parameter(h):
+    """Drive 2 loses every 4th TPDO1: past the budget (20 of 1000 cycles) the arm
+    stops, the diagnostics count drive 2's missed cycles and no other's; a budget
+    that can never be exceeded is refused, another one is taken in."""
+    assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+    h.drives[2].tpdo_loss_every = 4
+    assert h.wait(lambda: h.node.master.fault is not None, timeout=10)
+    assert "drive 2 missed" in h.node.master.fault
+
+    def counts() -> dict[str, int] | None:
+        per_drive = {s.name.rsplit(": ", 1)[1]: {kv.key: kv.value for kv in s.values}
+                     for s in h.diagnostics[-8:] if not s.name.endswith(": arm")}
+        if len(per_drive) < 7 or "missed_cycles" not in per_drive[JOINT_NAMES[1]]:
+            return None
+        return {n: int(v["missed_cycles"]) for n, v in per_drive.items()}
+
+    assert h.wait(lambda: (c := counts()) is not None and c[JOINT_NAMES[1]] > 20, timeout=20)
+    assert all(v == 0 for n, v in counts().items() if n != JOINT_NAMES[1])
+    arm = arm_status(h)
+    values = {kv.key: kv.value for kv in arm.values}
+    assert arm.level == DiagnosticStatus.ERROR and "drive 2 missed" in arm.message
+    assert values["missed_cycle_budget"] == "20 of 1000" and values["syncs_counted"] == "sent"
+    result = h.node.set_parameters([Parameter("missed_cycle_budget", value=1000)])[0]
+    assert not result.successful and "below missed_cycle_window" in result.reason
+    assert h.node.get_parameter("missed_cycle_budget").value == 20
+    assert h.node.set_parameters([Parameter("missed_cycle_window", value=5000),
+                                  Parameter("missed_cycle_budget", value=1000)])[0].successful
+    assert (h.node.master.missed_cycle_window, h.node.master.missed_cycle_budget) == (5000, 1000)
+
+
 @pytest.mark.parametrize("values, message", [
     ({"buses": ["can0"]}, "channel=id"), ({"direction": [1] * 6 + [0]}, "+1 or -1"),
     ({"node_ids": [1, 2, 3]}, "7 values"), ({"joint_names": ["a"] * 7}, "distinct"),
@@ -216,6 +246,7 @@ def test_bad_parameter_values_are_refused_and_the_old_kept(h):
     ({"consumer_heartbeat_time": 2.5}, "must be <= 2"),  # a person is strapped in
     ({"rpdo_timeout": 0.1, "cycle_timeout": 0.1}, "longer than cycle_timeout"),
     ({"rpdo_timeout": 0.5, "cycle_timeout": 1.0, "sync_producer": True}, "longer than cycle"),
+    ({"missed_cycle_window": 100, "missed_cycle_budget": 100}, "below missed_cycle_window"),
 ])
 def test_parameter_validation_is_a_pure_function(values: dict[str, Any], message: str):
     assert message in validate_parameters(values)

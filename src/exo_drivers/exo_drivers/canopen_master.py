@@ -15,8 +15,10 @@ counts go through a :class:`cia402.FeedbackDecoder` (velocity = backward
 difference of the positions over the SYNC period) and ``on_cycle`` gets the
 joint states. Commands go out as RPDOs at once; a command older
 than ``command_timeout`` is never applied (zero torque is sent instead).
-EMCY, a lost heartbeat, a drive in Fault or a missing cycle take the torque
-off the whole arm until :meth:`CiA402Master.reset`. The master's own heartbeat,
+EMCY, a lost heartbeat, a drive in Fault, a missing cycle or a drive that
+missed more cycles than its budget (:mod:`.missed_cycles`, per drive, counted
+against the SYNCs of its bus) take the torque off the whole arm until
+:meth:`CiA402Master.reset`. The master's own heartbeat,
 which every drive watches (0x1016), goes out only while cycles complete
 (:meth:`CiA402Master.heartbeat_gate`): a stuck control path stops the drives.
 """
@@ -40,6 +42,7 @@ from . import cia402
 from .cia402 import JointScaling, PdoLayout, State
 from .eds import default_eds_path
 from .errors import DecodeError, DriverInitializationError, DriverOperationError
+from .missed_cycles import MissedCycles
 
 logger = logging.getLogger(__name__)
 
@@ -53,6 +56,16 @@ MODE_DISPLAY_WAIT = 0.1
 MODE_DISPLAY_POLL = 0.02
 #: Interfaces without a wire (in-process): bus load is reported, not enforced.
 WIRELESS_INTERFACES = frozenset({"virtual"})
+#: Interfaces on which the master's own SYNC comes back in its frame stream, in bus
+#: order, so it counts them there as another node's: SocketCAN's SYNC producer is the
+#: kernel's (BCM), looped back to the master's raw socket (the bus options that make
+#: it so). (A virtual bus's receive_own_messages would echo every frame the master
+#: sends, RPDOs included: measured, that put the master's receive threads seconds
+#: behind under the tests' load; there the SYNCs are counted as sent.)
+ECHOING_INTERFACES: Mapping[str, Mapping[str, object]] = {"socketcan": {}}
+#: Complete cycles after which a bus with no SYNC counted is reported (no missed-cycle
+#: count on it: e.g. SocketCAN's loopback switched off).
+SYNC_SILENCE_CYCLES = 100
 
 
 @dataclass(frozen=True)
@@ -263,6 +276,9 @@ class CiA402Master:
     :param abort_connection_option: each drive's 0x6007 (3: quick stop).
     :param rpdo_timeout: each drive's RPDO1 deadline (0x1400 sub 5) [s]; 0 off;
         None: twice ``cycle_timeout``. Not written (0) without ``sync_producer``.
+    :param missed_cycle_window: the budget's window [SYNC periods].
+    :param missed_cycle_budget: cycles one drive may miss within the window; one
+        more takes the torque off (Quick Stop). Below the window.
     :raises DriverInitializationError: for an inconsistent configuration.
     """
 
@@ -278,7 +294,8 @@ class CiA402Master:
                  sync_producer: bool = True, master_node_id: int = 127,
                  master_heartbeat_period: float = 0.025, consumer_heartbeat_time: float = 0.15,
                  abort_connection_option: int = cia402.ABORT_QUICK_STOP,
-                 rpdo_timeout: float | None = None) -> None:
+                 rpdo_timeout: float | None = None, missed_cycle_window: int = 1000,
+                 missed_cycle_budget: int = 20) -> None:
         if len(node_ids) != len(scalings):
             raise DriverInitializationError("one scaling per joint is needed")
         if not 1 <= master_node_id <= 127 or master_node_id in node_ids:
@@ -327,6 +344,12 @@ class CiA402Master:
             "cycle_timeout": effective_cycle_timeout, "sync_producer": sync_producer})
         if problem is not None:
             raise DriverInitializationError(problem)
+        if not 0 <= missed_cycle_budget < missed_cycle_window:
+            raise DriverInitializationError(
+                f"missed_cycle_budget ({missed_cycle_budget}) must be at least 0 and below "
+                f"missed_cycle_window ({missed_cycle_window}), or it can never be exceeded")
+        self.missed_cycle_window = int(missed_cycle_window)
+        self.missed_cycle_budget = int(missed_cycle_budget)
         self.watchdogs = DriveWatchdogs(master_node_id, consumer_heartbeat_time,
                                         abort_connection_option,
                                         rpdo_timeout if sync_producer else 0.0)
@@ -382,6 +405,7 @@ class CiA402Master:
         # predate the torque-off, so they are not walked up (nor count as up)
         # until they have dropped, whatever reset() does meanwhile.
         self._disabling = [False] * n
+        self._stop_word = cia402.CW_DISABLE_OPERATION  # the last torque-off's controlword
         self._tx_lock = threading.RLock()  # decisions + RPDO sends
         self.cycles = 0
         self.stale_commands = 0
@@ -402,6 +426,14 @@ class CiA402Master:
         #: Why the heartbeat is withheld now (None: it is sent), see heartbeat_gate().
         self.heartbeat_withheld: str | None = None
         self._cycles_at_open = 0
+        # Missed cycles (.missed_cycles), per bus, rebuilt at each open(): each joint's
+        # bus counter and its slot there; "bus": SYNCs counted in the frame stream,
+        # "sent": as the master's SYNC task sends them.
+        self._cycle_counters: dict[str, MissedCycles] = {}
+        self._cycle_slot: list[tuple[MissedCycles, int] | None] = [None] * n
+        self.sync_counted: str = "bus"
+        self._sync_tasks: list[can.broadcastmanager.CyclicSendTaskABC] = []
+        self._sync_silence_reported: set[str] = set()
 
     # --- lifecycle ------------------------------------------------------------
     def __enter__(self) -> CiA402Master:
@@ -427,8 +459,11 @@ class CiA402Master:
             for bus in self.buses:
                 net = canopen.Network()
                 net.listeners = [_CanopenFrames(net, self)]
+                options = dict(self.bus_options)
+                if self.sync_producer:
+                    options.update(ECHOING_INTERFACES.get(self.interface, {}))
                 net.connect(interface=self.interface, channel=bus.channel, bitrate=self.bitrate,
-                            **self.bus_options)
+                            **options)
                 self._networks[bus.channel] = net
             self._start_heartbeat()
             for bus in self.buses:
@@ -456,6 +491,7 @@ class CiA402Master:
                 net.subscribe(cia402.tpdo_cob(2, nid), self._on_tpdo2)  # unmapped: strays
                 net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
                 net.subscribe(cia402.heartbeat_cob(nid), self._on_heartbeat)
+            self._start_cycle_counts()
             self._start_io_thread()
             self._nmt_state = cia402.NMT_STATE_OPERATIONAL
             # A drive's consumer heartbeat starts watching at the first heartbeat after
@@ -465,14 +501,117 @@ class CiA402Master:
             self.enabled = True
             for net in self._networks.values():
                 net.nmt.send_command(0x01)  # start remote nodes (broadcast)
-                if self.sync_producer:
-                    net.sync.start(self.sync_period)
+            if self.sync_producer:
+                self._start_sync()
         except DriverInitializationError:
             self.close()
             raise
         except (SdoError, canopen.nmt.NmtError, can.CanError, OSError, ValueError) as exc:
             self.close()
             raise DriverInitializationError(f"CANopen start-up failed: {exc}") from exc
+
+    def _start_cycle_counts(self) -> None:
+        """A fresh missed-cycle count per bus; its SYNCs counted in the bus's frame
+        stream (another node's SYNC; on SocketCAN the kernel's echo of the master's
+        own), unless the master sends the SYNC on an interface that does not echo it:
+        then as its SYNC task sends them (:meth:`_start_sync`)."""
+        self.sync_counted = "sent" if self.sync_producer and \
+            self.interface not in ECHOING_INTERFACES else "bus"
+        self._cycle_counters = {}
+        self._sync_silence_reported = set()
+        for bus in self.buses:
+            counter = MissedCycles(len(bus.node_ids), self.missed_cycle_window,
+                                   self.missed_cycle_budget)
+            self._cycle_counters[bus.channel] = counter
+            for slot, nid in enumerate(bus.node_ids):
+                self._cycle_slot[self._joint_of[nid]] = (counter, slot)
+            if self.sync_counted == "bus":
+                self._networks[bus.channel].subscribe(
+                    cia402.SYNC_COB, lambda can_id, data, ts, c=counter: c.sync())
+
+    def _start_sync(self) -> None:
+        """The SYNC producer (COB-ID 0x080, no data) on every bus: canopen's (on
+        SocketCAN the kernel's, BCM: steady), echoed into this master's frame stream on
+        :data:`ECHOING_INTERFACES`; elsewhere python-can's cyclic task, which counts
+        each SYNC just before it goes out. Those counts are ahead of the frame stream by
+        as far as the receive thread is behind: :mod:`.missed_cycles` tolerates that
+        for fewer than ``CONFIRM_ARRIVALS`` cycles in a row."""
+        for channel, net in self._networks.items():
+            if self.sync_counted == "bus":
+                net.sync.start(self.sync_period)
+                continue
+            counter = self._cycle_counters[channel]
+            msg = can.Message(arbitration_id=cia402.SYNC_COB, data=b"", is_extended_id=False)
+            self._sync_tasks.append(net.bus.send_periodic(
+                msg, self.sync_period, modifier_callback=lambda m, c=counter: c.sync()))
+
+    def _stop_sync(self) -> None:
+        if not self.sync_producer:
+            return
+        for task in self._sync_tasks:
+            try:
+                task.stop()
+            except (can.CanError, OSError):  # closing: the bus may already be gone
+                pass
+        self._sync_tasks.clear()
+        for net in self._networks.values():
+            try:
+                net.sync.stop()
+            except (can.CanError, OSError, AttributeError):
+                pass
+
+    # --- missed cycles --------------------------------------------------------
+    @property
+    def missed_cycles(self) -> dict[int, int]:
+        """Cycles each drive (node id) missed since :meth:`open`."""
+        out = {}
+        for j, nid in enumerate(self.node_ids):
+            cs = self._cycle_slot[j]
+            out[nid] = cs[0].missed[cs[1]] if cs is not None else 0
+        return out
+
+    def missed_in_window(self) -> dict[int, int]:
+        """Cycles each drive (node id) missed within the last ``missed_cycle_window``
+        SYNCs of its bus."""
+        out = {}
+        for j, nid in enumerate(self.node_ids):
+            cs = self._cycle_slot[j]
+            out[nid] = cs[0].in_window(cs[1]) if cs is not None else 0
+        return out
+
+    @property
+    def syncs(self) -> dict[str, int]:
+        """SYNCs counted on each bus (channel) since :meth:`open`."""
+        return {channel: c.syncs for channel, c in self._cycle_counters.items()}
+
+    def set_missed_cycle_budget(self, window: int, budget: int) -> None:
+        """A new window [SYNC periods] and budget [cycles]; the counts stay.
+
+        :raises DriverInitializationError: unless 0 <= budget < window.
+        """
+        if not 0 <= budget < window:
+            raise DriverInitializationError(
+                f"missed_cycle_budget ({budget}) must be at least 0 and below "
+                f"missed_cycle_window ({window})")
+        self.missed_cycle_window, self.missed_cycle_budget = int(window), int(budget)
+        for counter in self._cycle_counters.values():
+            counter.set_budget(window, budget)
+
+    def _missed_cause(self, j: int, with_pending: bool = False) -> str | None:
+        """Why drive j is over its missed-cycle budget, or None. ``with_pending``: the
+        cycles it has not answered yet count too (a reset waits for them to be
+        confirmed, e.g. after a silence, and for the window to pass)."""
+        cs = self._cycle_slot[j]
+        if cs is None:
+            return None
+        counter, slot = cs
+        missed = counter.in_window(slot)
+        pending = counter.pending(slot) if with_pending else 0
+        if missed + pending <= counter.budget:
+            return None
+        unanswered = f" and {pending} unanswered" if pending else ""
+        return (f"drive {self.node_ids[j]} missed {missed}{unanswered} of the last "
+                f"{counter.window} cycles (missed_cycle_budget {counter.budget})")
 
     def _configure(self, net: canopen.Network, nid: int) -> None:
         node = canopen.RemoteNode(nid, self.eds)
@@ -665,10 +804,9 @@ class CiA402Master:
                     self._send(nid, cia402.CW_SHUTDOWN, 0)
             except (can.CanError, OSError):  # closing: the bus may already be gone
                 pass
+        self._stop_sync()
         for net in self._networks.values():
             try:
-                if self.sync_producer:
-                    net.sync.stop()
                 net.nmt.send_command(0x80)
             except (can.CanError, OSError):
                 pass
@@ -751,6 +889,7 @@ class CiA402Master:
             if self.fault is not None:
                 return
             self.fault = reason
+            self._stop_word = word
             self._operational = False
             for j, nid in enumerate(self.node_ids):
                 self._disabling[j] = True
@@ -763,7 +902,8 @@ class CiA402Master:
         """What would take the torque off again at once: a drive whose heartbeat is
         older than ``heartbeat_timeout``, a drive silent (no TPDO1) for
         ``cycle_timeout``, the receive path stopped, the master's own heartbeat not
-        going out (:meth:`heartbeat_problem`: the drives would stop by themselves).
+        going out (:meth:`heartbeat_problem`: the drives would stop by themselves), a
+        drive over its missed-cycle budget within the window.
         Empty: a reset may go. (A drive in
         Fault is no cause: the reset is its fault reset; one that does not clear
         within :data:`RESET_GRACE` latches again, with its state in the reason.)"""
@@ -780,6 +920,10 @@ class CiA402Master:
                               f"{now - st.last_heartbeat:.3f} s")
             if self.cycles and now - st.last_tpdo > self.cycle_timeout:
                 causes.append(f"drive {nid} silent (no TPDO1) for {now - st.last_tpdo:.3f} s")
+        for j in range(len(self.node_ids)):
+            missed = self._missed_cause(j, with_pending=True)
+            if missed is not None:
+                causes.append(missed + ": wait until the window has passed")
         return causes
 
     def reset(self, force: bool = False) -> None:
@@ -812,6 +956,13 @@ class CiA402Master:
                        if not self._last_reported >> j & 1]
             self.torque_off(f"no complete cycle for {silence:.3f} s (missing TPDOs of "
                             f"drives {missing or 'unknown'})", quick_stop=True)
+        if self.cycles - self._cycles_at_open > SYNC_SILENCE_CYCLES:
+            for channel, counter in self._cycle_counters.items():
+                if not counter.syncs and channel not in self._sync_silence_reported:
+                    self._sync_silence_reported.add(channel)
+                    logger.warning("bus %s: no SYNC in its frame stream after %d cycles: its "
+                                   "drives' missed cycles are not counted (SocketCAN's "
+                                   "loopback switched off?)", channel, self.cycles)
         for nid, st in self.status.items():
             if now - st.last_heartbeat > self.heartbeat_timeout:
                 self.torque_off(f"heartbeat of drive {nid} lost "
@@ -837,6 +988,11 @@ class CiA402Master:
         st = self.status[nid]
         st.state = state
         st.last_tpdo = time.monotonic()
+        cs = self._cycle_slot[j]
+        if cs is not None and cs[0].tpdo(cs[1]) and self.fault is None and self.enabled:
+            missed = self._missed_cause(j)
+            if missed is not None:  # a link that loses frames: stop before it goes silent
+                self.torque_off(missed, quick_stop=True)
         if state != State.OPERATION_ENABLED and self._operational and self.enabled \
                 and self.fault is None:
             # Once the arm is up, a drive leaves Operation Enabled only on a fault, a
@@ -851,7 +1007,13 @@ class CiA402Master:
                 self._disabling[j] = False
             enable = self.enabled and self.fault is None and not self._disabling[j]
             if state != State.OPERATION_ENABLED or not enable:
-                word_out = cia402.next_controlword(state, enable, self._controlword[j])
+                if state == State.OPERATION_ENABLED and self.fault is not None:
+                    # Its report predates the torque-off, whose word (a Quick Stop may
+                    # be) goes out again: the walk-down must not replace it before the
+                    # SYNC that applies it.
+                    word_out = self._stop_word
+                else:
+                    word_out = cia402.next_controlword(state, enable, self._controlword[j])
                 self._controlword[j] = word_out
                 self._send(nid, word_out, 0)
             else:

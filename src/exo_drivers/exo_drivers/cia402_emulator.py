@@ -159,6 +159,10 @@ class EmulatedDrive:
         self.syncs = 0
         self.rpdos = 0  # RPDOs of the right length received
         self.muted = False  # a drive that stops sending TPDOs (e.g. cable loss)
+        #: n > 0: the TPDOs of every n-th SYNC are not sent (a failing transceiver or
+        #: cable: missed cycles, not a silence); 0: none lost.
+        self.tpdo_loss_every = 0
+        self.tpdos_lost = 0
         self._layout_dirty = True
         self.on_state_change: StateHook | None = on_state_change
         self.events: list[StateEvent] = [
@@ -411,6 +415,9 @@ class EmulatedDrive:
         if self.torque_sink is not None:
             self.torque_sink(applied)
         if self.muted:
+            return
+        if self.tpdo_loss_every and self.syncs % self.tpdo_loss_every == 0:
+            self.tpdos_lost += 1
             return
         status = cia402.statusword_of(self.state)
         values = {cia402.STATUSWORD: status, cia402.POSITION_ACTUAL: self.position,

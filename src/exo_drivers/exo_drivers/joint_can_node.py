@@ -86,7 +86,8 @@ class JointCanNode(Node):
             master_heartbeat_period=p["master_heartbeat_period"],
             consumer_heartbeat_time=p["consumer_heartbeat_time"],
             abort_connection_option=int(p["abort_connection_option"]),
-            rpdo_timeout=p["rpdo_timeout"])
+            rpdo_timeout=p["rpdo_timeout"], missed_cycle_window=int(p["missed_cycle_window"]),
+            missed_cycle_budget=int(p["missed_cycle_budget"]))
         if not self.master.watchdogs.rpdo_timeout:
             # Then nothing on the drives catches a hung CAN receive thread but the
             # master's heartbeat stopping with the cycles (consumer_heartbeat_time).
@@ -142,6 +143,10 @@ class JointCanNode(Node):
             if "cycle_timeout" in values:
                 self.master.cycle_timeout = max(values["cycle_timeout"],
                                                 2 * self.master.sync_period)
+            if "missed_cycle_window" in values or "missed_cycle_budget" in values:
+                window = values.get("missed_cycle_window", current["missed_cycle_window"])
+                budget = values.get("missed_cycle_budget", current["missed_cycle_budget"])
+                self.master.set_missed_cycle_budget(int(window), int(budget))
             if "torque_limit" in values:
                 self.stage.set_torque_limit(values["torque_limit"])
         return parameter_result(None)
@@ -239,6 +244,13 @@ class JointCanNode(Node):
                                      f"{m.watchdogs.rpdo_timeout:g} s")]
         arm.values += [KeyValue(key=f"bus_load/{c}", value=f"{v:.3f}")
                        for c, v in m.bus_loads.items()]
+        # Each cycle numbered by its bus's SYNCs ("bus": counted in the frame stream,
+        # "sent": as the master sends them).
+        arm.values += [KeyValue(key=f"syncs/{c}", value=str(v)) for c, v in m.syncs.items()]
+        arm.values += [KeyValue(key="syncs_counted", value=m.sync_counted),
+                       KeyValue(key="missed_cycle_budget",
+                                value=f"{m.missed_cycle_budget} of {m.missed_cycle_window}")]
+        missed, in_window = m.missed_cycles, m.missed_in_window()
         array.status.append(arm)
         for j, nid in enumerate(m.node_ids):
             st = m.status[nid]
@@ -250,7 +262,9 @@ class JointCanNode(Node):
                 else DiagnosticStatus.WARN)
             s.message = st.state.value
             s.values = [KeyValue(key="emcy", value=", ".join(f"0x{c:04X}" for c, _ in st.emcy)),
-                        KeyValue(key="nmt_state", value=str(st.nmt_state))]
+                        KeyValue(key="nmt_state", value=str(st.nmt_state)),
+                        KeyValue(key="missed_cycles", value=str(missed[nid])),
+                        KeyValue(key="missed_cycles_in_window", value=str(in_window[nid]))]
             array.status.append(s)
         self._diag_pub.publish(array)
 

@@ -98,6 +98,15 @@ PARAMETERS: Table = {
                              "(zero torque instead).", bounds=(0.0005, 1.0)),
     "cycle_timeout": Param(0.1, "No complete cycle (every drive's TPDOs) for this long [s] "
                            "takes the arm's torque off.", bounds=(0.002, 5.0)),
+    "missed_cycle_window": Param(1000, "Window of the missed-cycle budget [SYNC periods]: "
+                                 "each cycle is numbered by the SYNCs of its bus, and a drive's "
+                                 "TPDO1 that never came is a missed cycle (late ones are not).",
+                                 bounds=(10, 1_000_000)),
+    "missed_cycle_budget": Param(20, "Cycles one drive may miss within missed_cycle_window; "
+                                 "one more takes the arm's torque off (CiA 402 Quick Stop): a "
+                                 "link that loses frames, before it goes silent. Below the "
+                                 "window. Counted per drive in diagnostics.",
+                                 bounds=(0, 999_999)),
     "counts_per_rad": Param([16384 / (2 * math.pi)] * N_JOINTS, "Encoder counts per motor radian.",
                             read_only=True, length=N_JOINTS, bounds=(1e-3, 1e9)),
     "rated_torque": Param([1.0] * N_JOINTS, "Motor rated torque [N·m] (must match object 0x6076).",
@@ -127,7 +136,7 @@ def validate_parameters(values: dict[str, Any]) -> str | None:
     ``consumer_heartbeat_time`` >= 2 · ``master_heartbeat_period``, ``master_node_id``
     no drive's, a non-zero ``rpdo_timeout`` > ``command_timeout`` and >= 3 ·
     ``sync_period``, and > ``cycle_timeout`` unless ``sync_producer`` is false (then
-    it is not written).
+    it is not written), ``missed_cycle_budget`` < ``missed_cycle_window``.
     """
     problem = check_values(PARAMETERS, values)
     if problem is not None:
@@ -136,10 +145,15 @@ def validate_parameters(values: dict[str, Any]) -> str | None:
     if "heartbeat_timeout" in v and "heartbeat_period" in v and \
             v["heartbeat_timeout"] <= v["heartbeat_period"]:
         return "heartbeat_timeout must be longer than heartbeat_period"
+    if "missed_cycle_budget" in v and "missed_cycle_window" in v and \
+            v["missed_cycle_budget"] >= v["missed_cycle_window"]:
+        return (f"missed_cycle_budget ({v['missed_cycle_budget']}) must be below "
+                f"missed_cycle_window ({v['missed_cycle_window']}), or it can never be exceeded")
     return watchdog_problem(v)  # the master's constructor checks the same
 
 #: Parameters of :func:`validate_parameters`'s cross-checks (a change of one is checked
 #: against the current values of the others).
 CROSS_CHECKED = ("heartbeat_period", "heartbeat_timeout", "consumer_heartbeat_time",
                  "master_heartbeat_period", "master_node_id", "node_ids", "rpdo_timeout",
-                 "command_timeout", "sync_period", "cycle_timeout", "sync_producer")
+                 "command_timeout", "sync_period", "cycle_timeout", "sync_producer",
+                 "missed_cycle_window", "missed_cycle_budget")
