@@ -225,7 +225,7 @@ def test_missed_cycles_in_diagnostics_and_the_budget_is_a_live_parameter(h):
     arm = arm_status(h)
     values = {kv.key: kv.value for kv in arm.values}
     assert arm.level == DiagnosticStatus.ERROR and "drive 2 missed" in arm.message
-    assert values["missed_cycle_budget"] == "20 of 1000" and values["syncs_counted"] == "sent"
+    assert values["missed_cycle_budget"] == "20 of 1000" and values["syncs_counted"] == "bus"
     result = h.node.set_parameters([Parameter("missed_cycle_budget", value=1000)])[0]
     assert not result.successful and "below missed_cycle_window" in result.reason
     assert h.node.get_parameter("missed_cycle_budget").value == 20

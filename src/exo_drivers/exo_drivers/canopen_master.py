@@ -56,13 +56,13 @@ MODE_DISPLAY_WAIT = 0.1
 MODE_DISPLAY_POLL = 0.02
 #: Interfaces without a wire (in-process): bus load is reported, not enforced.
 WIRELESS_INTERFACES = frozenset({"virtual"})
-#: Interfaces on which the master's own SYNC comes back in its frame stream, in bus
-#: order, so it counts them there as another node's: SocketCAN's SYNC producer is the
-#: kernel's (BCM), looped back to the master's raw socket (the bus options that make
-#: it so). (A virtual bus's receive_own_messages would echo every frame the master
-#: sends, RPDOs included: measured, that put the master's receive threads seconds
-#: behind under the tests' load; there the SYNCs are counted as sent.)
-ECHOING_INTERFACES: Mapping[str, Mapping[str, object]] = {"socketcan": {}}
+#: Interfaces on which the master's own SYNC comes into its frame stream, in bus
+#: order, so that it counts them there as another node's: SocketCAN's SYNC producer is
+#: the kernel's (BCM), looped back to the master's raw socket; on a virtual bus the
+#: SYNC task puts each SYNC into the master's own queue just before it sends it to the
+#: others. (Not receive_own_messages: it echoes every frame, the RPDOs too, and put
+#: the master seconds behind under the tests' load.)
+ECHOING_INTERFACES = frozenset({"socketcan", "virtual"})
 #: Complete cycles after which a bus with no SYNC counted is reported (no missed-cycle
 #: count on it: e.g. SocketCAN's loopback switched off).
 SYNC_SILENCE_CYCLES = 100
@@ -154,8 +154,8 @@ def configure_drive(node: canopen.RemoteNode, sync_period: float,
     to :data:`MODE_DISPLAY_WAIT`.
 
     canopen subscribes the node's PDO maps to their COB-IDs when they are saved; the
-    master decodes the TPDOs itself, so those listeners (a lock and a notify per
-    frame on the 1 kHz path) are removed again.
+    master decodes the TPDOs itself and only sends the RPDOs, so those listeners (a
+    lock and a notify per frame on the 1 kHz path) are removed again.
 
     :raises SdoError: when the drive refuses a write or a read.
     :raises DriverInitializationError: when a value reads back other than written
@@ -179,7 +179,10 @@ def configure_drive(node: canopen.RemoteNode, sync_period: float,
     node.tpdo.save()
     node.rpdo.save()
     subscribers = node.network.subscribers
-    for pdo in node.tpdo.map.values():  # read() and save() may each have subscribed it
+    # read() and save() may each have subscribed a map; the RPDOs' maps listen to the
+    # master's own frames, which a bus that echoes them (a virtual bus with
+    # receive_own_messages) would hand to canopen's PDO decoder and its lock.
+    for pdo in list(node.tpdo.map.values()) + list(node.rpdo.map.values()):
         listeners = subscribers.get(pdo.cob_id, [])
         listeners[:] = [cb for cb in listeners if cb != pdo.on_message]
     entry = cia402.consumer_heartbeat_entry(wd.master_node_id,
@@ -459,11 +462,8 @@ class CiA402Master:
             for bus in self.buses:
                 net = canopen.Network()
                 net.listeners = [_CanopenFrames(net, self)]
-                options = dict(self.bus_options)
-                if self.sync_producer:
-                    options.update(ECHOING_INTERFACES.get(self.interface, {}))
                 net.connect(interface=self.interface, channel=bus.channel, bitrate=self.bitrate,
-                            **options)
+                            **self.bus_options)
                 self._networks[bus.channel] = net
             self._start_heartbeat()
             for bus in self.buses:
@@ -530,20 +530,31 @@ class CiA402Master:
                     cia402.SYNC_COB, lambda can_id, data, ts, c=counter: c.sync())
 
     def _start_sync(self) -> None:
-        """The SYNC producer (COB-ID 0x080, no data) on every bus: canopen's (on
-        SocketCAN the kernel's, BCM: steady), echoed into this master's frame stream on
-        :data:`ECHOING_INTERFACES`; elsewhere python-can's cyclic task, which counts
-        each SYNC just before it goes out. Those counts are ahead of the frame stream by
-        as far as the receive thread is behind: :mod:`.missed_cycles` tolerates that
-        for fewer than ``CONFIRM_ARRIVALS`` cycles in a row."""
+        """The SYNC producer (COB-ID 0x080, no data) on every bus. SocketCAN: canopen's,
+        the kernel's periodic task (BCM: steady), looped back into this master's frame
+        stream. Elsewhere python-can's cyclic task, which just before each SYNC goes out
+        puts a copy into the master's own queue (virtual) or counts it (the rest). Those
+        counts run ahead of the frame stream by as far as the receive thread is behind,
+        and the task sends a burst to catch up after its thread stalled:
+        :mod:`.missed_cycles` tolerates that for fewer than ``CONFIRM_ARRIVALS`` cycles."""
         for channel, net in self._networks.items():
-            if self.sync_counted == "bus":
+            if self.interface == "socketcan":
                 net.sync.start(self.sync_period)
                 continue
-            counter = self._cycle_counters[channel]
             msg = can.Message(arbitration_id=cia402.SYNC_COB, data=b"", is_extended_id=False)
-            self._sync_tasks.append(net.bus.send_periodic(
-                msg, self.sync_period, modifier_callback=lambda m, c=counter: c.sync()))
+            own = getattr(net.bus, "queue", None) if self.interface == "virtual" else None
+            if own is not None:
+                def before(m: can.Message, q=own) -> None:
+                    q.put(can.Message(arbitration_id=m.arbitration_id, data=b"",
+                                      is_extended_id=False, timestamp=time.time(),
+                                      is_rx=False))
+            else:
+                counter = self._cycle_counters[channel]
+
+                def before(m: can.Message, c=counter) -> None:
+                    c.sync()
+            self._sync_tasks.append(net.bus.send_periodic(msg, self.sync_period,
+                                                          modifier_callback=before))
 
     def _stop_sync(self) -> None:
         if not self.sync_producer:

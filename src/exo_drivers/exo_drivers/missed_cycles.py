@@ -1,4 +1,4 @@
-"""Missed cycles: the TPDO1s a drive never sent, counted per drive (pure: no CAN).
+"""Missed cycles: the TPDO1s a drive did not send in its cycle, per drive (pure: no CAN).
 
 Every cycle is numbered by the SYNCs of its bus, counted where the master
 sees them: in the bus's own frame stream (another node's SYNC, or on
@@ -11,9 +11,13 @@ minus the drive's TPDO1 count. It is the number of cycles the drive missed
 for good, plus the SYNCs counted after the one this frame answers (a frame
 read late: a receive thread behind its queue, or a drive that answered late).
 That second part is never negative, so the least deficit over
-:data:`CONFIRM_ARRIVALS` frames is a lower bound of the cycles missed: a
-late frame is never counted as missed, and a lost one is counted once a frame
-of that block is read within its own cycle. A bus whose SYNC count falls
+:data:`CONFIRM_ARRIVALS` frames is a lower bound of the cycles missed plus
+the least lateness over those frames: a frame late for fewer than
+:data:`CONFIRM_ARRIVALS` frames in a row is never counted, and a lost one is
+counted once a frame of that block is read within its own cycle. A drive
+that stays behind its bus's SYNCs longer than that (it cannot keep the
+cycle: a real drive answers within its SYNC's period, an emulator in a
+saturated process may not) has its lag counted as missed cycles. A bus whose SYNC count falls
 behind its drives (the master lost a SYNC frame) takes a new baseline.
 A drive's first frame is the baseline (the SYNCs before it, it was not up
 for); were it read late, as many misses would go uncounted. A drive that
