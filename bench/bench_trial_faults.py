@@ -25,7 +25,7 @@ SEED = 8
 #: ``exo sim --fault`` texts, each at 2 s.
 FAULTS = ("corrupt:lower@2-2.3", "status:lower@2-2.3", "flood:lower@2-2.3",
           "burst:lower@2-2.003", "unplug:lower@2-2.3", "freeze:lower@2",
-          "unplug:wrist@2", "drive:J3@2")
+          "unplug:wrist@2", "drive:J3@2", "control:kill@2")
 
 
 #: [s] the messages of the trial's last periods are not counted: some are still in

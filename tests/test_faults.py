@@ -11,7 +11,7 @@ from exo_fusion.compensation import contributions, dynamics_error
 from exo_fusion.health import FaultTolerantFusion, HealthLimits, SensorMonitor, SubsetBank
 from exo_fusion.kalman import KalmanFusion
 from exo_fusion.params import load_config
-from exo_sim.faults import DriveFault, Fault, parse_fault
+from exo_sim.faults import ControlFault, DriveFault, Fault, parse_fault
 from exo_sim.trial import Models, run_trial
 
 MS = 1_000_000  # [ns]
@@ -214,7 +214,11 @@ def test_fault_parsing():
     assert parse_fault("corrupt:lower@2-2.5") == Fault("lower", 2.0, 2.5, "corrupt")
     assert parse_fault("flood:wrist@3") == Fault("wrist", 3.0, None, "flood")
     assert parse_fault("drive:J3@2.5") == DriveFault(3, 2.5)
+    assert parse_fault("control:kill@2") == ControlFault(2.0, "kill")
+    assert parse_fault("control:kill@2").label == "control:kill@2"
     for bad, why in (("melt:upper@1", "'melt' is not one of unplug, freeze"),
+                     ("control:freeze@1", "a kind of kill"), ("control:kill", "KIND@SECONDS"),
+                     ("control:kill@2-3", "stays dead"),
                      ("drive:J8@1", r"J<1-7>@SECONDS"), ("drive:J0@1", "J<1-7>"),
                      ("drive:3@1", "J<1-7>"), ("drive:J2@1-2", "lasts until ~/reset"),
                      ("drive:J2@-1", "times must be numbers")):

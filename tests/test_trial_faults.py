@@ -3,6 +3,8 @@ and CANopen frames): what each does to the trial, and what the drivers count."""
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 import sys
 
@@ -11,7 +13,7 @@ import pytest
 
 from conftest import CONFIG
 from exo_fusion.params import load_config
-from exo_sim.faults import FLOOD_DATAGRAMS, DriveFault, Fault
+from exo_sim.faults import FLOOD_DATAGRAMS, ControlFault, DriveFault, Fault
 from exo_sim.graph import run_graph_trial
 from exo_sim.trial import Models, run_trial
 
@@ -91,10 +93,63 @@ def test_a_drive_fault_in_a_trial_stops_the_arm_where_it_is(models):
     assert np.linalg.norm(moving - moving[0], axis=1).max() > 0.05  # without it: 5 cm on
 
 
-def test_the_fast_path_refuses_a_drive_fault_on_the_command_line():
+def test_a_killed_control_process_in_a_trial_the_drives_stop_by_themselves(models):
+    """The stack's process SIGKILLed mid-motion: nothing commands, nothing beats. Every
+    drive holds its last torque until the arm's own consumer heartbeat time (150 ms in
+    the arm's file) has passed since the last master heartbeat it got, before the kill,
+    then goes to Quick Stop Active (its brake holds): by the emulator's own account,
+    at most that time plus its monitoring tick after that heartbeat. Up to the kill
+    the trial is the fast path's; after it the hand stays put."""
+    params = CONFIG / "config_a.yaml"
+    config = load_config(params)
+    graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
+                            faults=[ControlFault(2.0)])
+    fast = run_trial(models, config, seed=8, segments=1, record=True)
+    reactions = [e for _, e in graph.events if e.startswith("drive J")]
+    assert len(reactions) == 7
+    assert all("heartbeat watchdog (150 ms)" in e and
+               e.endswith("operation enabled -> quick stop active") for e in reactions)
+    assert graph.events[-1][1].startswith("safe state: every drive stopped by its own")
+    for j in range(1, 8):
+        report = graph.diagnostics[f"simulation: drive J{j} watchdog"]
+        limit, delay, tick = (float(report[k]) for k in ("limit", "detection_delay", "tick"))
+        assert report["cause"] == "heartbeat" and limit == pytest.approx(0.15)
+        assert limit < delay <= limit + tick
+        assert float(report["last_seen_before_kill"]) >= 0  # no heartbeat after the kill
+        assert 0 < float(report["after_kill"]) <= delay
+    time = graph.trace["t"]
+    before = time < 2.0
+    for key in ("gamma_hat", "pointer_exo", "torque"):
+        np.testing.assert_allclose(graph.trace[key][before], fast.trace[key][before],
+                                   rtol=0, atol=1e-9)
+    stop = graph.events[-1][0]
+    held = graph.trace["pointer_exo"][time > stop + 0.002]
+    assert np.linalg.norm(held - held[0], axis=1).max() < 1e-3  # [m]: the brakes hold
+    assert not np.any(graph.trace["torque"][time > stop + 0.002])
+
+
+@pytest.mark.parametrize("fault, why", [
+    ("drive:J3@2", "the fast path has no drives"),
+    ("control:kill@2", "the fast path has no control process to kill")])
+def test_the_fast_path_refuses_drive_and_control_faults_on_the_command_line(fault, why):
     result = subprocess.run([sys.executable, "-m", "exo_tools.cli", "sim",
                              str(CONFIG / "config_a.yaml"), "--fast", "--segments", "1",
-                             "--fault", "drive:J3@2"], capture_output=True, text=True,
-                            timeout=120)
+                             "--fault", fault], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
-    assert "the fast path has no drives" in result.stderr
+    assert why in result.stderr
+
+
+def test_exo_sim_reports_the_drives_stopping_after_a_killed_control_process():
+    """The check a user runs: ``exo sim --fault control:kill@S --json`` lists, with
+    their times, each drive's reaction and the safe state (the node graph's events
+    reach the command line's output)."""
+    result = subprocess.run([sys.executable, "-m", "exo_tools.cli", "sim",
+                             str(CONFIG / "config_a.yaml"), "--segments", "1", "--seed", "8",
+                             "--fault", "control:kill@2", "--json"], capture_output=True,
+                            text=True, timeout=300, env={**os.environ})
+    assert result.returncode == 0, result.stderr
+    switches = json.loads(result.stdout)["switches"]
+    drives = [s for s in switches if s["event"].startswith("drive J")]
+    assert sorted(s["event"][:8] for s in drives) == [f"drive J{j}" for j in range(1, 8)]
+    assert all(2.0 < s["t"] for s in drives)
+    assert switches[-1]["event"].startswith("safe state: every drive stopped")

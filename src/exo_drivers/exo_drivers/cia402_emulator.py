@@ -262,6 +262,14 @@ class EmulatedDrive:
         if producer:
             self.network.subscribe(cia402.heartbeat_cob(producer), self._on_producer_heartbeat)
 
+    def retime_consumer_heartbeat(self, seconds: float) -> None:
+        """Set the consumer heartbeat time in place, the monitoring left armed (no
+        SDO: a simulation's hook). The lock-step simulation relaxes it while it paces
+        the drives, and gives a drive the arm's own value when it kills the control
+        process: the drive then reacts ``seconds`` after the last heartbeat it got, as
+        one configured so from the start."""
+        self._hb_time = float(seconds)
+
     def _on_producer_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         self.master_heartbeat_at = time.monotonic()
         self.master_heartbeats += 1

@@ -118,13 +118,55 @@ class DriveFault(NamedTuple):
         return f"drive:J{self.joint}@{self.start:g}"
 
 
-def parse_fault(text: str) -> Fault | DriveFault:
-    """``exo sim --fault``: ``drive:J<n>@S`` or a sensor fault (:meth:`Fault.parse`).
+#: Control process fault kinds (``exo sim --fault control:KIND@S``).
+CONTROL_FAULTS: dict[str, str] = {
+    "kill": "the control process is killed (SIGKILL): nothing commands, nothing beats; "
+            "the drives' own watchdogs (consumer heartbeat, 0x1016) must stop them",
+}
+
+
+class ControlFault(NamedTuple):
+    """The control process (the composed stack) fails at ``start`` [s], for good. The
+    node graph only: the fast path has no process to kill, nor drives.
+
+    From then on the simulation runs the robot on its own at the wall clock's pace,
+    as the world does: the drives see SYNCs but no RPDO and no master heartbeat, and
+    hold their last torque until their consumer heartbeat time has passed."""
+
+    start: float
+    kind: str = "kill"
+
+    @classmethod
+    def parse(cls, text: str) -> ControlFault:
+        """``KIND@SECONDS`` (after ``control:``).
+
+        :raises ValueError: naming what is wrong.
+        """
+        kind, _, when = text.partition("@")
+        if kind not in CONTROL_FAULTS or not when:
+            raise ValueError(f"control fault {text!r}: expected KIND@SECONDS with a kind of "
+                             f"{', '.join(CONTROL_FAULTS)}")
+        start, end = _window(text, when)
+        if end is not None:
+            raise ValueError(f"control fault {text!r}: a killed process stays dead "
+                             "(no end time)")
+        return cls(start, kind)
+
+    @property
+    def label(self) -> str:
+        return f"control:{self.kind}@{self.start:g}"
+
+
+def parse_fault(text: str) -> Fault | DriveFault | ControlFault:
+    """``exo sim --fault``: ``drive:J<n>@S``, ``control:kill@S`` or a sensor fault
+    (:meth:`Fault.parse`).
 
     :raises ValueError: naming what is wrong.
     """
     if text.startswith("drive:"):
         return DriveFault.parse(text[len("drive:"):])
+    if text.startswith("control:"):
+        return ControlFault.parse(text[len("control:"):])
     return Fault.parse(text)
 
 
@@ -185,5 +227,5 @@ def fault_figures(start: float, faulty: Any, clean: Any,
     }
 
 
-__all__ = ["DriveFault", "FLOOD_DATAGRAMS", "Fault", "NO_SAMPLE", "PEAK_WINDOW", "SENSOR_FAULTS",
+__all__ = ["CONTROL_FAULTS", "ControlFault", "DriveFault", "FLOOD_DATAGRAMS", "Fault", "NO_SAMPLE", "PEAK_WINDOW", "SENSOR_FAULTS",
            "fault_figures", "parse_fault"]

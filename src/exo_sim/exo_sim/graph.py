@@ -67,11 +67,12 @@ from exo_core.names import N_JOINTS, ft_node
 from exo_core.ros import qos
 from exo_drivers.cia402_emulator import EmulatedDriveBus
 from exo_drivers.cia402 import State
+from exo_drivers.joint_can_params import PARAMETERS as JOINT_CAN_PARAMETERS
 from exo_drivers.netft_emulator import NetFTEmulator
 from exo_drivers.rdt import RECORD_STRUCT, STATUS_ERROR_SUMMARY
-from exo_fusion.params import FusionConfig
+from exo_fusion.params import FusionConfig, read_parameter_file
 
-from .faults import FLOOD_DATAGRAMS, DriveFault, Fault
+from .faults import FLOOD_DATAGRAMS, ControlFault, DriveFault, Fault
 from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, tare_steps
 
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
@@ -203,7 +204,7 @@ class LockstepGraph:
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
                  segments: int = 16, record: bool = False, namespace: str = "sim",
                  bag: str | Path | None = None,
-                 faults: Sequence[Fault | DriveFault] = (),
+                 faults: Sequence[Fault | DriveFault | ControlFault] = (),
                  detach: bool = False, fault_compensation: bool = True,
                  realtime: bool = False) -> None:
         self.realtime = realtime
@@ -226,6 +227,12 @@ class LockstepGraph:
         self.events: list[tuple[float, str]] = []
         self._faulted: list[DriveFault] = []
         self._now = 0
+        # A killed control process: when (trial time [s], time.monotonic() [s]), and the
+        # consumer heartbeat time of the arm's own file, which the drives get then.
+        self.kill = next((f for f in faults if isinstance(f, ControlFault)), None)
+        self.killed: tuple[float, float] | None = None
+        self._arm_consumer_time = float(read_parameter_file(params, "joint_can").get(
+            "consumer_heartbeat_time", JOINT_CAN_PARAMETERS["consumer_heartbeat_time"].default))
         try:
             if bag is not None:
                 from exo_bag import BagWriter  # only when a bag is recorded
@@ -413,6 +420,11 @@ class LockstepGraph:
         rest = tare_steps(p.dt)
         start = time.monotonic()
         for k in range(p.steps):
+            if self.kill is not None and self.killed is None and k * p.dt >= self.kill.start:
+                self._kill_stack(k * p.dt)
+            if self.killed is not None:
+                self._robot_alone(k * p.dt)
+                continue
             if self.realtime:  # never ahead of the wall clock (for a person watching)
                 ahead = start + k * p.dt - time.monotonic()
                 if ahead > 0:
@@ -456,10 +468,68 @@ class LockstepGraph:
                 metrics.add(p, wrenches, gamma, padded, self._applied)
             # 3. the plant advances
             p.advance(self._applied.copy())
-        self._drain(now)
+        if self.killed is None:
+            self._drain(now)
+        else:
+            self._drive_events()
         result = metrics.result(p, self.config, self.seed, [])
         result.diagnostics = {name: dict(values) for name, values in self.diagnostics.items()}
         return result
+
+    def _kill_stack(self, t: float) -> None:
+        """SIGKILL the stack's process at trial time ``t`` [s]; the drives get the arm's
+        own consumer heartbeat time (relaxed until now, :func:`stack_parameters`): each
+        reacts that long after the last heartbeat it got, as configured by the arm."""
+        for drive in self.drives:
+            drive.retime_consumer_heartbeat(self._arm_consumer_time)
+        assert self.stack is not None
+        self.stack.process.kill()
+        self.killed = (t, time.monotonic())
+
+    def _robot_alone(self, t: float) -> None:
+        """One period of the robot without its control process, at the wall clock's
+        pace (the drives' watchdogs count wall time): the boxes' samples reach no one,
+        the drives get SYNCs, no RPDO, no master heartbeat, and apply their last torque
+        until their consumer heartbeat time has passed (then Quick Stop: their brakes)."""
+        p, (t0, wall0) = self.plant, self.killed
+        ahead = wall0 + (t - t0) - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+        p.measure()
+        self._counts = p.encoder_counts()
+        for bus in self.buses:
+            bus.sync()
+        p.braked[:] = [d.state != State.OPERATION_ENABLED for d in self.drives]
+        n = len(self.config.sensors)
+        self.metrics.add(p, {}, np.zeros(N_JOINTS), np.zeros((n, N_JOINTS)), self._applied)
+        p.advance(self._applied.copy())
+
+    def _drive_events(self) -> None:
+        """After a kill: each drive's watchdog reaction as an event on the trial's clock
+        (wall time since the kill, which the robot ran at), then the safe state once
+        every drive is out of Operation Enabled."""
+        t0, wall0 = self.killed
+        reactions = []
+        for j, drive in enumerate(self.drives):
+            for ev in drive.watchdog_events:
+                if ev.monotonic >= wall0:
+                    # The emulator's own account (the simulation's diagnostics).
+                    self.diagnostics[f"simulation: drive J{j + 1} watchdog"] = {
+                        "cause": ev.cause, "limit": repr(ev.limit),
+                        "detection_delay": repr(ev.detection_delay), "tick": repr(ev.tick),
+                        "last_seen_before_kill": repr(wall0 - ev.last_seen),
+                        "after_kill": repr(ev.monotonic - wall0),
+                        "old": ev.old.value, "new": ev.new.value}
+                    reactions.append((t0 + ev.monotonic - wall0, f"drive J{j + 1}: "
+                                      f"{ev.cause} watchdog ({ev.limit * 1e3:g} ms) after the "
+                                      f"control process was killed: {ev.old.value} -> "
+                                      f"{ev.new.value}"))
+                    break
+        reactions.sort()
+        self.events.extend(reactions)
+        if len(reactions) == len(self.drives):
+            self.events.append((reactions[-1][0], "safe state: every drive stopped by its "
+                                "own watchdog (the control process is dead)"))
 
     def _drain(self, now: int) -> None:
         """After the last period (stamp ``now`` [ns]): its joint state, what else is in
@@ -551,15 +621,16 @@ class LockstepGraph:
 
 def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, seed: int,
                     segments: int = 16, record: bool = False, bag: str | Path | None = None,
-                    faults: Sequence[Fault | DriveFault] = (),
+                    faults: Sequence[Fault | DriveFault | ControlFault] = (),
                     detach: bool = False,
                     fault_compensation: bool = True, realtime: bool = False) -> TrialResult:
     """One trial through the composed stack in its own process, lock-step (see the
     module docstring).
 
     :param bag: record the arm's topics (and ``/clock``) into this new bag directory.
-    :param faults: sensor faults (what the boxes send, :data:`~exo_sim.faults.SENSOR_FAULTS`)
-        and drive faults (the drive emulator goes to Fault with an EMCY).
+    :param faults: sensor faults (what the boxes send, :data:`~exo_sim.faults.SENSOR_FAULTS`),
+        drive faults (the drive emulator goes to Fault with an EMCY) and a control fault
+        (the stack's process killed: from then on the robot runs alone, in real time).
     :param realtime: pace the periods to the wall clock (1 kHz at most; the
         results are the same, the stack only waits).
     :raises LockstepError: when the stack's process does not come up or stops answering.

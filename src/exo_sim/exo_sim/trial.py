@@ -44,7 +44,7 @@ from exo_fusion.metrics import actuation_stress, mean_power
 from exo_fusion.params import FusionConfig
 
 from . import plant
-from .faults import NO_SAMPLE, DriveFault, Fault
+from .faults import NO_SAMPLE, ControlFault, DriveFault, Fault
 from .task import JointPath, hand_path, joint_path
 
 TARE_TIME = 0.5  # [s] at rest, controller holding, before the admittance starts
@@ -110,7 +110,8 @@ class Plant:
     """
 
     def __init__(self, models: Models, config: FusionConfig, seed: int, segments: int,
-                 faults: Sequence[Fault | DriveFault] = (), detach: bool = False) -> None:
+                 faults: Sequence[Fault | DriveFault | ControlFault] = (),
+                 detach: bool = False) -> None:
         arm, exo, human = models.arm, models.exo, models.human
         for f in faults:  # the tare needs every box before the brakes release
             if f.start < TARE_TIME:
@@ -118,6 +119,7 @@ class Plant:
                                  f"and release at {TARE_TIME:g} s")
         self.faults = [f for f in faults if isinstance(f, Fault)]
         self.drive_faults = [f for f in faults if isinstance(f, DriveFault)]
+        self.control_faults = [f for f in faults if isinstance(f, ControlFault)]
         self.detach = detach
         #: Joints whose drive is out of Operation Enabled: their brake holds them.
         self.braked = np.zeros(N_JOINTS, dtype=bool)
@@ -344,11 +346,14 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
     :param faults: sensor faults (:class:`Fault`; drive faults need the node graph).
     :param detach: an unplugged sensor's cuff comes off too.
     :param fault_compensation: the fusion's degraded sets compensated (eq. 24), or not.
-    :raises ValueError: for a drive fault, or a fault before the tare.
+    :raises ValueError: for a drive or control fault, or a fault before the tare.
     """
     if any(isinstance(f, DriveFault) for f in faults):
         raise ValueError("drive faults need the node graph (exo sim without --fast): "
                          "the fast path has no drives")
+    if any(isinstance(f, ControlFault) for f in faults):
+        raise ValueError("control faults need the node graph (exo sim without --fast): "
+                         "the fast path has no control process to kill")
     p = Plant(models, config, seed, segments, faults, detach)
     cycle = ControlCycle.build(config, {"fusion": {"fault_compensation": fault_compensation}},
                                models.arm)

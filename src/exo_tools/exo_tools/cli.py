@@ -111,7 +111,7 @@ def _sim(args: argparse.Namespace) -> int:
 
     from exo_fusion.sensors import FusionError
     from exo_sim.task import TaskError
-    from exo_sim.faults import DriveFault, Fault, parse_fault
+    from exo_sim.faults import ControlFault, DriveFault, Fault, parse_fault
     from exo_sim.trial import TARE_TIME, Models, run_trial
 
     try:
@@ -129,6 +129,11 @@ def _sim(args: argparse.Namespace) -> int:
         if args.fast and any(isinstance(f, DriveFault) for f in faults):
             raise TaskError("--fault drive:...: the fast path has no drives (run the graph, "
                             "without --fast)")
+        if args.fast and any(isinstance(f, ControlFault) for f in faults):
+            raise TaskError("--fault control:...: the fast path has no control process to "
+                            "kill (run the graph, without --fast)")
+        if sum(isinstance(f, ControlFault) for f in faults) > 1:
+            raise TaskError("--fault control:...: one control fault a trial (it is for good)")
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
@@ -226,9 +231,11 @@ def _graph_trial(stop: Any, models: Any, params: str, config: Any, seed: int,
 
     graph = StoppableGraph(models, params, config, seed, **kwargs)
     try:
-        return graph.run()
+        result = graph.run()
     finally:
         graph.close()
+    result.events = graph.result_events()  # as run_graph_trial: those of the close too
+    return result
 
 
 def _experiment(args: argparse.Namespace) -> int:
@@ -364,7 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--fault", action="append", default=[], metavar="[KIND:]SENSOR@S[-S]",
                      help="a sensor fault from S seconds (until the second S), KIND one of "
                           f"{', '.join(SENSOR_FAULTS)} (default unplug; see docs/faults.md), "
-                          "or drive:J<1-7>@S (that drive faults, with an EMCY); repeatable")
+                          "or drive:J<1-7>@S (that drive faults, with an EMCY), or "
+                          "control:kill@S (the control process is killed); repeatable")
     sim.add_argument("--freeze", action="append", default=[], metavar="SENSOR@S[-S]",
                      help="a sensor's box repeats its last sample from S seconds on; repeatable")
     sim.add_argument("--detach", action="store_true",
