@@ -31,6 +31,7 @@
   ros__parameters:
     sensors: [upper, lower, wrist]
     compensate: true
+    uncompensated: zero_reading
     filter: time_varying
     compensation:
       takeover: proximal

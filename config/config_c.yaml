@@ -1,13 +1,16 @@
 # Configuration C: upper and wrist sensors (the lower cuff detached).
 # The noise values are the full set's baseline R; the reduced set's
 # compensated R̃ (eq. 24) is derived from them, never typed by hand.
-# With compensate: false the filter runs the full-set R with the missing
-# rows removed (the paper's 'uncompensated' case). See config_a.yaml for
+# With compensate: false, `uncompensated` says what runs: zero_reading
+# (the default: the full set's filter, the missing sensor's rows reading
+# zero, the paper's 'uncompensated' case per Fig. 7's caption) or
+# rows_removed (the full-set R without its rows). See config_a.yaml for
 # the reasoning behind every value.
 /**:
   ros__parameters:
     sensors: [upper, wrist]
     compensate: true
+    uncompensated: zero_reading
     filter: time_varying
     compensation:
       takeover: proximal

@@ -40,11 +40,18 @@ def test_tune_json(name, m):
 
 
 def test_tune_uncompensated_reports_the_dynamics_mismatch(tmp_path):
+    """Rows removed: the filter's dynamics differ (eq. 20), its DC gain does not; the
+    paper's reading (the file's own value) keeps the dynamics and lowers the gain."""
     text = (CONFIG / "config_c.yaml").read_text().replace("compensate: true", "compensate: false")
     path = tmp_path / "c_uncompensated.yaml"
     path.write_text(text)
     report = json.loads(run("tune", str(path), "--json").stdout)
-    assert report["compensate"] is False and report["dynamics_error"] > 1e-3
+    assert report["compensate"] is False and report["uncompensated"] == "zero_reading"
+    assert report["dynamics_error"] < 1e-12 and min(report["dc_gain"]) < 0.5
+    rows = json.loads(run("tune", str(CONFIG / "config_c.yaml"), "--uncompensated",
+                          "rows_removed", "--json").stdout)
+    assert rows["compensate"] is False and rows["dynamics_error"] > 1e-3
+    assert rows["dc_gain"] == pytest.approx([1.0] * 7)
 
 
 def test_tune_text_report():

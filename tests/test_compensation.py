@@ -87,7 +87,8 @@ def test_compensated_noise_is_the_harmonic_sum_of_the_merged_rows(full_noise, su
 @pytest.mark.parametrize("subset", REDUCED)
 def test_dynamics_error_is_round_off_when_compensated_and_not_otherwise(subset):
     for compensate, bound in ((True, 1e-12), (False, None)):
-        model, full, base = validate({"sensors": list(subset), "compensate": compensate}).build()
+        model, full, base = validate({"sensors": list(subset), "compensate": compensate,
+                                      "uncompensated": "rows_removed"}).build()
         error = dynamics_error(base, full, steady_state(model), model)
         if bound is not None:
             assert error < bound
@@ -104,7 +105,8 @@ def test_compensated_filter_answers_a_true_torque_like_the_full_set(subset, rng)
     outputs = {}
     for name, sensors, compensate in (("A", FULL_SET, True), ("cp", subset, True),
                                       ("uncp", subset, False)):
-        model = validate({"sensors": list(sensors), "compensate": compensate}).build()[0]
+        model = validate({"sensors": list(sensors), "compensate": compensate,
+                          "uncompensated": "rows_removed"}).build()[0]
         kf = KalmanFusion(model, "steady_state")
         h = model.measurement_matrix
         outputs[name] = np.array([kf.update(h @ g).copy() for g in gamma])

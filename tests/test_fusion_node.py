@@ -117,6 +117,36 @@ def test_a_new_set_takes_effect_next_cycle_and_the_state_carries_over(h):
     assert np.max(np.abs(np.array(h.out[-1].effort) - fresh)) > 1e-3  # a restart would differ
 
 
+def test_the_uncompensated_reading_switches_live_and_a_bad_one_is_refused(h):
+    """B without re-tuning: first the paper's reading (the full set's filter, the absent
+    upper sensor's rows reading zero), then, switched live like the sensor set, the rows
+    removed; each output as the pure filter's of that model. A bad value is refused."""
+    two = {s: WRENCH[s] for s in ("lower", "wrist")}
+    for name, value in (("compensate", False), ("sensors", ["lower", "wrist"])):
+        assert h.node.set_parameters([Parameter(name, value=value)])[0].successful
+    bad = h.node.set_parameters([Parameter("uncompensated", value="half")])[0]
+    assert not bad.successful and "uncompensated" in bad.reason
+    values = {**table_values(PARAMETERS), "sensors": ["lower", "wrist"], "compensate": False}
+    zero = validate(values).build()[0]
+    rows = validate({**values, "uncompensated": "rows_removed"}).build()[0]
+    assert zero.sensors == ("upper", "lower", "wrist") and rows.sensors == ("lower", "wrist")
+    z_zero = h.node.arm.sensor_torques(Q, zero.sensors, [np.zeros(6)] + [
+        np.array(WRENCH[s]) for s in ("lower", "wrist")])  # the upper rows: zero
+    z_rows = h.node.arm.sensor_torques(Q, rows.sensors, [np.array(w) for w in two.values()])
+    reference = KalmanFusion(zero, "time_varying")
+    for k in range(20):
+        h.cycle(wrench=two)
+        assert h.wait(lambda: len(h.out) > k)
+        expected = reference.update(z_zero)
+    np.testing.assert_allclose(h.out[-1].effort, expected, rtol=1e-12, atol=1e-15)
+    assert h.node.set_parameters([Parameter("uncompensated", value="rows_removed")])[0].successful
+    h.cycle(wrench=two)
+    assert h.wait(lambda: len(h.out) > 20)
+    reference.configure(rows)
+    np.testing.assert_allclose(h.out[-1].effort, reference.update(z_rows), rtol=1e-12,
+                               atol=1e-15)
+
+
 @pytest.mark.parametrize("kind", ["frame_id", "not_finite", "stale_wrench"])
 def test_bad_wrenches_are_not_used_and_reported(h, kind):
     if kind == "frame_id":

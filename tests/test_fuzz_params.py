@@ -165,7 +165,7 @@ def check_update_outcome(change: Mapping[str, Any],
     model, _, _ = config.build()
     try:
         kf = KalmanFusion(model, config.filter)  # type: ignore[arg-type]
-        z = np.zeros((len(config.sensors), 7))
+        z = np.zeros((len(model.sensors), 7))  # zero_reading: the full set's rows
         for _ in range(RECURSION_STEPS):
             estimate = kf.update_padded(z)
             if kf.converged:
@@ -189,11 +189,11 @@ def test_check_update_refuses_with_a_reason_or_the_filter_runs(change: dict[str,
       "noise.wrist": [1e-12] * 7, "sample_period": 0.1}, ["noise", "process_noise"]),
     ({"process_noise": [1e-12] * 7, "noise.upper": [1e-30] * 3, "noise.lower": [1e-30] * 5,
       "noise.wrist": [1e-30] * 7, "sample_period": 0.1, "sensors": ["lower", "wrist"],
-      "compensate": False}, ["noise", "process_noise"]),
+      "compensate": False, "uncompensated": "rows_removed"}, ["noise", "process_noise"]),
     # Accepted before; the node then found no steady state for the set mid-cycle.
     ({"process_noise": [1e-16] * 7, "noise.upper": [1e-30] * 3, "noise.lower": [1e-30] * 5,
       "noise.wrist": [1e-30] * 7, "sample_period": 1e-5, "sensors": ["lower", "wrist"],
-      "compensate": False}, ["steady-state", "lower"]),
+      "compensate": False, "uncompensated": "rows_removed"}, ["steady-state", "lower"]),
 ])
 def test_check_update_refuses_what_the_filter_cannot_run(change: dict[str, Any],
                                                          words: list[str]) -> None:

@@ -27,6 +27,13 @@ from .sensors import (
 
 Takeover = Literal["proximal", "distal"]
 TAKEOVER_RULES: tuple[str, ...] = ("proximal", "distal")
+Uncompensated = Literal["zero_reading", "rows_removed"]
+#: What a reduced set without re-tuning (``compensate: false``) runs:
+#: ``zero_reading``, the full set's filter, the absent sensors' rows reading zero
+#: (paper, Fig. 7's caption: "the filter operates under the assumption that all
+#: sensors are present, even though a sensor is physically removed"); or
+#: ``rows_removed``, the full set's R with the absent sensors' rows taken out.
+UNCOMPENSATED: tuple[str, ...] = ("zero_reading", "rows_removed")
 
 
 def baseline_noise(noise: Mapping[str, Sequence[float]]) -> np.ndarray:
@@ -167,12 +174,17 @@ def dynamics_error(baseline: SteadyState, full: FilterModel,
 
 def build_model(sensors: Sequence[str], noise: Mapping[str, Sequence[float]],
                 process_noise: Sequence[float], sample_period: float, compensate: bool,
-                takeover: Takeover = "proximal") -> tuple[FilterModel, FilterModel, SteadyState]:
-    """The filter model of a sensor set, with R̃ (eq. 24) or the plain subset of R.
+                takeover: Takeover = "proximal", uncompensated: Uncompensated = "rows_removed"
+                ) -> tuple[FilterModel, FilterModel, SteadyState]:
+    """The filter model of a sensor set: with R̃ (eq. 24); without it, the plain
+    subset of R (``rows_removed``) or the full set's model itself (``zero_reading``:
+    its model's sensors are then the full set's, and the absent ones read zero).
 
     :returns: (model, full-set model, full-set steady state).
     :raises FusionError: for an infeasible set or invalid values.
     """
+    if uncompensated not in UNCOMPENSATED:
+        raise FusionError(f"uncompensated must be one of {UNCOMPENSATED}, not {uncompensated!r}")
     subset = canonical_sensor_set(sensors)
     r_full = baseline_noise(noise)
     q = np.asarray(process_noise, dtype=float)
@@ -182,6 +194,8 @@ def build_model(sensors: Sequence[str], noise: Mapping[str, Sequence[float]],
         return full, full, base
     if compensate:
         r = compensated_noise(r_full, q, sample_period, subset, takeover, base)
+    elif uncompensated == "zero_reading":
+        return full, full, base
     else:
         r = uncompensated_noise(r_full, subset)
     return FilterModel(subset, r, q, sample_period), full, base

@@ -176,15 +176,19 @@ class SensorMonitor:
 class SubsetBank:
     """Filter models of every feasible subset of ``sensors``, computed once.
 
-    :param compensate: the configured set's own choice (eq. 24 or the plain rows of R).
+    :param compensate: the configured set's own choice (eq. 24, or ``uncompensated``).
     :param degrade_compensated: the degraded subsets' (default: compensated, the point
         of the method; False only to compare with a plain drop of the lost rows).
+    :param uncompensated: the configured set's reading without eq. 24
+        (:data:`~exo_fusion.compensation.UNCOMPENSATED`); with ``zero_reading`` its
+        model is the full set's, the absent sensors' rows reading zero.
     :raises FusionError: when the configured set itself is infeasible.
     """
 
     def __init__(self, sensors: tuple[str, ...], noise: dict[str, tuple[float, ...]],
                  process_noise: tuple[float, ...], sample_period: float, compensate: bool,
-                 takeover: str = "proximal", degrade_compensated: bool = True) -> None:
+                 takeover: str = "proximal", degrade_compensated: bool = True,
+                 uncompensated: str = "rows_removed") -> None:
         self.sensors = canonical_sensor_set(sensors)
         self.models: dict[tuple[str, ...], tuple[FilterModel, SteadyState]] = {}
         self.reasons: dict[tuple[str, ...], str] = {}
@@ -194,7 +198,8 @@ class SubsetBank:
                 try:
                     model, _, _ = build_model(subset, noise, process_noise, sample_period,
                                               compensate if own else degrade_compensated,
-                                              takeover)  # type: ignore[arg-type]
+                                              takeover,  # type: ignore[arg-type]
+                                              uncompensated if own else "rows_removed")
                 except FusionError as exc:
                     if own:
                         raise
@@ -252,9 +257,17 @@ class FaultTolerantFusion:
         self.config = config
         self.bank = SubsetBank(config.sensors, dict(config.noise), config.process_noise,
                                config.sample_period, config.compensate, config.takeover,
-                               self.degrade_compensated)
+                               self.degrade_compensated, config.uncompensated)
         self.active = config.sensors
         self._buffers = {subset: np.zeros((len(subset), 7)) for subset in self.bank.models}
+        # A subset whose model has more sensors (zero_reading: the full set's filter):
+        # the model's padded z, whose absent sensors' rows stay zero, and where the
+        # subset's rows go in it.
+        self._zero_read: dict[tuple[str, ...], tuple[np.ndarray, list[int]]] = {}
+        for subset, (model, _) in self.bank.models.items():
+            if model.sensors != subset:
+                self._zero_read[subset] = (np.zeros((len(model.sensors), 7)),
+                                           [model.sensors.index(s) for s in subset])
 
     def reconfigure(self, config: FusionConfig) -> None:
         """New parameters between two cycles; Γ̂ and P carry over, health is kept."""
@@ -328,8 +341,13 @@ class FaultTolerantFusion:
         """
         padded = self._buffers[self.active]
         arm.sensor_torques_padded(q, self.active, [self.wrenches[s] for s in self.active], padded)
+        zero_read = self._zero_read.get(self.active)
+        z = padded
+        if zero_read is not None:  # the absent sensors' rows read zero
+            z, rows = zero_read
+            z[rows] = padded
         try:
-            gamma = self.filter.update_padded(padded)
+            gamma = self.filter.update_padded(z)
         except FusionError as exc:  # numerically lost: stop safely rather than fuse garbage
             return self.stop(f"the filter failed: {exc}"), padded
         # Eq. 28's limit: the admittance never gets more than stress_limit % of Table I.

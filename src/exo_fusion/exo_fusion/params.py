@@ -31,7 +31,7 @@ import yaml
 from exo_core.names import N_JOINTS, SENSORS
 from exo_core.params import Param, Rule, Table, normalized, refusal, table_values
 
-from .compensation import TAKEOVER_RULES, build_model
+from .compensation import TAKEOVER_RULES, UNCOMPENSATED, build_model
 from .health import HealthLimits
 from .kalman import FILTER_MODES, FilterModel, SteadyState, steady_state
 from .sensors import DEFAULT_SENSOR_DOFS, FusionError, canonical_sensor_set
@@ -54,6 +54,11 @@ PARAMETERS: Table = {
                      "upper/lower required, paper §III-B).", choices=SENSORS),
     "compensate": Param(True, "Re-tune the measurement covariance of a reduced set so the "
                         "admittance feel equals the full set's (paper eq. 24)."),
+    "uncompensated": Param("zero_reading", "With compensate false, what a reduced set runs: "
+                           "zero_reading, the full set's filter with the absent sensors' rows "
+                           "reading zero (the paper's uncompensated case, Fig. 7), or "
+                           "rows_removed, the full set's R without the absent sensors' rows.",
+                           choices=UNCOMPENSATED),
     "filter": Param("time_varying", "Kalman filter form: time_varying (eqs. 8-13) or "
                     "steady_state (eq. 14).", choices=FILTER_MODES),
     "compensation.takeover": Param("proximal", "Which remaining sensor takes over a missing "
@@ -146,6 +151,7 @@ class FusionConfig:
     noise: Mapping[str, tuple[float, ...]]
     time_constant: tuple[float, ...]
     gain: tuple[float, ...]
+    uncompensated: str = "zero_reading"
 
     def build(self) -> tuple[FilterModel, FilterModel, SteadyState]:
         """(model of this set, full-set model, full-set steady state).
@@ -160,7 +166,7 @@ class FusionConfig:
         """
         model, full, baseline = build_model(
             self.sensors, self.noise, self.process_noise, self.sample_period, self.compensate,
-            self.takeover)  # type: ignore[arg-type]
+            self.takeover, self.uncompensated)  # type: ignore[arg-type]
         steady = baseline if model is full else steady_state(model)
         if self.filter == "time_varying":
             _check_recursion_range(model, steady)
@@ -197,6 +203,7 @@ def validate(values: Mapping[str, Any]) -> FusionConfig:
     return FusionConfig(
         sensors=sensors,
         compensate=merged["compensate"],
+        uncompensated=merged["uncompensated"],
         filter=merged["filter"],
         takeover=merged["compensation.takeover"],
         sample_period=merged["sample_period"],

@@ -11,6 +11,7 @@ from exo_core.names import N_JOINTS, SENSORS
 from .compensation import contributions, dynamics_error
 from .kalman import steady_state
 from .params import FusionConfig
+from .predict import predict
 from .sensors import FULL_SET, controllability_rank
 
 
@@ -23,10 +24,16 @@ def tune_report(config: FusionConfig) -> dict[str, Any]:
     steady = base if model is full else steady_state(model)
     gain_t = np.asarray(config.gain)
     tau = np.asarray(config.time_constant)
+    prediction = predict(config)
     return {
         "feasible": True,
         "sensors": list(config.sensors),
         "compensate": config.compensate,
+        "uncompensated": config.uncompensated,
+        # Predicted (exo_fusion.predict): absent sensors read zero; against configuration A.
+        "dc_gain": prediction["dc_gain"],
+        "filter_time_constant": prediction["filter_time_constant"],
+        "prediction": prediction,
         "filter": config.filter,
         "takeover": config.takeover,
         "sample_period": config.sample_period,
@@ -66,7 +73,9 @@ def _contribution_table(title: str, table: dict[str, list[float | None]]) -> lis
 def format_report(report: dict[str, Any], source: str = "") -> str:
     """Human-readable form of :func:`tune_report`."""
     sensors = ", ".join(report["sensors"])
-    mode = "compensated (eq. 24)" if report["compensate"] else "uncompensated (full-set R, rows removed)"
+    mode = "compensated (eq. 24)" if report["compensate"] else {
+        "zero_reading": "uncompensated (the full set's filter, the absent sensors reading zero)",
+        "rows_removed": "uncompensated (full-set R, rows removed)"}[report["uncompensated"]]
     if report["sensors"] == list(FULL_SET):
         mode = "full set (baseline)"
     lines = [
@@ -98,5 +107,12 @@ def format_report(report: dict[str, Any], source: str = "") -> str:
               "  a [rad/(N·m)]     " + " ".join(f"{v:7.3f}" for v in adm["gain"]),
               "  1/a [N·m/rad]     " + " ".join(f"{v:7.3f}" for v in adm["stiffness"]),
               "  τ/a [N·m·s/rad]   " + " ".join(f"{v:7.3f}" for v in adm["damping"])]
+    pred = report["prediction"]
+    lines += ["", "predicted feel (eq. 15 after the filter), against configuration A:",
+              "  filter DC gain    " + " ".join(f"{v:7.3f}" for v in pred["dc_gain"]),
+              "  filter τ_f [ms]   " + " ".join(f"{v * 1e3:7.2f}"
+                                               for v in pred["filter_time_constant"]),
+              "  stiffness × A     " + " ".join(f"{v:7.3f}" for v in pred["stiffness_ratio"]),
+              "  lag change [ms]   " + " ".join(f"{v * 1e3:7.2f}" for v in pred["lag_change"])]
     lines += ["", f"dynamics_error max|K∞H − K̃∞H_sub| = {report['dynamics_error']:.3e}"]
     return "\n".join(lines)

@@ -51,7 +51,9 @@ def case_config(case: str, directory: Path | None = None) -> FusionConfig:
     """The config of a case: its file from ``directory``, with ``compensate`` set."""
     name, compensate = CASES[case]
     config = load_config((directory or config_dir()) / name)
-    return dataclasses.replace(config, compensate=compensate)
+    # The rows-removed reading, as this experiment has run it so far (both readings
+    # side by side, with paired statistics, are not done yet).
+    return dataclasses.replace(config, compensate=compensate, uncompensated="rows_removed")
 
 
 _MODELS: Models | None = None

@@ -124,7 +124,8 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
         # receive threads share the GIL with the plant: at 150 ms it tripped under load.
         "rpdo_timeout": 0.0, "consumer_heartbeat_time": 2.0}}
     out[f"{ns}/fusion"] = {"ros__parameters": {
-        "compensate": config.compensate, "fault_compensation": fault_compensation}}
+        "compensate": config.compensate, "uncompensated": config.uncompensated,
+        "fault_compensation": fault_compensation}}
     return out
 
 

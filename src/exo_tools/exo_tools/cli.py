@@ -2,7 +2,7 @@
 
 Subcommands:
 
-* ``exo tune PARAMS_FILE [--json]``: what the fusion filter does with the
+* ``exo tune PARAMS_FILE [--json] [--uncompensated READING]``: what the fusion filter does with the
   file's sensor set (feasibility, covariances, gains, contributions,
   ``dynamics_error``). An infeasible set or a bad file exits with status 2
   and a one-line reason on stderr.
@@ -41,7 +41,7 @@ STOPS_ITSELF = frozenset({"bringup", "sim", "record", "play", "twin"})
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from exo_fusion.params import load_config, near_misses, read_parameter_file
+    from exo_fusion.params import load_config, near_misses, read_parameter_file, validate
     from exo_fusion.sensors import FusionError
     from exo_fusion.tune import format_report, tune_report
 
@@ -49,7 +49,11 @@ def _tune(args: argparse.Namespace) -> int:
         for name, suggestion in near_misses(read_parameter_file(args.params)).items():
             print(f"exo tune: warning: {args.params}: unknown parameter {name!r} "
                   f"(did you mean {suggestion!r}?)", file=sys.stderr)
-        report = tune_report(load_config(args.params))
+        config = load_config(args.params)
+        if args.uncompensated:  # the same set without re-tuning, in that reading
+            config = validate({**read_parameter_file(args.params), "compensate": False,
+                               "uncompensated": args.uncompensated})
+        report = tune_report(config)
     except FusionError as exc:
         print("exo tune: " + " ".join(str(exc).split()), file=sys.stderr)  # one line
         return EXIT_INVALID
@@ -337,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
     tune = sub.add_parser("tune", help="report the fusion filter of a parameter file")
     tune.add_argument("params", help="ROS 2 parameter file (e.g. config/config_b.yaml)")
     tune.add_argument("--json", action="store_true", help="print one JSON object")
+    tune.add_argument("--uncompensated", choices=("zero_reading", "rows_removed"),
+                      help="report the set without re-tuning (compensate: false), in this "
+                           "reading (see the uncompensated parameter)")
     tune.set_defaults(func=_tune)
     bringup = sub.add_parser("bringup", help="run one arm's graph in one process")
     bringup.add_argument("params", help="ROS 2 parameter file")

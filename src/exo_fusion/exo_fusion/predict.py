@@ -1,0 +1,79 @@
+"""What a parameter file's filter does to the admittance feel, predicted (pure: no ROS).
+
+The steady-state filter (eq. 14) is the LTI system Γ̂[k] = (I − K∞H) Γ̂[k−1] + K∞ z[k].
+With the operator's torque Γ constant and every present sensor measuring it
+(z = D H Γ, D zeroing the rows of sensors the model has but the arm has not:
+``uncompensated: zero_reading``), Γ̂ settles at G Γ, the filter's DC gain
+
+    G = (K∞ H)⁻¹ K∞ D H,
+
+1 on every joint when every row of the model is measured (the full set, eq. 24,
+``rows_removed``). Per joint j the filter is first order (R is block-diagonal by
+joint, so I − K∞H is diagonal): Γ̂ approaches G Γ as a_jᵏ, a_j = (I − K∞H)_jj,
+with the time constant τ_f = −Δt / ln a_j.
+
+The operator feels eq. 15 (τ θ̇ + θ = a Γ̂) in series with the filter: at DC a
+stiffness 1/(a G) [N·m/rad], against 1/a with configuration A (G = 1), i.e.
+1/G times A's; and a lag of about τ + τ_f (the series' first moment) against
+τ + τ_f(A).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .kalman import steady_state
+from .params import FusionConfig, validate
+
+
+def _filter(config: FusionConfig) -> tuple[np.ndarray, np.ndarray, float]:
+    """(DC gain per joint, filter time constant per joint [s], Δt [s]) of a config."""
+    model, full, base = config.build()
+    steady = base if model is full else steady_state(model)
+    kh = steady.gain @ model.measurement_matrix
+    present = np.array([s in config.sensors for s, _ in model.rows], dtype=float)
+    dc = np.linalg.solve(kh, steady.gain @ (present[:, None] * model.measurement_matrix))
+    a = np.diag(steady.transition)
+    tau = -config.sample_period / np.log(a)
+    return np.diag(dc).copy(), tau, config.sample_period
+
+
+def predict(config: FusionConfig, baseline: FusionConfig | None = None) -> dict[str, Any]:
+    """Per joint, for ``config`` against ``baseline`` (default: configuration A, the
+    full set with ``config``'s own Q, R, Δt, filter and admittance):
+
+    - ``dc_gain``: the filter's steady-state gain from the operator's torque to Γ̂,
+      absent sensors reading zero [1];
+    - ``filter_time_constant``: τ_f [s];
+    - ``stiffness``: the felt DC stiffness 1/(a·G) [N·m/rad], and
+      ``stiffness_ratio`` against the baseline's;
+    - ``lag``: τ + τ_f [s], and ``lag_change`` against the baseline's [s];
+    - ``baseline``: the same figures of the baseline.
+
+    :raises FusionError: when a model has no steady state or eq. 24 is invalid.
+    """
+    if baseline is None:
+        baseline = validate({"sensors": ["upper", "lower", "wrist"], "compensate": True,
+                             "filter": config.filter, "sample_period": config.sample_period,
+                             "process_noise": list(config.process_noise),
+                             **{f"noise.{s}": list(v) for s, v in config.noise.items()},
+                             "time_constant": list(config.time_constant),
+                             "gain": list(config.gain)})
+    figures = {}
+    for name, c in (("config", config), ("baseline", baseline)):
+        dc, tau_f, _ = _filter(c)
+        a, tau = np.asarray(c.gain), np.asarray(c.time_constant)
+        figures[name] = {"dc_gain": dc, "filter_time_constant": tau_f,
+                         "stiffness": 1.0 / (a * dc), "lag": tau + tau_f}
+    mine, base = figures["config"], figures["baseline"]
+    return {
+        "dc_gain": mine["dc_gain"].tolist(),
+        "filter_time_constant": mine["filter_time_constant"].tolist(),
+        "stiffness": mine["stiffness"].tolist(),
+        "stiffness_ratio": (mine["stiffness"] / base["stiffness"]).tolist(),
+        "lag": mine["lag"].tolist(),
+        "lag_change": (mine["lag"] - base["lag"]).tolist(),
+        "baseline": {k: v.tolist() for k, v in base.items()},
+    }
