@@ -21,7 +21,8 @@ def streams(draw: st.DrawFn) -> tuple[list[tuple[str, int]], list[int], int]:
     then per cycle its TPDO1 is lost or sent. The reader stalls now and then for
     fewer than CONFIRM_ARRIVALS SYNCs: the frames of the stall are read late, in
     one burst, in order (as on CAN), with the next cycle's, which is never lost
-    (so fewer than CONFIRM_ARRIVALS frames in a row are late). The last
+    (so fewer than CONFIRM_ARRIVALS frames in a row are late; and fewer are lost in a
+    row: a longer gap is a silence, not counted). The last
     2 * CONFIRM_ARRIVALS cycles are on time and lose nothing."""
     drives = draw(st.integers(1, 3))
     cycles = draw(st.integers(1, 300))
@@ -114,3 +115,15 @@ def test_refuses_a_window_below_one_or_a_negative_budget() -> None:
         MissedCycles(1, window=0, budget=1)
     with pytest.raises(ValueError, match="budget -1"):
         MissedCycles(1, window=10, budget=-1)
+
+
+def test_a_silence_is_a_new_baseline_not_missed_cycles():
+    """A drive silent for more than CONFIRM_ARRIVALS SYNCs (cycle_timeout's case) then
+    back: nothing counted; a loss after it is counted as before."""
+    counter = MissedCycles(1, window=10_000, budget=10_000)
+    for k in range(1, 3000):
+        counter.sync()
+        silent = 500 <= k < 500 + 3 * CONFIRM_ARRIVALS
+        if not silent and k != 2000:
+            counter.tpdo(0)
+    assert counter.missed == [1]

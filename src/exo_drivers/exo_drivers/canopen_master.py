@@ -608,20 +608,14 @@ class CiA402Master:
         for counter in self._cycle_counters.values():
             counter.set_budget(window, budget)
 
-    def _missed_cause(self, j: int, with_pending: bool = False) -> str | None:
-        """Why drive j is over its missed-cycle budget, or None. ``with_pending``: the
-        cycles it has not answered yet count too (a reset waits for them to be
-        confirmed, e.g. after a silence, and for the window to pass)."""
+    def _missed_cause(self, j: int) -> str | None:
+        """Why drive j is over its missed-cycle budget (confirmed misses within the
+        window), or None."""
         cs = self._cycle_slot[j]
-        if cs is None:
+        if cs is None or not cs[0].over_budget(cs[1]):
             return None
         counter, slot = cs
-        missed = counter.in_window(slot)
-        pending = counter.pending(slot) if with_pending else 0
-        if missed + pending <= counter.budget:
-            return None
-        unanswered = f" and {pending} unanswered" if pending else ""
-        return (f"drive {self.node_ids[j]} missed {missed}{unanswered} of the last "
+        return (f"drive {self.node_ids[j]} missed {counter.in_window(slot)} of the last "
                 f"{counter.window} cycles (missed_cycle_budget {counter.budget})")
 
     def _configure(self, net: canopen.Network, nid: int) -> None:
@@ -932,7 +926,7 @@ class CiA402Master:
             if self.cycles and now - st.last_tpdo > self.cycle_timeout:
                 causes.append(f"drive {nid} silent (no TPDO1) for {now - st.last_tpdo:.3f} s")
         for j in range(len(self.node_ids)):
-            missed = self._missed_cause(j, with_pending=True)
+            missed = self._missed_cause(j)
             if missed is not None:
                 causes.append(missed + ": wait until the window has passed")
         return causes

@@ -20,8 +20,12 @@ cycle: a real drive answers within its SYNC's period, an emulator in a
 saturated process may not) has its lag counted as missed cycles. A bus whose SYNC count falls
 behind its drives (the master lost a SYNC frame) takes a new baseline.
 A drive's first frame is the baseline (the SYNCs before it, it was not up
-for); were it read late, as many misses would go uncounted. A drive that
-sends nothing at all is not counted here: ``cycle_timeout`` catches a silence.
+for); were it read late, as many misses would go uncounted. A silence is not
+counted here, ``cycle_timeout`` catches it: a frame that comes more than
+:data:`CONFIRM_ARRIVALS` SYNCs after the drive's previous one (a drive, or a
+bus, that was silent; or a receive thread that stalled behind a SYNC counted
+as it was sent) is a new baseline, as a first frame, and the misses of the
+block it ends go with it.
 
 The budget: more than ``budget`` cycles missed by one drive within the last
 ``window`` SYNCs of its bus.
@@ -70,6 +74,7 @@ class MissedCycles:
         self._floor: list[int | None] = [None] * drives  # deficit of the misses counted
         self._low = [_NONE] * drives  # least deficit of the current block
         self._block = [0] * drives
+        self._seen = [0] * drives  # the SYNC count at each drive's previous frame
         self._recent: list[deque[tuple[int, int]]] = [deque() for _ in range(drives)]
 
     def sync(self) -> None:
@@ -83,10 +88,15 @@ class MissedCycles:
         """
         sent = self._tpdos[slot] + 1
         self._tpdos[slot] = sent
-        deficit = self.syncs - sent
+        syncs = self.syncs
+        deficit = syncs - sent
         floor = self._floor[slot]
-        if floor is None:  # its first frame: the SYNCs before it the drive was not up for
+        gap, self._seen[slot] = syncs - self._seen[slot], syncs
+        if floor is None or gap > self.confirm:
+            # Its first frame (the SYNCs before it the drive was not up for), or the end
+            # of a silence (cycle_timeout's): a new baseline.
             self._floor[slot] = deficit
+            self._low[slot], self._block[slot] = _NONE, 0
             return 0
         if deficit < self._low[slot]:
             self._low[slot] = deficit
@@ -119,8 +129,8 @@ class MissedCycles:
 
     def pending(self, slot: int) -> int:
         """Cycles drive ``slot`` has not answered beyond those counted, the current
-        one aside: missed ones not confirmed yet (after a silence: all of it), or
-        frames not read yet. An upper bound, for refusing a reset, never for a stop."""
+        one aside: missed ones not confirmed yet, or frames not read yet (an upper
+        bound: diagnostics only, never a stop or a refusal)."""
         floor = self._floor[slot]
         if floor is None:
             return 0
