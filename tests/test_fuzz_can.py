@@ -173,8 +173,7 @@ class _ErrorLog(logging.Handler):
 class CanRig:
     """Seven emulated drives on two virtual buses (:data:`strategies.SPLIT`),
     the master, and one more python-can bus per channel to inject frames
-    from; a context manager. Timing as in ``tests/test_can_master.py``: 2 ms
-    SYNC, 50 ms heartbeats."""
+    from; a context manager. 4 ms SYNC, 50 ms heartbeats."""
 
     def __init__(self) -> None:
         specs = unique_buses(SPLIT)
@@ -193,7 +192,9 @@ class CanRig:
         buses = parse_buses(specs)
         self.master = CiA402Master(
             list(NODE_IDS), [SCALING] * len(NODE_IDS), buses, interface="virtual",
-            sync_period=0.002, command_timeout=0.05, heartbeat_period=0.05,
+            # 4 ms: at 2 ms the rig's process (seven drives, the master, the injectors'
+            # copies of every frame) ran near a whole core, and fell behind its queues.
+            sync_period=0.004, command_timeout=0.05, heartbeat_period=0.05,
             heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=self.faults.append)
         try:
             self.master.open()
