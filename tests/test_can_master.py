@@ -24,8 +24,11 @@ def arm():
                           heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=faults.append,
                           # Master and drives share this process on a loaded machine: the
                           # drives' watchdogs get the margin its other timeouts have (the
-                          # RPDO deadline defaults to twice cycle_timeout: 2 s).
-                          consumer_heartbeat_time=1.0)
+                          # RPDO deadline defaults to twice cycle_timeout: 2 s), and the
+                          # missed-cycle budget too (drives that fall behind their SYNCs
+                          # under load count; the budget's own test sets its own).
+                          consumer_heartbeat_time=1.0, missed_cycle_window=1000,
+                          missed_cycle_budget=999)
     master.open()
     assert wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states))
     yield master, drives(emulators), faults

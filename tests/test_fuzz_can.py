@@ -195,7 +195,8 @@ class CanRig:
             # 4 ms: at 2 ms the rig's process (seven drives, the master, the injectors'
             # copies of every frame) ran near a whole core, and fell behind its queues.
             sync_period=0.004, command_timeout=0.05, heartbeat_period=0.05,
-            heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=self.faults.append)
+            heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=self.faults.append,
+            missed_cycle_budget=999)  # frames, not the budget (as test_can_master's arm)
         try:
             self.master.open()
             self.injectors = [can.Bus(interface="virtual", channel=b.channel) for b in buses]

@@ -46,6 +46,8 @@ class Harness:
             # The shared test machine stalls for tens of ms at times.
             Parameter("cycle_timeout", value=1.0), Parameter("heartbeat_timeout", value=2.0),
             Parameter("rpdo_timeout", value=2.0), Parameter("consumer_heartbeat_time", value=1.0),
+            # Drives in this process fall behind their SYNCs under load: that counts.
+            Parameter("missed_cycle_budget", value=999),
             *overrides,
         ])
         self.peer = Node("peer", context=self.context, namespace="right")
@@ -209,6 +211,7 @@ def test_missed_cycles_in_diagnostics_and_the_budget_is_a_live_parameter(h):
     stops, the diagnostics count drive 2's missed cycles and no other's; a budget
     that can never be exceeded is refused, another one is taken in."""
     assert h.wait(lambda: h.node.master.cycles > 10, timeout=10)
+    assert h.node.set_parameters([Parameter("missed_cycle_budget", value=20)])[0].successful
     h.drives[2].tpdo_loss_every = 4
     assert h.wait(lambda: h.node.master.fault is not None, timeout=10)
     assert "drive 2 missed" in h.node.master.fault
