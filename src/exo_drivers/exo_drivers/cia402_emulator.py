@@ -40,6 +40,8 @@ _I32 = struct.Struct("<i")
 
 #: (position [counts], velocity [counts/s]) of the motor.
 StateSource = Callable[[], tuple[int, int]]
+#: States in which a repeated controlword is acted on again (the walk up and down).
+_LEVEL_STATES = (State.SWITCH_ON_DISABLED, State.READY_TO_SWITCH_ON, State.SWITCHED_ON)
 #: Target torque [‰ of rated] applied at a SYNC (0 when torque is off).
 TorqueSink = Callable[[int], None]
 #: Called with (node id, old state, new state) on every CiA 402 state change.
@@ -413,7 +415,11 @@ class EmulatedDrive:
         pending, self._pending = self._pending, None
         if pending is not None:
             word, torque = pending
-            if word != self.controlword:
+            # A changed word, or the same one in a lower state (a drive evaluates its
+            # command, not only its edges: a master that saw a stale state sends the
+            # word of the state before, and repeats it). Never out of Quick Stop or
+            # Fault by a repeated word.
+            if word != self.controlword or self.state in _LEVEL_STATES:
                 self._apply_controlword(word)
             self.target_torque = torque
         self.syncs += 1
