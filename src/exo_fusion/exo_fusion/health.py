@@ -263,11 +263,11 @@ class FaultTolerantFusion:
         # A subset whose model has more sensors (zero_reading: the full set's filter):
         # the model's padded z, whose absent sensors' rows stay zero, and where the
         # subset's rows go in it.
-        self._zero_read: dict[tuple[str, ...], tuple[np.ndarray, list[int]]] = {}
+        self._zero_read: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
         for subset, (model, _) in self.bank.models.items():
-            if model.sensors != subset:
-                self._zero_read[subset] = (np.zeros((len(model.sensors), 7)),
-                                           [model.sensors.index(s) for s in subset])
+            if model.sensors != subset:  # the index built once, not per cycle
+                self._zero_read[subset] = (np.zeros((len(model.sensors), 7)), np.array(
+                    [model.sensors.index(s) for s in subset], dtype=np.intp))
 
     def reconfigure(self, config: FusionConfig) -> None:
         """New parameters between two cycles; Γ̂ and P carry over, health is kept."""
