@@ -51,6 +51,17 @@ def test_hand_path_lands_on_the_waypoints_on_the_beat():
     assert np.all(hand.durations <= 2.0) and np.all(hand.durations >= 1.8)
     ideal = task.hand_path(None)
     assert np.max(np.abs(hand.waypoints - ideal.waypoints)) < 0.03  # variation, not a new task
+    # The task's path closes: it ends where it began (no spring energy between its ends
+    # in eq. 27's mean); a shortened one ends at another marker's own landing point.
+    np.testing.assert_array_equal(hand.waypoints[-1], hand.waypoints[0])
+    short = task.hand_path(np.random.default_rng(3), segments=8)
+    assert np.linalg.norm(short.waypoints[-1] - short.waypoints[0]) > 0.1
+
+
+def test_the_operators_joint_path_ends_in_the_posture_it_began_in(arm):
+    hand = task.hand_path(np.random.default_rng(5))
+    path = task.joint_path(arm, hand)
+    np.testing.assert_allclose(path(hand.duration)[0], path(0.0)[0], atol=1e-3)  # [rad]
 
 
 def test_inverse_kinematics_reaches_every_marker_inside_the_limits(arm):
@@ -211,8 +222,18 @@ def test_experiment_writes_report_figures_and_results(tmp_path):
     results = run_experiment(trials=2, segments=1, workers=1)
     data = write_outputs(results, tmp_path)
     assert data["trials"] == 2 and set(data["cases"]) == set(CASES)
-    assert set(data["ttests"]) == {"B/lower", "B/wrist", "C/upper", "C/wrist"}
+    tests = {"B/lower", "B/wrist", "C/upper", "C/wrist"}
+    assert set(data["ttests"]) == tests and set(data["paired"]) == tests
     assert all(0.0 <= p <= 1.0 for p in data["ttests"].values())
+    assert set(data["rows_removed"]["ttests"]) == set(data["rows_removed"]["paired"]) == tests
+    for key, d in data["paired"].items():  # compensated minus uncompensated, per seed
+        config, sensor = key.split("/")
+        diff = [c - u for c, u in zip(data["cases"][f"{config}_compensated"]["power_exchange"]
+                                      [sensor],
+                                      data["cases"][f"{config}_uncompensated"]["power_exchange"]
+                                      [sensor])]
+        assert d["n"] == 2 and d["mean_difference"] == pytest.approx(np.mean(diff))
+        assert d["ci95"][0] < d["mean_difference"] < d["ci95"][1] and 0.0 <= d["p"] <= 1.0
     assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(data))
     report = (tmp_path / "report.md").read_text()
     for figure in ("fig3_contributions", "fig5_joint1_torques", "fig6_paths",
@@ -220,3 +241,31 @@ def test_experiment_writes_report_figures_and_results(tmp_path):
         png = tmp_path / f"{figure}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure in report
     assert "- B/lower: compensated" in report and "the paper" in report
+    assert "## Compensated against rows removed" in report and "| d_z |" in report
+
+
+def test_paired_statistics_are_scipys_one_sample_test_of_the_differences():
+    """Mean difference, 95 % CI, d_z and p against scipy's one-sample t-test of the
+    per-seed differences (an independent route: d_z = t / sqrt(n))."""
+    from scipy import stats
+
+    from exo_sim.experiment import paired_difference
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(10.0, 1.0, 10)
+    b = a + rng.normal(0.4, 0.3, 10)
+    got = paired_difference(a, b)
+    ref = stats.ttest_1samp(a - b, 0.0)
+    ci = ref.confidence_interval(0.95)
+    assert got["n"] == 10 and got["mean_difference"] == pytest.approx(np.mean(a - b))
+    assert got["ci95"] == pytest.approx([ci.low, ci.high])
+    assert got["p"] == pytest.approx(ref.pvalue)
+    assert got["d_z"] == pytest.approx(ref.statistic / np.sqrt(10))
+    # Welch's unpaired test on the same numbers does not see the pairing.
+    assert stats.ttest_ind(a, b, equal_var=False).pvalue > 10 * got["p"]
+    # Undefined values are None, not NaN (results.json is JSON); unequal lengths refused.
+    same = paired_difference([1.0, 2.0], [0.5, 1.5])
+    assert same["mean_difference"] == pytest.approx(0.5) and same["p"] is None
+    assert paired_difference([1.0], [2.0])["ci95"] is None
+    with pytest.raises(ValueError, match="equal lengths"):
+        paired_difference([1.0, 2.0], [1.0])

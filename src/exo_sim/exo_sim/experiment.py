@@ -1,25 +1,30 @@
 """The experiment of the paper's §IV on the simulated arm: five cases, N trials each.
 
 Cases: A (all sensors), B and C (two sensors, the third cuff detached),
-each of B and C with the filter compensated (eq. 24) and uncompensated
-(the full-set R with the missing rows removed). Trial i uses seed
-``seed + i`` in every case, so the operator's intent and the sensors'
-noise are paired across cases. Two-sample t-tests (Welch: equal means,
-unknown variances, as in the paper) compare compensated with
-uncompensated power exchange per sensor.
+each of B and C with the filter compensated (eq. 24) and in the two readings
+of uncompensated: ``_uncompensated`` is the paper's (Fig. 7's caption: the
+full set's filter keeps running and the detached sensor reads zero,
+``uncompensated: zero_reading``), ``_rows_removed`` drops the missing rows and
+keeps the full set's R for the rest. Trial i uses seed ``seed + i`` in every
+case, so the operator's intent and the sensors' noise are paired across cases:
+each test is reported as the paired difference per seed (mean, 95 % CI,
+effect size d_z, paired t-test) and, beside it, as the paper ran it, Welch's
+two-sample t-test (equal means, unknown variances).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from scipy import stats
 
 from exo_fusion.params import FusionConfig, load_config
@@ -27,15 +32,20 @@ from exo_fusion.params import FusionConfig, load_config
 from .trial import Models, TrialResult, run_trial
 
 CONFIG_DIR = Path(__file__).resolve().parents[3] / "config"
-CASES: dict[str, tuple[str, bool]] = {
-    "A": ("config_a.yaml", True),
-    "B_compensated": ("config_b.yaml", True),
-    "B_uncompensated": ("config_b.yaml", False),
-    "C_compensated": ("config_c.yaml", True),
-    "C_uncompensated": ("config_c.yaml", False),
+#: case: (parameter file, compensate, the reading of uncompensated; None: the file's).
+CASES: dict[str, tuple[str, bool, str | None]] = {
+    "A": ("config_a.yaml", True, None),
+    "B_compensated": ("config_b.yaml", True, None),
+    "B_uncompensated": ("config_b.yaml", False, "zero_reading"),
+    "B_rows_removed": ("config_b.yaml", False, "rows_removed"),
+    "C_compensated": ("config_c.yaml", True, None),
+    "C_uncompensated": ("config_c.yaml", False, "zero_reading"),
+    "C_rows_removed": ("config_c.yaml", False, "rows_removed"),
 }
+#: The paper's tests (Fig. 7): configuration and the sensor whose power exchange.
 TTESTS = {"B/lower": ("B", "lower"), "B/wrist": ("B", "wrist"),
           "C/upper": ("C", "upper"), "C/wrist": ("C", "wrist")}
+CONFIDENCE = 0.95
 
 
 def config_dir() -> Path:
@@ -48,12 +58,12 @@ def config_dir() -> Path:
 
 
 def case_config(case: str, directory: Path | None = None) -> FusionConfig:
-    """The config of a case: its file from ``directory``, with ``compensate`` set."""
-    name, compensate = CASES[case]
+    """The config of a case: its file from ``directory``, with ``compensate`` and the
+    reading of uncompensated set."""
+    name, compensate, reading = CASES[case]
     config = load_config((directory or config_dir()) / name)
-    # The rows-removed reading, as this experiment has run it so far (both readings
-    # side by side, with paired statistics, are not done yet).
-    return dataclasses.replace(config, compensate=compensate, uncompensated="rows_removed")
+    return dataclasses.replace(config, compensate=compensate,
+                               uncompensated=reading or config.uncompensated)
 
 
 _MODELS: Models | None = None
@@ -104,16 +114,60 @@ def run_experiment(trials: int = 10, seed: int = 1, workers: int | None = None,
     return results
 
 
-def ttests(results: dict[str, list[TrialResult]]) -> dict[str, float | None]:
-    """Welch two-sample t-test p-values, compensated against uncompensated power exchange."""
+def _power(results: dict[str, list[TrialResult]], case: str, sensor: str) -> list[float]:
+    return [r.power_exchange[sensor] for r in results[case]]
+
+
+def ttests(results: dict[str, list[TrialResult]],
+           against: str = "uncompensated") -> dict[str, float | None]:
+    """Welch two-sample t-test p-values (the paper's test), compensated against
+    ``against`` (``uncompensated`` or ``rows_removed``) power exchange."""
     out: dict[str, float | None] = {}
     for key, (config, sensor) in TTESTS.items():
-        a = [r.power_exchange[sensor] for r in results[f"{config}_compensated"]]
-        b = [r.power_exchange[sensor] for r in results[f"{config}_uncompensated"]]
-        if len(a) < 2 or len(b) < 2:
-            out[key] = None
-            continue
-        out[key] = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+        a = _power(results, f"{config}_compensated", sensor)
+        b = _power(results, f"{config}_{against}", sensor)
+        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue) \
+            if len(a) >= 2 and len(b) >= 2 else math.nan
+        out[key] = None if math.isnan(p) else p
+    return out
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float],
+                      confidence: float = CONFIDENCE) -> dict[str, Any]:
+    """The paired comparison of ``a`` and ``b`` (the same seeds, in order): the mean
+    of d = a - b, its ``confidence`` interval (Student's t), the effect size
+    d_z = mean(d) / s.d.(d) and the paired t-test's two-sided p. Values that are not
+    defined (fewer than two pairs, or all differences equal) are None.
+
+    :raises ValueError: for sequences of different lengths.
+    """
+    if len(a) != len(b):
+        raise ValueError(f"paired samples need equal lengths, not {len(a)} and {len(b)}")
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    n = int(d.size)
+    out: dict[str, Any] = {"n": n, "mean_difference": float(d.mean()) if n else None,
+                           "ci95": None, "d_z": None, "p": None}
+    if n < 2:
+        return out
+    sd = float(d.std(ddof=1))
+    if sd > 0.0:
+        half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * sd / math.sqrt(n)
+        out.update(ci95=[out["mean_difference"] - half, out["mean_difference"] + half],
+                   d_z=out["mean_difference"] / sd,
+                   p=float(stats.ttest_rel(a, b).pvalue))
+    return out
+
+
+def paired(results: dict[str, list[TrialResult]],
+           against: str = "uncompensated") -> dict[str, dict[str, Any]]:
+    """Per test: compensated minus ``against`` power exchange, paired by seed."""
+    out = {}
+    for key, (config, sensor) in TTESTS.items():
+        comp, other = results[f"{config}_compensated"], results[f"{config}_{against}"]
+        if [r.seed for r in comp] != [r.seed for r in other]:
+            raise ValueError(f"{key}: the cases' seeds differ, they cannot be paired")
+        out[key] = paired_difference(_power(results, f"{config}_compensated", sensor),
+                                     _power(results, f"{config}_{against}", sensor))
     return out
 
 
@@ -126,7 +180,10 @@ def summary(results: dict[str, list[TrialResult]]) -> dict[str, Any]:
                     "path_error_m": [r.path_error for r in rs],
                     "operator_saturation": [r.saturation for r in rs]}
              for case, rs in results.items()}
-    return {"trials": trials, "cases": cases, "ttests": ttests(results)}
+    return {"trials": trials, "cases": cases,
+            "ttests": ttests(results), "paired": paired(results),
+            "rows_removed": {"ttests": ttests(results, "rows_removed"),
+                             "paired": paired(results, "rows_removed")}}
 
 
 def progress_bar(done: int, total: int) -> None:

@@ -11,6 +11,7 @@ from exo_core.names import SENSORS
 from exo_fusion.compensation import contributions
 from exo_fusion.metrics import TORQUE_LIMITS
 
+from .experiment import CONFIDENCE
 from .task import markers
 from .trial import TrialResult
 
@@ -116,19 +117,19 @@ def figure_paths(results: dict[str, list[TrialResult]], out: Path) -> str:
 
 
 def figure_power(results: dict[str, list[TrialResult]], out: Path) -> str:
-    """Fig. 7: power exchange per sensor, box plots, A / compensated / uncompensated."""
+    """Fig. 7: power exchange per sensor, box plots, A / compensated / uncompensated
+    (the paper's reading) / rows removed."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
-    groups = {"A": ["A"], "B": ["B_compensated", "B_uncompensated"],
-              "C": ["C_compensated", "C_uncompensated"]}
-    for ax, (title, cases) in zip(axes, groups.items()):
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), width_ratios=(1, 2, 2))
+    tags = {"compensated": "Cp.", "uncompensated": "UnCp.", "rows_removed": "RR"}
+    for ax, title in zip(axes, "ABC"):
         data, labels = [], []
+        cases = [c for c in results if c == title or c.startswith(f"{title}_")]
         for case in cases:
+            tag = tags.get(case.partition("_")[2], "")
             for s in results[case][0].power_exchange:
                 data.append([r.power_exchange[s] * 1e3 for r in results[case]])
-                tag = {"A": "", "B_compensated": " Cp.", "B_uncompensated": " UnCp.",
-                       "C_compensated": " Cp.", "C_uncompensated": " UnCp."}[case]
-                labels.append(f"{s}{tag}")
+                labels.append(f"{s} {tag}".strip())
         ax.boxplot(data, tick_labels=labels)
         ax.set_title(f"configuration {title}")
         ax.set_ylabel("mean power exchange [mW]")
@@ -156,6 +157,28 @@ def _fmt_p(p: float | None) -> str:
     return "n/a" if p is None else f"{p:.2g}"
 
 
+def _fmt_mw(v: float | None) -> str:
+    return "n/a" if v is None else f"{v * 1e3:+.2f}"
+
+
+def _fmt(v: float | None, spec: str = ".2f") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def paired_table(data: dict[str, Any], against: str) -> list[str]:
+    """The paired comparison per test (compensated minus ``against``, per seed) with
+    Welch's p beside it, as Markdown."""
+    block = data if against == "uncompensated" else data[against]
+    lines = [f"| test | mean difference [mW] | {int(CONFIDENCE * 100)} % CI [mW] | d_z | "
+             "paired p | Welch p |", "|---|---|---|---|---|---|"]
+    for key, d in block["paired"].items():
+        ci = "n/a" if d["ci95"] is None else \
+            f"{d['ci95'][0] * 1e3:+.2f} to {d['ci95'][1] * 1e3:+.2f}"
+        lines.append(f"| {key} | {_fmt_mw(d['mean_difference'])} | {ci} | {_fmt(d['d_z'])} | "
+                     f"{_fmt_p(d['p'])} | {_fmt_p(block['ttests'][key])} |")
+    return lines
+
+
 def findings(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> list[str]:
     """Case-by-case comparison with the paper's findings (computed, not written by hand)."""
     lines = []
@@ -163,13 +186,15 @@ def findings(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> lis
         config, sensor = key.split("/")
         comp = np.mean([r.power_exchange[sensor] for r in results[f"{config}_compensated"]])
         unc = np.mean([r.power_exchange[sensor] for r in results[f"{config}_uncompensated"]])
+        p_paired = data["paired"][key]["p"]
         lower = comp < unc
         significant = p is not None and p < 0.01
         verdict = "agrees with the paper" if lower and significant else (
             "lower as in the paper, but not significant at p < 0.01" if lower else
             "disagrees with the paper")
         lines.append(f"- {key}: compensated {comp * 1e3:.2f} mW, uncompensated {unc * 1e3:.2f} mW"
-                     f" (p = {_fmt_p(p)}): {verdict} (compensated lower, p < 0.01).")
+                     f" (Welch p = {_fmt_p(p)}, paired p = {_fmt_p(p_paired)}): {verdict} "
+                     "(compensated lower, p < 0.01).")
     stress_a = np.mean([r.actuation_stress for r in results["A"]], axis=0)
     for config in ("B", "C"):
         dc = np.abs(np.mean([r.actuation_stress for r in results[f"{config}_compensated"]], axis=0)
@@ -208,9 +233,14 @@ def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], ou
             else:
                 cells.append("detached")
         lines.append(f"| {case} | " + " | ".join(cells) + " |")
-    lines += ["", "## Two-sample t-tests (Welch), compensated against uncompensated", "",
-              "| test | p |", "|---|---|"]
-    lines += [f"| {k} | {_fmt_p(p)} |" for k, p in data["ttests"].items()]
+    lines += ["", "## Compensated against uncompensated (the paper's reading: the full set's "
+              "filter, the detached sensor reading zero)", "",
+              "Paired by seed: compensated minus uncompensated power exchange; d_z is the mean "
+              "difference over its s.d.; Welch's two-sample test is the paper's.", ""]
+    lines += paired_table(data, "uncompensated")
+    lines += ["", "## Compensated against rows removed (the full set's R without the detached "
+              "sensor's rows)", ""]
+    lines += paired_table(data, "rows_removed")
     lines += ["", "## Actuation stress (eq. 28), mean over trials [%]", "",
               "| case | " + " | ".join(f"J{j}" for j in range(1, 8)) + " |", "|---|" + "---|" * 7]
     for case, rs in results.items():

@@ -18,7 +18,9 @@ position, the arm's redundancy (the swivel angle of the elbow about the
 shoulder-wrist line, plus the hand's orientation) resolved by a null-space
 pull toward a nominal posture. Trial-to-trial variation (seeded): where the
 pointer lands around each marker and the timing of each move within its
-metronome beat.
+metronome beat. The whole task's path is closed: its last landing point is its
+first, so a trial ends in the posture it began in and eq. 27's signed mean holds
+no spring energy stored in the cuffs between its ends.
 """
 
 from __future__ import annotations
@@ -97,6 +99,8 @@ def hand_path(rng: np.random.Generator | None = None, landing_sd: float = 0.005,
     if rng is not None:
         offsets = rng.normal(0.0, landing_sd, (points.shape[0], 3))
         offsets[:, 1] = 0.0  # pointer touches the plane
+        if segments == 16:  # back at the first marker: the path closes where it began,
+            offsets[-1] = offsets[0]  # so no cuff's spring energy is left in eq. 27's mean
         points = points + offsets
     n = points.shape[0] - 1
     beats = REST_TIME + SEGMENT_TIME * np.arange(n)

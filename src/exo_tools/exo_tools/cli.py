@@ -13,8 +13,8 @@ Subcommands:
   of the paper's task on the simulated arm and operator, through the node
   graph lock-step (or the fast path), with sensors unplugged on the way.
 * ``exo experiment [--trials N] [--out DIR] [--json]``: the paper's
-  experiment (cases A, B and C compensated and uncompensated), with a
-  report, figures and ``results.json``.
+  experiment (cases A, B and C compensated, uncompensated and rows removed),
+  with a report, figures and ``results.json``.
 * ``exo record --out DIR [--namespace NS]... [--topics ...]`` and
   ``exo play DIR [--rate R] [--loop] [--clock] [--topics ...]``: rosbag2
   MCAP bags (:mod:`exo_tools.bag_cli`).
@@ -242,6 +242,10 @@ def _graph_trial(stop: Any, models: Any, params: str, config: Any, seed: int,
     return result
 
 
+def _g3(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3g}"
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -272,7 +276,9 @@ def _experiment(args: argparse.Namespace) -> int:
         print(json.dumps(data))
     else:
         for key, p in data["ttests"].items():
-            print(f"t-test {key}: p = {p if p is None else f'{p:.3g}'}")
+            d = data["paired"][key]
+            print(f"{key}: compensated - uncompensated {_g3(d['mean_difference'] * 1e3)} mW "
+                  f"(d_z {_g3(d['d_z'])}), paired p = {_g3(d['p'])}, Welch p = {_g3(p)}")
         if args.out:
             print(f"report: {Path(args.out) / 'report.md'}")
     return 0
