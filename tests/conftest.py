@@ -6,7 +6,11 @@ import os
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(60 + os.getpid() % 40))
+# A domain of this session's own (EXO_TEST_ROS_DOMAIN_ID to choose one): two runs on one
+# machine (a shared CI host) in one domain would hear each other's nodes, whatever the
+# caller's ROS_DOMAIN_ID (the Makefile exports the demo's).
+os.environ["ROS_DOMAIN_ID"] = os.environ.get("EXO_TEST_ROS_DOMAIN_ID",
+                                             str(60 + os.getpid() % 40))
 
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -30,6 +34,48 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
+
+
+#: Threads a closed CAN master, emulator or bus leaves none of (python-can's notifier
+#: and cyclic tasks, canopen's, ours); their names start so.
+CAN_THREADS = ("Cyclic send task", "Notifier for bus", "CiA402Master", "heartbeats ")
+
+
+def _can_leftovers() -> tuple[list[str], int]:
+    """Live CAN threads, and virtual-bus queues still attached to a channel."""
+    import threading
+
+    from can.interfaces import virtual
+
+    threads = sorted(t.name for t in threading.enumerate() if t.name.startswith(CAN_THREADS))
+    with virtual.channels_lock:
+        queues = sum(len(q) for q in virtual.channels.values())
+    return threads, queues
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_can_leftovers():
+    """A test module leaves no CAN thread running and no virtual bus attached.
+
+    A leaked bus keeps taking a deep copy of every frame on its channel into a queue
+    nobody reads, and a leaked thread keeps sending: memory, the garbage collector's
+    work and the load grow for the rest of the session, and every later timing-bound
+    test suffers. So a leak is an error of the module that leaked (not of the tests
+    after it), and the leaked queues are detached from their channels."""
+    yield
+    from can.interfaces import virtual
+
+    leftovers = poll(lambda: _can_leftovers() == ([], 0), 5.0, lambda: time.sleep(0.05))
+    if leftovers:
+        return
+    threads, queues = _can_leftovers()
+    with virtual.channels_lock:
+        for queue_list in virtual.channels.values():
+            queue_list.clear()  # their frames go nowhere from now on
+    shown = ", ".join(threads[:6]) + (" ..." if len(threads) > 6 else "")
+    pytest.fail(f"the module left {len(threads)} CAN threads running"
+                f"{f' ({shown})' if threads else ''} and {queues} virtual-bus queues "
+                "attached: a master, emulator or bus was not closed")
 
 
 @pytest.fixture(scope="session")

@@ -196,7 +196,9 @@ class CanRig:
             # copies of every frame) ran near a whole core, and fell behind its queues.
             sync_period=0.004, command_timeout=0.05, heartbeat_period=0.05,
             heartbeat_timeout=0.5, cycle_timeout=1.0, on_fault=self.faults.append,
-            missed_cycle_budget=999)  # frames, not the budget (as test_can_master's arm)
+            # Frames, not the budget or the drives' watchdog (as test_can_master's arm):
+            # the master shares this process with its drives and the suite's load.
+            missed_cycle_budget=999, consumer_heartbeat_time=1.0)
         try:
             self.master.open()
             self.injectors = [can.Bus(interface="virtual", channel=b.channel) for b in buses]

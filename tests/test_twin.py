@@ -120,6 +120,7 @@ def test_the_host_runs_against_the_twin():
             # On the twin's buses, each drive's EMCY 0x8130 tells its watchdog reacted.
             listeners = [can.Bus(interface="exo_udp", channel=c) for c, _ in twin.addresses.buses]
         finally:
+            closed_at = time.time()
             master.close()
             for c in clients.values():
                 c.close()
@@ -144,7 +145,12 @@ def test_the_host_runs_against_the_twin():
     drives = summary["drives"]
     for nid, drive in drives.items():
         assert drive["master_heartbeats"] > 10
-        (event,) = drive["watchdog"]
+        # The reaction to the close. (The host here is this test's own process: a stall
+        # of its heartbeat thread over 0.15 s under the suite's load trips a drive
+        # before, which then re-arms on the next heartbeat, as a drive does.)
+        after = [e for e in drive["watchdog"] if e["time"] > closed_at]
+        assert len(after) == 1, (nid, closed_at, drive["watchdog"])
+        event = after[0]
         assert event["cause"] == "heartbeat" and event["limit"] == 0.15
         assert event["limit"] < event["detection_delay"] <= event["limit"] + event["tick"]
         assert event["detection_delay"] <= event["delay"]

@@ -63,6 +63,9 @@ WIRELESS_INTERFACES = frozenset({"virtual"})
 #: others. (Not receive_own_messages: it echoes every frame, the RPDOs too, and put
 #: the master seconds behind under the tests' load.)
 ECHOING_INTERFACES = frozenset({"socketcan", "virtual"})
+#: How long close() waits for the transmit lock [s] before it closes without the
+#: drives' Shutdown.
+CLOSE_LOCK_WAIT = 1.0
 #: Complete cycles after which a bus with no SYNC counted is reported (no missed-cycle
 #: count on it: e.g. SocketCAN's loopback switched off).
 SYNC_SILENCE_CYCLES = 100
@@ -803,12 +806,21 @@ class CiA402Master:
         ``joint_can_node`` does."""
         self.enabled = False
         self._operational = False  # leaving Operation Enabled is expected from here on
-        for nid, net in list(self._network_of.items()):
+        # A receive thread stuck in a send holds the transmit lock: close all the same
+        # (the heartbeat stops below, and the drives' watchdogs take the torque off).
+        if self._tx_lock.acquire(timeout=CLOSE_LOCK_WAIT):
             try:
-                with self._tx_lock:
-                    self._send(nid, cia402.CW_SHUTDOWN, 0)
-            except (can.CanError, OSError):  # closing: the bus may already be gone
-                pass
+                for nid in list(self._network_of):
+                    try:
+                        self._send(nid, cia402.CW_SHUTDOWN, 0)
+                    except (can.CanError, OSError):  # closing: the bus may already be gone
+                        pass
+            finally:
+                self._tx_lock.release()
+        else:
+            logger.error("close: the transmit lock stayed held for %.1f s (a send hangs); "
+                      "no Shutdown sent, the drives' heartbeat watchdogs stop them",
+                      CLOSE_LOCK_WAIT)
         self._stop_sync()
         for net in self._networks.values():
             try:
