@@ -21,12 +21,22 @@
 #   the < 10 Hz band of voluntary arm forces and well below the admittance
 #   time constants.
 # time_constant, gain: eq. 15 makes each joint a spring 1/a [N·m/rad] with a
-#   damper τ/a [N·m·s/rad] about the hanging posture. a is chosen so that
-#   holding the end of a joint's range costs at most about 25 % of Table I's
-#   limit (e.g. J1 at 90°: 1.57 rad / 0.5 = 3.1 N·m, 20 % of 15.6 N·m); τ of
-#   50-100 ms gives damping of 0.03-0.2 N·m·s/rad, which feels responsive
-#   yet filters the last of the sensor noise. Exact discretisation (eq. 16)
-#   is stable for any τ > 0 at 1 kHz.
+#   damper τ/a [N·m·s/rad] (in Γ̂, the fused torque) about rest_posture. a is
+#   chosen so that holding a joint 90° away costs Γ̂ of about 25 % of Table
+#   I's limit (J1: 1.57 rad / 0.5 = 3.1 N·m, 20 % of 15.6 N·m); τ of 50-100 ms
+#   gives damping of 0.03-0.2 N·m·s/rad, which feels responsive yet filters
+#   the last of the sensor noise. Exact discretisation (eq. 16) is stable for
+#   any τ > 0 at 1 kHz.
+# rest_posture: where that spring is anchored, which the paper leaves open
+#   (eq. 15 as printed: zeros, the arm hanging). Here the posture at the
+#   centre marker of the paper's task (exo_sim.task's inverse kinematics from
+#   its nominal posture). Why: Γ̂ is a weighted mean of the cuffs' partial
+#   torques, so the operator pushes about 4x Γ̂ in all; about the hanging
+#   posture that, on top of the arm's own weight (~9 N·m at the shoulder
+#   with the arm outstretched), put the simulated operator on Table I's
+#   shoulder-flexion limit 36 % of the time in A; about the centre, 0 %
+#   (docs/experiment.md). With nobody pushing, the arm goes to rest_posture:
+#   choose it for the person and the task (zeros lower the arm to hanging).
 /**:
   ros__parameters:
     sensors: [upper, lower, wrist]
@@ -43,6 +53,7 @@
       wrist: [1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4]
     time_constant: [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05]
     gain: [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0]
+    rest_posture: [0.279, 0.595, 0.073, 1.172, -0.01, -0.035, 0.103]
 # The F/T nodes, one per box, keyed by node name (after /** so that they
 # win): `ros2 run exo_drivers ft_sensor_node --ros-args -r __node:=ft_upper
 # --params-file <this file>` serves the upper sensor. On a robot each box's

@@ -22,6 +22,7 @@
       wrist: [1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4]
     time_constant: [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05]
     gain: [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0]
+    rest_posture: [0.279, 0.595, 0.073, 1.172, -0.01, -0.035, 0.103]
 # The F/T nodes, one per box, keyed by node name (after /** so that they
 # win): `ros2 run exo_drivers ft_sensor_node --ros-args -r __node:=ft_upper
 # --params-file <this file>` serves the upper sensor. On a robot each box's

@@ -44,6 +44,36 @@ def test_constant_torque_gives_the_analytic_step_response(rng):
     np.testing.assert_allclose(model.velocity, GAIN * torque / TAU * np.exp(-t / TAU), rtol=1e-9)
 
 
+def test_a_rest_posture_is_the_zoh_discretisation_of_the_anchored_spring(rng):
+    """τ θ̇ + θ − θ_0 = a Γ̂: θ_0 enters as a second input (B = [a/τ, 1/τ]), against
+    scipy's zero-order hold, then the analytic response from a start posture."""
+    rest = rng.uniform(-1.0, 1.0, 7)
+    model = FirstOrderAdmittance(TAU, GAIN, DT, rest=rest)
+    start, torque = rng.uniform(-1.0, 1.0, 7), rng.normal(size=7)
+    model.reset(start)
+    position = model.step(torque).copy()
+    for j in range(7):
+        ad, bd, *_ = scipy.signal.cont2discrete(
+            (np.array([[-1 / TAU[j]]]), np.array([[GAIN[j] / TAU[j], 1 / TAU[j]]]),
+             np.eye(1), np.zeros((1, 2))), DT, method="zoh")
+        expected = ad[0, 0] * start[j] + bd[0, 0] * torque[j] + bd[0, 1] * rest[j]
+        assert position[j] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+    steps = 300
+    for _ in range(steps - 1):
+        position = model.step(torque)
+    t, equilibrium = steps * DT, GAIN * torque + rest
+    np.testing.assert_allclose(position, equilibrium + (start - equilibrium) * np.exp(-t / TAU),
+                               rtol=1e-10)
+    np.testing.assert_allclose(model.velocity, (equilibrium - position) / TAU, rtol=1e-12)
+    # No torque: the reference goes to the rest posture; a new one carries θ^ref over.
+    model.set_rest(np.zeros(7))
+    np.testing.assert_array_equal(model.position, position)
+    with pytest.raises(AdmittanceError, match="rest posture must be 7 finite"):
+        model.set_rest([0.0] * 6)
+    with pytest.raises(AdmittanceError, match="rest posture"):
+        model.set_rest([np.nan] * 7)
+
+
 def test_new_parameters_keep_the_reference():
     model = FirstOrderAdmittance(TAU, GAIN, DT)
     for _ in range(50):

@@ -76,11 +76,12 @@ def pd():
 def test_admittance_follows_eq_16_from_the_measured_posture(adm):
     assert adm.wait(lambda: (adm.send(adm.js, position=START, velocity=[0] * 7),
                              adm.node._started)[1])
-    # Near the torque that holds START (θ = aΓ), so no velocity limit is reached.
     gain = np.array(CONTRACT["gain"].default)
-    torque = START / gain + np.array([0.02, -0.01, 0.01, 0.02, 0.005, 0.002, -0.002])
+    # Near the torque that holds START (θ = aΓ + θ_0), so no velocity limit is reached.
+    rest = np.array(CONTRACT["rest_posture"].default)
+    torque = (START - rest) / gain + np.array([0.02, -0.01, 0.01, 0.02, 0.005, 0.002, -0.002])
     reference = FirstOrderAdmittance(CONTRACT["time_constant"].default,
-                                     CONTRACT["gain"].default, 1e-3, position=START)
+                                     CONTRACT["gain"].default, 1e-3, position=START, rest=rest)
     for k in range(30):
         adm.send(adm.torques, effort=torque)
         assert adm.wait(lambda: len(adm.received) > k)
@@ -151,6 +152,24 @@ def test_pd_bridge_holds_with_bounded_torque_on_a_stale_reference(pd):
     assert np.all(np.abs(efforts) <= limit + 1e-12)
     np.testing.assert_allclose(efforts[0], 0.0, atol=1e-12)  # no jump: it holds where it is
     assert np.all(efforts[2] <= 0)  # and pulls the drift back
+
+
+def test_the_rest_posture_is_a_live_parameter_and_a_bad_one_changes_nothing(adm):
+    rest = (START + [0.02, -0.03, 0.01, 0.03, -0.01, 0.02, 0.01]).tolist()  # no clamping
+    assert adm.node.set_parameters([Parameter("rest_posture", value=rest)])[0].successful
+    for bad, why in (([0.0] * 6, "7"), ([4.0] + [0.0] * 6, "rest_posture")):
+        result = adm.node.set_parameters([Parameter("rest_posture", value=bad)])[0]
+        assert not result.successful and why in result.reason
+    np.testing.assert_array_equal(adm.node.model.rest, rest)
+    assert adm.wait(lambda: (adm.send(adm.js, position=START, velocity=[0] * 7),
+                             adm.node._started)[1])
+    reference = FirstOrderAdmittance(CONTRACT["time_constant"].default,
+                                     CONTRACT["gain"].default, 1e-3, position=START, rest=rest)
+    for k in range(20):  # no torque: toward the rest posture, eq. 16 with θ_0
+        adm.send(adm.torques, effort=np.zeros(7))
+        assert adm.wait(lambda: len(adm.received) > k)
+        expected = reference.step(np.zeros(7))
+    np.testing.assert_allclose(adm.received[-1].position, expected, rtol=1e-12)
 
 
 def test_bad_parameters_are_refused(adm, pd):

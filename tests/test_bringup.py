@@ -34,14 +34,15 @@ def test_a_wrench_on_the_wrist_sensor_moves_the_arm_as_eq_16_predicts(graph):
     gamma = fusion.filter.estimate.copy()
     config = load_config(CONFIG / "config_a.yaml")
     lower, upper = fusion.arm.lower_limits, fusion.arm.upper_limits  # the twin's hard stops
-    predicted = np.clip(np.asarray(config.gain) * gamma, lower, upper)
+    rest = np.asarray(config.rest_posture)
+    predicted = np.clip(np.asarray(config.gain) * gamma + rest, lower, upper)
     moved = can.master.feedback.position
     assert np.max(np.abs(moved - start)) > 0.05  # the arm moved
-    # Eq. 16 in steady state: θ = a Γ̂ (within the limits), tracked by the PD loop.
+    # Eq. 16 in steady state: θ = a Γ̂ + θ_0 (within the limits), tracked by the PD loop.
     np.testing.assert_allclose(moved, predicted, atol=0.005)
     inside = (predicted > lower + 0.01) & (predicted < upper - 0.01) \
-        & (np.abs(predicted) > 0.02)
-    assert inside.any()  # at least one joint moved freely, not onto a stop
+        & (np.abs(predicted - rest) > 0.02)
+    assert inside.any()  # at least one joint pushed off its rest freely, not onto a stop
 
 
 def test_a_bad_parameter_file_is_refused_before_anything_starts(tmp_path):
@@ -130,10 +131,13 @@ def test_two_arms_side_by_side_do_not_talk_to_each_other():
         spin(1.0)
         right.apply_wrench("wrist", [3.0, 0.0, 0.0, 0.0, 0.05, 0.0])
         spin(3.0)
+        # Unpushed, an arm goes to its rest posture (eq. 15's anchor); the pushed one
+        # leaves it, the other stays there.
+        rest = np.asarray(load_config(CONFIG / "config_b.yaml").rest_posture)
         moved_right = right.node("joint_can").master.feedback.position
         moved_left = left.node("joint_can").master.feedback.position
-        assert np.max(np.abs(moved_right)) > 0.05
-        assert np.max(np.abs(moved_left)) < 1e-3
+        assert np.max(np.abs(moved_right - rest)) > 0.05
+        assert np.max(np.abs(moved_left - rest)) < 2e-3
         assert left.node("fusion").config.sensors == ("lower", "wrist")
         # Both run (two arms share one process and two cores here: liveness, not rate).
         assert left.node("fusion").cycles > 20 and right.node("fusion").cycles > 20

@@ -72,15 +72,16 @@ def test_the_cycle_waits_for_every_sensor_then_runs_eq_16_from_the_measured_post
     # Bumpless: the first reference is one eq. 16 step from the measured posture.
     config = load_config(CONFIG / "config_a.yaml")
     decay = np.exp(-config.sample_period / np.asarray(config.time_constant))
-    expected = decay * q0 + np.asarray(config.gain) * (1 - decay) * cycle.gamma
+    rest = np.asarray(config.rest_posture)  # θ_0 of config A (eq. 15 about it)
+    expected = decay * q0 + (1 - decay) * (np.asarray(config.gain) * cycle.gamma + rest)
     step = cycle.admittance.max_step  # velocity_limit · Δt
     expected = np.clip(expected, q0 - step, q0 + step)
     np.testing.assert_allclose(cycle.reference[0], expected, atol=1e-12)
     for k in range(2, 3000):  # 3 s: eq. 16 settles at a Γ̂ (the filter's too)
         _run(cycle, k, q0, push)
     np.testing.assert_allclose(cycle.reference[0], np.clip(
-        np.asarray(config.gain) * cycle.gamma, cycle.admittance.lower, cycle.admittance.upper),
-        atol=1e-6)
+        np.asarray(config.gain) * cycle.gamma + rest, cycle.admittance.lower,
+        cycle.admittance.upper), atol=1e-6)
 
 
 def test_until_every_sensor_is_tared_the_cycle_only_holds_and_fuses_nothing():

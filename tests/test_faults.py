@@ -156,7 +156,7 @@ def test_upper_sensor_unplugged_mid_trial(models):
     target = sum(np.array(share[s][:3]) * rows[k, i, :3]
                  for i, s in enumerate(config.sensors) if s != "upper")
     gap, first = np.abs(target - g[k - 1, :3]), np.abs(g[k, :3] - g[k - 1, :3])
-    assert np.all(gap > 0.05)  # the remaining sensors disagree with the old estimate...
+    assert np.all(gap > 0.02)  # the remaining sensors disagree with the old estimate...
     assert np.all(first < 0.3 * gap)  # ...and Γ̂ goes there at the filter's pace
     assert np.all(np.abs(g[k + 10, :3] - g[k - 1, :3]) > first)
     k0 = int(np.searchsorted(t, 4.0 - 1e-9))  # the same trial until the box goes quiet;

@@ -58,6 +58,16 @@ def test_hand_path_lands_on_the_waypoints_on_the_beat():
     assert np.linalg.norm(short.waypoints[-1] - short.waypoints[0]) > 0.1
 
 
+def test_the_shipped_rest_posture_is_the_tasks_centre_marker_posture(arm):
+    """config_a/b/c.yaml's rest_posture (the anchor of eq. 15's spring) is where the
+    operator's inverse kinematics puts the arm at the task's centre marker."""
+    from exo_fusion.params import load_config
+
+    centre = task.InverseKinematics(arm).solve(task.markers()[4], task.NOMINAL, iterations=500)
+    for name in ("config_a.yaml", "config_b.yaml", "config_c.yaml"):
+        np.testing.assert_allclose(load_config(CONFIG / name).rest_posture, centre, atol=5e-4)
+
+
 def test_the_operators_joint_path_ends_in_the_posture_it_began_in(arm):
     hand = task.hand_path(np.random.default_rng(5))
     path = task.joint_path(arm, hand)

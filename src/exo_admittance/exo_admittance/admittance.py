@@ -2,8 +2,11 @@
 
 τ_j θ̇_j^ref + θ_j^ref = a_j Γ̂_j (eq. 15): seen from the operator, each joint
 is a spring of stiffness 1/a_j [N·m/rad] and a damper of τ_j/a_j
-[N·m·s/rad] about the zero posture (arm hanging). Discretised exactly under
-a zero-order hold of Γ̂ (eq. 16). Pure module: numpy only.
+[N·m·s/rad] about the zero posture (arm hanging). The paper leaves open
+where the spring is anchored; with a rest posture θ_0 the model is
+τ_j θ̇_j^ref + θ_j^ref − θ_0,j = a_j Γ̂_j, the same spring about θ_0 (θ_0 = 0:
+eq. 15 as printed). Discretised exactly under a zero-order hold of Γ̂
+(eq. 16). Pure module: numpy only.
 """
 
 from __future__ import annotations
@@ -36,18 +39,23 @@ class FirstOrderAdmittance:
     :param gain: a_j [rad/(N·m)] per joint.
     :param sample_period: Δt [s].
     :param position: initial θ^ref [rad] (default zero).
+    :param rest: θ_0 [rad], where the spring is anchored (default zero: the arm hanging).
     :raises AdmittanceError: for values that are not finite and positive, or
         lengths that differ.
     """
 
     def __init__(self, time_constant: Sequence[float], gain: Sequence[float],
-                 sample_period: float, position: Sequence[float] | None = None) -> None:
+                 sample_period: float, position: Sequence[float] | None = None,
+                 rest: Sequence[float] | None = None) -> None:
         tau = _positive_vector("time_constant", time_constant, None)
         self._n = tau.size
         self._position = np.zeros(self._n)
         self._velocity = np.zeros(self._n)
         self._target = np.empty(self._n)
+        self.rest = np.zeros(self._n)
         self.set_parameters(tau, gain, sample_period)
+        if rest is not None:
+            self.set_rest(rest)
         if position is not None:
             self.reset(position)
 
@@ -74,7 +82,16 @@ class FirstOrderAdmittance:
             raise AdmittanceError(f"sample_period must be > 0, not {sample_period}")
         self.time_constant, self.gain, self.sample_period = tau, a, float(sample_period)
         self._decay = np.exp(-sample_period / tau)  # e^{-Δt/τ_j}, eq. 16
-        self._input_gain = a * (1.0 - self._decay)  # a_j (1 - e^{-Δt/τ_j}), eq. 16
+
+    def set_rest(self, rest: Sequence[float] | np.ndarray) -> None:
+        """A new rest posture θ_0 [rad] from the next step on (θ^ref carries over).
+
+        :raises AdmittanceError: for values that are not finite or a wrong length.
+        """
+        r = np.asarray(rest, dtype=float).reshape(-1)
+        if r.shape != (self._n,) or not np.all(np.isfinite(r)):
+            raise AdmittanceError(f"rest posture must be {self._n} finite values")
+        self.rest = r.copy()
 
     def reset(self, position: Sequence[float] | np.ndarray) -> None:
         """Set θ^ref (e.g. to the measured posture when the loop starts)."""
@@ -85,18 +102,20 @@ class FirstOrderAdmittance:
         self._velocity[:] = 0.0
 
     def step(self, torque: np.ndarray) -> np.ndarray:
-        """θ^ref[k+1] = e^{-Δt/τ} θ^ref[k] + a (1 - e^{-Δt/τ}) Γ̂[k] (eq. 16).
+        """θ^ref[k+1] = e^{-Δt/τ} θ^ref[k] + (1 - e^{-Δt/τ}) (a Γ̂[k] + θ_0) (eq. 16;
+        θ_0 = 0 as printed).
 
         :param torque: Γ̂[k] [N·m], finite (checked at the node boundary).
         :returns: θ^ref[k+1] [rad] (the model's buffer).
         """
-        position = self._position
+        position, target = self._position, self._target
+        np.multiply(self.gain, torque, out=target)
+        target += self.rest  # the equilibrium a Γ̂ + θ_0 under the held Γ̂
+        position -= target  # exact: the distance to it decays by e^{-Δt/τ}
         position *= self._decay
-        np.multiply(self._input_gain, torque, out=self._target)
-        position += self._target
-        # θ̇ = (a Γ̂ - θ) / τ, eq. 15.
-        np.multiply(self.gain, torque, out=self._target)
-        np.subtract(self._target, position, out=self._velocity)
+        position += target
+        # θ̇ = (a Γ̂ + θ_0 - θ) / τ, eq. 15.
+        np.subtract(target, position, out=self._velocity)
         self._velocity /= self.time_constant
         return position
 

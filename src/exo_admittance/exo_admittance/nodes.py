@@ -107,7 +107,7 @@ class AdmittanceNode(Node):
         p = declare_table(self, self.table)
         self.stage = AdmittanceStage(p["time_constant"], p["gain"], p["sample_period"],
                                      p["velocity_limit"], self.arm.lower_limits,
-                                     self.arm.upper_limits)
+                                     self.arm.upper_limits, p["rest_posture"])
         self._index = {n: j for j, n in enumerate(self.arm.joint_names)}
         self._scratch = np.zeros(N_JOINTS)
         self._torque = np.zeros(N_JOINTS)
@@ -161,7 +161,8 @@ class AdmittanceNode(Node):
         if reason is None and hasattr(self, "stage"):
             try:  # from the next step on
                 self.stage.set_parameters(values.get("time_constant"), values.get("gain"),
-                                          values.get("velocity_limit"))
+                                          values.get("velocity_limit"),
+                                          values.get("rest_posture"))
             except AdmittanceError as exc:
                 reason = str(exc)
         return parameter_result(reason)

@@ -56,10 +56,12 @@ NON_NEGATIVE_VECTOR = Rule(f"{N_JOINTS} finite values >= 0",
 
 
 def admittance_parameters(arm: ArmKinematics) -> Table:
-    """``admittance_node``'s parameters: the contract's ``time_constant``, ``gain`` and
-    ``sample_period`` (:data:`exo_fusion.params.PARAMETERS`), then its own."""
+    """``admittance_node``'s parameters: the contract's ``time_constant``, ``gain``,
+    ``rest_posture`` and ``sample_period`` (:data:`exo_fusion.params.PARAMETERS`), then
+    its own."""
     return {
-        **{name: CONTRACT[name] for name in ("time_constant", "gain", "sample_period")},
+        **{name: CONTRACT[name]
+           for name in ("time_constant", "gain", "rest_posture", "sample_period")},
         "velocity_limit": Param(arm.velocity_limits.tolist(), "Reference velocity limit "
                                 "[rad/s] per joint (URDF velocity limits).",
                                 rule=POSITIVE_VECTOR),
@@ -93,13 +95,16 @@ class AdmittanceStage:
     :param time_constant: τ_j [s]; :param gain: a_j [rad/(N·m)]; :param sample_period: Δt [s].
     :param velocity_limit: [rad/s] per joint.
     :param lower, upper: joint limits [rad].
+    :param rest_posture: θ_0 [rad], where eq. 15's spring is anchored (default zero).
     :raises AdmittanceError: for values eq. 16 cannot take.
     """
 
     def __init__(self, time_constant: Sequence[float], gain: Sequence[float],
                  sample_period: float, velocity_limit: Sequence[float],
-                 lower: np.ndarray, upper: np.ndarray) -> None:
-        self.model = FirstOrderAdmittance(time_constant, gain, sample_period)
+                 lower: np.ndarray, upper: np.ndarray,
+                 rest_posture: Sequence[float] | None = None) -> None:
+        self.model = FirstOrderAdmittance(time_constant, gain, sample_period,
+                                          rest=rest_posture)
         self.lower, self.upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
         self.max_step = np.array(velocity_limit, dtype=float) * sample_period
         self.previous = np.zeros(self.model.size)
@@ -109,14 +114,22 @@ class AdmittanceStage:
 
     def set_parameters(self, time_constant: Sequence[float] | None = None,
                        gain: Sequence[float] | None = None,
-                       velocity_limit: Sequence[float] | None = None) -> None:
-        """New values from the next step on (θ^ref carries over).
+                       velocity_limit: Sequence[float] | None = None,
+                       rest_posture: Sequence[float] | None = None) -> None:
+        """New values from the next step on (θ^ref carries over: a new rest posture
+        moves the reference there with the model's own time constants, no jump).
 
         :raises AdmittanceError: for values eq. 16 cannot take (nothing changes then).
         """
         m = self.model
+        if rest_posture is not None:  # checked first: a refusal changes nothing
+            rest = np.asarray(rest_posture, dtype=float).reshape(-1)
+            if rest.shape != (m.size,) or not np.all(np.isfinite(rest)):
+                raise AdmittanceError(f"rest_posture must be {m.size} finite values")
         self.model.set_parameters(m.time_constant if time_constant is None else time_constant,
                                   m.gain if gain is None else gain, m.sample_period)
+        if rest_posture is not None:
+            self.model.set_rest(rest_posture)
         if velocity_limit is not None:
             self.max_step = np.array(velocity_limit, dtype=float) * m.sample_period
 

@@ -108,7 +108,8 @@ class ControlCycle:
                              bool(fusion_values.get("fault_compensation", True)), arm)
         a = table_values(admittance_parameters(arm), values.get("admittance"))
         admittance = AdmittanceStage(config.time_constant, config.gain, config.sample_period,
-                                     a["velocity_limit"], arm.lower_limits, arm.upper_limits)
+                                     a["velocity_limit"], arm.lower_limits, arm.upper_limits,
+                                     config.rest_posture)
         p = table_values(pd_parameters(arm), values.get("pd_bridge"))
         pd = PdStage(p["stiffness"], p["damping"], p["torque_limit"], p["hold_torque_limit"],
                      p["gravity_compensation"], arm)

@@ -19,6 +19,7 @@ reasoning behind each value is in that file.
 from __future__ import annotations
 
 import difflib
+import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -47,6 +48,9 @@ DEFAULT_NOISE: Mapping[str, tuple[float, ...]] = {
     "lower": (9.766e-3, 9.766e-3, 9.766e-3, 1.5e-3, 1.5e-3),
     "wrist": (1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4),
 }
+
+#: Config A's rest posture [rad]: the paper's task's centre marker (config_a.yaml says why).
+DEFAULT_REST_POSTURE = (0.279, 0.595, 0.073, 1.172, -0.01, -0.035, 0.103)
 
 PARAMETERS: Table = {
     "sensors": Param(list(SENSORS),
@@ -82,6 +86,11 @@ PARAMETERS: Table = {
     "gain": Param([0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0],
                   "Admittance DC gain a_j [rad/(N·m)] per joint (eq. 15).",
                   length=N_JOINTS, positive=True, bounds=(0.0, 100.0)),
+    "rest_posture": Param(list(DEFAULT_REST_POSTURE),
+                          "Posture θ_0 [rad] the admittance spring is anchored at: "
+                          "τ θ̇ + θ − θ_0 = a Γ̂ (eq. 15; zeros: as printed, the arm "
+                          "hanging). With no torque from the operator the reference "
+                          "goes there.", length=N_JOINTS, bounds=(-math.pi, math.pi)),
 }
 
 
@@ -152,6 +161,7 @@ class FusionConfig:
     time_constant: tuple[float, ...]
     gain: tuple[float, ...]
     uncompensated: str = "zero_reading"
+    rest_posture: tuple[float, ...] = DEFAULT_REST_POSTURE
 
     def build(self) -> tuple[FilterModel, FilterModel, SteadyState]:
         """(model of this set, full-set model, full-set steady state).
@@ -211,6 +221,7 @@ def validate(values: Mapping[str, Any]) -> FusionConfig:
         noise={s: tuple(merged[f"noise.{s}"]) for s in SENSORS},
         time_constant=tuple(merged["time_constant"]),
         gain=tuple(merged["gain"]),
+        rest_posture=tuple(merged["rest_posture"]),
     )
 
 

@@ -12,10 +12,14 @@ With the operator's torque Γ constant and every present sensor measuring it
 joint, so I − K∞H is diagonal): Γ̂ approaches G Γ as a_jᵏ, a_j = (I − K∞H)_jj,
 with the time constant τ_f = −Δt / ln a_j.
 
-The operator feels eq. 15 (τ θ̇ + θ = a Γ̂) in series with the filter: at DC a
-stiffness 1/(a G) [N·m/rad], against 1/a with configuration A (G = 1), i.e.
+The operator feels eq. 15 (τ θ̇ + θ − θ_0 = a Γ̂) in series with the filter: at
+DC a stiffness 1/(a G) [N·m/rad], against 1/a with configuration A (G = 1), i.e.
 1/G times A's; and a lag of about τ + τ_f (the series' first moment) against
-τ + τ_f(A).
+τ + τ_f(A). To first order in s the felt impedance is (1 + s (τ + τ_f)) / (a G):
+a spring and a damper of (τ + τ_f) / (a G) [N·m·s/rad]. Over a closed path the
+spring returns what it took, so the mean power exchange (eq. 27) is the damper's
+and the other losses': for the same motion, the damper's share scales with that
+damping (``damping_ratio``).
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ def predict(config: FusionConfig, baseline: FusionConfig | None = None) -> dict[
     - ``stiffness``: the felt DC stiffness 1/(a·G) [N·m/rad], and
       ``stiffness_ratio`` against the baseline's;
     - ``lag``: τ + τ_f [s], and ``lag_change`` against the baseline's [s];
+    - ``damping``: the felt damping (τ + τ_f)/(a·G) [N·m·s/rad], and ``damping_ratio``
+      against the baseline's;
     - ``baseline``: the same figures of the baseline.
 
     :raises FusionError: when a model has no steady state or eq. 24 is invalid.
@@ -66,7 +72,8 @@ def predict(config: FusionConfig, baseline: FusionConfig | None = None) -> dict[
         dc, tau_f, _ = _filter(c)
         a, tau = np.asarray(c.gain), np.asarray(c.time_constant)
         figures[name] = {"dc_gain": dc, "filter_time_constant": tau_f,
-                         "stiffness": 1.0 / (a * dc), "lag": tau + tau_f}
+                         "stiffness": 1.0 / (a * dc), "lag": tau + tau_f,
+                         "damping": (tau + tau_f) / (a * dc)}
     mine, base = figures["config"], figures["baseline"]
     return {
         "dc_gain": mine["dc_gain"].tolist(),
@@ -75,5 +82,7 @@ def predict(config: FusionConfig, baseline: FusionConfig | None = None) -> dict[
         "stiffness_ratio": (mine["stiffness"] / base["stiffness"]).tolist(),
         "lag": mine["lag"].tolist(),
         "lag_change": (mine["lag"] - base["lag"]).tolist(),
+        "damping": mine["damping"].tolist(),
+        "damping_ratio": (mine["damping"] / base["damping"]).tolist(),
         "baseline": {k: v.tolist() for k, v in base.items()},
     }
