@@ -96,6 +96,36 @@ def test_predictions_match_a_simulated_step_of_the_filter(name, reading):
         assert crossing == pytest.approx(prediction["filter_time_constant"][j], rel=0.01)
 
 
+@pytest.mark.parametrize("name, reading", [
+    ("config_a.yaml", None), ("config_b.yaml", "zero_reading"),
+    ("config_c.yaml", "rows_removed")])
+def test_the_felt_damping_is_the_lag_of_filter_and_admittance_to_a_ramp(name, reading):
+    """The operator's torque ramps (every present sensor measuring it): the filter in
+    series with eq. 16 settles on a ramp of slope a·G·c that lags the input by the
+    predicted τ + τ_f; the felt damping is that lag times the felt stiffness."""
+    from exo_admittance.admittance import FirstOrderAdmittance
+
+    config = load_config(CONFIG / name) if reading is None else _uncompensated(name, reading)
+    prediction = predict(config)
+    model, _, _ = config.build()
+    fusion = KalmanFusion(model, "steady_state")
+    admittance = FirstOrderAdmittance(config.time_constant, config.gain, config.sample_period,
+                                      rest=np.zeros(7))
+    present = np.zeros((len(model.sensors), 7))
+    for i, s in enumerate(model.sensors):
+        if s in config.sensors:
+            present[i, :len(config.noise[s])] = 1.0
+    dt, slope, steps = config.sample_period, 1.0, 2000  # [s], [N·m/s], 2 s: settled
+    for k in range(steps):
+        theta = admittance.step(fusion.update_padded(present * slope * k * dt))
+    t = (steps - 1) * dt
+    a, dc = np.asarray(config.gain), np.asarray(prediction["dc_gain"])
+    lag = t - theta / (a * dc * slope)  # [s] behind the input
+    np.testing.assert_allclose(lag, prediction["lag"], rtol=0.02)
+    np.testing.assert_allclose(prediction["damping"],
+                               np.asarray(prediction["stiffness"]) * lag, rtol=0.02)
+
+
 @pytest.mark.parametrize("reading", ["zero_reading", "rows_removed"])
 def test_the_fusion_stage_reads_the_absent_sensor_as_zero_or_drops_its_rows(reading):
     """Configuration B through the stage (real kinematics, constant wrenches, the

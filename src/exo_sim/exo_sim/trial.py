@@ -79,13 +79,21 @@ class Models:
     """The arm models, built once per process and shared by trials.
 
     :param operator_strength: the operator's torque limits as a multiple of Table I.
+    :param operator_stiffness: the operator's joint stiffness and damping as a multiple
+        of :data:`~exo_sim.plant.HUMAN_STIFFNESS` and ``HUMAN_DAMPING``.
+    :raises ValueError: for a multiple that is not > 0.
     """
 
-    def __init__(self, side: str = "right", operator_strength: float = 1.0) -> None:
+    def __init__(self, side: str = "right", operator_strength: float = 1.0,
+                 operator_stiffness: float = 1.0) -> None:
+        if not (operator_strength > 0 and operator_stiffness > 0):
+            raise ValueError("operator_strength and operator_stiffness must be > 0, not "
+                             f"{operator_strength} and {operator_stiffness}")
         self.arm = ArmKinematics(side=side)
         self.exo = plant.exo_model(self.arm)
         self.human = plant.human_model(self.arm)
         self.operator_strength = operator_strength
+        self.operator_stiffness = operator_stiffness
         self._paths: dict[tuple[int, int], JointPath] = {}
 
     def path(self, seed: int, segments: int = 16) -> JointPath:
@@ -142,7 +150,9 @@ class Plant:
                 [0.5, 0.5, 1.0, 0.02, 0.02, 0.02])
             if s in self.sensors:
                 self.ft[s] = plant.ForceSensor(rng, level, bias)
-        self.operator = plant.Operator(self.dt, strength=models.operator_strength)
+        self.operator = plant.Operator(
+            self.dt, plant.HUMAN_STIFFNESS * models.operator_stiffness,
+            plant.HUMAN_DAMPING * models.operator_stiffness, strength=models.operator_strength)
         q0, _ = self.path(0.0)
         self.q_e, self.v_e = np.array(q0), np.zeros(7)
         self.q_h, self.v_h = np.array(q0), np.zeros(7)

@@ -15,6 +15,9 @@ Subcommands:
 * ``exo experiment [--trials N] [--out DIR] [--json]``: the paper's
   experiment (cases A, B and C compensated, uncompensated and rows removed),
   with a report, figures and ``results.json``.
+* ``exo sweep [--trials N] [--reading ...] [--q-scale ...] [--strength ...]
+  [--stiffness ...] [--out DIR] [--json]``: the Fig. 7 tests over a grid, the
+  predicted effect next to the measured one (:mod:`exo_sim.sweep`).
 * ``exo record --out DIR [--namespace NS]... [--topics ...]`` and
   ``exo play DIR [--rate R] [--loop] [--clock] [--topics ...]``: rosbag2
   MCAP bags (:mod:`exo_tools.bag_cli`).
@@ -284,6 +287,35 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from exo_fusion.sensors import FusionError
+    from exo_sim.experiment import progress_bar
+    from exo_sim.sweep import DEFAULT_TRIALS, run_sweep, table, write_outputs
+
+    grid = {axis: tuple(values) for axis, values in (
+        ("reading", args.reading), ("q_scale", args.q_scale), ("strength", args.strength),
+        ("stiffness", args.stiffness)) if values}
+    try:
+        data = run_sweep(grid, trials=DEFAULT_TRIALS if args.trials is None else args.trials,
+                         seed=args.seed, segments=args.segments, workers=args.workers,
+                         progress=None if args.json else progress_bar,
+                         config_dir=Path(args.config_dir) if args.config_dir else None)
+    except (ValueError, FusionError) as exc:
+        print("exo sweep: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+    if args.out:
+        write_outputs(data, Path(args.out))
+    if args.json:
+        print(json.dumps(data))
+    else:
+        print("\n".join(table(data)))
+        if args.out:
+            print(f"report: {Path(args.out) / 'sweep.md'}")
+    return 0
+
+
 def _replay(args: argparse.Namespace) -> int:
     from exo_bag import BagError
     from exo_fusion.sensors import FusionError
@@ -405,6 +437,26 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the operator's torque limits as a multiple of Table I (default 1)")
     exp.add_argument("--json", action="store_true", help="print one JSON object")
     exp.set_defaults(func=_experiment)
+    sweep = sub.add_parser("sweep", help="the Fig. 7 tests over a grid: predicted and measured")
+    sweep.add_argument("--trials", type=int, default=None,
+                       help="trials per case and cell (default 3; at least 2)")
+    sweep.add_argument("--segments", type=int, default=16,
+                       help="moves of the task per trial (default 16, the paper's)")
+    sweep.add_argument("--reading", nargs="+", default=None, metavar="READING",
+                       help="readings of uncompensated (default: zero_reading rows_removed)")
+    sweep.add_argument("--q-scale", nargs="+", type=float, default=None, metavar="S",
+                       help="scales of the process noise Q (default: 1 0.1 0.01)")
+    sweep.add_argument("--strength", nargs="+", type=float, default=None, metavar="S",
+                       help="operator strength, multiples of Table I (default: 1 2)")
+    sweep.add_argument("--stiffness", nargs="+", type=float, default=None, metavar="S",
+                       help="operator joint stiffness and damping multiples (default: 1 2)")
+    sweep.add_argument("--seed", type=int, default=1, help="seed of the first trial (default 1)")
+    sweep.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    sweep.add_argument("--config-dir", default=None,
+                       help="directory of config_a/b/c.yaml to use (default: the shipped ones)")
+    sweep.add_argument("--out", default=None, help="directory for sweep.md, sweep.png, sweep.json")
+    sweep.add_argument("--json", action="store_true", help="print one JSON object")
+    sweep.set_defaults(func=_sweep)
     from .bag_cli import register
 
     register(sub)  # exo record, exo play
