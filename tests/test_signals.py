@@ -153,6 +153,10 @@ def test_composed_arm_exo_bringup_record_and_sim(sig, tmp_path):
     topic = f"/rec_{_tag(sig)}/joint_states"
     base = free_port_base()
     plan = arm_plan(PARAMS, composed_ns, emulate=True, composed=True, port_base=base)
+    # Five Python processes start at once here: the composed arm's heartbeat (held back
+    # while its cycles are incomplete) once stalled past the twin's 0.5 s again and
+    # again, and its drives never got enabled. This test is about signals.
+    plan.node_overrides["joint_can"]["consumer_heartbeat_time"] = 2.0
     overrides = plan.write_overrides(tmp_path / "overrides.yaml")
     (spec,) = plan.nodes
     exo = console_script("exo_tools", "exo")

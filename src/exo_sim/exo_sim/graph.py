@@ -77,6 +77,7 @@ from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, tare_steps
 
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 START_WAIT = 60.0  # [s] wall: longest wait for the stack's process to come up
+DRAIN_QUIET = 0.3  # [s] wall: the bag's subscriptions quiet this long: nothing in flight
 RELIABLE = qos(topics.RELIABLE)  # the stack's outputs, as the stack publishes them
 #: The streams (joint_states, ft/<sensor>/wrench), made reliable by :func:`stack_parameters`
 #: (reliable, keep last 100, as the stack's events).
@@ -225,6 +226,7 @@ class LockstepGraph:
         self._counts = np.zeros(N_JOINTS)  # the plant's joint positions [counts]
         self._applied = np.zeros(N_JOINTS)  # the torque the drives apply this period [N·m]
         self.writer: Any = None  # exo_bag.BagWriter with a bag
+        self.recorded = 0  # messages into the bag
         self.events: list[tuple[float, str]] = []
         self._faulted: list[DriveFault] = []
         self._now = 0
@@ -334,8 +336,12 @@ class LockstepGraph:
 
         for name, kind, profile in recorded:
             channel = self.writer.add_topic(name, type_name_of(kind), [profile])
-            node.create_subscription(kind, name, lambda data, c=channel: self.writer.write(
-                c, self._now, data), profile, raw=True)
+            node.create_subscription(kind, name, lambda data, c=channel: self._record(
+                c, data), profile, raw=True)
+
+    def _record(self, channel: int, data: bytes) -> None:
+        self.writer.write(channel, self._now, data)
+        self.recorded += 1
 
     def _wait_for_stack(self) -> None:
         """Until the stack's nodes are up: its cycle runs on the CAN cycle (its
@@ -536,9 +542,14 @@ class LockstepGraph:
         """After the last period (stamp ``now`` [ns]): its joint state, what else is in
         flight (the bag's subscriptions), and the F/T nodes' counters."""
         self.wait(lambda: self._fresh("js", now), "joint state of the last period")
-        end = time.monotonic() + 0.2
-        while time.monotonic() < end:
+        # Until the bag's subscriptions have had nothing new for DRAIN_QUIET (a loaded
+        # machine delivers the last samples late), at most WAIT.
+        end, quiet = time.monotonic() + WAIT, time.monotonic() + DRAIN_QUIET
+        count = self.recorded
+        while time.monotonic() < min(end, quiet):
             self.executor.spin_once(timeout_sec=0.01)
+            if self.recorded != count:
+                count, quiet = self.recorded, time.monotonic() + DRAIN_QUIET
         # Two reports of every node from now on (the first may have been taken before
         # the last datagrams).
         reports = self._reports + 2 * len(self.boxes)
