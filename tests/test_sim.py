@@ -252,6 +252,13 @@ def test_experiment_writes_report_figures_and_results(tmp_path):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure in report
     assert "- B/lower: compensated" in report and "the paper" in report
     assert "## Compensated against rows removed" in report and "| d_z |" in report
+    # It opens with the paper's claims against ours: 4 tests and 2 stress claims, per reading.
+    opening = report.split("## Where the paper is reproduced")[1].split("## ")[0]
+    assert report.index("## Where the paper is reproduced") < report.index("## Power exchange")
+    assert opening.count("| Fig. 7, ") == 8 and opening.count("| Fig. 8, ") == 4
+    for line in opening.splitlines():
+        if line.startswith("| Fig.") and "| agrees |" not in line:
+            assert line.rstrip(" |").split("|")[-1].strip(), line  # a reason where not
 
 
 def test_paired_statistics_are_scipys_one_sample_test_of_the_differences():

@@ -11,7 +11,7 @@ from exo_core.names import SENSORS
 from exo_fusion.compensation import contributions
 from exo_fusion.metrics import TORQUE_LIMITS
 
-from .experiment import CONFIDENCE
+from .experiment import CONFIDENCE, TTESTS
 from .task import markers
 from .trial import TrialResult
 
@@ -179,6 +179,104 @@ def paired_table(data: dict[str, Any], against: str) -> list[str]:
     return lines
 
 
+#: How the report names the two readings of uncompensated.
+READING_NAMES = {"uncompensated": "the paper's (zero reading)", "rows_removed": "rows removed"}
+
+
+def _served(config: str) -> tuple[slice, str]:
+    from .sweep import SERVED_JOINTS
+
+    joints = SERVED_JOINTS[config]
+    return joints, f"J{joints.start + 1}-{joints.stop}"
+
+
+def _physics(config: str, sensor: str, against: str, higher: bool,
+             paired_p: float | None) -> str:
+    """One sentence of physics for a test where the simulation disagrees with the paper,
+    from the predictions (felt damping) and the fusion's weights (Fig. 3)."""
+    from .sweep import Cell, predicted_damping_ratio
+
+    joints, label = _served(config)
+    reading = "zero_reading" if against == "uncompensated" else "rows_removed"
+    ratio = predicted_damping_ratio(config, Cell(reading, 1.0, 1.0, 1.0), CONFIG_DIR)
+    share_c = np.mean([v or 0.0 for v in _contributions(f"{config}_compensated")[sensor]
+                       [joints]])
+    share_u = np.mean([v or 0.0 for v in _contributions(f"{config}_{against}")[sensor]
+                       [joints]])
+    if not higher:
+        resolved = paired_p is not None and paired_p < 0.01
+        return (f"The uncompensated feel is predicted {ratio:.2f}× as damped on {label}, a "
+                "small difference: " + (
+                    "the pairing by seed resolves it, Welch's unpaired test (the paper's) "
+                    "does not." if resolved else "the trials' spread hides it."))
+    weights = (f"the {sensor} sensor's share of {label} is {share_c:.2f} compensated against "
+               f"{share_u:.2f}, and the operator's push through that cuff follows (Γ̂ is a "
+               "weighted mean of the cuffs' partial torques, not their sum)")
+    if ratio < 1.1:
+        return (f"{READING_NAMES[against].capitalize()} feels almost like A (predicted felt "
+                f"damping ×{ratio:.2f} on {label}), so eq. 24 has little to restore; what "
+                f"differs is how Γ̂ weighs the cuffs that remain: {weights}.")
+    return (f"The prediction (felt damping ×{ratio:.2f} uncompensated on {label}) says the "
+            f"reverse, so the filter's feel is not what decides here; {weights}.")
+
+
+def _stress_check(results: dict[str, list[TrialResult]], config: str,
+                  against: str) -> tuple[list[int], float, float, float]:
+    """Joints (1-7) where compensated is not closer to A's actuation stress than
+    ``against``, the two mean distances [%] and, over those joints other than J2, the
+    largest difference of the two distances [%]."""
+    stress_a = np.mean([r.actuation_stress for r in results["A"]], axis=0)
+    dc = np.abs(np.mean([r.actuation_stress for r in results[f"{config}_compensated"]],
+                        axis=0) - stress_a)
+    du = np.abs(np.mean([r.actuation_stress for r in results[f"{config}_{against}"]],
+                        axis=0) - stress_a)
+    not_closer = [j + 1 for j in range(7) if not dc[j] < du[j]]
+    gap = max((float(dc[j - 1] - du[j - 1]) for j in not_closer if j != 2), default=0.0)
+    return not_closer, float(dc.mean()), float(du.mean()), gap
+
+
+def opening_table(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> list[str]:
+    """The report's first table: the paper's claim, our result, agree or not and, for a
+    disagreement, a sentence of physics (computed from the run and the predictions)."""
+    lines = ["| the paper's claim | uncompensated read as | our result | verdict | why, "
+             "where we disagree |", "|---|---|---|---|---|"]
+    for against in ("uncompensated", "rows_removed"):
+        block = data if against == "uncompensated" else data[against]
+        for key, (config, sensor) in TTESTS.items():
+            comp = np.mean([r.power_exchange[sensor] for r in results[f"{config}_compensated"]])
+            unc = np.mean([r.power_exchange[sensor] for r in results[f"{config}_{against}"]])
+            d, welch = block["paired"][key], block["ttests"][key]
+            ci = "n/a" if d["ci95"] is None else \
+                f"[{d['ci95'][0] * 1e3:+.2f}, {d['ci95'][1] * 1e3:+.2f}]"
+            ours = (f"{comp * 1e3:.2f} vs {unc * 1e3:.2f} mW; Δ {_fmt_mw(d['mean_difference'])}"
+                    f" {ci} mW; paired p {_fmt_p(d['p'])}, Welch p {_fmt_p(welch)}")
+            significant = all(p is not None and p < 0.01 for p in (d["p"], welch))
+            if comp < unc and significant:
+                verdict, why = "agrees", ""
+            elif comp < unc:
+                verdict = "lower, not significant at p < 0.01"
+                why = _physics(config, sensor, against, False, d["p"])
+            else:
+                verdict = "disagrees: compensated higher"
+                why = _physics(config, sensor, against, True, d["p"])
+            lines.append(f"| Fig. 7, {key}: compensated lower, p < 0.01 | "
+                         f"{READING_NAMES[against]} | {ours} | {verdict} | {why} |")
+        for config in ("B", "C"):
+            not_closer, dc, du, gap = _stress_check(results, config, against)
+            agrees = set(not_closer) <= {2}
+            shown = ", ".join(f"J{j}" for j in not_closer) or "none"
+            others = ", ".join(f"J{j}" for j in not_closer if j != 2)
+            why = "" if agrees else (
+                "Eq. 24 restores the gains from the operator's torque to Γ̂, not the split of "
+                "that torque between the cuffs left (Γ̂ is their weighted mean); on "
+                f"{others} that split moves eq. 28's mean by up to {gap:.2f} % of Table I.")
+            lines.append(f"| Fig. 8, {config}: compensated closer to A on all joints but J2 | "
+                         f"{READING_NAMES[against]} | not closer on: {shown} (mean distance "
+                         f"{dc:.2f} % against {du:.2f} %) | "
+                         f"{'agrees' if agrees else 'disagrees'} | {why} |")
+    return lines
+
+
 def findings(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> list[str]:
     """Case-by-case comparison with the paper's findings (computed, not written by hand)."""
     lines = []
@@ -221,7 +319,9 @@ def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], ou
              "operator arm with impedance control, soft-tissue cuffs, Mini40 noise), controller: "
              "the stack's fusion, admittance and PD step logic at 1 kHz.", "",
              f"Settings: {', '.join(f'{k} {v}' for k, v in data.get('settings', {}).items())}.",
-             "",
+             "", "## Where the paper is reproduced", ""]
+    lines += opening_table(results, data)
+    lines += ["",
              "## Power exchange (eq. 27), mean ± s.d. over trials [mW]", "",
              "| case | " + " | ".join(SENSORS) + " |", "|---|" + "---|" * len(SENSORS)]
     for case, rs in results.items():

@@ -192,6 +192,28 @@ def table(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def summary_table(data: dict[str, Any]) -> list[str]:
+    """One row per reading and Q scale, one column per Fig. 7 test: the predicted ratio
+    and the range of the measured ones over the operators (Markdown)."""
+    tests = list(TTESTS)
+    lines = ["| reading | Q scale | " + " | ".join(f"{t}: predicted / measured" for t in tests)
+             + " |", "|---|---|" + "---|" * len(tests)]
+    for reading in data["grid"]["reading"]:
+        for q in data["grid"]["q_scale"]:
+            cells = []
+            for test in tests:
+                rows = [r for r in data["rows"] if r["reading"] == reading
+                        and r["q_scale"] == q and r["test"] == test]
+                measured = [r["measured_power_ratio"] for r in rows
+                            if r["measured_power_ratio"] is not None]
+                span = "n/a" if not measured else (
+                    f"{min(measured):.2f}" if len(measured) == 1 else
+                    f"{min(measured):.2f}-{max(measured):.2f}")
+                cells.append(f"{rows[0]['predicted_damping_ratio']:.2f} / {span}")
+            lines.append(f"| {reading} | {q:g} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def figure(data: dict[str, Any], out: Path) -> str:
     """Small multiples: per reading and Fig. 7 test, predicted and measured ratio
     against the Q scale, one line per operator (PNG)."""
@@ -247,5 +269,6 @@ def write_outputs(data: dict[str, Any], out: Path) -> None:
              "the detached sensor served (an upper bound: the operator's own impedance and "
              "the cuffs' losses do not scale). Measured: mean power exchange (eq. 27) "
              "uncompensated over compensated at the test's sensor; paired p per seed.", ""]
-    lines += table(data) + ["", f"![sweep]({name})", ""]
+    lines += summary_table(data) + ["", "Every cell:", ""] + table(data) + [
+        "", f"![sweep]({name})", ""]
     (out / "sweep.md").write_text("\n".join(lines))
