@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import multiprocessing
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -69,6 +70,13 @@ def case_config(case: str, directory: Path | None = None) -> FusionConfig:
 _MODELS: Models | None = None
 
 
+def worker_context() -> multiprocessing.context.BaseContext:
+    """How trial workers start: forked from a fresh server process, never from the
+    caller (a process with threads, e.g. rclpy's or a CAN bus's, can be forked while
+    one of them holds a lock the child then waits on for ever)."""
+    return multiprocessing.get_context("forkserver")
+
+
 def _run(job: tuple[str, FusionConfig, int, bool, int, float]) -> tuple[str, TrialResult]:
     global _MODELS
     case, config, seed, record, segments, strength = job
@@ -103,7 +111,7 @@ def run_experiment(trials: int = 10, seed: int = 1, workers: int | None = None,
             if progress:
                 progress(done, len(jobs))
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=worker_context()) as pool:
             for case, result in pool.map(_run, jobs, chunksize=len(CASES)):
                 results[case].append(result)
                 done += 1

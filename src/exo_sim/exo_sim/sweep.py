@@ -33,7 +33,7 @@ import numpy as np
 from exo_fusion.params import FusionConfig
 from exo_fusion.predict import predict
 
-from .experiment import TTESTS, case_config, paired_difference
+from .experiment import TTESTS, case_config, paired_difference, worker_context
 from .trial import Models, TrialResult, run_trial
 
 READINGS = ("zero_reading", "rows_removed")
@@ -142,7 +142,7 @@ def run_sweep(grid: dict[str, Sequence[Any]] | None = None, trials: int = DEFAUL
     jobs.sort(key=lambda job: (job[3], job[1].strength, job[1].stiffness))  # seed-major
     runs: dict[tuple[str, Cell], list[TrialResult]] = {}
     workers = workers or os.cpu_count() or 1
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=worker_context()) as pool:
         for done, (case, cell, result) in enumerate(pool.map(_run, jobs), 1):
             runs.setdefault((case, cell), []).append(result)
             if progress:
@@ -206,9 +206,9 @@ def summary_table(data: dict[str, Any]) -> list[str]:
                         and r["q_scale"] == q and r["test"] == test]
                 measured = [r["measured_power_ratio"] for r in rows
                             if r["measured_power_ratio"] is not None]
-                span = "n/a" if not measured else (
-                    f"{min(measured):.2f}" if len(measured) == 1 else
-                    f"{min(measured):.2f}-{max(measured):.2f}")
+                low, high = (f"{min(measured):.2f}", f"{max(measured):.2f}") if measured \
+                    else ("n/a", "n/a")
+                span = low if low == high else f"{low} to {high}"
                 cells.append(f"{rows[0]['predicted_damping_ratio']:.2f} / {span}")
             lines.append(f"| {reading} | {q:g} | " + " | ".join(cells) + " |")
     return lines
