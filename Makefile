@@ -31,8 +31,8 @@ $(STAMP): requirements.txt $(PACKAGES)
 	touch $@
 
 # The main job: the paper's experiment (§IV) on the simulated arm and
-# operator, 10 trials of each of the five cases; report, figures and
-# results.json in results/ (about 3 minutes on 2 cores).
+# operator, 10 trials of each of the seven cases; report, figures and
+# results.json in results/ (about 5 minutes on 2 cores).
 demo: $(STAMP)
 	$(BIN)/exo experiment --trials 10 --out results
 

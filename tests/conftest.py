@@ -6,9 +6,9 @@ import os
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-# A domain of this session's own (EXO_TEST_ROS_DOMAIN_ID to choose one): two runs on one
-# machine (a shared CI host) in one domain would hear each other's nodes, whatever the
-# caller's ROS_DOMAIN_ID (the Makefile exports the demo's).
+# A domain by this session's pid (two runs collide 1 time in 40; EXO_TEST_ROS_DOMAIN_ID to
+# choose one): two runs on one machine (a shared CI host) in one domain would hear each
+# other's nodes, so not the caller's ROS_DOMAIN_ID (the Makefile exports the demo's, 42).
 os.environ["ROS_DOMAIN_ID"] = os.environ.get("EXO_TEST_ROS_DOMAIN_ID",
                                              str(60 + os.getpid() % 40))
 
@@ -41,15 +41,17 @@ CONFIG = REPO / "config"
 CAN_THREADS = ("Cyclic send task", "Notifier for bus", "CiA402Master", "heartbeats ")
 
 
-def _can_leftovers() -> tuple[list[str], int]:
-    """Live CAN threads, and virtual-bus queues still attached to a channel."""
+def _can_leftovers() -> tuple[dict[int, str], dict[int, Any]]:
+    """Live CAN threads (ident -> name), and virtual-bus queues attached to a channel
+    (id -> queue)."""
     import threading
 
     from can.interfaces import virtual
 
-    threads = sorted(t.name for t in threading.enumerate() if t.name.startswith(CAN_THREADS))
+    threads = {t.ident: t.name for t in threading.enumerate()
+               if t.name.startswith(CAN_THREADS) and t.ident is not None}
     with virtual.channels_lock:
-        queues = sum(len(q) for q in virtual.channels.values())
+        queues = {id(q): q for qs in virtual.channels.values() for q in qs}
     return threads, queues
 
 
@@ -60,21 +62,29 @@ def no_can_leftovers():
     A leaked bus keeps taking a deep copy of every frame on its channel into a queue
     nobody reads, and a leaked thread keeps sending: memory, the garbage collector's
     work and the load grow for the rest of the session, and every later timing-bound
-    test suffers. So a leak is an error of the module that leaked (not of the tests
-    after it), and the leaked queues are detached from their channels."""
+    test suffers. So a leak is an error of the module that leaked, counted against
+    what was there when the module began (not again in the modules after it), and the
+    queues it leaked are detached from their channels (their frames go nowhere)."""
+    threads_before, queues_before = _can_leftovers()
     yield
     from can.interfaces import virtual
 
-    leftovers = poll(lambda: _can_leftovers() == ([], 0), 5.0, lambda: time.sleep(0.05))
-    if leftovers:
+    def new() -> tuple[list[str], list[Any]]:
+        threads, queues = _can_leftovers()
+        return ([name for ident, name in threads.items() if ident not in threads_before],
+                [q for key, q in queues.items() if key not in queues_before])
+
+    clean = poll(lambda: new() == ([], []), 5.0, lambda: time.sleep(0.05))
+    if clean:
         return
-    threads, queues = _can_leftovers()
+    threads, queues = new()
     with virtual.channels_lock:
         for queue_list in virtual.channels.values():
-            queue_list.clear()  # their frames go nowhere from now on
+            queue_list[:] = [q for q in queue_list if not any(q is leaked for leaked in queues)]
+    threads.sort()
     shown = ", ".join(threads[:6]) + (" ..." if len(threads) > 6 else "")
     pytest.fail(f"the module left {len(threads)} CAN threads running"
-                f"{f' ({shown})' if threads else ''} and {queues} virtual-bus queues "
+                f"{f' ({shown})' if threads else ''} and {len(queues)} virtual-bus queues "
                 "attached: a master, emulator or bus was not closed")
 
 

@@ -166,7 +166,7 @@ def test_emcy_gives_an_error_and_the_reset_service_clears_it(h):
     h.drives[2].fault(0x3210)
     assert h.wait(lambda: (s := arm_status(h)) is not None and
                     s.level == DiagnosticStatus.ERROR and "EMCY 0x3210" in s.message)
-    assert h.reset.wait_for_service(timeout_sec=WAIT_TIMEOUT)  # discovery under load
+    assert h.wait(h.reset.service_is_ready, timeout=2 * WAIT_TIMEOUT)  # spun, not slept
     future = h.reset.call_async(Trigger.Request())
     assert h.wait(future.done)
     assert future.result().success and "EMCY 0x3210" in future.result().message
@@ -274,7 +274,7 @@ def test_reset_is_refused_while_a_drives_heartbeat_is_missing(h):
     h.drives[4].stop_heartbeat()
     assert h.wait(lambda: (s := arm_status(h)) is not None and
                   "heartbeat of drive 4 lost" in s.message, timeout=20)
-    assert h.reset.wait_for_service(timeout_sec=WAIT_TIMEOUT)  # discovery under load
+    assert h.wait(h.reset.service_is_ready, timeout=2 * WAIT_TIMEOUT)  # spun, not slept
     future = h.reset.call_async(Trigger.Request())
     assert h.wait(future.done)
     reply = future.result()
@@ -302,7 +302,7 @@ def test_an_rpdo_deadline_off_is_warned_and_a_dead_master_heartbeat_refuses_rese
         assert "the drives' RPDO deadline (0x1400 sub 5) is off: rpdo_timeout is 0" in err
         h.node.master._hb_stop.set()  # the master's heartbeat thread ends
         assert h.wait(lambda: not h.node.master._hb_thread.is_alive())
-        assert h.reset.wait_for_service(timeout_sec=WAIT_TIMEOUT)  # discovery under load
+        assert h.wait(h.reset.service_is_ready, timeout=2 * WAIT_TIMEOUT)  # spun, not slept
         future = h.reset.call_async(Trigger.Request())
         assert h.wait(future.done)
         reply = future.result()

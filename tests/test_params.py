@@ -30,9 +30,14 @@ def test_shipped_files_load(name, sensors):
 
 
 def test_embedded_defaults_are_config_a():
+    """But for rest_posture: a file without one keeps eq. 15 as printed (zeros), so the
+    arm never rises to config A's posture by itself."""
     from_file = read_parameter_file(CONFIG / "config_a.yaml")
     assert set(from_file) == set(PARAMETERS)
+    assert PARAMETERS["rest_posture"].default == [0.0] * 7 != from_file["rest_posture"]
     for name, value in table_values(PARAMETERS).items():
+        if name == "rest_posture":
+            continue
         assert from_file[name] == pytest.approx(value) if isinstance(value, list) \
             and value and isinstance(value[0], float) else from_file[name] == value
 

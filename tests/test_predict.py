@@ -119,11 +119,14 @@ def test_the_felt_damping_is_the_lag_of_filter_and_admittance_to_a_ramp(name, re
     for k in range(steps):
         theta = admittance.step(fusion.update_padded(present * slope * k * dt))
     t = (steps - 1) * dt
+    step = KalmanFusion(model, "steady_state")  # the DC gain of the same filter, simulated
+    for _ in range(400):
+        trace_dc = step.update_padded(present).copy()
     a, dc = np.asarray(config.gain), np.asarray(prediction["dc_gain"])
     lag = t - theta / (a * dc * slope)  # [s] behind the input
     np.testing.assert_allclose(lag, prediction["lag"], rtol=0.02)
-    np.testing.assert_allclose(prediction["damping"],
-                               np.asarray(prediction["stiffness"]) * lag, rtol=0.02)
+    # The damping felt: the simulated lag over the simulated DC stiffness's inverse.
+    np.testing.assert_allclose(prediction["damping"], lag / (a * trace_dc), rtol=0.02)
 
 
 @pytest.mark.parametrize("reading", ["zero_reading", "rows_removed"])

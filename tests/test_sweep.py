@@ -26,6 +26,20 @@ def test_the_default_grid_is_the_issue_of_both_readings_three_q_and_two_operator
         sweep.grid_cells({**sweep.DEFAULT_GRID, "q_scale": (0.0,)})
 
 
+def test_the_compensated_trials_run_once_for_both_readings():
+    """Per Q scale and operator: B and C compensated once, uncompensated per reading;
+    a value given twice is one cell."""
+    cells = sweep.grid_cells({**sweep.DEFAULT_GRID, "q_scale": (1.0, 1.0),
+                              "strength": (1.0,), "stiffness": (1.0,)})
+    assert len(cells) == 2
+    jobs = sweep.sweep_jobs(cells, trials=3, segments=1)
+    cases = [case for case, *_ in jobs]
+    assert len(jobs) == 3 * (2 + 2 * 2)
+    assert cases.count("B_compensated") == cases.count("C_compensated") == 3
+    keys = [(case, cell, seed) for case, cell, _, seed, _ in jobs]
+    assert len(set(keys)) == len(keys)  # no trial twice
+
+
 def test_a_cells_prediction_is_the_felt_damping_of_its_uncompensated_filter():
     """B's upper sensor read as zero halves the DC gain on J1-3 (0.489): the damping felt
     there is about twice A's; with the rows removed only the lag grows (a few %)."""
@@ -54,14 +68,13 @@ def test_exo_sweep_runs_a_small_grid_and_writes_its_table_figure_and_json(tmp_pa
     data = json.loads(out.stdout)
     assert data["trials"] == 2 and len(data["rows"]) == 2 * 4  # 2 readings × 4 tests
     assert json.loads((tmp_path / "sweep.json").read_text()) == data
-    for row in data["rows"]:
-        assert row["measured_power_ratio"] == pytest.approx(
-            row["uncompensated_mw"] / row["compensated_mw"])
+    for row in data["rows"]:  # a ratio of power taken from the operator, or none
+        comp, unc = row["compensated_mw"], row["uncompensated_mw"]
+        if comp > 0 and unc > 0:
+            assert row["measured_power_ratio"] == pytest.approx(unc / comp)
+        else:
+            assert row["measured_power_ratio"] is None
         assert row["paired"]["n"] == 2
-    # The compensated cases are shared by both readings (the same trials).
-    by = {(r["reading"], r["test"]): r for r in data["rows"]}
-    assert by[("zero_reading", "B/lower")]["compensated_mw"] == \
-        by[("rows_removed", "B/lower")]["compensated_mw"]
     assert (tmp_path / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = (tmp_path / "sweep.md").read_text()
     assert "predicted damping ratio" in report and "![sweep](sweep.png)" in report

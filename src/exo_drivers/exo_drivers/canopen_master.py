@@ -808,7 +808,8 @@ class CiA402Master:
         self._operational = False  # leaving Operation Enabled is expected from here on
         # A receive thread stuck in a send holds the transmit lock: close all the same
         # (the heartbeat stops below, and the drives' watchdogs take the torque off).
-        if self._tx_lock.acquire(timeout=CLOSE_LOCK_WAIT):
+        stuck = not self._tx_lock.acquire(timeout=CLOSE_LOCK_WAIT)
+        if not stuck:
             try:
                 for nid in list(self._network_of):
                     try:
@@ -819,10 +820,10 @@ class CiA402Master:
                 self._tx_lock.release()
         else:
             logger.error("close: the transmit lock stayed held for %.1f s (a send hangs); "
-                      "no Shutdown sent, the drives' heartbeat watchdogs stop them",
-                      CLOSE_LOCK_WAIT)
+                         "no Shutdown or NMT sent, the drives' heartbeat watchdogs stop them",
+                         CLOSE_LOCK_WAIT)
         self._stop_sync()
-        for net in self._networks.values():
+        for net in () if stuck else self._networks.values():  # a stuck send holds their locks
             try:
                 net.nmt.send_command(0x80)
             except (can.CanError, OSError):

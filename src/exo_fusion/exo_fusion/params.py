@@ -12,8 +12,9 @@ Parameter files are ROS 2 files: ``/**: ros__parameters: {...}`` (or a node
 name instead of ``/**``); nested keys are the dotted names
 (``noise: {upper: [...]}`` is ``noise.upper``).
 
-Defaults are those of ``config/config_a.yaml`` (the full sensor set); the
-reasoning behind each value is in that file.
+Defaults are those of ``config/config_a.yaml`` (the full sensor set), but for
+``rest_posture`` (zeros, eq. 15 as printed); the reasoning behind each value is
+in that file.
 """
 
 from __future__ import annotations
@@ -49,8 +50,10 @@ DEFAULT_NOISE: Mapping[str, tuple[float, ...]] = {
     "wrist": (1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4),
 }
 
-#: Config A's rest posture [rad]: the paper's task's centre marker (config_a.yaml says why).
-DEFAULT_REST_POSTURE = (0.279, 0.595, 0.073, 1.172, -0.01, -0.035, 0.103)
+#: The rest posture [rad] of a parameter file without one: eq. 15 as printed, the arm
+#: hanging. Not config A's (the task's centre marker, config_a.yaml says why): a file
+#: that does not name a rest posture must not make the arm rise to one by itself.
+DEFAULT_REST_POSTURE = (0.0,) * N_JOINTS
 
 PARAMETERS: Table = {
     "sensors": Param(list(SENSORS),

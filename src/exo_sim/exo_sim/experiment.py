@@ -1,4 +1,4 @@
-"""The experiment of the paper's §IV on the simulated arm: five cases, N trials each.
+"""The experiment of the paper's §IV on the simulated arm: seven cases, N trials each.
 
 Cases: A (all sensors), B and C (two sensors, the third cuff detached),
 each of B and C with the filter compensated (eq. 24) and in the two readings

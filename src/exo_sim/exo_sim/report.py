@@ -205,8 +205,9 @@ def _physics(config: str, sensor: str, against: str, higher: bool,
                        [joints]])
     if not higher:
         resolved = paired_p is not None and paired_p < 0.01
-        return (f"The uncompensated feel is predicted {ratio:.2f}× as damped on {label}, a "
-                "small difference: " + (
+        size = "a small difference" if ratio < 1.1 else "a large one, yet"
+        return (f"The uncompensated feel is predicted {ratio:.2f}× as damped on {label}, "
+                f"{size}: " + (
                     "the pairing by seed resolves it, Welch's unpaired test (the paper's) "
                     "does not." if resolved else "the trials' spread hides it."))
     weights = (f"the {sensor} sensor's share of {label} is {share_c:.2f} compensated against "

@@ -13,7 +13,8 @@ A (which eq. 24 restores), averaged over the joints the detached sensor served
 (B: J1-3, C: J1-5). Over the task's closed path the cuffs' springs return what
 they take, so eq. 27's mean is the losses', and the damper's share of them scales
 with that damping if the motion is the same; the operator's own impedance and
-the cuffs' losses do not scale, so the prediction is an upper bound of the effect.
+the cuffs' losses do not scale with it, so the prediction is an estimate that
+overstates large effects (the measured ratio is closer to 1).
 """
 
 from __future__ import annotations
@@ -106,8 +107,30 @@ def grid_cells(grid: dict[str, Sequence[Any]]) -> list[Cell]:
     for axis in ("q_scale", "strength", "stiffness"):
         if not all(v > 0 for v in grid[axis]):
             raise ValueError(f"{axis} values must be > 0: {list(grid[axis])}")
-    return [Cell(r, float(q), float(s), float(k)) for r, q, s, k in itertools.product(
-        grid["reading"], grid["q_scale"], grid["strength"], grid["stiffness"])]
+    axes = [list(dict.fromkeys(grid[axis]))  # a value given twice is one
+            for axis in ("reading", "q_scale", "strength", "stiffness")]
+    return [Cell(r, float(q), float(s), float(k)) for r, q, s, k in itertools.product(*axes)]
+
+
+def sweep_jobs(cells: Sequence[Cell], trials: int, seed: int = 1, segments: int = 16,
+               config_dir: Path | None = None) -> list[tuple[str, Cell, FusionConfig, int, int]]:
+    """Every trial the cells need, once: the compensated cases of B and C per Q scale
+    and operator (they do not depend on the reading: keyed by the first reading's
+    cell), the uncompensated ones per cell."""
+    jobs, shared_done = [], set()
+    for cell in cells:
+        shared = dataclasses.replace(cell, reading=READINGS[0])  # compensated: any reading
+        for config in ("B", "C"):
+            for i in range(trials):
+                if (config, shared, i) not in shared_done:
+                    shared_done.add((config, shared, i))
+                    jobs.append((f"{config}_compensated", shared,
+                                 cell_config(f"{config}_compensated", shared, config_dir),
+                                 seed + i, segments))
+                jobs.append((f"{config}_uncompensated", cell,
+                             cell_config(f"{config}_uncompensated", cell, config_dir),
+                             seed + i, segments))
+    return jobs
 
 
 def run_sweep(grid: dict[str, Sequence[Any]] | None = None, trials: int = DEFAULT_TRIALS,
@@ -121,24 +144,14 @@ def run_sweep(grid: dict[str, Sequence[Any]] | None = None, trials: int = DEFAUL
         ``segments`` outside 1-16.
     :raises FusionError: for a parameter file a cell's Q makes infeasible.
     """
-    grid = {**DEFAULT_GRID, **(grid or {})}
+    grid = {axis: tuple(dict.fromkeys(values))  # a value given twice is one
+            for axis, values in {**DEFAULT_GRID, **(grid or {})}.items()}
     if trials < 2:
         raise ValueError(f"trials must be >= 2 for paired statistics, not {trials}")
     if not 1 <= segments <= 16:
         raise ValueError(f"segments must be 1-16, not {segments}")
     cells = grid_cells(grid)
-    jobs = []
-    for cell in cells:
-        shared = dataclasses.replace(cell, reading=READINGS[0])  # compensated: any reading
-        for config in ("B", "C"):
-            for i in range(trials):
-                if cell.reading == grid["reading"][0]:
-                    jobs.append((f"{config}_compensated", shared,
-                                 cell_config(f"{config}_compensated", shared, config_dir),
-                                 seed + i, segments))
-                jobs.append((f"{config}_uncompensated", cell,
-                             cell_config(f"{config}_uncompensated", cell, config_dir),
-                             seed + i, segments))
+    jobs = sweep_jobs(cells, trials, seed, segments, config_dir)
     jobs.sort(key=lambda job: (job[3], job[1].strength, job[1].stiffness))  # seed-major
     runs: dict[tuple[str, Cell], list[TrialResult]] = {}
     workers = workers or os.cpu_count() or 1
@@ -155,7 +168,9 @@ def run_sweep(grid: dict[str, Sequence[Any]] | None = None, trials: int = DEFAUL
             unc = sorted(runs[(f"{config}_uncompensated", cell)], key=lambda r: r.seed)
             pc = [r.power_exchange[sensor] for r in comp]
             pu = [r.power_exchange[sensor] for r in unc]
-            measured = float(np.mean(pu) / np.mean(pc)) if np.mean(pc) != 0 else None
+            # A ratio of power taken from the operator; none where the loop gave power.
+            measured = float(np.mean(pu) / np.mean(pc)) \
+                if np.mean(pc) > 0 and np.mean(pu) > 0 else None
             rows.append({**dataclasses.asdict(cell), "test": key,
                          "predicted_damping_ratio": predicted_damping_ratio(config, cell,
                                                                             config_dir),
@@ -266,9 +281,11 @@ def write_outputs(data: dict[str, Any], out: Path) -> None:
              f"{data['seed'] + data['trials'] - 1}, the same in every cell), "
              f"{data['segments']} segments each. Predicted: the felt damping "
              "(τ + τ_f)/(a·G) uncompensated against configuration A, mean over the joints "
-             "the detached sensor served (an upper bound: the operator's own impedance and "
-             "the cuffs' losses do not scale). Measured: mean power exchange (eq. 27) "
-             "uncompensated over compensated at the test's sensor; paired p per seed.", ""]
+             "the detached sensor served (an estimate: the operator's own impedance and "
+             "the cuffs' losses do not scale with it). Measured: mean power exchange "
+             "(eq. 27) uncompensated over compensated at the test's sensor (n/a where a "
+             "mean is not positive: the loop gave power to the operator); paired p per "
+             "seed.", ""]
     lines += summary_table(data) + ["", "Every cell:", ""] + table(data) + [
         "", f"![sweep]({name})", ""]
     (out / "sweep.md").write_text("\n".join(lines))
