@@ -20,6 +20,14 @@
 #   1 ms step: a fusion time constant of about 8 ms (a 19 Hz corner), above
 #   the < 10 Hz band of voluntary arm forces and well below the admittance
 #   time constants.
+# noise_model: constant runs the noise.* variances above (the paper's R);
+#   wrench builds R(θ) = J_sᵀ Σ_s J_s + noise_floor per sensor every cycle
+#   (docs/method.md). wrench_noise.*: Σ_s, the Mini40's noise at rest, 2
+#   resolutions as the s.d. (0.02, 0.02, 0.04 N; 0.5 mN·m; measured 1.2-2.2,
+#   docs/reference/mini40.md). noise_floor: 1e-6 N²·m² (1 mN·m) of model
+#   error per joint, about a tenth of the upper cuff's force noise on the
+#   shoulder; it keeps the wrist's R positive definite (7 torques from a
+#   6-axis wrench). Unlike noise.*, these say nothing of cuffs and tissue.
 # time_constant, gain: eq. 15 makes each joint a spring 1/a [N·m/rad] with a
 #   damper τ/a [N·m·s/rad] (in Γ̂, the fused torque) about rest_posture. a is
 #   chosen so that holding a joint 90° away costs Γ̂ of about 25 % of Table
@@ -51,6 +59,12 @@
       upper: [4.892e-3, 4.892e-3, 4.892e-3]
       lower: [9.766e-3, 9.766e-3, 9.766e-3, 1.5e-3, 1.5e-3]
       wrist: [1.073e-2, 1.073e-2, 1.073e-2, 2.25e-3, 2.25e-3, 1.0e-4, 1.0e-4]
+    noise_model: constant
+    wrench_noise:
+      upper: [4.0e-4, 4.0e-4, 1.6e-3, 2.5e-7, 2.5e-7, 2.5e-7]
+      lower: [4.0e-4, 4.0e-4, 1.6e-3, 2.5e-7, 2.5e-7, 2.5e-7]
+      wrist: [4.0e-4, 4.0e-4, 1.6e-3, 2.5e-7, 2.5e-7, 2.5e-7]
+    noise_floor: 1.0e-6
     time_constant: [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05]
     gain: [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0]
     rest_posture: [0.279, 0.595, 0.073, 1.172, -0.01, -0.035, 0.103]

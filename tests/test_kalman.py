@@ -122,6 +122,64 @@ def test_reconfiguration_keeps_the_estimate_and_the_covariance(rng):
     np.testing.assert_array_equal(kf.estimate, estimate)
 
 
+def test_the_decoupled_recursion_equals_the_dense_one_over_10000_steps(rng):
+    """Seven scalar filters (information form) against the dense Joseph recursion:
+    the same estimates and covariances to 1e-12 over 10 000 random steps, through
+    reconfigurations (sensor sets, compensated and not, a mode switch and back, a
+    reset) and both input layouts."""
+    models = [model_of(SETS[0]), model_of(SETS[1]), model_of(SETS[2]),
+              model_of(SETS[1], compensate=False), model_of(SETS[2], compensate=False)]
+    scalar = KalmanFusion(models[0], freeze_tolerance=None)
+    dense = KalmanFusion(models[0], freeze_tolerance=None, decoupled=False)
+    assert scalar.decoupled and not dense.decoupled
+    worst = 0.0
+    for k in range(10_000):
+        if k % 1000 == 999:  # a reconfiguration every 1000 steps
+            model = models[(k // 1000) % len(models)]
+            for kf in (scalar, dense):
+                kf.configure(model)
+        if k == 4500:  # to the steady state and back: P continues from P∞
+            for kf in (scalar, dense):
+                kf.configure(kf.model, "steady_state")
+        if k == 4600:
+            for kf in (scalar, dense):
+                kf.configure(kf.model, "time_varying")
+        if k == 7777:
+            for kf in (scalar, dense):
+                kf.reset(np.full(7, 2.0))
+        m = len(scalar.model.rows)
+        z = rng.normal(0.0, 5.0, m) + rng.normal(0.0, 30.0)  # torques of tens of N·m
+        if k % 2:
+            padded = np.zeros(7 * len(scalar.model.sensors))
+            padded[scalar.padded_index] = z
+            a, b = scalar.update_padded(padded), dense.update_padded(padded)
+        else:
+            a, b = scalar.update(z), dense.update(z)
+        worst = max(worst, float(np.max(np.abs(a - b))))
+        if k % 97 == 0 and scalar.mode == "time_varying":
+            assert scalar.decoupled
+            np.testing.assert_allclose(scalar.covariance, dense.covariance, rtol=1e-12, atol=0)
+            np.testing.assert_allclose(scalar.gain, dense.gain, rtol=1e-12, atol=1e-15)
+    assert worst <= 1e-12, worst
+
+
+def test_a_full_measurement_covariance_runs_the_dense_recursion(rng):
+    base = model_of(SETS[1])
+    r = base.measurement_noise.copy()
+    r[0, 1] = r[1, 0] = 0.3 * np.sqrt(r[0, 0] * r[1, 1])  # correlated rows
+    model = FilterModel(base.sensors, r, base.process_noise, base.sample_period)
+    kf = KalmanFusion(model, freeze_tolerance=None)
+    assert not kf.decoupled
+    ref = KalmanFilter(dim_x=7, dim_z=len(model.rows))
+    ref.F, ref.H, ref.R = np.eye(7), model.measurement_matrix, model.measurement_noise
+    ref.Q, ref.x, ref.P = model.discrete_process_noise, np.zeros(7), \
+        model.discrete_process_noise.copy()
+    for z in measurements(model, rng, 200):
+        ref.predict()
+        ref.update(z)
+        np.testing.assert_allclose(kf.update(z), ref.x, rtol=1e-9, atol=1e-12)
+
+
 def test_bad_inputs_are_refused():
     model = model_of(SETS[0])
     with pytest.raises(FusionError, match="filter must be"):

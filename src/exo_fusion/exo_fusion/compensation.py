@@ -122,6 +122,10 @@ def compensated_noise(noise: np.ndarray, process_noise: np.ndarray, sample_perio
     except np.linalg.LinAlgError as exc:
         raise CompensationError(f"eq. 24 is singular for {list(subset)}: {exc}") from exc
     r_sub = 0.5 * (r_sub + r_sub.T)
+    # Where the closed form is exactly zero (off the diagonal for a diagonal R), so is
+    # R̃: eq. 24's subtraction leaves ~1e-20 of round-off there, which would couple the
+    # joints' scalar filters (KalmanFusion's decoupled recursion) for nothing.
+    r_sub[closed == 0.0] = 0.0
     mismatch = float(np.max(np.abs(r_sub - closed)) / np.max(np.abs(closed)))
     if not mismatch <= 1e-6:
         raise CompensationError(

@@ -29,8 +29,9 @@ from exo_core.names import SENSORS
 
 from .compensation import build_model
 from .kalman import FilterModel, KalmanFusion, SteadyState, steady_state
+from .noise_model import WrenchNoise, case_gather
 from .metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
-from .sensors import FusionError, canonical_sensor_set
+from .sensors import FULL_SET, FusionError, canonical_sensor_set
 
 if TYPE_CHECKING:
     from .kinematics import ArmKinematics
@@ -173,6 +174,20 @@ class SensorMonitor:
         return self.healthy
 
 
+@dataclass
+class _StatePlan:
+    """One subset's state-dependent filter: its model, where z and R come from, buffers."""
+
+    model: FilterModel
+    steady: SteadyState
+    z_index: np.ndarray
+    r_index: np.ndarray
+    z: np.ndarray
+    r: np.ndarray
+    slots: np.ndarray  # the subset's sensors' rows in the three-sensor buffers
+    wrenches: list[np.ndarray]  # per sensor of the full set: its newest wrench, or zeros
+
+
 class SubsetBank:
     """Filter models of every feasible subset of ``sensors``, computed once.
 
@@ -252,6 +267,7 @@ class FaultTolerantFusion:
         self._build(config)
         model, steady = self.bank.models[self.active]
         self.filter = KalmanFusion(model, config.filter)  # type: ignore[arg-type]
+        self._configure_filter(self.active)
 
     def _build(self, config: FusionConfig) -> None:
         self.config = config
@@ -268,12 +284,53 @@ class FaultTolerantFusion:
             if model.sensors != subset:  # the index built once, not per cycle
                 self._zero_read[subset] = (np.zeros((len(model.sensors), 7)), np.array(
                     [model.sensors.index(s) for s in subset], dtype=np.intp))
+        self._wrench: WrenchNoise | None = None
+        self._plans: dict[tuple[str, ...], _StatePlan] = {}
+        if config.noise_model == "wrench":
+            self._build_state_dependent(config)
+
+    def _build_state_dependent(self, config: FusionConfig) -> None:
+        """Per feasible subset, the filter model and gathers of R(θ) (:mod:`.noise_model`)."""
+        self._wrench = config.wrench_model()
+        full, full_steady = build_model(FULL_SET, dict(config.noise), config.process_noise,
+                                        config.sample_period, True)[1:]
+        # Per cycle: the three sensors' padded torques and R_s(θ) blocks, each with one
+        # zero appended (what an absent row, or two rows of different sensors, read).
+        self._torques_ext = np.zeros(len(FULL_SET) * 7 + 1)
+        self._torques_all = self._torques_ext[:-1].reshape(len(FULL_SET), 7)
+        self._blocks_ext = np.zeros(len(FULL_SET) * 49 + 1)
+        self._blocks = self._blocks_ext[:-1].reshape(len(FULL_SET), 7, 7)
+        self._jacobians = np.zeros((len(FULL_SET), 6, 7))
+        zero = np.zeros(6)
+        for subset, (model, steady) in self.bank.models.items():
+            own = subset == config.sensors
+            compensated = config.compensate if own else self.degrade_compensated
+            # The full set's filter: the full set itself, compensated (K̃ = K E per cycle),
+            # and the paper's uncompensated reading (absent rows read zero).
+            whole = subset == FULL_SET or compensated or (
+                own and config.uncompensated == "zero_reading")
+            if whole:
+                model, steady = full, full_steady
+            gather = case_gather(model.sensors, subset, compensated, config.takeover)
+            m = len(model.rows)
+            self._plans[subset] = _StatePlan(
+                model, steady, gather.z_index, gather.r_index, np.empty(m), np.empty((m, m)),
+                np.array([FULL_SET.index(s) for s in subset], dtype=np.intp),
+                [self.wrenches[s] if s in subset else zero for s in FULL_SET])
+
+    def _configure_filter(self, subset: tuple[str, ...]) -> None:
+        """The filter for a (feasible) subset; Γ̂ and P carry over."""
+        plan = self._plans.get(subset)
+        if plan is not None:
+            self.filter.configure(plan.model, "time_varying", plan.steady, state_dependent=True)
+            return
+        model, steady = self.bank.models[subset]
+        self.filter.configure(model, self.config.filter, steady)  # type: ignore[arg-type]
 
     def reconfigure(self, config: FusionConfig) -> None:
         """New parameters between two cycles; Γ̂ and P carry over, health is kept."""
         self._build(config)
-        model, steady = self.bank.models[self.active]
-        self.filter.configure(model, config.filter, steady)  # type: ignore[arg-type]
+        self._configure_filter(self.active)
 
     def sample(self, sensor: str, stamp: int, wrench: np.ndarray) -> None:
         """A sensor's sample [N, N·m] at ``stamp`` [ns]; only good values are kept."""
@@ -325,7 +382,7 @@ class FaultTolerantFusion:
             self.safe = f"{what}: {self.bank.why_not(healthy)}"
             self.events.append((stamp, f"safe state: {self.safe}"))
             return "safe"
-        self.filter.configure(entry[0], self.config.filter, entry[1])  # type: ignore[arg-type]
+        self._configure_filter(healthy)
         self.active = healthy
         compensated = self.degrade_compensated if healthy != sensors else self.config.compensate
         tuning = "compensated" if compensated else "uncompensated"
@@ -340,14 +397,18 @@ class FaultTolerantFusion:
             state is then latched).
         """
         padded = self._buffers[self.active]
-        arm.sensor_torques_padded(q, self.active, [self.wrenches[s] for s in self.active], padded)
-        zero_read = self._zero_read.get(self.active)
-        z = padded
-        if zero_read is not None:  # the absent sensors' rows read zero
-            z, rows = zero_read
-            z[rows] = padded
         try:
-            gamma = self.filter.update_padded(z)
+            if self._wrench is not None:
+                gamma = self._state_dependent_step(arm, q, padded)
+            else:
+                arm.sensor_torques_padded(q, self.active,
+                                          [self.wrenches[s] for s in self.active], padded)
+                zero_read = self._zero_read.get(self.active)
+                z = padded
+                if zero_read is not None:  # the absent sensors' rows read zero
+                    z, rows = zero_read
+                    z[rows] = padded
+                gamma = self.filter.update_padded(z)
         except FusionError as exc:  # numerically lost: stop safely rather than fuse garbage
             return self.stop(f"the filter failed: {exc}"), padded
         # Eq. 28's limit: the admittance never gets more than stress_limit % of Table I.
@@ -365,6 +426,27 @@ class FaultTolerantFusion:
             return self.stop(f"actuation stress above {self.limits.stress_limit:g} % for more "
                              f"than {self.limits.stress_time:g} s"), padded
         return self._clamped, padded
+
+    def _state_dependent_step(self, arm: ArmKinematics, q: np.ndarray,
+                              padded: np.ndarray) -> np.ndarray:
+        """Eqs. 1-2 for all three sensors (an absent one's wrench zero: its Jacobian
+        is in R(θ)), R_s(θ), the case's z and R gathered, eqs. 10-13."""
+        plan = self._plans[self.active]
+        arm.sensor_torques_padded(q, FULL_SET, plan.wrenches, self._torques_all,
+                                  self._jacobians)
+        assert self._wrench is not None
+        self._wrench.blocks(self._jacobians, out=self._blocks)
+        np.take(self._torques_ext, plan.z_index, out=plan.z)
+        np.take(self._blocks_ext, plan.r_index, out=plan.r)
+        np.take(self._torques_all, plan.slots, axis=0, out=padded)
+        return self.filter.update_with_noise(plan.z, plan.r)
+
+    @property
+    def measurement_noise(self) -> np.ndarray | None:
+        """R of the last state-dependent step [N²·m²] (rows as the filter model's), a
+        copy; None with the constant noise model."""
+        plan = self._plans.get(self.active)
+        return None if plan is None else plan.r.copy()
 
     def stop(self, reason: str) -> None:
         """Latch the safe state (an emergency stop, a failure) with ``reason``."""
@@ -391,7 +473,7 @@ class FaultTolerantFusion:
             why = (f"{', '.join(never)} never delivered" if never and entry is not None
                    else self.bank.why_not(healthy))
             return f"still unsafe: {faulty + ' -- ' if faulty else ''}{why}"
-        self.filter.configure(entry[0], self.config.filter, entry[1])  # type: ignore[arg-type]
+        self._configure_filter(healthy)
         self.filter.reset()
         self.active = healthy
         self.safe = ""

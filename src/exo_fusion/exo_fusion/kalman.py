@@ -104,6 +104,8 @@ def steady_state(model: FilterModel) -> SteadyState:
         p = scipy.linalg.solve_discrete_are(np.eye(N_JOINTS), h.T,
                                             model.discrete_process_noise, r)
         p = 0.5 * (p + p.T)
+        if _diagonal(r):  # H of unit rows and R diagonal: P∞ is diagonal; drop the
+            p = np.diag(np.diag(p))  # solver's off-diagonal round-off (~1e-19)
         gain = np.linalg.solve(h @ p @ h.T + r, h @ p).T  # K∞ = P Hᵀ (H P Hᵀ + R)⁻¹
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise FusionError(f"no steady-state Kalman filter for sensors "
@@ -111,6 +113,11 @@ def steady_state(model: FilterModel) -> SteadyState:
     transition = np.eye(N_JOINTS) - gain @ h
     posterior = transition @ p
     return SteadyState(p, 0.5 * (posterior + posterior.T), gain, transition)
+
+
+def _diagonal(matrix: np.ndarray) -> bool:
+    """True when every off-diagonal entry is exactly zero."""
+    return not np.any(matrix - np.diag(np.diag(matrix)))
 
 
 class KalmanFusion:
@@ -133,14 +140,28 @@ class KalmanFusion:
     one row of 7 per active sensor, zeros on the joints it does not act on
     (what one pass of the kinematics gives). The padded update saves the
     gather on the 1 kHz path.
+
+    Decoupled recursion: with Q_Γ, R and P diagonal and H of unit rows (every
+    shipped configuration), P stays diagonal and the filter is seven scalar
+    filters, joint j fusing the rows that measure it. The time-varying step
+    then runs them vectorised in information form,
+    P⁺_j = 1 / (1/P⁻_j + Σ_r∈j 1/R_r), Γ̂⁺_j = P⁺_j (Γ̂_j/P⁻_j + Σ_r∈j z_r/R_r),
+    which is eqs. 10-13 rearranged (the dense recursion's off-diagonal terms
+    are exact zeros). A model whose R is not diagonal runs the dense recursion.
+    ``decoupled=False`` forces the dense one (for comparison).
     """
 
     def __init__(self, model: FilterModel, mode: FilterMode = "time_varying",
-                 freeze_tolerance: float | None = 1e-12) -> None:
+                 freeze_tolerance: float | None = 1e-12, decoupled: bool = True) -> None:
         if freeze_tolerance is not None and not freeze_tolerance >= 0:
             raise FusionError(f"freeze_tolerance must be >= 0 or None, not {freeze_tolerance}")
         self._freeze_tolerance = freeze_tolerance
-        self._estimate = np.zeros(N_JOINTS)  # eq. 8
+        self._allow_decoupled = decoupled
+        self._pd: np.ndarray | None = None  # diag P_m while the decoupled recursion runs
+        # Rows: Γ̂ (eq. 8) and ones, so that one division gives [Γ̂/P⁻; 1/P⁻] (decoupled step).
+        self._x_ones = np.ones((2, N_JOINTS))
+        self._estimate = self._x_ones[0]
+        self._estimate[:] = 0.0  # eq. 8
         self._covariance = model.discrete_process_noise.copy()  # eq. 9
         self._mode: str = ""
         self.configure(model, mode)
@@ -166,17 +187,35 @@ class KalmanFusion:
         return view
 
     @property
+    def decoupled(self) -> bool:
+        """True while the time-varying step runs the seven scalar filters."""
+        return self._pd is not None
+
+    @property
     def covariance(self) -> np.ndarray:
         """Posterior covariance P_m [N²·m²] (a copy)."""
         if self._mode == "steady_state":
             return self._steady.posterior_covariance.copy()
+        self._sync_covariance()
         return self._covariance.copy()
 
     @property
     def gain(self) -> np.ndarray:
         """The gain of the last step (K∞ before the first step after :meth:`configure`
         and in steady state), shape (7, m), a copy."""
+        if self._pd is not None and self._lti is None and self._stepped:
+            return self._decoupled_gain()
         return self._gain.copy()
+
+    def _sync_covariance(self) -> None:
+        if self._pd is not None:
+            self._covariance[:] = np.diag(self._pd)
+
+    def _decoupled_gain(self) -> np.ndarray:
+        """K = P⁺ Hᵀ R⁻¹ of the decoupled filter: row r's entry at its joint, P⁺_j / R_r."""
+        gain = np.zeros((N_JOINTS, self._index.size))
+        gain[self._index, np.arange(self._index.size)] = self._pd[self._index] * self._w_rows
+        return gain
 
     @property
     def steady(self) -> SteadyState:
@@ -190,20 +229,27 @@ class KalmanFusion:
     def reset(self, estimate: np.ndarray | None = None) -> None:
         """Back to eqs. 8-9 (or to a given estimate with the initial covariance)."""
         self._estimate[:] = 0.0 if estimate is None else estimate
+        self._pd = None
         self._covariance[:] = self._model.discrete_process_noise
         self.configure(self._model, self._mode, self._steady)
 
     def configure(self, model: FilterModel, mode: FilterMode | None = None,
-                  steady: SteadyState | None = None) -> None:
+                  steady: SteadyState | None = None, state_dependent: bool = False) -> None:
         """Take a new model and/or mode; Γ̂ and P carry over.
 
         :param steady: the model's precomputed steady state, if the caller has it.
+        :param state_dependent: R changes every step (:meth:`update_with_noise`): the
+            dense recursion runs every step, no frozen gain (mode ``time_varying``).
         :raises FusionError: for an unknown mode or a model without a steady state.
         """
         mode = self._mode if mode is None else mode
+        if state_dependent and mode != "time_varying":
+            raise FusionError("a state-dependent R needs the time_varying filter")
         if mode not in FILTER_MODES:
             raise FusionError(f"filter must be one of {FILTER_MODES}, not {mode!r}")
         steady = steady_state(model) if steady is None else steady
+        self._sync_covariance()
+        self._pd = None
         if self._mode == "steady_state" and mode == "time_varying":
             # Continue from the steady-state covariance the estimate had.
             self._covariance[:] = self._steady.posterior_covariance
@@ -232,8 +278,32 @@ class KalmanFusion:
             (tolerance * float(np.linalg.norm(steady.posterior_covariance))) ** 2
         self._lti: np.ndarray | None = None
         self._lti_pad: np.ndarray | None = None
-        if mode == "steady_state":
+        self._stepped = False
+        self._state_dependent = state_dependent
+        if state_dependent:
+            self._freeze_threshold = None
+        elif mode == "steady_state":
             self._use_constant_gain(steady.gain)
+        elif self._allow_decoupled and _diagonal(self._r) and _diagonal(self._covariance):
+            self._start_decoupled()
+
+    def _start_decoupled(self) -> None:
+        """Buffers of the seven scalar filters (see the class docstring)."""
+        idx = self._index
+        self._w_rows = 1.0 / np.diag(self._r)  # 1/R_r per row
+        self._w_sum = np.bincount(idx, weights=self._w_rows, minlength=N_JOINTS)
+        # z ↦ Σ_r∈j z_r / R_r as one product, compact and padded.
+        self._w_compact = np.zeros((idx.size, N_JOINTS))
+        self._w_compact[np.arange(idx.size), idx] = self._w_rows
+        self._w_padded = np.zeros((self._stacked_pad.size - N_JOINTS, N_JOINTS))
+        self._w_padded[self._pad_index, idx] = self._w_rows
+        self._qd_diag = np.diag(self._qd).copy()
+        self._pd = np.diag(self._covariance).copy()
+        self._pd_prior = np.empty(N_JOINTS)
+        self._scaled = np.empty((2, N_JOINTS))  # [Γ̂/P⁻ + Σ z_r/R_r; 1/P⁻ + Σ 1/R_r]
+        self._data_info = np.empty((2, N_JOINTS))  # [Σ z_r/R_r; Σ 1/R_r]
+        self._data_info[1] = self._w_sum
+        self._pd_change = np.empty(N_JOINTS)
 
     def _use_constant_gain(self, gain: np.ndarray) -> None:
         """Eq. 14 as one product: Γ̂ ← [I - KH | K] · [Γ̂; z]."""
@@ -261,6 +331,10 @@ class KalmanFusion:
             stacked[N_JOINTS:] = z
             np.dot(self._lti, stacked, out=self._estimate)  # eq. 14
             return self._estimate
+        if self._pd is not None:
+            return self._decoupled_step(z, self._w_compact)
+        if self._state_dependent:
+            raise FusionError("a state-dependent filter steps with update_with_noise")
         return self._recursion(z)
 
     def update_padded(self, z_padded: np.ndarray) -> np.ndarray:
@@ -276,7 +350,42 @@ class KalmanFusion:
             stacked[N_JOINTS:] = z_padded
             np.dot(self._lti_pad, stacked, out=self._estimate)  # eq. 14
             return self._estimate
+        if self._pd is not None:
+            return self._decoupled_step(z_padded, self._w_padded)
+        if self._state_dependent:
+            raise FusionError("a state-dependent filter steps with update_with_noise")
         return self._recursion(np.take(z_padded, self._pad_index, out=self._z))
+
+    def update_with_noise(self, z: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """One step of eqs. 10-13 on compact z with this step's R [N²·m²] (m × m, SPD):
+        the state-dependent noise model. Needs ``configure(..., state_dependent=True)``.
+
+        :raises FusionError: if the filter is not configured for it, or the innovation
+            covariance is not positive definite.
+        """
+        if not self._state_dependent:
+            raise FusionError("update_with_noise needs configure(..., state_dependent=True)")
+        self._r = noise
+        return self._recursion(z)
+
+    def _decoupled_step(self, z: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """Eqs. 10-13 as seven scalar filters in information form (class docstring)."""
+        pd, prior, scaled, data = self._pd, self._pd_prior, self._scaled, self._data_info
+        np.add(pd, self._qd_diag, out=prior)  # eq. 10: P⁻
+        np.divide(self._x_ones, prior, out=scaled)  # [Γ̂/P⁻; 1/P⁻]
+        np.dot(z, weights, out=data[0])  # Σ_r∈j z_r/R_r
+        scaled += data  # [Γ̂/P⁻ + Σ z_r/R_r; 1/P⁻ + Σ 1/R_r = 1/P⁺]
+        self._stepped = True
+        if self._freeze_threshold is None:
+            np.divide(1.0, scaled[1], out=pd)  # eqs. 11, 13: P⁺
+            return np.multiply(scaled[0], pd, out=self._estimate)  # eq. 12
+        posterior = np.divide(1.0, scaled[1], out=prior)
+        np.multiply(scaled[0], posterior, out=self._estimate)
+        change = np.subtract(posterior, pd, out=scaled[1])
+        pd[:] = posterior
+        if change @ change <= self._freeze_threshold:  # ‖ΔP‖²_F (P is diagonal)
+            self._use_constant_gain(self._decoupled_gain())
+        return self._estimate
 
     def _recursion(self, z: np.ndarray) -> np.ndarray:
         prior, pht, s, idx = self._prior, self._pht, self._s, self._index

@@ -144,7 +144,8 @@ class ArmKinematics:
         return np.concatenate([padded[i, :self.sensor_dofs[s]] for i, s in enumerate(sensors)])
 
     def sensor_torques_padded(self, q: np.ndarray, sensors: Sequence[str],
-                              wrenches: Sequence[np.ndarray], out: np.ndarray) -> np.ndarray:
+                              wrenches: Sequence[np.ndarray], out: np.ndarray,
+                              jacobians: np.ndarray | None = None) -> np.ndarray:
         """Γ_s for each active sensor as a row of 7, in one kinematics pass.
 
         Computes Γ_s = J_s^bᵀ F_s^b with the body Jacobian J_s^b = Ad_{g_s⁻¹} J_s:
@@ -152,6 +153,8 @@ class ArmKinematics:
         joints after the sensor's link are zero by structure.
 
         :param out: buffer of shape (len(sensors), 7), C-contiguous, written in place.
+        :param jacobians: if given, a buffer of shape (len(sensors), 6, 7) that receives
+            the body Jacobians J_s^b (the state-dependent noise model needs them).
         :returns: ``out``.
         """
         model, data = self.model, self.data
@@ -159,6 +162,8 @@ class ArmKinematics:
         for i, sensor in enumerate(sensors):
             jac = pin.getFrameJacobian(model, data, self.frame_ids[sensor], pin.LOCAL)
             np.dot(wrenches[i], jac, out=out[i])
+            if jacobians is not None:
+                jacobians[i] = jac
         return out
 
     def twist(self, q: np.ndarray, dq: np.ndarray, name: str) -> np.ndarray:

@@ -23,7 +23,7 @@ import difflib
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,7 @@ from exo_core.params import Param, Rule, Table, normalized, refusal, table_value
 from .compensation import TAKEOVER_RULES, UNCOMPENSATED, build_model
 from .health import HealthLimits
 from .kalman import FILTER_MODES, FilterModel, SteadyState, steady_state
+from .noise_model import DEFAULT_NOISE_FLOOR, MINI40_WRENCH_NOISE, NOISE_MODELS, WrenchNoise
 from .sensors import DEFAULT_SENSOR_DOFS, FusionError, canonical_sensor_set
 
 
@@ -83,6 +84,21 @@ PARAMETERS: Table = {
                            f"R_{s[0]}, eq. 7).", length=DEFAULT_SENSOR_DOFS[s], positive=True,
                            bounds=(0.0, 1e6))
        for s in SENSORS},
+    "noise_model": Param("constant", "Measurement noise R: constant (the noise.* variances, "
+                         "the paper's) or wrench (R(θ) = J_sᵀ Σ_s J_s + noise_floor per "
+                         "sensor each cycle, from wrench_noise.*; compensated sets run eq. 24's "
+                         "closed form per cycle; needs filter time_varying).",
+                         choices=NOISE_MODELS),
+    **{f"wrench_noise.{s}": Param(list(MINI40_WRENCH_NOISE),
+                                  f"Variance Σ of the {s} sensor's wrench noise per axis, Fx, "
+                                  "Fy, Fz [N²] and Tx, Ty, Tz [N²·m²] (noise_model wrench; "
+                                  "default: 2 Mini40 resolutions as the s.d.).", length=6,
+                                  positive=True, bounds=(0.0, 1e6))
+       for s in SENSORS},
+    "noise_floor": Param(DEFAULT_NOISE_FLOOR, "Model-error variance ρ [N²·m²] added to every "
+                         "joint torque's variance in R(θ) (noise_model wrench); keeps R "
+                         "positive definite where a Jacobian loses rank.", positive=True,
+                         bounds=(0.0, 1e6)),
     "time_constant": Param([0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05],
                            "Admittance time constant τ_j [s] per joint (eq. 15).",
                            length=N_JOINTS, positive=True, bounds=(0.0, 100.0)),
@@ -165,6 +181,14 @@ class FusionConfig:
     gain: tuple[float, ...]
     uncompensated: str = "zero_reading"
     rest_posture: tuple[float, ...] = DEFAULT_REST_POSTURE
+    noise_model: str = "constant"
+    wrench_noise: Mapping[str, tuple[float, ...]] = field(
+        default_factory=lambda: {s: MINI40_WRENCH_NOISE for s in SENSORS})
+    noise_floor: float = DEFAULT_NOISE_FLOOR
+
+    def wrench_model(self) -> WrenchNoise:
+        """The state-dependent noise model's R_s(θ) (whatever ``noise_model`` is)."""
+        return WrenchNoise(self.wrench_noise, self.noise_floor)
 
     def build(self) -> tuple[FilterModel, FilterModel, SteadyState]:
         """(model of this set, full-set model, full-set steady state).
@@ -180,6 +204,10 @@ class FusionConfig:
         model, full, baseline = build_model(
             self.sensors, self.noise, self.process_noise, self.sample_period, self.compensate,
             self.takeover, self.uncompensated)  # type: ignore[arg-type]
+        if self.noise_model == "wrench" and self.filter != "time_varying":
+            raise ParameterError(
+                "noise_model wrench needs filter time_varying: R(θ) changes every cycle, so "
+                "there is no one steady-state gain (eq. 14)")
         steady = baseline if model is full else steady_state(model)
         if self.filter == "time_varying":
             _check_recursion_range(model, steady)
@@ -225,6 +253,9 @@ def validate(values: Mapping[str, Any]) -> FusionConfig:
         time_constant=tuple(merged["time_constant"]),
         gain=tuple(merged["gain"]),
         rest_posture=tuple(merged["rest_posture"]),
+        noise_model=merged["noise_model"],
+        wrench_noise={s: tuple(merged[f"wrench_noise.{s}"]) for s in SENSORS},
+        noise_floor=merged["noise_floor"],
     )
 
 

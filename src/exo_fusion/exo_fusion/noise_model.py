@@ -1,0 +1,178 @@
+"""State-dependent measurement noise R(θ) of the joint torques (pure: numpy, no ROS).
+
+Sensor s measures its body wrench F_s with noise ε_s ~ N(0, Σ_s), Σ_s the
+per-axis variances of the Mini40 (``wrench_noise.<sensor>``; Fx, Fy, Fz
+[N²], Tx, Ty, Tz [N²·m²]). Its joint torques Γ_s = J_s(θ)ᵀ F_s (eq. 2, body
+Jacobian) then carry the covariance
+
+    R_s(θ) = J_s(θ)ᵀ Σ_s J_s(θ) + ρ I   (n_s × n_s, full, posture-dependent),
+
+ρ = ``noise_floor`` [N²·m²] standing for model error. The floor also keeps
+R_s positive definite where J_s loses rank: the wrist sensor's 7 torques come
+from a 6-axis wrench, so J_wᵀ Σ_w J_w has rank 6 at every posture.
+
+The filter of a case, per cycle, with R(θ) = diag(R_u, R_l, R_w) of the full set:
+
+* the full set, and ``uncompensated: zero_reading``: all 15 rows, the absent
+  sensors' rows reading zero;
+* compensated (eq. 24 per cycle): the closed form R̃ = (Eᵀ R⁻¹ E)⁻¹, which needs
+  no P∞. The filter on the subset's z with R̃ equals, step by step, the full set's
+  filter on E z_sub (the remaining sensors' torques copied into the absent rows,
+  E of eq. 22) with R(θ): the same posterior P⁺ = (P⁻⁻¹ + HᵀR⁻¹H)⁻¹ and the same
+  K̃ = K E, since Hᵀ R⁻¹ H = H_subᵀ R̃⁻¹ H_sub when H = E H_sub. That is how it runs:
+  R̃ is never formed on the 1 kHz path (docs/method.md);
+* ``rows_removed`` (and a degraded set without compensation): the present
+  sensors' blocks of R(θ).
+
+:class:`CaseGather` holds, per case, where z and R come from in the per-cycle
+buffers, so that a cycle is two gathers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from exo_core.names import N_JOINTS, SENSORS
+
+from .compensation import selection_matrix
+from .sensors import DEFAULT_SENSOR_DOFS, FULL_SET, FusionError, measurement_rows
+
+NOISE_MODELS: tuple[str, ...] = ("constant", "wrench")
+
+#: Mini40 resolution per axis [N, N, N, N·m, N·m, N·m] (docs/reference/mini40.md).
+MINI40_RESOLUTION = np.array([1 / 100, 1 / 100, 1 / 50, 1 / 4000, 1 / 4000, 1 / 4000])
+#: Default Σ_s: the noise at rest measured at 1.2-2.2 resolutions; 2 resolutions
+#: (the upper end, rounded) as the standard deviation, squared [N², N²·m²].
+MINI40_WRENCH_NOISE: tuple[float, ...] = tuple(float(v) for v in (2.0 * MINI40_RESOLUTION) ** 2)
+#: Default ρ [N²·m²]: σ = 1 mN·m of model error per joint torque, about a tenth of what
+#: the force noise alone gives the upper cuff at 0.1-0.2 m from the shoulder.
+DEFAULT_NOISE_FLOOR = 1e-6
+
+
+class WrenchNoise:
+    """R_s(θ) of the three sensors from their body Jacobians.
+
+    :param variances: Σ_s per sensor, 6 values each [N², N²·m²].
+    :param floor: ρ [N²·m²], > 0.
+    :raises FusionError: for a missing sensor, a wrong length or a value that is
+        not finite and positive.
+    """
+
+    def __init__(self, variances: Mapping[str, Sequence[float]], floor: float) -> None:
+        sd = np.empty((len(FULL_SET), 6, 1))
+        for i, sensor in enumerate(FULL_SET):
+            if sensor not in variances:
+                raise FusionError(f"wrench_noise.{sensor} is missing")
+            v = np.asarray(variances[sensor], dtype=float).reshape(-1)
+            if v.shape != (6,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+                raise FusionError(f"wrench_noise.{sensor} needs 6 finite positive variances "
+                                  "[N², N²·m²] (Fx, Fy, Fz, Tx, Ty, Tz)")
+            sd[i, :, 0] = np.sqrt(v)
+        if not (np.isfinite(floor) and floor > 0):
+            raise FusionError(f"noise_floor must be finite and positive, not {floor}")
+        self.sd = sd
+        self.floor = float(floor)
+        # ρ on the diagonal of each sensor's own joints; 1 on the padding, so a padded
+        # block is never singular (its padding is never read).
+        self._floor = np.zeros((len(FULL_SET), N_JOINTS, N_JOINTS))
+        for i, sensor in enumerate(FULL_SET):
+            n = DEFAULT_SENSOR_DOFS[sensor]
+            self._floor[i, range(n), range(n)] = floor
+        self._scaled = np.empty((len(FULL_SET), 6, N_JOINTS))
+
+    def blocks(self, jacobians: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """R_s(θ) = J_sᵀ Σ_s J_s + ρ I of each sensor, padded to 7 × 7.
+
+        :param jacobians: the body Jacobians J_s(θ), shape (3, 6, 7), sensors as
+            :data:`FULL_SET` (the columns of the joints after a sensor are zero).
+        :param out: buffer of shape (3, 7, 7).
+        :returns: the blocks [N²·m²]; entries past a sensor's n_s joints are padding.
+        """
+        scaled = np.multiply(jacobians, self.sd, out=self._scaled)  # Σ^½ J
+        out = np.empty((len(FULL_SET), N_JOINTS, N_JOINTS)) if out is None else out
+        np.matmul(scaled.transpose(0, 2, 1), scaled, out=out)
+        out += self._floor
+        return out
+
+    def full(self, jacobians: np.ndarray) -> np.ndarray:
+        """R(θ) of the full set (15 × 15, rows as ``measurement_rows(FULL_SET)``)."""
+        blocks = self.blocks(jacobians)
+        r = np.zeros((15, 15))
+        start = 0
+        for i, sensor in enumerate(FULL_SET):
+            n = DEFAULT_SENSOR_DOFS[sensor]
+            r[start:start + n, start:start + n] = blocks[i, :n, :n]
+            start += n
+        return r
+
+
+class CaseGather:
+    """Where one case's z and R come from in the per-cycle buffers.
+
+    The buffers: the padded torques of all three sensors (3 × 7, absent sensors'
+    rows zero) with one zero appended, and the padded blocks R_s(θ) (3 × 7 × 7)
+    with one zero appended.
+
+    :param rows: the filter model's rows ``(sensor, joint)``.
+    :param present: the sensors that deliver (the active set).
+    :param heirs: for a row of an absent sensor, the present row whose torque it
+        reads (compensated: E of eq. 22); absent rows not in it read zero.
+    """
+
+    def __init__(self, rows: Sequence[tuple[str, int]], present: Sequence[str],
+                 heirs: Mapping[tuple[str, int], tuple[str, int]] | None = None) -> None:
+        slot = {s: i for i, s in enumerate(FULL_SET)}
+        zero_z, zero_r = len(FULL_SET) * N_JOINTS, len(FULL_SET) * N_JOINTS * N_JOINTS
+        heirs = heirs or {}
+        z_index = []
+        for sensor, joint in rows:
+            source = (sensor, joint) if sensor in present else heirs.get((sensor, joint))
+            z_index.append(zero_z if source is None else slot[source[0]] * N_JOINTS + source[1] - 1)
+        self.z_index = np.array(z_index, dtype=np.intp)
+        r_index = np.full((len(rows), len(rows)), zero_r, dtype=np.intp)
+        for a, (sa, ja) in enumerate(rows):
+            for b, (sb, jb) in enumerate(rows):
+                if sa == sb:
+                    r_index[a, b] = (slot[sa] * N_JOINTS + ja - 1) * N_JOINTS + jb - 1
+        self.r_index = r_index
+        self.rows = tuple(rows)
+
+
+def case_gather(model_sensors: Sequence[str], present: Sequence[str],
+                compensated: bool, takeover: str = "proximal") -> CaseGather:
+    """The gather of a filter model (its sensors) run with ``present`` delivering.
+
+    ``compensated`` with a model of the full set over fewer present sensors: the absent
+    rows read their heirs (E of eq. 22, ``takeover`` as there); otherwise zero.
+    """
+    rows = measurement_rows(model_sensors)
+    heirs: dict[tuple[str, int], tuple[str, int]] = {}
+    if compensated and tuple(present) != tuple(model_sensors):
+        e = selection_matrix(present, takeover)  # type: ignore[arg-type]
+        sub_rows = measurement_rows(present)
+        for r, label in enumerate(measurement_rows(FULL_SET)):
+            heirs[label] = sub_rows[int(np.argmax(e[r]))]
+    return CaseGather(rows, present, heirs)
+
+
+def compensated_covariance(full: np.ndarray, subset: Sequence[str],
+                           takeover: str = "proximal") -> np.ndarray:
+    """R̃ = (Eᵀ R⁻¹ E)⁻¹ of a subset from the full set's R (eq. 24's closed form).
+
+    The reference for tests and ``exo tune``; the 1 kHz path never forms it.
+
+    :raises FusionError: when R is singular.
+    """
+    e = selection_matrix(subset, takeover)  # type: ignore[arg-type]
+    try:
+        return np.linalg.inv(e.T @ np.linalg.solve(full, e))
+    except np.linalg.LinAlgError as exc:
+        raise FusionError(f"R(θ) is singular: {exc}") from exc
+
+
+def sensors_of(rows: Sequence[tuple[str, int]]) -> tuple[str, ...]:
+    """The sensors of a row list, in :data:`SENSORS` order."""
+    present = {s for s, _ in rows}
+    return tuple(s for s in SENSORS if s in present)

@@ -1,0 +1,199 @@
+"""The state-dependent noise model R(θ) (noise_model: wrench) against independent references.
+
+R_s(θ) is checked against the covariance of the literal eqs. 1-2 (spatial
+Jacobian and adjoint, not the body Jacobian the fusion uses) for unit
+wrenches; the per-cycle compensation against filterpy filters fed R̃ =
+(Eᵀ R(θ)⁻¹ E)⁻¹ on the subset and R(θ) on the full set: K̃ H_sub = K H every
+cycle, at random postures.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from exo_fusion.health import FaultTolerantFusion, HealthLimits
+from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.noise_model import MINI40_RESOLUTION, WrenchNoise, compensated_covariance
+from exo_fusion.params import ParameterError, validate
+from exo_fusion.sensors import FULL_SET, measurement_matrix, measurement_rows
+from exo_fusion.stage import FusionStage
+
+DOFS = {"upper": 3, "lower": 5, "wrist": 7}
+
+
+@pytest.fixture(scope="module")
+def arm() -> ArmKinematics:
+    return ArmKinematics()
+
+
+def postures(arm: ArmKinematics, rng, n: int) -> np.ndarray:
+    """Random postures inside the joint limits, moving smoothly enough for a filter."""
+    start = rng.uniform(arm.lower_limits, arm.upper_limits) * 0.6
+    steps = rng.normal(0.0, 0.02, size=(n, 7))
+    return np.clip(start + np.cumsum(steps, axis=0), arm.lower_limits, arm.upper_limits)
+
+
+def reference_r(arm: ArmKinematics, q: np.ndarray, config) -> np.ndarray:
+    """R(θ) (15 × 15) from eqs. 1-2 as printed: Γ_s of each unit wrench, M Σ Mᵀ + ρ I."""
+    blocks = []
+    for sensor in FULL_SET:
+        m = np.column_stack([arm.sensor_torque(q, sensor, e) for e in np.eye(6)])  # n_s × 6
+        sigma = np.diag(config.wrench_noise[sensor])
+        blocks.append(m @ sigma @ m.T + config.noise_floor * np.eye(DOFS[sensor]))
+    r = np.zeros((15, 15))
+    start = 0
+    for b in blocks:
+        r[start:start + len(b), start:start + len(b)] = b
+        start += len(b)
+    return r
+
+
+def test_the_blocks_are_the_covariance_of_eqs_1_2(arm, rng):
+    config = validate({"noise_model": "wrench"})
+    noise = config.wrench_model()
+    for q in postures(arm, rng, 20)[::4]:
+        jac = np.zeros((3, 6, 7))
+        arm.sensor_torques_padded(q, FULL_SET, [np.zeros(6)] * 3, np.zeros((3, 7)), jac)
+        np.testing.assert_allclose(noise.full(jac), reference_r(arm, q, config),
+                                   rtol=1e-10, atol=1e-18)
+
+
+def test_the_floor_keeps_the_wrist_block_positive_definite(arm, rng):
+    """Seven torques from a six-axis wrench: rank 6 without ρ, eigenvalues >= ρ with it."""
+    config = validate({"noise_model": "wrench"})
+    bare = WrenchNoise(config.wrench_noise, 1e-300)
+    noise = config.wrench_model()
+    for q in postures(arm, rng, 10)[::3]:
+        jac = np.zeros((3, 6, 7))
+        arm.sensor_torques_padded(q, FULL_SET, [np.zeros(6)] * 3, np.zeros((3, 7)), jac)
+        wrist = bare.blocks(jac)[2]
+        eig = np.linalg.eigvalsh(wrist)
+        assert eig[0] < 1e-12 * eig[-1]  # singular: the swivel direction is unobserved
+        assert np.linalg.matrix_rank(wrist, tol=1e-10 * eig[-1]) == 6
+        floored = np.linalg.eigvalsh(noise.blocks(jac)[2])
+        assert floored[0] >= config.noise_floor * (1 - 1e-9)
+
+
+def test_the_default_wrench_noise_is_two_mini40_resolutions():
+    config = validate({})
+    for sensor in FULL_SET:
+        np.testing.assert_allclose(config.wrench_noise[sensor], (2 * MINI40_RESOLUTION) ** 2)
+
+
+def run_fusion(config, arm, qs, wrenches_of):
+    """Γ̂ per cycle and R of each cycle from FaultTolerantFusion (the node's code)."""
+    limits = HealthLimits(freeze_samples=0)
+    fusion = FaultTolerantFusion(config, limits)
+    out = []
+    for k, q in enumerate(qs):
+        stamp = (k + 1) * 1_000_000
+        for s in config.sensors:
+            fusion.sample(s, stamp, wrenches_of(k, s))
+        assert fusion.cycle(stamp) == "run"
+        gamma, _ = fusion.update(arm, q)
+        out.append((gamma.copy(), fusion.measurement_noise))
+    return out
+
+
+def filterpy_filter(config, h, r):
+    f = KalmanFilter(dim_x=7, dim_z=h.shape[0])
+    qd = config.sample_period ** 2 * np.diag(config.process_noise)
+    f.F, f.H, f.Q, f.P, f.R = np.eye(7), h, qd, qd.copy(), r
+    return f
+
+
+def measured(arm, q, sensors, wrenches):
+    return np.concatenate([arm.sensor_torque(q, s, w) for s, w in zip(sensors, wrenches)])
+
+
+@pytest.mark.parametrize("sensors", [("lower", "wrist"), ("upper", "wrist")])
+def test_compensation_per_cycle_gives_the_full_sets_dynamics(sensors, arm, rng):
+    """Eq. 20 per cycle with R(θ): K̃ H_sub = K H at every step, and the fusion's Γ̂ is the
+    filter on z_sub with R̃ = (Eᵀ R⁻¹ E)⁻¹ (filterpy, R̃ formed explicitly)."""
+    config = validate({"sensors": list(sensors), "noise_model": "wrench"})
+    qs = postures(arm, rng, 150)
+    wrench = rng.normal(size=(len(qs), 3, 6)) * [5, 5, 10, 0.3, 0.3, 0.3]
+    slot = {s: i for i, s in enumerate(FULL_SET)}
+    ours = run_fusion(config, arm, qs, lambda k, s: wrench[k, slot[s]])
+    h_full, h_sub = measurement_matrix(FULL_SET), measurement_matrix(sensors)
+    sub = filterpy_filter(config, h_sub, None)
+    full = filterpy_filter(config, h_full, None)
+    worst = 0.0
+    for k, q in enumerate(qs):
+        r = reference_r(arm, q, config)
+        r_sub = compensated_covariance(r, sensors)
+        z_sub = measured(arm, q, sensors, [wrench[k, slot[s]] for s in sensors])
+        z_full = measured(arm, q, FULL_SET, [wrench[k, slot[s]] for s in FULL_SET])
+        sub.predict()
+        sub.update(z_sub, R=r_sub)
+        full.predict()
+        full.update(z_full, R=r)
+        np.testing.assert_allclose(sub.K @ h_sub, full.K @ h_full, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(sub.P, full.P, rtol=1e-7, atol=1e-16)
+        worst = max(worst, float(np.max(np.abs(ours[k][0] - sub.x.ravel()))))
+    assert worst < 1e-8, worst
+    # R̃ is full (the remaining sensors' rows correlate), unlike the constant model's.
+    assert np.max(np.abs(r_sub - np.diag(np.diag(r_sub)))) > 1e-3 * np.max(np.abs(r_sub))
+
+
+@pytest.mark.parametrize("reading", ["zero_reading", "rows_removed"])
+def test_the_uncompensated_readings_with_r_of_theta(reading, arm, rng):
+    sensors = ("lower", "wrist")
+    config = validate({"sensors": list(sensors), "noise_model": "wrench", "compensate": False,
+                       "uncompensated": reading})
+    qs = postures(arm, rng, 80)
+    wrench = rng.normal(size=(len(qs), 3, 6)) * [5, 5, 10, 0.3, 0.3, 0.3]
+    slot = {s: i for i, s in enumerate(FULL_SET)}
+    ours = run_fusion(config, arm, qs, lambda k, s: wrench[k, slot[s]])
+    rows = measurement_rows(FULL_SET)
+    keep = [i for i, (s, _) in enumerate(rows) if s in sensors]
+    h = measurement_matrix(FULL_SET) if reading == "zero_reading" else measurement_matrix(sensors)
+    ref = filterpy_filter(config, h, None)
+    for k, q in enumerate(qs):
+        r = reference_r(arm, q, config)
+        z = measured(arm, q, FULL_SET, [wrench[k, slot[s]] if s in sensors else np.zeros(6)
+                                        for s in FULL_SET])
+        if reading == "rows_removed":
+            r, z = r[np.ix_(keep, keep)], z[keep]
+        ref.predict()
+        ref.update(z, R=r)
+        np.testing.assert_allclose(ours[k][0], ref.x.ravel(), rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(ours[k][1], r, rtol=1e-9, atol=1e-18)
+
+
+def test_noise_model_is_switched_live_with_the_estimate_and_covariance_kept(arm, rng):
+    """A constant -> wrench change between two cycles (as ros2 param set does): the first
+    step after it is the wrench model's step from the last Γ̂ and P (filterpy)."""
+    constant = validate({})
+    wrench = validate({"noise_model": "wrench"})
+    stage = FusionStage(constant, HealthLimits(freeze_samples=0), arm=arm)
+    q = postures(arm, rng, 1)[0]
+    w = rng.normal(size=(3, 6))
+    for k in range(1, 202):
+        stamp = k * 1_000_000
+        for i, s in enumerate(FULL_SET):
+            stage.sample(s, stamp, w[i])
+        if k == 201:
+            before, covariance = stage.gamma.copy(), stage.fusion.filter.covariance
+            stage.request(wrench)
+        assert stage.cycle(stamp, q) is not None
+    ref = filterpy_filter(wrench, measurement_matrix(FULL_SET), None)
+    ref.x, ref.P = before.copy(), covariance
+    ref.predict()
+    ref.update(measured(arm, q, FULL_SET, list(w)), R=reference_r(arm, q, wrench))
+    np.testing.assert_allclose(stage.gamma, ref.x, rtol=1e-9, atol=1e-12)
+    assert stage.fusion.measurement_noise is not None
+    assert stage.fusion.filter.mode == "time_varying" and not stage.fusion.filter.converged
+
+
+def test_bad_values_are_refused_with_their_names():
+    with pytest.raises(ParameterError, match="noise_model"):
+        validate({"noise_model": "gaussian"})
+    with pytest.raises(ParameterError, match="wrench_noise.wrist"):
+        validate({"wrench_noise.wrist": [1e-4] * 5})
+    with pytest.raises(ParameterError, match="noise_floor"):
+        validate({"noise_floor": 0.0})
+    with pytest.raises(ParameterError, match="needs filter time_varying"):
+        validate({"noise_model": "wrench", "filter": "steady_state"}).build()
