@@ -89,3 +89,38 @@ def test_tune_warns_about_a_misspelt_name(tmp_path):
 def test_tune_missing_file_exits_2():
     result = run("tune", "/nonexistent/params.yaml")
     assert result.returncode == 2 and "cannot read parameter file" in result.stderr
+
+
+def test_tune_at_a_posture_with_r_of_theta(tmp_path):
+    """The state-dependent model at a given posture: R(θ) is full and differs from the
+    centre's; the shares still sum to 1 per joint; a noise_model: wrench file takes its
+    DC gain and time constants from there; --plot writes a PNG."""
+    posture = ["0.1", "1.0", "0.2", "0.8", "0.1", "0.0", "0.0"]
+    centre = json.loads(run("tune", str(CONFIG / "config_b.yaml"), "--json").stdout)["posture"]
+    there = run("tune", str(CONFIG / "config_b.yaml"), "--json", "--posture", *posture,
+                "--plot", str(tmp_path / "contributions.png"))
+    assert there.returncode == 0, there.stderr
+    report = json.loads(there.stdout)
+    at = report["posture"]
+    assert at["angles"] == pytest.approx([float(v) for v in posture])
+    r = np.asarray(at["measurement_noise"])
+    assert r.shape == (12, 12) and np.max(np.abs(r - np.diag(np.diag(r)))) > 0
+    assert not np.allclose(r, centre["measurement_noise"])
+    for table in (at["contributions"], at["baseline_contributions"]):
+        shares = np.array([[np.nan if v is None else v for v in table[s]] for s in table])
+        np.testing.assert_allclose(np.nansum(shares, axis=0), 1.0, atol=1e-9)
+    # Compensated: the wrist keeps its full-set share; the lower sensor takes the upper's.
+    np.testing.assert_allclose(at["contributions"]["wrist"][:3],
+                               at["baseline_contributions"]["wrist"][:3], atol=1e-9)
+    assert (tmp_path / "contributions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = (CONFIG / "config_b.yaml").read_text().replace("noise_model: constant",
+                                                          "noise_model: wrench")
+    (tmp_path / "b_wrench.yaml").write_text(text)
+    wrench = json.loads(run("tune", str(tmp_path / "b_wrench.yaml"), "--json", "--posture",
+                            *posture).stdout)
+    assert wrench["noise_model"] == "wrench"
+    assert wrench["filter_time_constant"] == pytest.approx(at["filter_time_constant"])
+    assert max(wrench["filter_time_constant"]) < max(report["filter_time_constant"])
+    bad = run("tune", str(CONFIG / "config_b.yaml"), "--posture", "0.1", "nan", "0", "0", "0",
+              "0", "0")
+    assert bad.returncode == 2 and "7 finite joint angles" in bad.stderr

@@ -197,3 +197,27 @@ def test_bad_values_are_refused_with_their_names():
         validate({"noise_floor": 0.0})
     with pytest.raises(ParameterError, match="needs filter time_varying"):
         validate({"noise_model": "wrench", "filter": "steady_state"}).build()
+
+
+@pytest.mark.parametrize("sensors", [FULL_SET, ("lower", "wrist"), ("upper", "wrist")])
+def test_contributions_of_a_full_r_are_the_steady_filters_dc_shares(sensors, arm, rng):
+    """Fig. 3 with R(θ): each sensor's share of a joint is the DC gain of the steady-state
+    filter (scipy's DARE with R(θ) frozen) from that sensor's rows of the joint."""
+    from exo_fusion.compensation import contributions
+    from exo_fusion.kalman import FilterModel, steady_state
+
+    config = validate({"noise_model": "wrench"})
+    q = postures(arm, rng, 1)[0]
+    r = reference_r(arm, q, config)
+    if sensors != FULL_SET:
+        r = compensated_covariance(r, sensors)
+    model = FilterModel(sensors, r, np.asarray(config.process_noise), config.sample_period)
+    steady = steady_state(model)
+    dc = np.linalg.solve(steady.gain @ model.measurement_matrix, steady.gain)  # z -> Γ̂ at DC
+    shares = contributions(r, sensors)
+    for joint in range(1, 8):
+        expected = {s: sum(dc[joint - 1, i] for i, (ss, j) in enumerate(model.rows)
+                           if ss == s and j == joint) for s in sensors if DOFS[s] >= joint}
+        for s, value in expected.items():
+            assert shares[s][joint - 1] == pytest.approx(value, abs=1e-9)
+        assert sum(expected.values()) == pytest.approx(1.0, abs=1e-9)

@@ -286,3 +286,37 @@ def test_paired_statistics_are_scipys_one_sample_test_of_the_differences():
     assert paired_difference([1.0], [2.0])["ci95"] is None
     with pytest.raises(ValueError, match="equal lengths"):
         paired_difference([1.0, 2.0], [1.0])
+
+
+def test_experiment_compares_the_noise_models_on_the_same_seeds(tmp_path):
+    """--noise-model both's parts: the cases under R(θ) (the fusion's Γ̂ differs from
+    the constant R's), compared per case and sensor, paired by seed, with predictions."""
+    from exo_sim.experiment import (
+        NOISE_CASES,
+        noise_model_comparison,
+        run_experiment,
+        summary,
+        write_outputs,
+    )
+
+    constant = run_experiment(trials=2, segments=1, workers=1, noise_model="constant")
+    wrench = run_experiment(trials=2, segments=1, workers=1, noise_model="wrench")
+    comparison = noise_model_comparison(constant, wrench)
+    assert set(comparison) == set(NOISE_CASES)
+    a = comparison["A"]
+    assert set(a["power_exchange"]) == {"upper", "lower", "wrist"}
+    for sensor, power in a["power_exchange"].items():
+        diff = [w.power_exchange[sensor] - c.power_exchange[sensor]
+                for w, c in zip(wrench["A"], constant["A"])]
+        assert power["paired"]["mean_difference"] == pytest.approx(np.mean(diff))
+        assert power["wrench"] != power["constant"]
+    assert 0.5 < np.mean(a["predicted"]["damping_ratio"]) < 1.0  # R(θ): a faster filter
+    assert max(a["predicted"]["filter_time_constant_wrench"]) < \
+        min(a["predicted"]["filter_time_constant_constant"])
+    data = write_outputs(constant, tmp_path, extra={
+        "noise_models": {"wrench": summary(wrench)}, "noise_model_comparison": comparison})
+    report = (tmp_path / "report.md").read_text()
+    assert "## Constant R against the state-dependent R(θ)" in report
+    assert report.count("| B_compensated | ") >= 3
+    assert json.loads((tmp_path / "results.json").read_text())["noise_model_comparison"] == \
+        json.loads(json.dumps(data["noise_model_comparison"]))

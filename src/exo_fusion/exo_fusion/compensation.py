@@ -152,20 +152,34 @@ def uncompensated_noise(noise: np.ndarray, subset: Sequence[str]) -> np.ndarray:
 
 
 def contributions(noise: np.ndarray, sensors: Sequence[str]) -> dict[str, list[float | None]]:
-    """Normalised reciprocal variances per joint (eqs. 25-26, Fig. 3).
+    """Each sensor's share of each joint's fused torque at DC (eqs. 25-26, Fig. 3).
 
-    For joint j and active sensor s: (1/R(s,j)) / Σ_s' (1/R(s',j)), using the
-    diagonal of R; None where s does not act on j. Sensors not in the set are
+    For a diagonal R: (1/R(s,j)) / Σ_s' (1/R(s',j)), the normalised reciprocal
+    variances of eqs. 25-26. For a full R (the state-dependent model, R̃ of a
+    compensated set there): the same figure read off the steady state's DC map
+    from z to Γ̂, W = (Hᵀ R⁻¹ H)⁻¹ Hᵀ R⁻¹ (which W H = I makes the generalised
+    least-squares weights; for a diagonal R it is eqs. 25-26): the sum of W[j, r]
+    over s's rows r that measure joint j. Per joint the shares sum to 1; a full R
+    also weights rows of other joints (with sums of zero per joint pair), which
+    no share shows. None where s does not act on j; sensors not in the set are
     listed with None everywhere.
     """
     rows = measurement_rows(sensors)
-    variance = np.diag(noise)
     out: dict[str, list[float | None]] = {s: [None] * N_JOINTS for s in SENSORS}
-    for joint in range(1, N_JOINTS + 1):
-        idx = [i for i, (_, j) in enumerate(rows) if j == joint]
-        total = float(np.sum(1.0 / variance[idx]))
-        for i in idx:
-            out[rows[i][0]][joint - 1] = float(1.0 / variance[i] / total)
+    if not np.any(noise - np.diag(np.diag(noise))):
+        variance = np.diag(noise)
+        for joint in range(1, N_JOINTS + 1):
+            idx = [i for i, (_, j) in enumerate(rows) if j == joint]
+            total = float(np.sum(1.0 / variance[idx]))
+            for i in idx:
+                out[rows[i][0]][joint - 1] = float(1.0 / variance[i] / total)
+        return out
+    h = measurement_matrix(sensors)
+    rinv_h = np.linalg.solve(noise, h)
+    weights = np.linalg.solve(h.T @ rinv_h, rinv_h.T)  # W = (Hᵀ R⁻¹ H)⁻¹ Hᵀ R⁻¹, 7 × m
+    for i, (sensor, joint) in enumerate(rows):
+        share = out[sensor][joint - 1] or 0.0
+        out[sensor][joint - 1] = float(share + weights[joint - 1, i])
     return out
 
 

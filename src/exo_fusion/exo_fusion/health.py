@@ -399,7 +399,7 @@ class FaultTolerantFusion:
         padded = self._buffers[self.active]
         try:
             if self._wrench is not None:
-                gamma = self._state_dependent_step(arm, q, padded)
+                gamma = self.state_dependent_step(arm, q, padded)
             else:
                 arm.sensor_torques_padded(q, self.active,
                                           [self.wrenches[s] for s in self.active], padded)
@@ -412,8 +412,10 @@ class FaultTolerantFusion:
         except FusionError as exc:  # numerically lost: stop safely rather than fuse garbage
             return self.stop(f"the filter failed: {exc}"), padded
         # Eq. 28's limit: the admittance never gets more than stress_limit % of Table I.
-        np.clip(gamma, self._low, self._high, out=self._clamped)
-        if np.array_equal(self._clamped, gamma):
+        # (ufuncs and methods: np.clip and np.array_equal cost ~4.5 µs a cycle more.)
+        np.minimum(gamma, self._high, out=self._clamped)
+        np.maximum(self._clamped, self._low, out=self._clamped)
+        if (self._clamped == gamma).all():
             self._clamped_since = None
             return gamma, padded
         self.clamped += 1
@@ -427,18 +429,24 @@ class FaultTolerantFusion:
                              f"than {self.limits.stress_time:g} s"), padded
         return self._clamped, padded
 
-    def _state_dependent_step(self, arm: ArmKinematics, q: np.ndarray,
+    def state_dependent_step(self, arm: ArmKinematics, q: np.ndarray,
                               padded: np.ndarray) -> np.ndarray:
-        """Eqs. 1-2 for all three sensors (an absent one's wrench zero: its Jacobian
-        is in R(θ)), R_s(θ), the case's z and R gathered, eqs. 10-13."""
+        """One fusion step of ``noise_model: wrench``, before eq. 28's clamp: eqs. 1-2
+        for all three sensors (an absent one's wrench zero: its Jacobian is in R(θ)),
+        R_s(θ), the case's z and R gathered, eqs. 10-13.
+
+        :param padded: receives the active sensors' Γ_s rows.
+        :returns: Γ̂ [N·m], the filter's buffer.
+        :raises FusionError: if the innovation covariance is not positive definite.
+        """
         plan = self._plans[self.active]
         arm.sensor_torques_padded(q, FULL_SET, plan.wrenches, self._torques_all,
                                   self._jacobians)
         assert self._wrench is not None
         self._wrench.blocks(self._jacobians, out=self._blocks)
-        np.take(self._torques_ext, plan.z_index, out=plan.z)
-        np.take(self._blocks_ext, plan.r_index, out=plan.r)
-        np.take(self._torques_all, plan.slots, axis=0, out=padded)
+        self._torques_ext.take(plan.z_index, out=plan.z)
+        self._blocks_ext.take(plan.r_index, out=plan.r)
+        self._torques_all.take(plan.slots, axis=0, out=padded)
         return self.filter.update_with_noise(plan.z, plan.r)
 
     @property

@@ -205,6 +205,8 @@ class KalmanFusion:
         and in steady state), shape (7, m), a copy."""
         if self._pd is not None and self._lti is None and self._stepped:
             return self._decoupled_gain()
+        if self._state_dependent and self._gain_t is not None:
+            return self._gain_t.T.copy()
         return self._gain.copy()
 
     def _sync_covariance(self) -> None:
@@ -272,6 +274,8 @@ class KalmanFusion:
         self._stacked_pad = np.zeros(N_JOINTS * (1 + len(model.sensors)))
         self._gain = steady.gain.copy()
         self._change = np.empty((N_JOINTS, N_JOINTS))
+        self._step = np.empty(N_JOINTS)
+        self._gain_t: np.ndarray | None = None  # Kᵀ of the last state-dependent step
         # Freeze when ‖ΔP_m‖_F <= tolerance · ‖P∞‖_F (P∞: the steady posterior, the scale P_m tends to).
         tolerance = self._freeze_tolerance
         self._freeze_threshold = None if tolerance is None else \
@@ -354,7 +358,7 @@ class KalmanFusion:
             return self._decoupled_step(z_padded, self._w_padded)
         if self._state_dependent:
             raise FusionError("a state-dependent filter steps with update_with_noise")
-        return self._recursion(np.take(z_padded, self._pad_index, out=self._z))
+        return self._recursion(z_padded.take(self._pad_index, out=self._z))
 
     def update_with_noise(self, z: np.ndarray, noise: np.ndarray) -> np.ndarray:
         """One step of eqs. 10-13 on compact z with this step's R [N²·m²] (m × m, SPD):
@@ -365,8 +369,26 @@ class KalmanFusion:
         """
         if not self._state_dependent:
             raise FusionError("update_with_noise needs configure(..., state_dependent=True)")
+        if z.shape != self._z.shape or noise.shape != self._s.shape:
+            raise FusionError(f"z has shape {z.shape} and R {noise.shape}, expected "
+                              f"{self._z.shape} and {self._s.shape}")
         self._r = noise
-        return self._recursion(z)
+        prior, pht, s, idx = self._prior, self._pht, self._s, self._index
+        np.add(self._covariance, self._qd, out=prior)  # eq. 10
+        prior.take(idx, axis=1, out=pht)  # P⁻ Hᵀ
+        pht.take(idx, axis=0, out=s)  # H P⁻ Hᵀ
+        s += noise
+        _, gain_t, info = dposv(s, pht.T, overwrite_a=True)  # Kᵀ = S⁻¹ H P⁻, eq. 11
+        if info != 0:
+            raise FusionError(f"innovation covariance is not positive definite (LAPACK info {info})")
+        np.subtract(z, self._estimate.take(idx, out=self._innovation), out=self._innovation)
+        self._estimate += np.dot(self._innovation, gain_t, out=self._step)  # eq. 12
+        # Eq. 13 as P⁻ − P⁻Hᵀ S⁻¹ H P⁻ (symmetric by construction; R changes every step,
+        # so the Joseph form's guard against a drifting gain buys nothing here).
+        np.subtract(prior, np.dot(pht, gain_t, out=self._change), out=self._covariance)
+        self._gain_t = gain_t
+        self._stepped = True
+        return self._estimate
 
     def _decoupled_step(self, z: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """Eqs. 10-13 as seven scalar filters in information form (class docstring)."""
@@ -390,15 +412,15 @@ class KalmanFusion:
     def _recursion(self, z: np.ndarray) -> np.ndarray:
         prior, pht, s, idx = self._prior, self._pht, self._s, self._index
         np.add(self._covariance, self._qd, out=prior)  # eq. 10
-        np.take(prior, idx, axis=1, out=pht)  # P_p Hᵀ (H selects joints)
-        np.take(pht, idx, axis=0, out=s)  # H P_p Hᵀ
+        prior.take(idx, axis=1, out=pht)  # P_p Hᵀ (H selects joints)
+        pht.take(idx, axis=0, out=s)  # H P_p Hᵀ
         s += self._r
         _, gain_t, info = dposv(s, pht.T)  # Kᵀ = S⁻¹ H P_p, eq. 11
         if info != 0:
             raise FusionError(f"innovation covariance is not positive definite (LAPACK info {info})")
         gain = gain_t.T
         # Eq. 12, (I - KH) Γ̂ + K z, written as Γ̂ + K (z - H Γ̂).
-        np.subtract(z, np.take(self._estimate, idx), out=self._innovation)
+        np.subtract(z, self._estimate.take(idx), out=self._innovation)
         self._estimate += gain @ self._innovation
         ikh = self._eye - gain @ self._h
         # Eq. 13, Joseph form.

@@ -24,27 +24,77 @@ damping (``damping_ratio``).
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .kalman import steady_state
+from .kalman import FilterModel, steady_state
+from .noise_model import compensated_covariance
 from .params import FusionConfig, validate
+from .sensors import FULL_SET, FusionError, measurement_rows
+
+if TYPE_CHECKING:
+    from .kinematics import ArmKinematics
 
 
-def _filter(config: FusionConfig) -> tuple[np.ndarray, np.ndarray, float]:
-    """(DC gain per joint, filter time constant per joint [s], Δt [s]) of a config."""
-    model, full, base = config.build()
-    steady = base if model is full else steady_state(model)
+def state_dependent_noise(config: FusionConfig, arm: ArmKinematics,
+                          posture: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """(R(θ) of the full set, the effective R(θ) of ``config``'s case) [N²·m²] at a posture.
+
+    The effective R is the full set's for the full set and ``zero_reading``, R̃ =
+    (Eᵀ R⁻¹ E)⁻¹ for a compensated set (what the filter effectively runs per cycle),
+    the present sensors' blocks for ``rows_removed``; rows as the case's model.
+    """
+    q = np.asarray(posture, dtype=float)
+    if q.shape != (7,) or not np.all(np.isfinite(q)):
+        raise FusionError(f"a posture needs 7 finite joint angles [rad], not {posture!r}")
+    jac = np.zeros((3, 6, 7))
+    arm.sensor_torques_padded(q, FULL_SET, [np.zeros(6)] * 3, np.zeros((3, 7)), jac)
+    full = config.wrench_model().full(jac)
+    if config.sensors == FULL_SET or (not config.compensate
+                                      and config.uncompensated == "zero_reading"):
+        return full, full
+    if config.compensate:
+        return full, compensated_covariance(full, config.sensors, config.takeover)
+    keep = [i for i, (s, _) in enumerate(measurement_rows(FULL_SET)) if s in config.sensors]
+    return full, full[np.ix_(keep, keep)]
+
+
+def posture_model(config: FusionConfig, arm: ArmKinematics,
+                  posture: Sequence[float]) -> FilterModel:
+    """The case's filter model with R(θ) frozen at a posture (the steady-state analysis
+    of the state-dependent model there)."""
+    model = config.build()[0]
+    return FilterModel(model.sensors, state_dependent_noise(config, arm, posture)[1],
+                       np.asarray(config.process_noise), config.sample_period)
+
+
+def _filter(config: FusionConfig, arm: ArmKinematics | None = None,
+            posture: Sequence[float] | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """(DC gain per joint, filter time constant per joint [s], Δt [s]) of a config; with
+    ``noise_model: wrench`` at ``posture`` (R(θ) frozen there)."""
+    if config.noise_model == "wrench":
+        if arm is None or posture is None:
+            raise FusionError("noise_model wrench: the prediction needs a posture (and the arm)")
+        model = posture_model(config, arm, posture)
+        steady = steady_state(model)
+    else:
+        model, full, base = config.build()
+        steady = base if model is full else steady_state(model)
     kh = steady.gain @ model.measurement_matrix
     present = np.array([s in config.sensors for s, _ in model.rows], dtype=float)
     dc = np.linalg.solve(kh, steady.gain @ (present[:, None] * model.measurement_matrix))
+    # Per joint the first-order pole (exact for a diagonal R; with R(θ) the joints couple
+    # a little and this is the diagonal's reading).
     a = np.diag(steady.transition)
     tau = -config.sample_period / np.log(a)
     return np.diag(dc).copy(), tau, config.sample_period
 
 
-def predict(config: FusionConfig, baseline: FusionConfig | None = None) -> dict[str, Any]:
+def predict(config: FusionConfig, baseline: FusionConfig | None = None,
+            arm: ArmKinematics | None = None,
+            posture: Sequence[float] | None = None) -> dict[str, Any]:
     """Per joint, for ``config`` against ``baseline`` (default: configuration A, the
     full set with ``config``'s own Q, R, Δt, filter and admittance):
 
@@ -58,6 +108,9 @@ def predict(config: FusionConfig, baseline: FusionConfig | None = None) -> dict[
       against the baseline's;
     - ``baseline``: the same figures of the baseline.
 
+    With ``noise_model: wrench`` (config's and baseline's alike) the figures are those
+    at ``posture`` with R(θ) frozen there (``arm``: the arm's kinematics).
+
     :raises FusionError: when a model has no steady state or eq. 24 is invalid.
     """
     if baseline is None:
@@ -66,10 +119,13 @@ def predict(config: FusionConfig, baseline: FusionConfig | None = None) -> dict[
                              "process_noise": list(config.process_noise),
                              **{f"noise.{s}": list(v) for s, v in config.noise.items()},
                              "time_constant": list(config.time_constant),
-                             "gain": list(config.gain)})
+                             "gain": list(config.gain), "noise_model": config.noise_model,
+                             **{f"wrench_noise.{s}": list(v)
+                                for s, v in config.wrench_noise.items()},
+                             "noise_floor": config.noise_floor})
     figures = {}
     for name, c in (("config", config), ("baseline", baseline)):
-        dc, tau_f, _ = _filter(c)
+        dc, tau_f, _ = _filter(c, arm, posture)
         a, tau = np.asarray(c.gain), np.asarray(c.time_constant)
         figures[name] = {"dc_gain": dc, "filter_time_constant": tau_f,
                          "stiffness": 1.0 / (a * dc), "lag": tau + tau_f,

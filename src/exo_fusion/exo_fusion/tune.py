@@ -2,30 +2,87 @@
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from exo_core.names import N_JOINTS, SENSORS
 
 from .compensation import contributions, dynamics_error
-from .kalman import steady_state
+from .kalman import FilterModel, steady_state
 from .params import FusionConfig
-from .predict import predict
-from .sensors import FULL_SET, controllability_rank
+from .predict import posture_model, predict, state_dependent_noise
+from .sensors import FULL_SET, FusionError, controllability_rank
+
+if TYPE_CHECKING:
+    from .kinematics import ArmKinematics
 
 
-def tune_report(config: FusionConfig) -> dict[str, Any]:
-    """Feasibility, covariances, gains and contributions of a checked config.
+def posture_section(config: FusionConfig, arm: ArmKinematics,
+                    posture: Sequence[float]) -> dict[str, Any]:
+    """The state-dependent model at one posture (whatever the file's ``noise_model``:
+    its ``wrench_noise`` and ``noise_floor``): R(θ) of the full set, the case's
+    effective R(θ), the contributions (Fig. 3) of the case and of the full set, and
+    the filter's DC gain and time constants with R(θ) frozen there."""
+    wrench = replace(config, noise_model="wrench", filter="time_varying")
+    full, effective = state_dependent_noise(wrench, arm, posture)
+    model = posture_model(wrench, arm, posture)
+    prediction = predict(wrench, arm=arm, posture=posture)
+    return {
+        "angles": [float(v) for v in posture],
+        "rows": [[s, j] for s, j in model.rows],
+        "measurement_noise": effective.tolist(),
+        "full_measurement_noise": full.tolist(),
+        "contributions": contributions(effective, model.sensors),
+        "baseline_contributions": contributions(full, FULL_SET),
+        "dc_gain": prediction["dc_gain"],
+        "filter_time_constant": prediction["filter_time_constant"],
+        "damping_ratio": prediction["damping_ratio"],
+    }
 
-    :raises FusionError: when the compensated covariance is not valid.
+
+def contributions_along(config: FusionConfig, arm: ArmKinematics,
+                        postures: np.ndarray) -> dict[str, np.ndarray]:
+    """Per sensor, the contributions (Fig. 3) of the case with R(θ) at each posture,
+    shape (len(postures), 7), NaN where the sensor does not act."""
+    wrench = replace(config, noise_model="wrench", filter="time_varying")
+    model = config.build()[0]
+    out = {s: np.full((len(postures), N_JOINTS), np.nan) for s in model.sensors}
+    for k, q in enumerate(postures):
+        effective = state_dependent_noise(wrench, arm, q)[1]
+        for s, values in contributions(effective, model.sensors).items():
+            if s in out:
+                out[s][k] = [np.nan if v is None else v for v in values]
+    return out
+
+
+def tune_report(config: FusionConfig, arm: ArmKinematics | None = None,
+                posture: Sequence[float] | None = None) -> dict[str, Any]:
+    """Feasibility, covariances, gains and contributions of a checked config; with a
+    posture (and the arm), the state-dependent model there (``posture``). With
+    ``noise_model: wrench`` the filter figures are those at the posture.
+
+    :raises FusionError: when the compensated covariance is not valid, or
+        ``noise_model: wrench`` comes without a posture.
     """
     model, full, base = config.build()
     steady = base if model is full else steady_state(model)
+    at_posture = None if posture is None or arm is None else posture_section(config, arm, posture)
+    if config.noise_model == "wrench":
+        if at_posture is None or arm is None or posture is None:
+            raise FusionError("noise_model wrench: exo tune needs a posture")
+        model, full = posture_model(config, arm, posture), FilterModel(
+            FULL_SET, np.asarray(at_posture["full_measurement_noise"]),
+            np.asarray(config.process_noise), config.sample_period)
+        steady, base = steady_state(model), steady_state(full)
     gain_t = np.asarray(config.gain)
     tau = np.asarray(config.time_constant)
-    prediction = predict(config)
+    prediction = predict(config, arm=arm, posture=posture)
     return {
+        "noise_model": config.noise_model,
+        "posture": at_posture,
         "feasible": True,
         "sensors": list(config.sensors),
         "compensate": config.compensate,
@@ -115,4 +172,21 @@ def format_report(report: dict[str, Any], source: str = "") -> str:
               "  stiffness × A     " + " ".join(f"{v:7.3f}" for v in pred["stiffness_ratio"]),
               "  lag change [ms]   " + " ".join(f"{v * 1e3:7.2f}" for v in pred["lag_change"])]
     lines += ["", f"dynamics_error max|K∞H − K̃∞H_sub| = {report['dynamics_error']:.3e}"]
+    at = report.get("posture")
+    if at:
+        lines += ["", "state-dependent R(θ) (noise_model wrench) at the posture "
+                  + "[" + ", ".join(f"{v:.3f}" for v in at["angles"]) + "] rad:",
+                  "  effective R(θ) diag [N²·m²], by row:"]
+        r = np.asarray(at["measurement_noise"])
+        for (s, j), v in zip(at["rows"], np.diag(r)):
+            lines.append(f"    {s:<6} J{j}  {v:.4e}")
+        corr = r / np.sqrt(np.outer(np.diag(r), np.diag(r)))
+        lines.append(f"  (largest correlation between two rows "
+                     f"{float(np.max(np.abs(corr - np.eye(len(r))))):.3f})")
+        lines += _contribution_table("  contributions there, full set:",
+                                     at["baseline_contributions"])
+        lines += _contribution_table("  contributions there, this set:", at["contributions"])
+        lines += ["  filter DC gain    " + " ".join(f"{v:7.3f}" for v in at["dc_gain"]),
+                  "  filter τ_f [ms]   " + " ".join(f"{v * 1e3:7.2f}"
+                                                   for v in at["filter_time_constant"])]
     return "\n".join(lines)

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from exo_fusion.params import FusionConfig, load_config
+from exo_fusion.params import FusionConfig, check_value, load_config
+from exo_fusion.predict import predict
 
 from .trial import Models, TrialResult, run_trial
 
@@ -58,13 +59,21 @@ def config_dir() -> Path:
     return Path(get_package_share_directory("exo_bringup")) / "config"
 
 
-def case_config(case: str, directory: Path | None = None) -> FusionConfig:
-    """The config of a case: its file from ``directory``, with ``compensate`` and the
-    reading of uncompensated set."""
+def case_config(case: str, directory: Path | None = None,
+                noise_model: str | None = None) -> FusionConfig:
+    """The config of a case: its file from ``directory``, with ``compensate``, the
+    reading of uncompensated set and, if given, the noise model (else the file's).
+
+    :raises FusionError: for a refused file or noise model.
+    """
     name, compensate, reading = CASES[case]
     config = load_config((directory or config_dir()) / name)
-    return dataclasses.replace(config, compensate=compensate,
-                               uncompensated=reading or config.uncompensated)
+    config = dataclasses.replace(config, compensate=compensate,
+                                 uncompensated=reading or config.uncompensated)
+    if noise_model is not None:
+        config = dataclasses.replace(config, noise_model=check_value("noise_model", noise_model))
+        config.build()  # refused here (e.g. wrench with a steady-state filter), not in a worker
+    return config
 
 
 _MODELS: Models | None = None
@@ -88,15 +97,17 @@ def _run(job: tuple[str, FusionConfig, int, bool, int, float]) -> tuple[str, Tri
 def run_experiment(trials: int = 10, seed: int = 1, workers: int | None = None,
                    progress: Callable[[int, int], None] | None = None,
                    segments: int = 16, config_dir: Path | None = None,
-                   operator_strength: float = 1.0) -> dict[str, list[TrialResult]]:
+                   operator_strength: float = 1.0,
+                   noise_model: str | None = None) -> dict[str, list[TrialResult]]:
     """All cases × ``trials``; trial 0 of each case keeps its time series.
 
     :param workers: processes (default: the CPUs, at most 2 per the shared machine).
     :param config_dir: where ``config_a/b/c.yaml`` are (default: the shipped ones).
     :param operator_strength: the operator's torque limits as a multiple of Table I.
+    :param noise_model: every case's ``noise_model`` (default: the files').
     :raises FusionError: for a refused parameter file.
     """
-    configs = {case: case_config(case, config_dir) for case in CASES}
+    configs = {case: case_config(case, config_dir, noise_model) for case in CASES}
     # Trial-major order: each worker builds a trial's path once and reuses it.
     jobs = [(case, configs[case], seed + i, i == 0, segments, operator_strength)
             for i in range(trials) for case in CASES]
@@ -194,6 +205,64 @@ def summary(results: dict[str, list[TrialResult]]) -> dict[str, Any]:
                              "paired": paired(results, "rows_removed")}}
 
 
+#: The cases the noise models are compared on (the paper's configurations as it runs them).
+NOISE_CASES = ("A", "B_compensated", "C_compensated", "B_uncompensated", "C_uncompensated")
+
+
+def predicted_noise_model_effect(case: str, arm: Any, postures: np.ndarray,
+                                 directory: Path | None = None) -> dict[str, Any]:
+    """The felt damping (τ + τ_f)/(a·G) with R(θ) against the constant R, per joint,
+    averaged over ``postures`` (the task's markers), from the steady-state analysis
+    with R(θ) frozen at each (:func:`exo_fusion.predict.predict`); and the filter time
+    constants of both (pure)."""
+    constant = case_config(case, directory, "constant")
+    wrench = case_config(case, directory, "wrench")
+    base = predict(constant, baseline=constant)
+    ratios, taus = [], []
+    for q in postures:
+        mine = predict(wrench, baseline=wrench, arm=arm, posture=q)
+        ratios.append(np.asarray(mine["damping"]) / np.asarray(base["damping"]))
+        taus.append(mine["filter_time_constant"])
+    return {"damping_ratio": np.mean(ratios, axis=0).tolist(),
+            "filter_time_constant_wrench": np.mean(taus, axis=0).tolist(),
+            "filter_time_constant_constant": base["filter_time_constant"]}
+
+
+def noise_model_comparison(constant: dict[str, list[TrialResult]],
+                           wrench: dict[str, list[TrialResult]],
+                           directory: Path | None = None) -> dict[str, Any]:
+    """Per case of :data:`NOISE_CASES`: power exchange per sensor (wrench minus constant,
+    paired by seed), mean actuation stress and path error under both, and the predicted
+    damping ratio (:func:`predicted_noise_model_effect`, at the task's nine markers)."""
+    from exo_fusion.kinematics import ArmKinematics
+
+    from .task import marker_postures
+
+    arm = ArmKinematics()
+    postures = marker_postures(arm)
+    out: dict[str, Any] = {}
+    for case in NOISE_CASES:
+        a, b = constant[case], wrench[case]
+        if [r.seed for r in a] != [r.seed for r in b]:
+            raise ValueError(f"{case}: the runs' seeds differ, they cannot be paired")
+        out[case] = {
+            "power_exchange": {s: {"constant": float(np.mean([r.power_exchange[s] for r in a])),
+                                   "wrench": float(np.mean([r.power_exchange[s] for r in b])),
+                                   "paired": paired_difference(
+                                       [r.power_exchange[s] for r in b],
+                                       [r.power_exchange[s] for r in a])}
+                               for s in a[0].power_exchange},
+            "actuation_stress": {"constant": np.mean([r.actuation_stress for r in a],
+                                                     axis=0).tolist(),
+                                 "wrench": np.mean([r.actuation_stress for r in b],
+                                                   axis=0).tolist()},
+            "path_error_m": {"constant": float(np.mean([r.path_error for r in a])),
+                             "wrench": float(np.mean([r.path_error for r in b]))},
+            "predicted": predicted_noise_model_effect(case, arm, postures, directory),
+        }
+    return out
+
+
 def progress_bar(done: int, total: int) -> None:
     """A one-line progress bar on stderr."""
     width = 30
@@ -205,15 +274,19 @@ def progress_bar(done: int, total: int) -> None:
 
 
 def write_outputs(results: dict[str, list[TrialResult]], out: Path,
-                  directory: Path | None = None, **settings: Any) -> dict[str, Any]:
+                  directory: Path | None = None, extra: dict[str, Any] | None = None,
+                  **settings: Any) -> dict[str, Any]:
     """``results.json``, the figures (PNG) and ``report.md`` in ``out``.
 
+    :param extra: more top-level entries of the JSON (``noise_models``,
+        ``noise_model_comparison``: the report then compares the noise models).
     :param settings: recorded in the report and under ``settings`` in the JSON.
     """
     from .report import write_report
 
     out.mkdir(parents=True, exist_ok=True)
     data = summary(results)
+    data.update(extra or {})
     data["settings"] = {"config_dir": str(directory or config_dir()), **settings}
     (out / "results.json").write_text(json.dumps(data, indent=1))
     write_report(results, data, out, directory)

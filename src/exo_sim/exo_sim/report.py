@@ -307,6 +307,37 @@ def findings(results: dict[str, list[TrialResult]], data: dict[str, Any]) -> lis
     return lines
 
 
+def noise_model_table(data: dict[str, Any]) -> list[str]:
+    """Constant R against R(θ) (``exo experiment --noise-model both``): per case and
+    sensor the mean power exchange under both with the paired difference, mean
+    actuation stress, path error, and the predicted felt-damping ratio."""
+    comparison = data["noise_model_comparison"]
+    lines = ["| case | sensor | constant [mW] | R(θ) [mW] | R(θ) − constant [mW] (95 % CI) | "
+             "paired p | predicted damping ratio (J1-3) |", "|---|---|---|---|---|---|---|"]
+    for case, entry in comparison.items():
+        predicted = float(np.mean(entry["predicted"]["damping_ratio"][:3]))
+        for sensor, power in entry["power_exchange"].items():
+            d = power["paired"]
+            ci = d["ci95"]
+            interval = f" ({_fmt_mw(ci[0])}, {_fmt_mw(ci[1])})" if ci else ""
+            lines.append(f"| {case} | {sensor} | {_fmt_mw(power['constant'])} | "
+                         f"{_fmt_mw(power['wrench'])} | {_fmt_mw(d['mean_difference'])}"
+                         f"{interval} | {_fmt_p(d['p'])} | {predicted:.3f} |")
+    lines += ["", "| case | actuation stress, mean of J1-7, constant / R(θ) [%] | "
+              "path error constant / R(θ) [mm] | filter τ_f J1-3, constant / R(θ) [ms] |",
+              "|---|---|---|---|"]
+    for case, entry in comparison.items():
+        stress = entry["actuation_stress"]
+        tau = entry["predicted"]
+        lines.append(
+            f"| {case} | {np.mean(stress['constant']):.2f} / {np.mean(stress['wrench']):.2f} | "
+            f"{entry['path_error_m']['constant'] * 1e3:.1f} / "
+            f"{entry['path_error_m']['wrench'] * 1e3:.1f} | "
+            f"{np.mean(tau['filter_time_constant_constant'][:3]) * 1e3:.2f} / "
+            f"{np.mean(tau['filter_time_constant_wrench'][:3]) * 1e3:.2f} |")
+    return lines
+
+
 def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], out: Path,
                  config_dir: Path | None = None) -> None:
     global CONFIG_DIR
@@ -354,6 +385,13 @@ def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], ou
         lines.append(f"| {case} | {np.mean([r.path_error for r in rs]) * 1e3:.1f} | "
                      f"{np.mean([r.saturation for r in rs]) * 100:.1f} | "
                      f"{joint1_error(rs[0], case):.4f} |")
+    if "noise_model_comparison" in data:
+        lines += ["", "## Constant R against the state-dependent R(θ) (noise_model wrench)", "",
+                  "The same seeds under both noise models (the tables above are the constant "
+                  "R's). Predicted: the felt damping (τ + τ_f)/(a·G) with R(θ) frozen at each "
+                  "of the task's nine markers, over the constant R's, mean of J1-3 "
+                  "(docs/method.md).", ""]
+        lines += noise_model_table(data)
     lines += ["", "## Against the paper", ""] + findings(results, data) + [
         "", "Why the simulation differs where it does, with sensitivity runs "
         "(`--operator-strength`, `--config-dir`): docs/experiment.md."]

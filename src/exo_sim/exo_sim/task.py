@@ -157,6 +157,32 @@ class InverseKinematics:
         return q
 
 
+def centre_posture(arm: ArmKinematics) -> np.ndarray:
+    """The posture [rad] at the grid's centre marker (IK from :data:`NOMINAL`): the
+    shipped files' rest posture and ``exo tune``'s default posture."""
+    return InverseKinematics(arm).solve(markers()[4], NOMINAL, iterations=500)
+
+
+def marker_postures(arm: ArmKinematics) -> np.ndarray:
+    """The postures [rad] at the nine markers (IK along the grid's order from
+    :data:`NOMINAL`): the task's representative postures, shape (9, 7)."""
+    ik = InverseKinematics(arm)
+    q = NOMINAL.copy()
+    out = []
+    for point in markers():
+        q = ik.solve(point, q, iterations=500)
+        out.append(q)
+    return np.array(out)
+
+
+def ideal_postures(arm: ArmKinematics, rate: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """(times [s], postures [rad]) of the ideal trial path (no landing or timing noise)
+    sampled at ``rate`` [Hz]."""
+    path = joint_path(arm, hand_path(None))
+    t = np.arange(0.0, path.hand.duration, 1.0 / rate)
+    return t, path(t)[0]
+
+
 @dataclass(frozen=True)
 class JointPath:
     """The operator's desired joint trajectory q_d(t) [rad] and its derivative [rad/s]."""

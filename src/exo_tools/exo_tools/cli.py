@@ -2,19 +2,23 @@
 
 Subcommands:
 
-* ``exo tune PARAMS_FILE [--json] [--uncompensated READING]``: what the fusion filter does with the
-  file's sensor set (feasibility, covariances, gains, contributions,
-  ``dynamics_error``). An infeasible set or a bad file exits with status 2
-  and a one-line reason on stderr.
+* ``exo tune PARAMS_FILE [--json] [--uncompensated READING] [--posture Q1 ... Q7]
+  [--plot PNG]``: what the fusion filter does with the file's sensor set
+  (feasibility, covariances, gains, contributions, ``dynamics_error``) and the
+  state-dependent R(θ) at a posture (default the task's centre) with the
+  contributions there; ``--plot`` draws the contributions along the task's
+  path. An infeasible set or a bad file exits with status 2 and a one-line
+  reason on stderr.
 * ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--seconds S]``:
   one arm's whole graph in one process (with the device emulators).
 * ``exo sim PARAMS_FILE [--no-compensate] [--seed N] [--bag DIR] [--fast]
   [--segments N] [--fault SENSOR@S[-S]]... [--detach] [--json]``: one trial
   of the paper's task on the simulated arm and operator, through the node
   graph lock-step (or the fast path), with sensors unplugged on the way.
-* ``exo experiment [--trials N] [--out DIR] [--json]``: the paper's
-  experiment (cases A, B and C compensated, uncompensated and rows removed),
-  with a report, figures and ``results.json``.
+* ``exo experiment [--trials N] [--out DIR] [--noise-model constant|wrench|both]
+  [--json]``: the paper's experiment (cases A, B and C compensated,
+  uncompensated and rows removed), with a report, figures and
+  ``results.json``; ``both`` compares the constant R with R(θ).
 * ``exo sweep [--trials N] [--reading ...] [--q-scale ...] [--strength ...]
   [--stiffness ...] [--out DIR] [--json]``: the Fig. 7 tests over a grid, the
   predicted effect next to the measured one (:mod:`exo_sim.sweep`).
@@ -56,15 +60,71 @@ def _tune(args: argparse.Namespace) -> int:
         if args.uncompensated:  # the same set without re-tuning, in that reading
             config = validate({**read_parameter_file(args.params), "compensate": False,
                                "uncompensated": args.uncompensated})
-        report = tune_report(config)
+        import numpy as np
+
+        from exo_fusion.kinematics import ArmKinematics
+        from exo_sim.task import centre_posture
+
+        arm = ArmKinematics()
+        posture = centre_posture(arm) if args.posture is None else np.array(args.posture)
+        report = tune_report(config, arm, posture)
+        if args.plot:
+            report["plot"] = _plot_contributions(config, arm, args.plot)
     except FusionError as exc:
         print("exo tune: " + " ".join(str(exc).split()), file=sys.stderr)  # one line
+        return EXIT_INVALID
+    except OSError as exc:
+        print(f"exo tune: cannot write {args.plot}: {exc.strerror}", file=sys.stderr)
         return EXIT_INVALID
     if args.json:
         print(json.dumps(report))
     else:
         print(format_report(report, args.params))
     return 0
+
+
+def _plot_contributions(config: Any, arm: Any, out: str) -> str:
+    """Fig. 3 along the task's ideal path with R(θ): per joint, each sensor's share of
+    this set (solid) and of the full set (dashed); the constant R's shares dotted.
+
+    :returns: the PNG's path.
+    """
+    from dataclasses import replace
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from exo_fusion.compensation import contributions
+    from exo_fusion.tune import contributions_along
+    from exo_sim.task import ideal_postures
+
+    times, postures = ideal_postures(arm)
+    mine = contributions_along(config, arm, postures)
+    full = contributions_along(replace(config, sensors=("upper", "lower", "wrist")), arm,
+                               postures)
+    model = config.build()[0]
+    constant = contributions(model.measurement_noise, model.sensors)
+    colours = {"upper": "tab:blue", "lower": "tab:orange", "wrist": "tab:green"}
+    fig, axes = plt.subplots(7, 1, figsize=(8, 12), sharex=True)
+    for j, ax in enumerate(axes):
+        for s, values in full.items():
+            ax.plot(times, values[:, j], "--", color=colours[s], lw=0.8)
+        for s, values in mine.items():
+            ax.plot(times, values[:, j], color=colours[s], lw=1.4, label=s if j == 0 else None)
+            if constant[s][j] is not None:
+                ax.axhline(constant[s][j], color=colours[s], ls=":", lw=0.8)
+        ax.set_ylabel(f"J{j + 1}")
+        ax.set_ylim(-0.05, 1.05)
+    axes[0].legend(loc="upper right", ncol=3, fontsize=8)
+    axes[0].set_title(f"contributions (Fig. 3) along the task, R(θ): {', '.join(config.sensors)}"
+                      " (solid), full set (dashed), constant R (dotted)", fontsize=9)
+    axes[-1].set_xlabel("time along the ideal path [s]")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return str(out)
 
 
 def _bringup(args: argparse.Namespace) -> int:
@@ -252,7 +312,13 @@ def _g3(value: float | None) -> str:
 def _experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from exo_sim.experiment import progress_bar, run_experiment, summary, write_outputs
+    from exo_sim.experiment import (
+        noise_model_comparison,
+        progress_bar,
+        run_experiment,
+        summary,
+        write_outputs,
+    )
 
     if args.trials < 1 or not args.operator_strength > 0:
         print("exo experiment: --trials must be >= 1 and --operator-strength > 0",
@@ -260,20 +326,33 @@ def _experiment(args: argparse.Namespace) -> int:
         return EXIT_INVALID
     from exo_fusion.sensors import FusionError
 
+    directory = Path(args.config_dir) if args.config_dir else None
+    both = args.noise_model == "both"
+    extra: dict[str, Any] = {}
     try:
         results = run_experiment(args.trials, seed=args.seed, workers=args.workers,
                                  progress=None if args.json else progress_bar,
-                                 config_dir=Path(args.config_dir) if args.config_dir else None,
-                                 operator_strength=args.operator_strength)
+                                 config_dir=directory, operator_strength=args.operator_strength,
+                                 noise_model="constant" if both else args.noise_model)
+        if both:  # the same seeds again with R(θ), compared case by case
+            wrench = run_experiment(args.trials, seed=args.seed, workers=args.workers,
+                                    progress=None if args.json else progress_bar,
+                                    config_dir=directory,
+                                    operator_strength=args.operator_strength,
+                                    noise_model="wrench")
+            extra = {"noise_models": {"wrench": summary(wrench)},
+                     "noise_model_comparison": noise_model_comparison(results, wrench,
+                                                                      directory)}
     except FusionError as exc:
         print("exo experiment: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
-    settings = {"seed": args.seed, "operator_strength": args.operator_strength}
+    settings = {"seed": args.seed, "operator_strength": args.operator_strength,
+                "noise_model": args.noise_model or "the files'"}
     if args.out:
-        data = write_outputs(results, Path(args.out),
-                             Path(args.config_dir) if args.config_dir else None, **settings)
+        data = write_outputs(results, Path(args.out), directory, extra, **settings)
     else:
         data = summary(results)
+        data.update(extra)
         data["settings"] = settings
     if args.json:
         print(json.dumps(data))
@@ -382,6 +461,11 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--uncompensated", choices=("zero_reading", "rows_removed"),
                       help="report the set without re-tuning (compensate: false), in this "
                            "reading (see the uncompensated parameter)")
+    tune.add_argument("--posture", type=float, nargs=7, metavar="Q",
+                      help="7 joint angles [rad] for R(θ) and the contributions there "
+                           "(default: the task's centre marker)")
+    tune.add_argument("--plot", metavar="PNG",
+                      help="draw the contributions along the task's path with R(θ)")
     tune.set_defaults(func=_tune)
     bringup = sub.add_parser("bringup", help="run one arm's graph in one process")
     bringup.add_argument("params", help="ROS 2 parameter file")
@@ -435,6 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="directory of config_a/b/c.yaml to use (default: the shipped ones)")
     exp.add_argument("--operator-strength", type=float, default=1.0,
                      help="the operator's torque limits as a multiple of Table I (default 1)")
+    exp.add_argument("--noise-model", choices=("constant", "wrench", "both"), default=None,
+                     help="every case's noise_model (default: the files'); both: the cases "
+                          "under each, the same seeds, compared in the report")
     exp.add_argument("--json", action="store_true", help="print one JSON object")
     exp.set_defaults(func=_experiment)
     sweep = sub.add_parser("sweep", help="the Fig. 7 tests over a grid: predicted and measured")
