@@ -25,8 +25,8 @@
 #   (docs/method.md). wrench_noise.*: Σ_s, the Mini40's noise at rest, 2
 #   resolutions as the s.d. (0.02, 0.02, 0.04 N; 0.5 mN·m; measured 1.2-2.2,
 #   docs/reference/mini40.md). noise_floor: 1e-6 N²·m² (1 mN·m) of model
-#   error per joint, about a tenth of the upper cuff's force noise on the
-#   shoulder; it keeps the wrist's R positive definite (7 torques from a
+#   error per joint, below the upper cuff's force noise on the shoulder
+#   (2-4 mN·m); it keeps the wrist's R positive definite (7 torques from a
 #   6-axis wrench). Unlike noise.*, these say nothing of cuffs and tissue.
 # time_constant, gain: eq. 15 makes each joint a spring 1/a [N·m/rad] with a
 #   damper τ/a [N·m·s/rad] (in Γ̂, the fused torque) about rest_posture. a is

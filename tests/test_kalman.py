@@ -163,6 +163,29 @@ def test_the_decoupled_recursion_equals_the_dense_one_over_10000_steps(rng):
     assert worst <= 1e-12, worst
 
 
+def test_the_decoupled_recursion_freezes_as_the_dense_one_does(rng):
+    """With the gain freeze on (the node's setting): both freeze, within a few steps of
+    each other, and give the same estimates to the freeze's tolerance, through
+    reconfigurations."""
+    models = [model_of(SETS[0]), model_of(SETS[1]), model_of(SETS[2], compensate=False)]
+    scalar = KalmanFusion(models[0])
+    dense = KalmanFusion(models[0], decoupled=False)
+    frozen_at = {}
+    for k in range(6000):
+        if k % 2000 == 1999:
+            for kf in (scalar, dense):
+                kf.configure(models[(k // 2000 + 1) % len(models)])
+        z = rng.normal(0.0, 5.0, len(scalar.model.rows)) + 20.0
+        a, b = scalar.update(z), dense.update(z)
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+        for name, kf in (("scalar", scalar), ("dense", dense)):
+            if kf.converged and (name, k // 2000) not in frozen_at:
+                frozen_at[(name, k // 2000)] = k
+    for segment in range(3):
+        assert abs(frozen_at[("scalar", segment)] - frozen_at[("dense", segment)]) <= 5
+    np.testing.assert_allclose(scalar.gain, dense.gain, rtol=1e-9, atol=1e-12)
+
+
 def test_a_full_measurement_covariance_runs_the_dense_recursion(rng):
     base = model_of(SETS[1])
     r = base.measurement_noise.copy()

@@ -77,9 +77,13 @@ def test_the_floor_keeps_the_wrist_block_positive_definite(arm, rng):
 
 
 def test_the_default_wrench_noise_is_two_mini40_resolutions():
+    """The datasheet's resolution (docs/reference/mini40.md: 1/100 N, 1/50 N, 1/4000 N·m)
+    times 2 as the s.d."""
     config = validate({})
+    sd = np.array([0.02, 0.02, 0.04, 0.0005, 0.0005, 0.0005])
     for sensor in FULL_SET:
-        np.testing.assert_allclose(config.wrench_noise[sensor], (2 * MINI40_RESOLUTION) ** 2)
+        np.testing.assert_allclose(config.wrench_noise[sensor], sd ** 2, rtol=1e-12)
+    np.testing.assert_allclose(MINI40_RESOLUTION * 2, sd)
 
 
 def run_fusion(config, arm, qs, wrenches_of):
@@ -197,6 +201,20 @@ def test_bad_values_are_refused_with_their_names():
         validate({"noise_floor": 0.0})
     with pytest.raises(ParameterError, match="needs filter time_varying"):
         validate({"noise_model": "wrench", "filter": "steady_state"}).build()
+    # A floor the recursion cannot resolve next to the state covariance: refused before
+    # it runs (a reviewer's ρ = 1e-20 left P indefinite after 5000 cycles).
+    with pytest.raises(ParameterError, match="noise_floor .* too small"):
+        validate({"noise_model": "wrench", "noise_floor": 1e-20}).build()
+    validate({"noise_model": "wrench", "noise_floor": 1e-6}).build()
+
+
+def test_exo_tunes_posture_analysis_of_a_steady_state_file(arm):
+    """The R(θ) section of a file that runs the steady-state filter (constant R)."""
+    from exo_fusion.tune import tune_report
+
+    config = validate({"filter": "steady_state", "sensors": ["upper", "wrist"]})
+    report = tune_report(config, arm, np.zeros(7) + 0.2)
+    assert report["filter"] == "steady_state" and report["posture"]["rows"]
 
 
 @pytest.mark.parametrize("sensors", [FULL_SET, ("lower", "wrist"), ("upper", "wrist")])
@@ -221,3 +239,113 @@ def test_contributions_of_a_full_r_are_the_steady_filters_dc_shares(sensors, arm
         for s, value in expected.items():
             assert shares[s][joint - 1] == pytest.approx(value, abs=1e-9)
         assert sum(expected.values()) == pytest.approx(1.0, abs=1e-9)
+
+
+
+def feed(fusion, arm, q, wrench, stamps, sensors=FULL_SET):
+    """Samples of ``sensors`` and one cycle per stamp [ns]; the states seen."""
+    states = []
+    for stamp in stamps:
+        for i, s in enumerate(FULL_SET):
+            if s in sensors:
+                fusion.sample(s, stamp, wrench[i])
+        states.append(fusion.cycle(stamp))
+        if states[-1] == "run":
+            fusion.update(arm, q)
+    return states
+
+
+def test_a_lost_sensor_a_safe_state_and_a_reset_with_r_of_theta(arm, rng):
+    """The health watch in wrench mode: the upper sensor lost -> the compensated subset's
+    plan (its R, 15 rows of the full set's filter fed E z_sub); the wrist lost -> safe;
+    reset -> running again with R(θ); then back to the constant model: decoupled again."""
+    config = validate({"noise_model": "wrench"})
+    limits = HealthLimits(timeout=0.005, recovery_time=10.0, freeze_samples=0)
+    fusion = FaultTolerantFusion(config, limits)
+    q = postures(arm, rng, 1)[0]
+    w = rng.normal(size=(3, 6))
+    ms = 1_000_000
+    assert set(feed(fusion, arm, q, w, [k * ms for k in range(1, 50)])) == {"run"}
+    feed(fusion, arm, q, w, [k * ms for k in range(50, 70)], ("lower", "wrist"))
+    assert fusion.active == ("lower", "wrist")
+    ref = filterpy_filter(config, measurement_matrix(("lower", "wrist")), None)
+    r = fusion.measurement_noise
+    assert r.shape == (15, 15)  # the full set's filter, the absent rows read their heirs
+    np.testing.assert_allclose(r, reference_r(arm, q, config), rtol=1e-9, atol=1e-18)
+    ref.x, ref.P = fusion.filter.estimate.copy(), fusion.filter.covariance
+    stamp = 70 * ms
+    for s in ("lower", "wrist"):
+        fusion.sample(s, stamp, w[FULL_SET.index(s)])
+    assert fusion.cycle(stamp) == "run"
+    gamma, _ = fusion.update(arm, q)
+    ref.predict()
+    ref.update(measured(arm, q, ("lower", "wrist"), w[1:]),
+               R=compensated_covariance(reference_r(arm, q, config), ("lower", "wrist")))
+    np.testing.assert_allclose(gamma, ref.x.ravel(), rtol=1e-9, atol=1e-12)
+    states = feed(fusion, arm, q, w, [k * ms for k in range(71, 90)], ("lower",))
+    assert states[-1] == "safe" and "wrist" in fusion.safe
+    refused = fusion.reset(89 * ms)  # the wrist still silent: refused, with the reason
+    assert "still unsafe" in refused and "wrist" in refused
+    feed(fusion, arm, q, w, [k * ms for k in range(90, 100)], ("lower", "wrist"))
+    limits_ok = HealthLimits(timeout=0.005, recovery_time=0.0, freeze_samples=0)
+    fusion.set_limits(limits_ok)
+    feed(fusion, arm, q, w, [k * ms for k in range(100, 110)])
+    assert fusion.reset(110 * ms) == ""
+    assert set(feed(fusion, arm, q, w, [k * ms for k in range(110, 140)])) == {"run"}
+    assert fusion.measurement_noise is not None and not fusion.safe
+    fusion.reconfigure(validate({}))
+    feed(fusion, arm, q, w, [k * ms for k in range(140, 150)])
+    assert fusion.measurement_noise is None and fusion.filter.decoupled
+
+
+@pytest.mark.parametrize("sensors, compensate", [(FULL_SET, True), (("lower", "wrist"), True),
+                                                 (("lower", "wrist"), False)])
+def test_the_prediction_at_a_posture_is_the_state_dependent_filter_held_there(
+        sensors, compensate, arm, rng):
+    """exo_fusion.predict with R(θ) frozen at a posture against the running fusion held
+    at that posture: its DC gain (a constant operator torque, consistent sensors) and
+    its time constant (the step's 63 % point)."""
+    from exo_fusion.predict import predict
+
+    config = validate({"sensors": list(sensors), "noise_model": "wrench",
+                       "compensate": compensate})
+    q = postures(arm, rng, 1)[0]
+    predicted = predict(config, arm=arm, posture=q)
+    # Wrenches whose torques are one Γ on every sensor's joints: the least-squares wrench
+    # of each sensor for a common Γ (the wrist's 7 rows from 6 axes: Γ in its range).
+    jac = np.zeros((3, 6, 7))
+    arm.sensor_torques_padded(q, FULL_SET, [np.zeros(6)] * 3, np.zeros((3, 7)), jac)
+    wrist = jac[2]
+    gamma = wrist.T @ rng.normal(size=6)  # reachable by the wrist sensor exactly
+    wrenches = []
+    for i, s in enumerate(FULL_SET):
+        n = DOFS[s]
+        wrenches.append(np.linalg.lstsq(jac[i][:, :n].T, gamma[:n], rcond=None)[0])
+    for i, s in enumerate(FULL_SET):
+        np.testing.assert_allclose(jac[i][:, :DOFS[s]].T @ wrenches[i], gamma[:DOFS[s]],
+                                   atol=1e-9)
+    fusion = FaultTolerantFusion(config, HealthLimits(freeze_samples=0))
+    for k in range(1, 401):
+        for s in config.sensors:
+            fusion.sample(s, k * 1_000_000, wrenches[FULL_SET.index(s)])
+        assert fusion.cycle(k * 1_000_000) == "run"
+        out, _ = fusion.update(arm, q)
+    dc = np.asarray(predicted["dc_matrix"])  # with R(θ) the joints couple at DC
+    np.testing.assert_allclose(out, dc @ gamma, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(predicted["dc_gain"], np.diag(dc))
+    # τ_f comes from the DARE's K∞ with R(θ) frozen: the running filter's gain there.
+    from exo_fusion.kalman import steady_state
+    from exo_fusion.predict import posture_model
+
+    model = posture_model(config, arm, q)
+    steady = steady_state(model)
+    gain = fusion.filter.gain
+    if compensate and sensors != FULL_SET:  # the full set's filter on E z_sub: K̃ = K E
+        from exo_fusion.compensation import selection_matrix
+
+        gain = gain @ selection_matrix(sensors)
+    np.testing.assert_allclose(gain, steady.gain, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(predicted["filter_time_constant"],
+                               -config.sample_period / np.log(np.diag(steady.transition)))
+    if compensate:  # eq. 20 per cycle: the full set's feel, so A's DC map, identity
+        np.testing.assert_allclose(dc, np.eye(7), atol=1e-9)

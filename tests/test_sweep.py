@@ -24,6 +24,27 @@ def test_the_default_grid_is_the_issue_of_both_readings_three_q_and_two_operator
         sweep.grid_cells({**sweep.DEFAULT_GRID, "reading": ("half",)})
     with pytest.raises(ValueError, match="q_scale values must be > 0"):
         sweep.grid_cells({**sweep.DEFAULT_GRID, "q_scale": (0.0,)})
+    assert {c.noise_model for c in cells} == {"constant"}
+    with pytest.raises(ValueError, match="noise_model must be constant or wrench"):
+        sweep.grid_cells({**sweep.DEFAULT_GRID, "noise_model": ("diagonal",)})
+
+
+def test_a_wrench_cells_prediction_is_the_mean_over_the_markers():
+    """R(θ) frozen at each of the nine markers: the mean of exo_fusion.predict there."""
+    from exo_fusion.kinematics import ArmKinematics
+    from exo_sim.task import marker_postures
+
+    cell = sweep.Cell("zero_reading", 1.0, 1.0, 1.0, "wrench")
+    config = sweep.cell_config("B_uncompensated", cell)
+    assert config.noise_model == "wrench"
+    arm = ArmKinematics()
+    postures = marker_postures(arm)
+    assert postures.shape == (9, 7)
+    expected = np.mean([predict(config, arm=arm, posture=q)["damping_ratio"][:3]
+                        for q in postures])
+    assert sweep.predicted_damping_ratio("B", cell) == pytest.approx(expected)
+    constant = sweep.predicted_damping_ratio("B", sweep.Cell("zero_reading", 1.0, 1.0, 1.0))
+    assert expected != pytest.approx(constant, rel=1e-3)
 
 
 def test_the_compensated_trials_run_once_for_both_readings():
@@ -63,10 +84,12 @@ def test_exo_sweep_runs_a_small_grid_and_writes_its_table_figure_and_json(tmp_pa
     cmd = [str(exo)] if exo.exists() else [sys.executable, "-m", "exo_tools.cli"]
     out = subprocess.run(cmd + ["sweep", "--trials", "2", "--segments", "1", "--q-scale", "1",
                                 "--strength", "2", "--stiffness", "1", "--workers", "2",
-                                "--out", str(tmp_path), "--json"],
+                                "--reading", "zero_reading", "--noise-model", "constant",
+                                "wrench", "--out", str(tmp_path), "--json"],
                          capture_output=True, text=True, timeout=600, check=True)
     data = json.loads(out.stdout)
-    assert data["trials"] == 2 and len(data["rows"]) == 2 * 4  # 2 readings × 4 tests
+    assert data["trials"] == 2 and len(data["rows"]) == 2 * 4  # 2 noise models × 4 tests
+    assert {r["noise_model"] for r in data["rows"]} == {"constant", "wrench"}
     assert json.loads((tmp_path / "sweep.json").read_text()) == data
     for row in data["rows"]:  # a ratio of power taken from the operator, or none
         comp, unc = row["compensated_mw"], row["uncompensated_mw"]

@@ -321,6 +321,7 @@ class FaultTolerantFusion:
     def _configure_filter(self, subset: tuple[str, ...]) -> None:
         """The filter for a (feasible) subset; Γ̂ and P carry over."""
         plan = self._plans.get(subset)
+        self._last_r: np.ndarray | None = None
         if plan is not None:
             self.filter.configure(plan.model, "time_varying", plan.steady, state_dependent=True)
             return
@@ -447,14 +448,15 @@ class FaultTolerantFusion:
         self._torques_ext.take(plan.z_index, out=plan.z)
         self._blocks_ext.take(plan.r_index, out=plan.r)
         self._torques_all.take(plan.slots, axis=0, out=padded)
+        self._last_r = plan.r
         return self.filter.update_with_noise(plan.z, plan.r)
 
     @property
     def measurement_noise(self) -> np.ndarray | None:
         """R of the last state-dependent step [N²·m²] (rows as the filter model's), a
-        copy; None with the constant noise model."""
-        plan = self._plans.get(self.active)
-        return None if plan is None else plan.r.copy()
+        copy; None with the constant noise model, and before the first step of the
+        current sensor set."""
+        return None if self._last_r is None else self._last_r.copy()
 
     def stop(self, reason: str) -> None:
         """Latch the safe state (an emergency stop, a failure) with ``reason``."""

@@ -202,7 +202,8 @@ class KalmanFusion:
     @property
     def gain(self) -> np.ndarray:
         """The gain of the last step (K∞ before the first step after :meth:`configure`
-        and in steady state), shape (7, m), a copy."""
+        and in steady state; for a state-dependent filter before its first step, the
+        K∞ of the model's constant R), shape (7, m), a copy."""
         if self._pd is not None and self._lti is None and self._stepped:
             return self._decoupled_gain()
         if self._state_dependent and self._gain_t is not None:
@@ -233,7 +234,7 @@ class KalmanFusion:
         self._estimate[:] = 0.0 if estimate is None else estimate
         self._pd = None
         self._covariance[:] = self._model.discrete_process_noise
-        self.configure(self._model, self._mode, self._steady)
+        self.configure(self._model, self._mode, self._steady, self._state_dependent)
 
     def configure(self, model: FilterModel, mode: FilterMode | None = None,
                   steady: SteadyState | None = None, state_dependent: bool = False) -> None:
@@ -252,6 +253,12 @@ class KalmanFusion:
         steady = steady_state(model) if steady is None else steady
         self._sync_covariance()
         self._pd = None
+        if getattr(self, "_state_dependent", False) and not state_dependent \
+                and _diagonal(model.measurement_noise):
+            # From R(θ) (a full P) back to a diagonal model, whose P is diagonal by
+            # structure and converges to the same diagonal P∞ from anywhere: keep P's
+            # diagonal, so the decoupled recursion runs again.
+            self._covariance[:] = np.diag(np.diag(self._covariance))
         if self._mode == "steady_state" and mode == "time_varying":
             # Continue from the steady-state covariance the estimate had.
             self._covariance[:] = self._steady.posterior_covariance
@@ -283,6 +290,7 @@ class KalmanFusion:
         self._lti: np.ndarray | None = None
         self._lti_pad: np.ndarray | None = None
         self._stepped = False
+        self._gain_t = None
         self._state_dependent = state_dependent
         if state_dependent:
             self._freeze_threshold = None
@@ -383,9 +391,12 @@ class KalmanFusion:
             raise FusionError(f"innovation covariance is not positive definite (LAPACK info {info})")
         np.subtract(z, self._estimate.take(idx, out=self._innovation), out=self._innovation)
         self._estimate += np.dot(self._innovation, gain_t, out=self._step)  # eq. 12
-        # Eq. 13 as P⁻ − P⁻Hᵀ S⁻¹ H P⁻ (symmetric by construction; R changes every step,
-        # so the Joseph form's guard against a drifting gain buys nothing here).
-        np.subtract(prior, np.dot(pht, gain_t, out=self._change), out=self._covariance)
+        # Eq. 13 as P⁻ − P⁻Hᵀ S⁻¹ H P⁻ (the gain is this step's optimal one, so this equals
+        # the Joseph form in exact arithmetic), made symmetric again: the product leaves
+        # ~1e-13 of asymmetry, which the next steps would otherwise carry along.
+        np.subtract(prior, np.dot(pht, gain_t, out=self._change), out=self._change)
+        np.add(self._change, self._change.T, out=self._covariance)
+        self._covariance *= 0.5
         self._gain_t = gain_t
         self._stepped = True
         return self._estimate

@@ -46,8 +46,8 @@ MINI40_RESOLUTION = np.array([1 / 100, 1 / 100, 1 / 50, 1 / 4000, 1 / 4000, 1 / 
 #: Default Σ_s: the noise at rest measured at 1.2-2.2 resolutions; 2 resolutions
 #: (the upper end, rounded) as the standard deviation, squared [N², N²·m²].
 MINI40_WRENCH_NOISE: tuple[float, ...] = tuple(float(v) for v in (2.0 * MINI40_RESOLUTION) ** 2)
-#: Default ρ [N²·m²]: σ = 1 mN·m of model error per joint torque, about a tenth of what
-#: the force noise alone gives the upper cuff at 0.1-0.2 m from the shoulder.
+#: Default ρ [N²·m²]: σ = 1 mN·m of model error per joint torque, below what the force
+#: noise alone gives the upper cuff on the shoulder (0.02 N at 0.1-0.2 m: 2-4 mN·m).
 DEFAULT_NOISE_FLOOR = 1e-6
 
 
@@ -74,8 +74,8 @@ class WrenchNoise:
             raise FusionError(f"noise_floor must be finite and positive, not {floor}")
         self.sd = sd
         self.floor = float(floor)
-        # ρ on the diagonal of each sensor's own joints; 1 on the padding, so a padded
-        # block is never singular (its padding is never read).
+        # ρ on the diagonal of each sensor's own joints; the padding (joints after the
+        # sensor) stays zero and is never read.
         self._floor = np.zeros((len(FULL_SET), N_JOINTS, N_JOINTS))
         for i, sensor in enumerate(FULL_SET):
             n = DEFAULT_SENSOR_DOFS[sensor]

@@ -210,14 +210,28 @@ class FusionConfig:
                 "there is no one steady-state gain (eq. 14)")
         steady = baseline if model is full else steady_state(model)
         if self.filter == "time_varying":
-            _check_recursion_range(model, steady)
+            # With R(θ) its smallest eigenvalue is noise_floor at worst (J_wᵀ Σ J_w is
+            # singular) and the state covariance is below the constant R's (a smaller R,
+            # a smaller P): the constant model's P∞ is the conservative scale.
+            _check_recursion_range(model, steady, self.noise_floor
+                                   if self.noise_model == "wrench" else None)
         return model, full, baseline
 
 
-def _check_recursion_range(model: FilterModel, steady: SteadyState) -> None:
-    """:raises ParameterError: when the model is outside :data:`RECURSION_RANGE`."""
+def _check_recursion_range(model: FilterModel, steady: SteadyState,
+                           noise_floor: float | None = None) -> None:
+    """:param noise_floor: R(θ)'s floor (``noise_model: wrench``), else the constant R's
+        smallest eigenvalue is the floor.
+    :raises ParameterError: when the model is outside :data:`RECURSION_RANGE`."""
     state = len(model.sensors) * max(float(np.max(np.diag(steady.prior_covariance))),
                                      2.0 * float(np.max(np.diag(model.discrete_process_noise))))
+    if noise_floor is not None:
+        if not state <= RECURSION_RANGE * noise_floor:
+            raise ParameterError(
+                f"noise_floor ({noise_floor:.3g} N²·m²) is too small next to the state "
+                f"covariance ({state:.3g} N²·m²) for the filter in double precision (ratio "
+                f"above {RECURSION_RANGE:.0e}): raise noise_floor or lower process_noise")
+        return
     floor = float(np.min(np.linalg.eigvalsh(model.measurement_noise)))
     if not state <= RECURSION_RANGE * floor:
         raise ParameterError(

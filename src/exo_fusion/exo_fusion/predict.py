@@ -65,15 +65,19 @@ def posture_model(config: FusionConfig, arm: ArmKinematics,
                   posture: Sequence[float]) -> FilterModel:
     """The case's filter model with R(θ) frozen at a posture (the steady-state analysis
     of the state-dependent model there)."""
-    model = config.build()[0]
-    return FilterModel(model.sensors, state_dependent_noise(config, arm, posture)[1],
+    # The model's sensors as the case runs them (not config.build(): its checks are the
+    # running filter's, and a steady-state file is analysed here too).
+    whole = not config.compensate and config.uncompensated == "zero_reading"
+    return FilterModel(FULL_SET if whole else config.sensors,
+                       state_dependent_noise(config, arm, posture)[1],
                        np.asarray(config.process_noise), config.sample_period)
 
 
 def _filter(config: FusionConfig, arm: ArmKinematics | None = None,
-            posture: Sequence[float] | None = None) -> tuple[np.ndarray, np.ndarray, float]:
-    """(DC gain per joint, filter time constant per joint [s], Δt [s]) of a config; with
-    ``noise_model: wrench`` at ``posture`` (R(θ) frozen there)."""
+            posture: Sequence[float] | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(DC gain per joint, filter time constant per joint [s], the DC map G (7 × 7)) of a
+    config; with ``noise_model: wrench`` at ``posture`` (R(θ) frozen there)."""
     if config.noise_model == "wrench":
         if arm is None or posture is None:
             raise FusionError("noise_model wrench: the prediction needs a posture (and the arm)")
@@ -89,7 +93,7 @@ def _filter(config: FusionConfig, arm: ArmKinematics | None = None,
     # a little and this is the diagonal's reading).
     a = np.diag(steady.transition)
     tau = -config.sample_period / np.log(a)
-    return np.diag(dc).copy(), tau, config.sample_period
+    return np.diag(dc).copy(), tau, dc
 
 
 def predict(config: FusionConfig, baseline: FusionConfig | None = None,
@@ -99,7 +103,8 @@ def predict(config: FusionConfig, baseline: FusionConfig | None = None,
     full set with ``config``'s own Q, R, Δt, filter and admittance):
 
     - ``dc_gain``: the filter's steady-state gain from the operator's torque to Γ̂,
-      absent sensors reading zero [1];
+      absent sensors reading zero [1] (the diagonal of ``dc_matrix``, G: diagonal for
+      a diagonal R; with R(θ) an absent sensor's rows couple the joints);
     - ``filter_time_constant``: τ_f [s];
     - ``stiffness``: the felt DC stiffness 1/(a·G) [N·m/rad], and
       ``stiffness_ratio`` against the baseline's;
@@ -125,14 +130,15 @@ def predict(config: FusionConfig, baseline: FusionConfig | None = None,
                              "noise_floor": config.noise_floor})
     figures = {}
     for name, c in (("config", config), ("baseline", baseline)):
-        dc, tau_f, _ = _filter(c, arm, posture)
+        dc, tau_f, dc_matrix = _filter(c, arm, posture)
         a, tau = np.asarray(c.gain), np.asarray(c.time_constant)
         figures[name] = {"dc_gain": dc, "filter_time_constant": tau_f,
                          "stiffness": 1.0 / (a * dc), "lag": tau + tau_f,
-                         "damping": (tau + tau_f) / (a * dc)}
+                         "damping": (tau + tau_f) / (a * dc), "dc_matrix": dc_matrix}
     mine, base = figures["config"], figures["baseline"]
     return {
         "dc_gain": mine["dc_gain"].tolist(),
+        "dc_matrix": mine["dc_matrix"].tolist(),
         "filter_time_constant": mine["filter_time_constant"].tolist(),
         "stiffness": mine["stiffness"].tolist(),
         "stiffness_ratio": (mine["stiffness"] / base["stiffness"]).tolist(),

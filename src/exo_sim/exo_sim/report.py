@@ -29,6 +29,7 @@ def _plt():
 
 
 CONFIG_DIR: Path | None = None  # the config files of the run being reported (None: shipped)
+NOISE_MODEL = "constant"  # the noise model of the run being reported (write_report sets it)
 
 
 def _save(fig, out: Path, name: str) -> str:
@@ -42,9 +43,20 @@ def _save(fig, out: Path, name: str) -> str:
 
 
 def _contributions(case: str) -> dict[str, list[float | None]]:
+    """Fig. 3's shares of a case under the run's noise model (R(θ): at the task's centre)."""
     from .experiment import case_config
 
-    model, _, _ = case_config(case, CONFIG_DIR).build()
+    config = case_config(case, CONFIG_DIR, NOISE_MODEL)
+    if NOISE_MODEL == "wrench":
+        from exo_fusion.kinematics import ArmKinematics
+        from exo_fusion.predict import posture_model
+
+        from .task import centre_posture
+
+        arm = ArmKinematics()
+        model = posture_model(config, arm, centre_posture(arm))
+    else:
+        model = config.build()[0]
     return contributions(model.measurement_noise, model.sensors)
 
 
@@ -60,7 +72,8 @@ def figure_contributions(out: Path) -> str:
             v = np.array([x or 0.0 for x in share[s]])
             ax.bar(np.arange(1, 8), v, bottom=bottom, label=s, color=SENSOR_COLOURS[s])
             bottom += v
-        ax.set_title(case.replace("_", " "))
+        ax.set_title(case.replace("_", " ")
+                     + (", R(θ) at the task's centre" if NOISE_MODEL == "wrench" else ""))
         ax.set_xlabel("joint")
     axes[0].set_ylabel("contribution")
     axes[-1].legend(loc="lower right")
@@ -198,7 +211,8 @@ def _physics(config: str, sensor: str, against: str, higher: bool,
 
     joints, label = _served(config)
     reading = "zero_reading" if against == "uncompensated" else "rows_removed"
-    ratio = predicted_damping_ratio(config, Cell(reading, 1.0, 1.0, 1.0), CONFIG_DIR)
+    ratio = predicted_damping_ratio(config, Cell(reading, 1.0, 1.0, 1.0, NOISE_MODEL),
+                                    CONFIG_DIR)
     share_c = np.mean([v or 0.0 for v in _contributions(f"{config}_compensated")[sensor]
                        [joints]])
     share_u = np.mean([v or 0.0 for v in _contributions(f"{config}_{against}")[sensor]
@@ -340,8 +354,12 @@ def noise_model_table(data: dict[str, Any]) -> list[str]:
 
 def write_report(results: dict[str, list[TrialResult]], data: dict[str, Any], out: Path,
                  config_dir: Path | None = None) -> None:
-    global CONFIG_DIR
+    global CONFIG_DIR, NOISE_MODEL
     CONFIG_DIR = config_dir
+    # A run of every case with R(θ) (--noise-model wrench) is explained with R(θ)'s
+    # weights and predictions; "both" and the files' constant R with the constant's.
+    NOISE_MODEL = "wrench" if data.get("settings", {}).get("noise_model") == "wrench" \
+        else "constant"
     figures = [figure_contributions(out), figure_joint1(results, out), figure_paths(results, out),
                figure_power(results, out), figure_stress(results, out)]
     n = data["trials"]

@@ -3,7 +3,8 @@
 The grid (``exo sweep``): the reading of uncompensated (``zero_reading``, the
 paper's; ``rows_removed``), a scale of the process noise Q_Γ (the filter's speed:
 1, 0.1, 0.01), and the simulated operator's strength (Table I's limits × 1, 2) and
-joint stiffness and damping (× 1, 2). Each cell runs the compensated and the
+joint stiffness and damping (× 1, 2); optionally the noise model (``constant``, the
+default grid's only value, and ``wrench``, R(θ)). Each cell runs the compensated and the
 uncompensated case of B and C for the same seeds (the compensated cases do not
 depend on the reading, so a cell pair shares them) and reports, per Fig. 7 test,
 the measured ratio of mean power exchange uncompensated / compensated with the
@@ -41,7 +42,8 @@ READINGS = ("zero_reading", "rows_removed")
 #: The default grid; ``exo sweep``'s options replace any of its axes.
 DEFAULT_GRID: dict[str, tuple[Any, ...]] = {
     "reading": READINGS, "q_scale": (1.0, 0.1, 0.01), "strength": (1.0, 2.0),
-    "stiffness": (1.0, 2.0)}
+    "stiffness": (1.0, 2.0), "noise_model": ("constant",)}
+AXES = ("reading", "q_scale", "strength", "stiffness", "noise_model")
 DEFAULT_TRIALS = 3
 #: Joints whose rows the detached sensor has (its Jacobian's): B detaches the upper
 #: sensor (J1-3), C the lower (J1-5).
@@ -56,26 +58,51 @@ class Cell:
     q_scale: float
     strength: float
     stiffness: float
+    noise_model: str = "constant"
 
     @property
     def label(self) -> str:
         return (f"{self.reading} Q×{self.q_scale:g} strength×{self.strength:g} "
-                f"stiffness×{self.stiffness:g}")
+                f"stiffness×{self.stiffness:g}"
+                + ("" if self.noise_model == "constant" else f" R({self.noise_model})"))
 
 
 def cell_config(case: str, cell: Cell, directory: Path | None = None) -> FusionConfig:
     """The experiment's case (``B_compensated``, ``B_uncompensated``...) in a cell: its
-    reading of uncompensated and Q_Γ scaled."""
-    config = case_config(case, directory)
+    reading of uncompensated, Q_Γ scaled and its noise model."""
+    config = case_config(case, directory, cell.noise_model)
     return dataclasses.replace(
         config, uncompensated=cell.reading,
         process_noise=tuple(q * cell.q_scale for q in config.process_noise))
 
 
+_POSTURES: tuple[Any, np.ndarray] | None = None
+
+
+def _markers() -> tuple[Any, np.ndarray]:
+    """The arm and the task's nine marker postures (built once)."""
+    global _POSTURES
+    if _POSTURES is None:
+        from exo_fusion.kinematics import ArmKinematics
+
+        from .task import marker_postures
+
+        arm = ArmKinematics()
+        _POSTURES = (arm, marker_postures(arm))
+    return _POSTURES
+
+
 def predicted_damping_ratio(config: str, cell: Cell, directory: Path | None = None) -> float:
     """The felt damping uncompensated against configuration A (eq. 24's target),
-    mean over the joints the detached sensor served (pure)."""
-    ratio = predict(cell_config(f"{config}_uncompensated", cell, directory))["damping_ratio"]
+    mean over the joints the detached sensor served; with R(θ), also over the task's
+    nine markers (R(θ) frozen at each) (pure)."""
+    case = cell_config(f"{config}_uncompensated", cell, directory)
+    if cell.noise_model == "wrench":
+        arm, postures = _markers()
+        ratio = np.mean([predict(case, arm=arm, posture=q)["damping_ratio"] for q in postures],
+                        axis=0)
+    else:
+        ratio = np.asarray(predict(case)["damping_ratio"])
     return float(np.mean(ratio[SERVED_JOINTS[config]]))
 
 
@@ -97,19 +124,23 @@ def _run(job: tuple[str, Cell, FusionConfig, int, int]) -> tuple[str, Cell, Tria
 
 
 def grid_cells(grid: dict[str, Sequence[Any]]) -> list[Cell]:
-    """Every cell of ``grid`` (axes: reading, q_scale, strength, stiffness).
+    """Every cell of ``grid`` (axes: :data:`AXES`; a missing noise_model: constant).
 
-    :raises ValueError: for an unknown reading or a value that is not > 0.
+    :raises ValueError: for an unknown reading or noise model, or a value that is not > 0.
     """
+    grid = {"noise_model": ("constant",), **grid}
     for reading in grid["reading"]:
         if reading not in READINGS:
             raise ValueError(f"reading must be one of {', '.join(READINGS)}, not {reading!r}")
+    for model in grid["noise_model"]:
+        if model not in ("constant", "wrench"):
+            raise ValueError(f"noise_model must be constant or wrench, not {model!r}")
     for axis in ("q_scale", "strength", "stiffness"):
         if not all(v > 0 for v in grid[axis]):
             raise ValueError(f"{axis} values must be > 0: {list(grid[axis])}")
-    axes = [list(dict.fromkeys(grid[axis]))  # a value given twice is one
-            for axis in ("reading", "q_scale", "strength", "stiffness")]
-    return [Cell(r, float(q), float(s), float(k)) for r, q, s, k in itertools.product(*axes)]
+    axes = [list(dict.fromkeys(grid[axis])) for axis in AXES]  # a value given twice is one
+    return [Cell(r, float(q), float(s), float(k), m)
+            for r, q, s, k, m in itertools.product(*axes)]
 
 
 def sweep_jobs(cells: Sequence[Cell], trials: int, seed: int = 1, segments: int = 16,
@@ -192,14 +223,14 @@ def _fmt(v: float | None, spec: str) -> str:
 
 def table(data: dict[str, Any]) -> list[str]:
     """The predicted-against-measured table (Markdown)."""
-    lines = ["| reading | Q scale | strength | stiffness | test | predicted damping ratio | "
-             "measured power ratio | compensated [mW] | uncompensated [mW] | paired p | "
-             "operator saturated (comp./uncomp.) [%] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| noise model | reading | Q scale | strength | stiffness | test | "
+             "predicted damping ratio | measured power ratio | compensated [mW] | "
+             "uncompensated [mW] | paired p | operator saturated (comp./uncomp.) [%] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in data["rows"]:
         sat = r["saturation"]
         lines.append(
-            f"| {r['reading']} | {r['q_scale']:g} | {r['strength']:g} | {r['stiffness']:g} | "
+            f"| {r.get('noise_model', 'constant')} | {r['reading']} | {r['q_scale']:g} | {r['strength']:g} | {r['stiffness']:g} | "
             f"{r['test']} | {r['predicted_damping_ratio']:.2f} | "
             f"{_fmt(r['measured_power_ratio'], '.2f')} | {r['compensated_mw']:.2f} | "
             f"{r['uncompensated_mw']:.2f} | {_fmt(r['paired']['p'], '.2g')} | "
@@ -208,24 +239,27 @@ def table(data: dict[str, Any]) -> list[str]:
 
 
 def summary_table(data: dict[str, Any]) -> list[str]:
-    """One row per reading and Q scale, one column per Fig. 7 test: the predicted ratio
+    """One row per noise model, reading and Q scale, one column per Fig. 7 test: the predicted ratio
     and the range of the measured ones over the operators (Markdown)."""
     tests = list(TTESTS)
-    lines = ["| reading | Q scale | " + " | ".join(f"{t}: predicted / measured" for t in tests)
-             + " |", "|---|---|" + "---|" * len(tests)]
-    for reading in data["grid"]["reading"]:
-        for q in data["grid"]["q_scale"]:
-            cells = []
-            for test in tests:
-                rows = [r for r in data["rows"] if r["reading"] == reading
-                        and r["q_scale"] == q and r["test"] == test]
-                measured = [r["measured_power_ratio"] for r in rows
-                            if r["measured_power_ratio"] is not None]
-                low, high = (f"{min(measured):.2f}", f"{max(measured):.2f}") if measured \
-                    else ("n/a", "n/a")
-                span = low if low == high else f"{low} to {high}"
-                cells.append(f"{rows[0]['predicted_damping_ratio']:.2f} / {span}")
-            lines.append(f"| {reading} | {q:g} | " + " | ".join(cells) + " |")
+    lines = ["| noise model | reading | Q scale | "
+             + " | ".join(f"{t}: predicted / measured" for t in tests)
+             + " |", "|---|---|---|" + "---|" * len(tests)]
+    for model, reading, q in itertools.product(data["grid"].get("noise_model", ["constant"]),
+                                               data["grid"]["reading"],
+                                               data["grid"]["q_scale"]):
+        cells = []
+        for test in tests:
+            rows = [r for r in data["rows"] if r["reading"] == reading
+                    and r.get("noise_model", "constant") == model
+                    and r["q_scale"] == q and r["test"] == test]
+            measured = [r["measured_power_ratio"] for r in rows
+                        if r["measured_power_ratio"] is not None]
+            low, high = (f"{min(measured):.2f}", f"{max(measured):.2f}") if measured \
+                else ("n/a", "n/a")
+            span = low if low == high else f"{low} to {high}"
+            cells.append(f"{rows[0]['predicted_damping_ratio']:.2f} / {span}")
+        lines.append(f"| {model} | {reading} | {q:g} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -237,16 +271,18 @@ def figure(data: dict[str, Any], out: Path) -> str:
     matplotlib.use("Agg")  # files only
     import matplotlib.pyplot as plt
 
-    readings = data["grid"]["reading"]
+    readings = [(m, r) for m in data["grid"].get("noise_model", ["constant"])
+                for r in data["grid"]["reading"]]
     tests = list(TTESTS)
     fig, axes = plt.subplots(len(readings), len(tests), figsize=(3.2 * len(tests),
                                                                  2.8 * len(readings)),
                              squeeze=False, sharex=True)
     operators = sorted({(r["strength"], r["stiffness"]) for r in data["rows"]})
-    for i, reading in enumerate(readings):
+    for i, (model, reading) in enumerate(readings):
         for j, test in enumerate(tests):
             ax = axes[i][j]
-            rows = [r for r in data["rows"] if r["reading"] == reading and r["test"] == test]
+            rows = [r for r in data["rows"] if r["reading"] == reading and r["test"] == test
+                    and r.get("noise_model", "constant") == model]
             qs = sorted({r["q_scale"] for r in rows})
             predicted = [next(r for r in rows if r["q_scale"] == q)["predicted_damping_ratio"]
                          for q in qs]
@@ -259,7 +295,8 @@ def figure(data: dict[str, Any], out: Path) -> str:
                         lw=0.8, label=f"strength×{strength:g} stiffness×{stiffness:g}")
             ax.axhline(1.0, color="0.6", lw=0.6)
             ax.set_xscale("log")
-            ax.set_title(f"{test}, {reading}", fontsize=9)
+            ax.set_title(f"{test}, {reading}" + ("" if model == "constant" else ", R(θ)"),
+                         fontsize=9)
             if j == 0:
                 ax.set_ylabel("uncompensated / compensated")
             if i == len(readings) - 1:

@@ -20,7 +20,7 @@ Subcommands:
   uncompensated and rows removed), with a report, figures and
   ``results.json``; ``both`` compares the constant R with R(θ).
 * ``exo sweep [--trials N] [--reading ...] [--q-scale ...] [--strength ...]
-  [--stiffness ...] [--out DIR] [--json]``: the Fig. 7 tests over a grid, the
+  [--stiffness ...] [--noise-model ...] [--out DIR] [--json]``: the Fig. 7 tests over a grid, the
   predicted effect next to the measured one (:mod:`exo_sim.sweep`).
 * ``exo record --out DIR [--namespace NS]... [--topics ...]`` and
   ``exo play DIR [--rate R] [--loop] [--clock] [--topics ...]``: rosbag2
@@ -375,7 +375,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
     grid = {axis: tuple(values) for axis, values in (
         ("reading", args.reading), ("q_scale", args.q_scale), ("strength", args.strength),
-        ("stiffness", args.stiffness)) if values}
+        ("stiffness", args.stiffness), ("noise_model", args.noise_model)) if values}
     try:
         data = run_sweep(grid, trials=DEFAULT_TRIALS if args.trials is None else args.trials,
                          seed=args.seed, segments=args.segments, workers=args.workers,
@@ -537,6 +537,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="operator strength, multiples of Table I (default: 1 2)")
     sweep.add_argument("--stiffness", nargs="+", type=float, default=None, metavar="S",
                        help="operator joint stiffness and damping multiples (default: 1 2)")
+    sweep.add_argument("--noise-model", nargs="+", choices=("constant", "wrench"), default=None,
+                       help="noise models, a factor of the grid (default: constant)")
     sweep.add_argument("--seed", type=int, default=1, help="seed of the first trial (default 1)")
     sweep.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     sweep.add_argument("--config-dir", default=None,
