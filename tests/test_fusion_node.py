@@ -147,6 +147,45 @@ def test_the_uncompensated_reading_switches_live_and_a_bad_one_is_refused(h):
                                atol=1e-15)
 
 
+def test_the_noise_model_switches_live_over_dds(h):
+    """ros2 param set noise_model wrench (here: set_parameters through the node): the
+    next output is one step of the R(θ) filter from the last Γ̂ and P (filterpy with R(θ)
+    from the literal eqs. 1-2); steady_state with wrench is refused, naming the reason."""
+    from filterpy.kalman import KalmanFilter
+
+    from exo_fusion.sensors import FULL_SET, measurement_matrix
+
+    for k in range(30):
+        h.cycle()
+        assert h.wait(lambda: len(h.out) > k)
+    before = np.array(h.out[-1].effort)
+    covariance = h.node.stage.fusion.filter.covariance
+    assert h.node.set_parameters([Parameter("noise_model", value="wrench")])[0].successful
+    refused = h.node.set_parameters([Parameter("filter", value="steady_state")])[0]
+    assert not refused.successful and "needs filter time_varying" in refused.reason
+    h.cycle()
+    assert h.wait(lambda: len(h.out) > 30)
+    config = validate({**table_values(PARAMETERS), "noise_model": "wrench"})
+    arm = h.node.arm
+    blocks = []
+    for s, n in (("upper", 3), ("lower", 5), ("wrist", 7)):
+        m = np.column_stack([arm.sensor_torque(Q, s, e) for e in np.eye(6)])
+        blocks.append(m @ np.diag(config.wrench_noise[s]) @ m.T + config.noise_floor * np.eye(n))
+    r = np.zeros((15, 15))
+    start = 0
+    for b in blocks:
+        r[start:start + len(b), start:start + len(b)] = b
+        start += len(b)
+    qd = config.sample_period ** 2 * np.diag(config.process_noise)
+    ref = KalmanFilter(dim_x=7, dim_z=15)
+    ref.F, ref.H, ref.Q, ref.x, ref.P = np.eye(7), measurement_matrix(FULL_SET), qd, before, \
+        covariance
+    ref.predict()
+    ref.update(arm.sensor_torques(Q, FULL_SET, [np.array(WRENCH[s]) for s in FULL_SET]), R=r)
+    np.testing.assert_allclose(h.out[-1].effort, ref.x, rtol=1e-9, atol=1e-12)
+    assert h.node.get_parameter("noise_model").value == "wrench"
+
+
 @pytest.mark.parametrize("kind", ["frame_id", "not_finite", "stale_wrench"])
 def test_bad_wrenches_are_not_used_and_reported(h, kind):
     if kind == "frame_id":
