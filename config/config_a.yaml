@@ -24,10 +24,12 @@
 #   wrench builds R(θ) = J_sᵀ Σ_s J_s + noise_floor per sensor every cycle
 #   (docs/method.md). wrench_noise.*: Σ_s, the Mini40's noise at rest, 2
 #   resolutions as the s.d. (0.02, 0.02, 0.04 N; 0.5 mN·m; measured 1.2-2.2,
-#   docs/reference/mini40.md). noise_floor: 1e-6 N²·m² (1 mN·m) of model
-#   error per joint, below the upper cuff's force noise on the shoulder
-#   (2-4 mN·m); it keeps the wrist's R positive definite (7 torques from a
-#   6-axis wrench). Unlike noise.*, these say nothing of cuffs and tissue.
+#   docs/reference/mini40.md). noise_floor: model error per joint torque,
+#   1e-4 N²·m² (10 mN·m), the smallest variance noise.* assigns (wrist,
+#   J6-7): the cuffs' and tissue's error does not vanish because the sensor
+#   is quiet. It keeps the wrist's R positive definite (7 torques from a
+#   6-axis wrench). With the sensor noise alone (1e-6) the simulated loop
+#   oscillated at the wrist (docs/method.md).
 # time_constant, gain: eq. 15 makes each joint a spring 1/a [N·m/rad] with a
 #   damper τ/a [N·m·s/rad] (in Γ̂, the fused torque) about rest_posture. a is
 #   chosen so that holding a joint 90° away costs Γ̂ of about 25 % of Table
@@ -64,7 +66,7 @@
       upper: [4.0e-4, 4.0e-4, 1.6e-3, 2.5e-7, 2.5e-7, 2.5e-7]
       lower: [4.0e-4, 4.0e-4, 1.6e-3, 2.5e-7, 2.5e-7, 2.5e-7]
       wrist: [4.0e-4, 4.0e-4, 1.6e-3, 2.5e-7, 2.5e-7, 2.5e-7]
-    noise_floor: 1.0e-6
+    noise_floor: 1.0e-4
     time_constant: [0.1, 0.1, 0.1, 0.08, 0.06, 0.05, 0.05]
     gain: [0.5, 0.5, 0.6, 0.6, 1.5, 2.0, 2.0]
     rest_posture: [0.279, 0.595, 0.073, 1.172, -0.01, -0.035, 0.103]

@@ -120,7 +120,8 @@ def test_tune_at_a_posture_with_r_of_theta(tmp_path):
                             *posture).stdout)
     assert wrench["noise_model"] == "wrench"
     assert wrench["filter_time_constant"] == pytest.approx(at["filter_time_constant"])
-    assert max(wrench["filter_time_constant"]) < max(report["filter_time_constant"])
+    # The shoulder's rows: the wrench noise through short levers, far below noise.*: faster.
+    assert max(wrench["filter_time_constant"][:3]) < min(report["filter_time_constant"][:3])
     bad = run("tune", str(CONFIG / "config_b.yaml"), "--posture", "0.1", "nan", "0", "0", "0",
               "0", "0")
     assert bad.returncode == 2 and "7 finite joint angles" in bad.stderr

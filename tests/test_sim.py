@@ -311,8 +311,8 @@ def test_experiment_compares_the_noise_models_on_the_same_seeds(tmp_path):
         assert power["paired"]["mean_difference"] == pytest.approx(np.mean(diff))
         assert power["wrench"] != power["constant"]
     assert 0.5 < np.mean(a["predicted"]["damping_ratio"]) < 1.0  # R(θ): a faster filter
-    assert max(a["predicted"]["filter_time_constant_wrench"]) < \
-        min(a["predicted"]["filter_time_constant_constant"])
+    assert max(a["predicted"]["filter_time_constant_wrench"][:3]) < \
+        min(a["predicted"]["filter_time_constant_constant"][:3])  # the shoulder: faster
     data = write_outputs(constant, tmp_path, extra={
         "noise_models": {"wrench": summary(wrench)}, "noise_model_comparison": comparison})
     report = (tmp_path / "report.md").read_text()

@@ -46,9 +46,11 @@ MINI40_RESOLUTION = np.array([1 / 100, 1 / 100, 1 / 50, 1 / 4000, 1 / 4000, 1 / 
 #: Default Σ_s: the noise at rest measured at 1.2-2.2 resolutions; 2 resolutions
 #: (the upper end, rounded) as the standard deviation, squared [N², N²·m²].
 MINI40_WRENCH_NOISE: tuple[float, ...] = tuple(float(v) for v in (2.0 * MINI40_RESOLUTION) ** 2)
-#: Default ρ [N²·m²]: σ = 1 mN·m of model error per joint torque, below what the force
-#: noise alone gives the upper cuff on the shoulder (0.02 N at 0.1-0.2 m: 2-4 mN·m).
-DEFAULT_NOISE_FLOOR = 1e-6
+#: Default ρ [N²·m²]: σ = 10 mN·m of model error per joint torque, the smallest the
+#: shipped constant R assigns (noise.wrist, J6-7; the rest of noise.* is larger). With
+#: the sensor noise alone (ρ = 1e-6, 1e-5) the simulated loop oscillated at the wrist
+#: (docs/method.md: a filter of < 1 ms passes the cuffs' dynamics into eq. 15).
+DEFAULT_NOISE_FLOOR = 1e-4
 
 
 class WrenchNoise:
