@@ -7,6 +7,8 @@ kinematics pass) and the filter update. Measured:
 * ``fusion_step_time_varying_us``: the time-varying filter with the
   covariance recursion (eqs. 10-13, Joseph form) running every step, as it
   does after start-up and after every reconfiguration;
+* ``fusion_step_time_varying_dense_us``: the same with the dense Joseph recursion
+  (``decoupled=False``), the recursion before the decoupled one;
 * ``fusion_step_time_varying_converged_us``: the same filter once its gain is
   a fixed point of the recursion (see ``KalmanFusion``), its usual regime;
 * ``fusion_step_steady_state_us``: eq. 14;
@@ -72,6 +74,7 @@ def run(argv: list[str] | None = None) -> dict:
         return step
 
     running = KalmanFusion(model, "time_varying", freeze_tolerance=None)
+    dense = KalmanFusion(model, "time_varying", freeze_tolerance=None, decoupled=False)
     converged = KalmanFusion(model, "time_varying")
     while not converged.converged:
         converged.update(z_compact[0])
@@ -138,6 +141,7 @@ def run(argv: list[str] | None = None) -> dict:
 
     timed: dict[str, Callable[[int], None]] = {
         "fusion_step_time_varying_us": fusion_step(running),
+        "fusion_step_time_varying_dense_us": fusion_step(dense),
         "fusion_step_time_varying_converged_us": fusion_step(converged),
         "fusion_step_steady_state_us": fusion_step(steady),
         "fusion_step_state_dependent_us": state_step,
@@ -159,7 +163,8 @@ def run(argv: list[str] | None = None) -> dict:
         for k in range(n):
             fp_state_step(k)
     # The converged filter must still be the converged one (nothing re-armed it).
-    assert converged.converged and not running.converged
+    assert converged.converged and not running.converged and running.decoupled
+    assert not dense.decoupled
 
     figures = {name: {"median": float(np.median(v)) / 1e3,
                       "p99": float(np.percentile(v, 99)) / 1e3, "samples": len(v)}
@@ -167,7 +172,8 @@ def run(argv: list[str] | None = None) -> dict:
     base = figures["filterpy_update_us"]["median"]
     figures["speedup_vs_filterpy_update"] = {
         name: round(base / figures[name]["median"], 2)
-        for name in ("fusion_step_time_varying_us", "fusion_step_time_varying_converged_us",
+        for name in ("fusion_step_time_varying_us", "fusion_step_time_varying_dense_us",
+                     "fusion_step_time_varying_converged_us",
                      "fusion_step_steady_state_us", "fusion_step_state_dependent_us")}
     sd_base = figures["filterpy_update_state_dependent_us"]["median"]
     figures["speedup_vs_filterpy_update"].update({

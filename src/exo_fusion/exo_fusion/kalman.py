@@ -115,6 +115,11 @@ def steady_state(model: FilterModel) -> SteadyState:
     return SteadyState(p, 0.5 * (posterior + posterior.T), gain, transition)
 
 
+#: Flat indices of a 7 × 7 matrix's strict lower triangle and of their mirror images.
+_LOWER = np.ravel_multi_index(np.tril_indices(N_JOINTS, -1), (N_JOINTS, N_JOINTS))
+_UPPER = np.ravel_multi_index(np.tril_indices(N_JOINTS, -1)[::-1], (N_JOINTS, N_JOINTS))
+
+
 def _diagonal(matrix: np.ndarray) -> bool:
     """True when every off-diagonal entry is exactly zero."""
     return not np.any(matrix - np.diag(np.diag(matrix)))
@@ -394,9 +399,9 @@ class KalmanFusion:
         # Eq. 13 as P⁻ − P⁻Hᵀ S⁻¹ H P⁻ (the gain is this step's optimal one, so this equals
         # the Joseph form in exact arithmetic), made symmetric again: the product leaves
         # ~1e-13 of asymmetry, which the next steps would otherwise carry along.
-        np.subtract(prior, np.dot(pht, gain_t, out=self._change), out=self._change)
-        np.add(self._change, self._change.T, out=self._covariance)
-        self._covariance *= 0.5
+        np.subtract(prior, np.dot(pht, gain_t, out=self._change), out=self._covariance)
+        flat = self._covariance.reshape(-1)  # the upper triangle mirrored onto the lower
+        flat.put(_LOWER, flat.take(_UPPER))
         self._gain_t = gain_t
         self._stepped = True
         return self._estimate
