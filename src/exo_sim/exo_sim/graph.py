@@ -78,6 +78,7 @@ from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, tare_steps
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 START_WAIT = 60.0  # [s] wall: longest wait for the stack's process to come up
 DRAIN_QUIET = 0.3  # [s] wall: the bag's subscriptions quiet this long: nothing in flight
+MATCH_SETTLE = 0.3  # [s] wall: after this process's readers matched, for the writers' side
 RELIABLE = qos(topics.RELIABLE)  # the stack's outputs, as the stack publishes them
 #: The streams (joint_states, ft/<sensor>/wrench), made reliable by :func:`stack_parameters`
 #: (reliable, keep last 100, as the stack's events).
@@ -278,9 +279,14 @@ class LockstepGraph:
         self.sim = node
         self._clock_pub = node.create_publisher(Clock, topics.CLOCK, RELIABLE)
         self.wrenches: dict[str, WrenchStamped | None] = {s: None for s in self.config.sensors}
+        #: Readers of the stack's best-effort streams and cycle topics, the bag's too: each
+        #: must have matched its writer before the first period (a best-effort sample sent
+        #: before the match is lost: CI saw a bag with 4999 of 5000 wrenches).
+        self._stream_subs: list[Any] = []
         for s in self.config.sensors:
-            node.create_subscription(WrenchStamped, topics.wrench(s),
-                                     lambda m, s=s: self.wrenches.__setitem__(s, m), qos(STREAM))
+            self._stream_subs.append(node.create_subscription(
+                WrenchStamped, topics.wrench(s), lambda m, s=s: self.wrenches.__setitem__(s, m),
+                qos(STREAM)))
         self.last: dict[str, JointState | None] = {"gamma": None, "js": None, "command": None}
         self.sensor_rows: dict[str, JointState | None] = {s: None for s in self.config.sensors}
         self._subs = {
@@ -334,10 +340,17 @@ class LockstepGraph:
                          (f"{ns}/{topics.sensor_torques(s)}", JointState, reliable)]
         from exo_bag import type_name_of
 
+        # Topics the stack publishes from its start (events and stops may never come).
+        streams = {f"{ns}/{t}" for t in (topics.JOINT_STATES, topics.FUSED_TORQUES,
+                                         topics.REFERENCE, topics.JOINT_COMMANDS)}
+        streams |= {f"{ns}/{topics.wrench(s)}" for s in self.config.sensors}
+        streams |= {f"{ns}/{topics.sensor_torques(s)}" for s in self.config.sensors}
         for name, kind, profile in recorded:
             channel = self.writer.add_topic(name, type_name_of(kind), [profile])
-            node.create_subscription(kind, name, lambda data, c=channel: self._record(
+            sub = node.create_subscription(kind, name, lambda data, c=channel: self._record(
                 c, data), profile, raw=True)
+            if name in streams:
+                self._stream_subs.append(sub)
 
     def _record(self, channel: int, data: bytes) -> None:
         self.writer.write(channel, self._now, data)
@@ -367,6 +380,7 @@ class LockstepGraph:
                             for i in self.sim.get_subscriptions_info_by_topic(topics.CLOCK))
                     and all(box.streaming for box in self.boxes.values())
                     and all(sub.get_publisher_count() > 0 for sub in self._subs.values())
+                    and all(sub.get_publisher_count() > 0 for sub in self._stream_subs)
                     and all(c.service_is_ready() for c in tare.values()))
 
         while not up():
@@ -375,6 +389,11 @@ class LockstepGraph:
             if time.monotonic() > deadline:
                 raise LockstepError(f"the stack's process was not up within {START_WAIT} s:\n"
                                     + "\n".join(list(self.stack.lines)[-15:]))
+            self.executor.spin_once(timeout_sec=0.01)
+        # A reader's match is seen here first; its writer in the stack matches it from the
+        # same discovery data, a moment later: give it that moment (wall time).
+        settle = time.monotonic() + MATCH_SETTLE
+        while time.monotonic() < settle:
             self.executor.spin_once(timeout_sec=0.01)
 
     # --- running ------------------------------------------------------------
