@@ -132,8 +132,14 @@ def test_two_arms_side_by_side_do_not_talk_to_each_other():
         right.apply_wrench("wrist", [3.0, 0.0, 0.0, 0.0, 0.05, 0.0])
         spin(3.0)
         # Unpushed, an arm goes to its rest posture (eq. 15's anchor); the pushed one
-        # leaves it, the other stays there.
+        # leaves it, the other gets there. How soon depends on the cycles the loaded
+        # machine completes (CI: J4 still 12 mrad short after 4 s), so the left arm gets
+        # until it is there, at most 30 s: pushed by the right's wrench it never would.
         rest = np.asarray(load_config(CONFIG / "config_b.yaml").rest_posture)
+        deadline = time.monotonic() + 30.0
+        while np.max(np.abs(left.node("joint_can").master.feedback.position - rest)) >= 2e-3 \
+                and time.monotonic() < deadline:
+            spin(0.2)
         moved_right = right.node("joint_can").master.feedback.position
         moved_left = left.node("joint_can").master.feedback.position
         assert np.max(np.abs(moved_right - rest)) > 0.05
