@@ -163,6 +163,7 @@ class KalmanFusion:
         self._freeze_tolerance = freeze_tolerance
         self._allow_decoupled = decoupled
         self._pd: np.ndarray | None = None  # diag P_m while the decoupled recursion runs
+        self._state_dependent = False  # R given every step (update_with_noise)
         # Rows: Γ̂ (eq. 8) and ones, so that one division gives [Γ̂/P⁻; 1/P⁻] (decoupled step).
         self._x_ones = np.ones((2, N_JOINTS))
         self._estimate = self._x_ones[0]
@@ -258,7 +259,7 @@ class KalmanFusion:
         steady = steady_state(model) if steady is None else steady
         self._sync_covariance()
         self._pd = None
-        if getattr(self, "_state_dependent", False) and not state_dependent \
+        if self._state_dependent and not state_dependent \
                 and _diagonal(model.measurement_noise):
             # From R(θ) (a full P) back to a diagonal model, whose P is diagonal by
             # structure and converges to the same diagonal P∞ from anywhere: keep P's
@@ -287,7 +288,6 @@ class KalmanFusion:
         self._gain = steady.gain.copy()
         self._change = np.empty((N_JOINTS, N_JOINTS))
         self._step = np.empty(N_JOINTS)
-        self._gain_t: np.ndarray | None = None  # Kᵀ of the last state-dependent step
         # Freeze when ‖ΔP_m‖_F <= tolerance · ‖P∞‖_F (P∞: the steady posterior, the scale P_m tends to).
         tolerance = self._freeze_tolerance
         self._freeze_threshold = None if tolerance is None else \
@@ -295,7 +295,7 @@ class KalmanFusion:
         self._lti: np.ndarray | None = None
         self._lti_pad: np.ndarray | None = None
         self._stepped = False
-        self._gain_t = None
+        self._gain_t: np.ndarray | None = None  # Kᵀ of the last state-dependent step
         self._state_dependent = state_dependent
         if state_dependent:
             self._freeze_threshold = None
@@ -320,7 +320,6 @@ class KalmanFusion:
         self._scaled = np.empty((2, N_JOINTS))  # [Γ̂/P⁻ + Σ z_r/R_r; 1/P⁻ + Σ 1/R_r]
         self._data_info = np.empty((2, N_JOINTS))  # [Σ z_r/R_r; Σ 1/R_r]
         self._data_info[1] = self._w_sum
-        self._pd_change = np.empty(N_JOINTS)
 
     def _use_constant_gain(self, gain: np.ndarray) -> None:
         """Eq. 14 as one product: Γ̂ ← [I - KH | K] · [Γ̂; z]."""

@@ -34,7 +34,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from exo_core.names import N_JOINTS, SENSORS
+from exo_core.names import N_JOINTS
 
 from .compensation import selection_matrix
 from .sensors import DEFAULT_SENSOR_DOFS, FULL_SET, FusionError, measurement_rows
@@ -172,9 +172,3 @@ def compensated_covariance(full: np.ndarray, subset: Sequence[str],
         return np.linalg.inv(e.T @ np.linalg.solve(full, e))
     except np.linalg.LinAlgError as exc:
         raise FusionError(f"R(θ) is singular: {exc}") from exc
-
-
-def sensors_of(rows: Sequence[tuple[str, int]]) -> tuple[str, ...]:
-    """The sensors of a row list, in :data:`SENSORS` order."""
-    present = {s for s, _ in rows}
-    return tuple(s for s in SENSORS if s in present)

@@ -38,6 +38,11 @@ if TYPE_CHECKING:
     from .kinematics import ArmKinematics
 
 
+def _zero_reading(config: FusionConfig) -> bool:
+    """The paper's uncompensated reading: the full set's filter, absent rows reading zero."""
+    return not config.compensate and config.uncompensated == "zero_reading"
+
+
 def state_dependent_noise(config: FusionConfig, arm: ArmKinematics,
                           posture: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """(R(θ) of the full set, the effective R(θ) of ``config``'s case) [N²·m²] at a posture.
@@ -52,8 +57,7 @@ def state_dependent_noise(config: FusionConfig, arm: ArmKinematics,
     jac = np.zeros((3, 6, 7))
     arm.sensor_torques_padded(q, FULL_SET, [np.zeros(6)] * 3, np.zeros((3, 7)), jac)
     full = config.wrench_model().full(jac)
-    if config.sensors == FULL_SET or (not config.compensate
-                                      and config.uncompensated == "zero_reading"):
+    if config.sensors == FULL_SET or _zero_reading(config):
         return full, full
     if config.compensate:
         return full, compensated_covariance(full, config.sensors, config.takeover)
@@ -67,8 +71,7 @@ def posture_model(config: FusionConfig, arm: ArmKinematics,
     of the state-dependent model there)."""
     # The model's sensors as the case runs them (not config.build(): its checks are the
     # running filter's, and a steady-state file is analysed here too).
-    whole = not config.compensate and config.uncompensated == "zero_reading"
-    return FilterModel(FULL_SET if whole else config.sensors,
+    return FilterModel(FULL_SET if _zero_reading(config) else config.sensors,
                        state_dependent_noise(config, arm, posture)[1],
                        np.asarray(config.process_noise), config.sample_period)
 

@@ -20,13 +20,18 @@ if TYPE_CHECKING:
     from .kinematics import ArmKinematics
 
 
+def _as_wrench(config: FusionConfig) -> FusionConfig:
+    """The same file with the state-dependent model (which runs the time-varying filter)."""
+    return replace(config, noise_model="wrench", filter="time_varying")
+
+
 def posture_section(config: FusionConfig, arm: ArmKinematics,
                     posture: Sequence[float]) -> dict[str, Any]:
     """The state-dependent model at one posture (whatever the file's ``noise_model``:
     its ``wrench_noise`` and ``noise_floor``): R(θ) of the full set, the case's
     effective R(θ), the contributions (Fig. 3) of the case and of the full set, and
     the filter's DC gain and time constants with R(θ) frozen there."""
-    wrench = replace(config, noise_model="wrench", filter="time_varying")
+    wrench = _as_wrench(config)
     full, effective = state_dependent_noise(wrench, arm, posture)
     model = posture_model(wrench, arm, posture)
     prediction = predict(wrench, arm=arm, posture=posture)
@@ -47,7 +52,7 @@ def contributions_along(config: FusionConfig, arm: ArmKinematics,
                         postures: np.ndarray) -> dict[str, np.ndarray]:
     """Per sensor, the contributions (Fig. 3) of the case with R(θ) at each posture,
     shape (len(postures), 7), NaN where the sensor does not act."""
-    wrench = replace(config, noise_model="wrench", filter="time_varying")
+    wrench = _as_wrench(config)
     model = config.build()[0]
     out = {s: np.full((len(postures), N_JOINTS), np.nan) for s in model.sensors}
     for k, q in enumerate(postures):
