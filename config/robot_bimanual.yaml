@@ -1,0 +1,17 @@
+# EXO-UL8, both arms: the robot file of `exo twin --robot`,
+# `exo bringup --robot` and `ros2 launch exo_bringup bimanual.launch.py robot:=`.
+# A plain YAML file, not a ROS 2 parameter file (src/exo_bringup/exo_bringup/robot.py).
+#
+# Per arm:
+#   namespace  the arm's nodes' namespace (/right/fusion ...)
+#   params     its ROS 2 parameter file, relative to this file's directory: the
+#              sensor set and filter, and on the robot its CAN buses and F/T
+#              sensor addresses (joint_can, ft_<sensor>)
+#   port_base  optional: the twin's first UDP port on 127.0.0.1 (F/T boxes on
+#              base+0..2, CAN buses on base+10..12); default the namespace's
+#              (right 27100, left 27200). Two arms' ports must not overlap.
+arms:
+  - namespace: right
+    params: config_a.yaml
+  - namespace: left
+    params: config_a.yaml

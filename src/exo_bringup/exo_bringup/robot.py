@@ -1,0 +1,192 @@
+"""The robot file: which arms a robot has (pure: no rclpy, no ``launch``).
+
+A plain YAML file (not a ROS 2 parameter file) that ``exo twin --robot``,
+``exo bringup --robot`` and ``bimanual.launch.py robot:=`` read::
+
+    arms:
+      - namespace: right
+        params: config_a.yaml     # ROS 2 parameter file, relative to this file's directory
+      - namespace: left
+        params: config_a.yaml
+        port_base: 27200          # optional: the twin's ports (default: the namespace's)
+
+Per arm: ``namespace`` (a ROS name, no slashes), ``params`` (the arm's ROS 2
+parameter file: its sensors, filter and, on the robot, its buses and sensor
+addresses) and optional ``port_base`` (the twin's first port; its F/T boxes and
+CAN buses are :func:`~exo_bringup.twin.twin_addresses` of it, which is also
+where the host's drivers look against the twin). Any other key is refused.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .twin import TwinAddresses, port_base_of, twin_addresses, twin_ports
+
+#: The keys of the file and of each arm.
+TOP_KEYS = frozenset({"arms"})
+ARM_KEYS = frozenset({"namespace", "params", "port_base"})
+REQUIRED_ARM_KEYS = ("namespace", "params")
+#: A ROS name token: the namespace of each arm's nodes (``/right/fusion``).
+_NAMESPACE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """One arm of a robot file.
+
+    :param namespace: the arm's namespace, without slashes (``right``).
+    :param params: its ROS 2 parameter file (absolute).
+    :param port_base: the twin's first port (the file's or the namespace's default).
+    """
+
+    namespace: str
+    params: Path
+    port_base: int
+
+    @property
+    def addresses(self) -> TwinAddresses:
+        """Where this arm's twin listens (F/T boxes, CAN buses) on 127.0.0.1."""
+        return twin_addresses(self.namespace, self.port_base)
+
+    @property
+    def ports(self) -> list[int]:
+        """Every UDP port this arm's twin binds."""
+        return twin_ports(self.port_base)
+
+
+@dataclass(frozen=True)
+class Robot:
+    """The arms of a robot file, in the file's order.
+
+    :param path: the robot file (absolute).
+    :param arms: its arms (at least one, namespaces and twin ports distinct).
+    """
+
+    path: Path
+    arms: tuple[ArmSpec, ...]
+
+    def __iter__(self) -> Iterator[ArmSpec]:
+        return iter(self.arms)
+
+    def __len__(self) -> int:
+        return len(self.arms)
+
+    @property
+    def namespaces(self) -> list[str]:
+        return [a.namespace for a in self.arms]
+
+    def arm(self, namespace: str) -> ArmSpec:
+        """The arm of ``namespace`` (``left``, ``/left``).
+
+        :raises KeyError: for a namespace the file has not (the message lists them).
+        """
+        name = namespace.strip().strip("/")
+        for a in self.arms:
+            if a.namespace == name:
+                return a
+        raise KeyError(f"no arm {name!r} in {self.path} (arms: {', '.join(self.namespaces)})")
+
+
+def _where(source: str, index: int | None) -> str:
+    return source if index is None else f"{source}: arms[{index}]"
+
+
+def parse_arms(data: Any, base_dir: str | Path, source: str = "robot file"
+               ) -> tuple[ArmSpec, ...]:
+    """The arms of a robot file's YAML data (pure apart from checking that each
+    parameter file exists).
+
+    :param data: what ``yaml.safe_load`` gave.
+    :param base_dir: the directory the ``params`` paths are relative to.
+    :param source: how to name the file in messages.
+    :raises ValueError: naming the problem: not a mapping, an unknown or missing
+        key, a value of the wrong type, a bad or duplicate namespace, a parameter
+        file that does not exist, a port base out of range, or two arms whose twin
+        ports overlap.
+    """
+    base = Path(base_dir)
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{source}: expected a mapping with 'arms', not "
+                         f"{type(data).__name__}")
+    unknown = sorted(str(k) for k in set(data) - TOP_KEYS)
+    if unknown:
+        raise ValueError(f"{source}: unknown key(s) {', '.join(map(repr, unknown))} "
+                         f"(expected: arms)")
+    arms_data = data.get("arms")
+    if not isinstance(arms_data, list) or not arms_data:
+        raise ValueError(f"{source}: 'arms' must be a non-empty list of arms, not "
+                         f"{arms_data!r}")
+    arms: list[ArmSpec] = []
+    owner: dict[int, str] = {}  # twin port -> namespace of the arm that binds it
+    for i, entry in enumerate(arms_data):
+        where = _where(source, i)
+        if not isinstance(entry, Mapping):
+            raise ValueError(f"{where}: expected a mapping (namespace, params[, port_base]), "
+                             f"not {type(entry).__name__}")
+        unknown = sorted(str(k) for k in set(entry) - ARM_KEYS)
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))} "
+                             f"(expected: {', '.join(sorted(ARM_KEYS))})")
+        for key in REQUIRED_ARM_KEYS:
+            if key not in entry:
+                raise ValueError(f"{where}: missing {key!r}")
+        namespace, params = entry["namespace"], entry["params"]
+        if not isinstance(namespace, str):
+            raise ValueError(f"{where}: namespace must be a string, not {namespace!r}")
+        name = namespace.strip().strip("/")
+        if not _NAMESPACE.fullmatch(name):
+            raise ValueError(f"{where}: namespace {namespace!r} is not a ROS name "
+                             "(letters, digits, '_'; not starting with a digit)")
+        if any(a.namespace == name for a in arms):
+            raise ValueError(f"{where}: duplicate namespace {name!r}")
+        if not isinstance(params, str) or not params.strip():
+            raise ValueError(f"{where}: params must be a file path (a string), not {params!r}")
+        path = (base / params).resolve()
+        if not path.is_file():
+            raise ValueError(f"{where}: parameter file {params!r} not found ({path})")
+        port_base = entry.get("port_base")
+        if port_base is None:
+            port_base = port_base_of(name)
+        elif isinstance(port_base, bool) or not isinstance(port_base, int):
+            raise ValueError(f"{where}: port_base must be an integer, not {port_base!r}")
+        try:
+            twin_addresses(name, port_base)  # the range check
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        arm = ArmSpec(name, path, int(port_base))
+        for port in arm.ports:
+            if port in owner:
+                raise ValueError(f"{where}: the twin ports of /{name} (port_base {port_base}) "
+                                 f"overlap those of /{owner[port]} (port {port}; a twin binds "
+                                 "base+0..2 and base+10..12)")
+            owner[port] = name
+        arms.append(arm)
+    return tuple(arms)
+
+
+def load_robot(path: str | Path) -> Robot:
+    """Read a robot file.
+
+    :raises ValueError: for a file that cannot be read, is no YAML, or is refused
+        by :func:`parse_arms` (the message names the file and the problem).
+    """
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"robot file {path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"robot file {path}: not YAML ({' '.join(str(exc).split())})") from None
+    return Robot(path.resolve(), parse_arms(data, path.resolve().parent, str(path)))
+
+
+__all__ = ["ArmSpec", "Robot", "load_robot", "parse_arms"]

@@ -1,0 +1,90 @@
+"""The robot file (both arms of EXO-UL8): its loader, ``exo twin --robot`` and
+``exo bringup --robot`` (real files, real processes, real UDP on 127.0.0.1)."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from conftest import CONFIG
+from exo_bringup.robot import ArmSpec, load_robot
+from exo_bringup.twin import PORT_BASES, twin_addresses
+
+ROBOT = CONFIG / "robot_bimanual.yaml"
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(textwrap.dedent(text), encoding="utf-8")
+    return path
+
+
+# ------------------------------------------------------------------ the loader
+
+def test_the_shipped_robot_file_has_both_arms_on_their_namespaces_ports():
+    robot = load_robot(ROBOT)
+    assert robot.namespaces == ["right", "left"]
+    assert [a.port_base for a in robot] == [PORT_BASES["right"], PORT_BASES["left"]]
+    assert robot.arm("/left").params == (CONFIG / "config_a.yaml").resolve()
+    assert robot.arm("left").addresses == twin_addresses("left")
+    with pytest.raises(KeyError, match="no arm 'elbow'.*right, left"):
+        robot.arm("elbow")
+
+
+def test_params_are_relative_to_the_robot_file_and_port_base_is_optional(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "a.yaml").write_text((CONFIG / "config_a.yaml").read_text())
+    robot = load_robot(write(tmp_path / "robot.yaml", """\
+        arms:
+          - {namespace: /right/, params: sub/a.yaml, port_base: 30000}
+          - {namespace: arm_3, params: sub/a.yaml}
+        """))
+    assert robot.path == (tmp_path / "robot.yaml").resolve()
+    assert robot.arms[0] == ArmSpec("right", (tmp_path / "sub" / "a.yaml").resolve(), 30000)
+    assert robot.arms[1].port_base == twin_addresses("arm_3").ft["upper"][1]
+    assert robot.arms[0].ports == [30000, 30001, 30002, 30010, 30011, 30012]
+
+
+A = str(CONFIG / "config_a.yaml")  # an absolute path stays as it is
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[1, 2]", "expected a mapping with 'arms', not list"),
+    ("arms: []\nrobot: x\n", "unknown key\\(s\\) 'robot'"),
+    ("arms: []\n", "'arms' must be a non-empty list"),
+    ("arms: {right: x}\n", "'arms' must be a non-empty list"),
+    ("arms: [right]\n", "arms\\[0\\]: expected a mapping"),
+    (f"arms: [{{namespace: right, params: {A}, buses: [can0]}}]\n",
+     "arms\\[0\\]: unknown key\\(s\\) 'buses'"),
+    ("arms: [{namespace: right}]\n", "arms\\[0\\]: missing 'params'"),
+    (f"arms: [{{params: {A}}}]\n", "arms\\[0\\]: missing 'namespace'"),
+    (f"arms: [{{namespace: 3, params: {A}}}]\n", "namespace must be a string, not 3"),
+    (f"arms: [{{namespace: 'a b', params: {A}}}]\n", "namespace 'a b' is not a ROS name"),
+    (f"arms: [{{namespace: right, params: {A}}}, {{namespace: /right, params: {A}, "
+     "port_base: 30000}]\n", "arms\\[1\\]: duplicate namespace 'right'"),
+    ("arms: [{namespace: right, params: 7}]\n", "params must be a file path"),
+    ("arms: [{namespace: right, params: nowhere.yaml}]\n",
+     "parameter file 'nowhere.yaml' not found"),
+    (f"arms: [{{namespace: right, params: {A}, port_base: '27100'}}]\n",
+     "port_base must be an integer, not '27100'"),
+    (f"arms: [{{namespace: right, params: {A}, port_base: true}}]\n",
+     "port_base must be an integer, not True"),
+    (f"arms: [{{namespace: right, params: {A}, port_base: 65530}}]\n",
+     "port base 65530 puts the twin's ports outside"),
+    (f"arms: [{{namespace: right, params: {A}, port_base: 30000}}, "
+     f"{{namespace: left, params: {A}, port_base: 30010}}]\n",
+     "arms\\[1\\]: the twin ports of /left \\(port_base 30010\\) overlap those of /right "
+     "\\(port 30010"),
+    ("arms: [\n", "not YAML"),
+])
+def test_a_bad_robot_file_is_refused_naming_the_problem(tmp_path, text, message):
+    path = write(tmp_path / "robot.yaml", text)
+    with pytest.raises(ValueError, match=message) as info:
+        load_robot(path)
+    assert str(path) in str(info.value)  # the message names the file
+
+
+def test_a_missing_robot_file_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="missing.yaml: cannot be read"):
+        load_robot(tmp_path / "missing.yaml")
