@@ -3,12 +3,14 @@
 
 from __future__ import annotations
 
+import signal
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from conftest import CONFIG
+from conftest import CONFIG, free_port_base, wait_for
 from exo_bringup.robot import ArmSpec, load_robot
 from exo_bringup.twin import PORT_BASES, twin_addresses
 
@@ -88,3 +90,86 @@ def test_a_bad_robot_file_is_refused_naming_the_problem(tmp_path, text, message)
 def test_a_missing_robot_file_is_refused(tmp_path):
     with pytest.raises(ValueError, match="missing.yaml: cannot be read"):
         load_robot(tmp_path / "missing.yaml")
+
+
+# ------------------------------------------------------------------ exo twin --robot
+
+def free_robot(tmp_path: Path, params: str = "config_a.yaml") -> Path:
+    """A robot file of both arms on free port bases of their own (tests run in parallel
+    with other twins)."""
+    from exo_bringup.twin import twin_ports
+
+    right = free_port_base()
+    left = free_port_base()
+    while set(twin_ports(left)) & set(twin_ports(right)):
+        left = free_port_base()
+    return write(tmp_path / "robot.yaml", f"""\
+        arms:
+          - {{namespace: right, params: {CONFIG / params}, port_base: {right}}}
+          - {{namespace: left, params: {CONFIG / params}, port_base: {left}}}
+        """)
+
+
+def test_one_twin_process_emulates_both_arms_independently(tmp_path):
+    import numpy as np
+
+    from exo_bringup.twin import TwinProcess
+    from exo_drivers.netft import NetFTClient
+
+    robot = load_robot(free_robot(tmp_path))
+    with TwinProcess(robot=robot.path) as twin:
+        assert [line.split(" ready")[0] for line in twin.ready_lines] == [
+            "exo twin: /right", "exo twin: /left"]
+        assert twin.arms == {a.namespace: a.addresses for a in robot}
+        clients = {ns: NetFTClient(*twin.arms[ns].ft["upper"]) for ns in ("right", "left")}
+        try:
+            for client in clients.values():
+                client.start_streaming()
+            pushed = [4.0, -1.0, 2.5, 0.1, 0.0, -0.2]
+            twin.set_wrench("upper", pushed, namespace="left")
+
+            def newest(ns: str) -> Any:
+                sample = None
+                while (s := clients[ns].poll()) is not None:
+                    sample = s
+                return sample
+
+            def left_pushed() -> bool:
+                sample = newest("left")
+                return sample is not None and np.allclose(sample.wrench, pushed, atol=1e-5)
+
+            wait_for(left_pushed, timeout=20, what="the left arm's upper box to stream the push")
+            right = wait_for(lambda: newest("right"), timeout=20, what="a right sample")
+            assert np.allclose(right.wrench, 0.0)  # the right arm's box is untouched
+            # A wrench for an arm the robot has not is refused, naming the arms.
+            twin.send({"namespace": "elbow", "wrench": {"upper": [0.0] * 6}})
+            wait_for(lambda: "no arm 'elbow' (arms: right, left)" in twin.stderr, timeout=20,
+                     what="the refusal on stderr")
+        finally:
+            for client in clients.values():
+                client.close()
+        summary = twin.stop(signal.SIGINT)
+    assert "Traceback" not in twin.stderr
+    assert list(summary["arms"]) == ["right", "left"]
+    for ns, arm in summary["arms"].items():
+        assert arm["namespace"] == ns and arm["cycles"]["syncs"] > 0  # the one clock ticks both
+        assert sorted(arm["drives"], key=int) == [str(n) for n in range(1, 8)]
+
+
+def test_a_robot_twin_whose_port_is_taken_binds_nothing(tmp_path):
+    import socket
+
+    from exo_bringup.twin import TwinError, TwinProcess
+
+    robot = load_robot(free_robot(tmp_path))
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", robot.arm("left").ports[-1]))  # the left arm's last bus
+    try:
+        with pytest.raises(TwinError, match="cannot bind"):
+            TwinProcess(robot=robot.path).start()
+    finally:
+        taken.close()
+    # The right arm's ports, bound before the left's failed, were released.
+    from exo_bringup.twin import free_port_base as first_free
+
+    assert first_free([robot.arm("right").port_base]) == robot.arm("right").port_base

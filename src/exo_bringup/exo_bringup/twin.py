@@ -1,4 +1,5 @@
-"""``exo twin``: the emulated robot of one arm as a process of its own.
+"""``exo twin``: the emulated robot of one arm (or of every arm of a robot file) as a
+process of its own.
 
 The control stack then runs against it as against the real arm, over the
 real protocols on 127.0.0.1: one Net F/T box (RDT over UDP) per configured
@@ -12,6 +13,10 @@ SYNC handling itself (the twin is the networks' SYNC producer; the host's
 master runs with ``sync_producer: false``): the torque of the previous RPDO
 is applied to the plant, the plant advances one period and the TPDOs go out.
 It measures, per cycle, the time from the SYNC to each drive's RPDO.
+
+With a robot file (``--robot``, :mod:`exo_bringup.robot`) one process runs a
+:class:`Twin` per arm, on each arm's ports, all ticked by one clock thread
+(:class:`RobotTwin`); its stdin commands name the arm (``"namespace"``).
 
 Addresses are a pure function of the namespace (:func:`twin_addresses`), so
 a host started later for the same arm finds the twin; :func:`host_overrides`
@@ -223,6 +228,72 @@ class _Histogram:
                 "max": self.max * 1e3 if self.n else None}
 
 
+class _Clock:
+    """One clock thread that ticks one or more arms' twins every period (a robot's
+    arms in one process share one: a second spinning thread would take the GIL from
+    the receive threads for nothing). The arms' SYNCs go out one after the other.
+
+    :param twins: the arms, ticked in this order.
+    :param period: [s].
+    """
+
+    def __init__(self, twins: Sequence[Twin], period: float) -> None:
+        self.twins = list(twins)
+        self.period = period
+        self._stop = threading.Event()
+        self._failure: BaseException | None = None
+        names = ", ".join(t.namespace for t in self.twins)
+        self._thread = threading.Thread(target=self._run, name=f"twin clock {names}",
+                                        daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def stop(self) -> BaseException | None:
+        """Stop and join the thread (idempotent); the exception it died of, if any
+        (once)."""
+        self._stop.set()
+        if self._thread.ident is not None:
+            self._thread.join(timeout=5)
+        failure, self._failure = self._failure, None
+        return failure
+
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # noqa: BLE001 - surfaced by stop()
+            self._failure = exc
+
+    def _loop(self) -> None:
+        period = self.period
+        perf = time.perf_counter
+        twins = self.twins
+        t0 = perf() + period
+        k = 0  # slot of the clock grid t0 + k·period (never drifts)
+        cycle = 0
+        while not self._stop.is_set():
+            deadline = t0 + k * period
+            remaining = deadline - perf()
+            if remaining > SPIN:
+                time.sleep(remaining - SPIN)
+            while perf() < deadline:
+                time.sleep(0)  # lets the receive threads run (the GIL) while spinning
+            lateness = perf() - deadline
+            skipped = int(lateness / period) if lateness >= period else 0
+            k += skipped  # skip the missed slots, no burst
+            for twin in twins:
+                if lateness > period / 2:
+                    twin.late_syncs += 1
+                twin.skipped_slots += skipped
+                twin._tick(cycle)
+            cycle += 1
+            k += 1
+
+
 class Twin:
     """The emulated robot of one arm (context manager: started on entry).
 
@@ -271,9 +342,8 @@ class Twin:
         self.late_rpdos = 0  # RPDOs that arrived more than a period after their cycle's SYNC
         self.latency = _Histogram()  # SYNC -> the last RPDO of the cycle
         self.drive_latency = {nid: _Histogram() for nid in self.node_ids}
-        self._stop = threading.Event()
-        self._clock: threading.Thread | None = None
-        self._failure: BaseException | None = None
+        self._clock: _Clock | None = None
+        self._own_clock = False  # the clock is this twin's own (not a robot's, shared)
         self.started = 0.0  # time.time() of start [s]
 
     # --- life cycle -----------------------------------------------------------
@@ -284,8 +354,11 @@ class Twin:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def start(self) -> None:
+    def start(self, *, clock: bool = True) -> None:
         """Bind the F/T boxes and the CAN hubs, start the clock.
+
+        :param clock: start a clock of its own; False: a robot's one clock ticks
+            it with its other arms (:class:`RobotTwin`).
 
         :raises exo_drivers.errors.DriverInitializationError: when an F/T port cannot be bound.
         :raises can.CanInitializationError: when a CAN hub's port cannot be bound.
@@ -319,18 +392,16 @@ class Twin:
         except BaseException:
             self.close()
             raise
-        self._clock = threading.Thread(target=self._run, name=f"twin clock {self.namespace}",
-                                       daemon=True)
-        self._clock.start()
+        if clock:
+            self._clock, self._own_clock = _Clock([self], self.sync_period), True
+            self._clock.start()
 
     def close(self) -> None:
-        """Stop the clock, close the boxes and the buses (idempotent).
+        """Stop the clock (its own), close the boxes and the buses (idempotent).
 
-        :raises RuntimeError: when the clock thread had died of an exception (chained).
+        :raises RuntimeError: when its own clock thread had died of an exception (chained).
         """
-        self._stop.set()
-        if self._clock is not None:
-            self._clock.join(timeout=5)
+        failure = self._clock.stop() if self._clock is not None and self._own_clock else None
         for box in self.boxes.values():
             try:
                 box.close()
@@ -344,13 +415,12 @@ class Twin:
         for t in closers:
             t.join(timeout=5)
         self.buses = []
-        if self._failure is not None:
-            failure, self._failure = self._failure, None
+        if failure is not None:
             raise RuntimeError(f"the twin's clock failed: {failure!r}") from failure
 
     @property
     def running(self) -> bool:
-        return self._clock is not None and self._clock.is_alive()
+        return self._clock is not None and self._clock.alive
 
     # --- commands -------------------------------------------------------------
     def set_wrench(self, sensor: str, wrench: Sequence[float]) -> None:
@@ -386,50 +456,21 @@ class Twin:
             if slot[j] is None:
                 slot[j] = t
 
-    # --- the clock ------------------------------------------------------------
-    def _run(self) -> None:
-        try:
-            self._loop()
-        except BaseException as exc:  # noqa: BLE001 - surfaced by close()
-            self._failure = exc
-
-    def _loop(self) -> None:
+    # --- one period (the clock's thread) ---------------------------------------
+    def _tick(self, cycle: int) -> None:
+        """Period ``cycle``: every box's datagram, then the SYNC on every bus."""
         from exo_drivers.errors import DriverOperationError
 
-        period = self.sync_period
-        perf = time.perf_counter
-        boxes = list(self.boxes.values())
-        buses = list(self.buses)
-        t0 = perf() + period
-        k = 0  # slot of the clock grid t0 + k·period (never drifts)
-        cycle = 0
-        while not self._stop.is_set():
-            deadline = t0 + k * period
-            remaining = deadline - perf()
-            if remaining > SPIN:
-                time.sleep(remaining - SPIN)
-            while perf() < deadline:
-                time.sleep(0)  # lets the receive threads run (the GIL) while spinning
-            lateness = perf() - deadline
-            if lateness >= period:
-                skipped = int(lateness / period)
-                k += skipped  # skip the missed slots, no burst
-                self.skipped_slots += skipped
-                self.late_syncs += 1
-            elif lateness > period / 2:
-                self.late_syncs += 1
-            for box in boxes:
-                if box.streaming:
-                    try:
-                        box.emit()
-                    except DriverOperationError:
-                        pass  # the client stopped the stream meanwhile
-            self._advance(cycle)
-            for bus in buses:
-                bus.sync()
-            self.syncs += 1
-            cycle += 1
-            k += 1
+        for box in list(self.boxes.values()):
+            if box.streaming:
+                try:
+                    box.emit()
+                except DriverOperationError:
+                    pass  # the client stopped the stream meanwhile
+        self._advance(cycle)
+        for bus in self.buses:
+            bus.sync()
+        self.syncs += 1
 
     def _advance(self, cycle: int) -> None:
         """Close cycle ``cycle - 2``, open ``cycle`` (its SYNC goes out now)."""
@@ -498,34 +539,128 @@ class Twin:
         return f"exo twin: /{self.namespace} ready ft {ft} can {can_}"
 
 
+class RobotTwin:
+    """Every arm of a robot in one process: one :class:`Twin` per arm, ticked by one
+    clock (context manager: started on entry, all or none).
+
+    :param arms: (parameter file, namespace, port base or None) per arm.
+    :param sync_period: the clock's period [s].
+    :raises ValueError: for no arm, a duplicate namespace, or what :class:`Twin` refuses.
+    :raises exo_fusion.sensors.FusionError: for a parameter file that is refused.
+    """
+
+    def __init__(self, arms: Sequence[tuple[str | Path, str, int | None]], *,
+                 sync_period: float = 1e-3) -> None:
+        if not arms:
+            raise ValueError("a robot twin needs at least one arm")
+        self.twins: dict[str, Twin] = {}
+        for params, namespace, port_base in arms:
+            twin = Twin(params, namespace, port_base=port_base, sync_period=sync_period)
+            if twin.namespace in self.twins:
+                raise ValueError(f"duplicate arm namespace {twin.namespace!r}")
+            self.twins[twin.namespace] = twin
+        self.sync_period = float(sync_period)
+        self._clock: _Clock | None = None
+
+    @classmethod
+    def of_robot(cls, robot: str | Path, **kwargs: Any) -> RobotTwin:
+        """The twin of a robot file's arms (:func:`exo_bringup.robot.load_robot`).
+
+        :raises ValueError: for a robot file that is refused.
+        """
+        from .robot import load_robot
+
+        return cls([(a.params, a.namespace, a.port_base) for a in load_robot(robot)], **kwargs)
+
+    def __enter__(self) -> RobotTwin:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        """Bind every arm's boxes and hubs, then start the one clock.
+
+        :raises exo_drivers.errors.DriverInitializationError, can.CanInitializationError:
+            when a port cannot be bound (the arms started are closed again).
+        """
+        try:
+            for twin in self.twins.values():
+                twin.start(clock=False)
+        except BaseException:
+            self.close()
+            raise
+        self._clock = _Clock(list(self.twins.values()), self.sync_period)
+        for twin in self.twins.values():
+            twin._clock = self._clock
+        self._clock.start()
+
+    def close(self) -> None:
+        """Stop the clock, then close every arm (idempotent).
+
+        :raises RuntimeError: when the clock thread had died of an exception (chained).
+        """
+        failure = self._clock.stop() if self._clock is not None else None
+        for twin in self.twins.values():
+            try:
+                twin.close()
+            except RuntimeError as exc:  # the others still close
+                failure = failure or exc
+        if failure is not None:
+            raise RuntimeError(f"the twin's clock failed: {failure!r}") from failure
+
+    @property
+    def running(self) -> bool:
+        return self._clock is not None and self._clock.alive
+
+    def summary(self) -> dict[str, Any]:
+        """``{"arms": {namespace: Twin.summary()}}``."""
+        return {"arms": {ns: twin.summary() for ns, twin in self.twins.items()}}
+
+
 # --- exo twin ------------------------------------------------------------------
 
-def apply_command(twin: Twin, line: str) -> bool:
+_COMMAND_KEYS = frozenset({"wrench", "stop", "namespace"})
+
+
+def apply_command(twin: Twin | Mapping[str, Twin], line: str) -> bool:
     """Apply one stdin command line; True for ``{"stop": true}``.
 
+    :param twin: the arm, or the robot's arms by namespace: a ``"namespace"``
+        field picks the arm of a ``"wrench"`` (default the first).
     :raises ValueError: for a line that is no command (nothing is changed).
     """
+    twins = {twin.namespace: twin} if isinstance(twin, Twin) else dict(twin)
     try:
         cmd = json.loads(line)
     except json.JSONDecodeError as exc:
         raise ValueError(f"not JSON: {exc.msg}") from exc
-    if not isinstance(cmd, dict) or not cmd or set(cmd) - {"wrench", "stop"}:
-        raise ValueError('expected {"wrench": {"<sensor>": [fx, fy, fz, tx, ty, tz]}} or '
-                         '{"stop": true}')
+    if not isinstance(cmd, dict) or not set(cmd) - {"namespace"} or set(cmd) - _COMMAND_KEYS:
+        raise ValueError('expected {"wrench": {"<sensor>": [fx, fy, fz, tx, ty, tz]}} '
+                         '(and "namespace": "<arm>") or {"stop": true}')
+    namespace = cmd.get("namespace")
+    if namespace is None:
+        arm = next(iter(twins.values()))
+    elif not isinstance(namespace, str) or namespace.strip("/") not in twins:
+        raise ValueError(f"no arm {namespace!r} (arms: {', '.join(twins)})")
+    else:
+        arm = twins[namespace.strip("/")]
     wrenches = cmd.get("wrench", {})
     if not isinstance(wrenches, dict):
         raise ValueError('"wrench" must map sensor names to six numbers')
     checked = {}
     for sensor, wrench in wrenches.items():  # check all before applying any
-        if sensor not in twin.boxes:
-            raise ValueError(f"no F/T sensor {sensor!r} (sensors: {', '.join(twin.sensors)})")
+        if sensor not in arm.boxes:
+            raise ValueError(f"no F/T sensor {sensor!r} on /{arm.namespace} "
+                             f"(sensors: {', '.join(arm.sensors)})")
         if not isinstance(wrench, list) or len(wrench) != 6 or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                 for v in wrench):
             raise ValueError(f"wrench of {sensor!r} must be six finite numbers [N, N·m]")
         checked[sensor] = wrench
     for sensor, wrench in checked.items():
-        twin.set_wrench(sensor, wrench)
+        arm.set_wrench(sensor, wrench)
     return cmd.get("stop") is True
 
 
@@ -553,31 +688,37 @@ def _lines(stream: IO[str]) -> Iterator[str]:
             yield line.decode(errors="replace") + "\n"
 
 
-def run(params: str, namespace: str = "right", port_base: int | None = None,
-        json_out: bool = False, seconds: float | None = None, *,
+def run(params: str | None, namespace: str = "right", port_base: int | None = None,
+        json_out: bool = False, seconds: float | None = None, *, robot: str | None = None,
         stdin: IO[str] | None = None, stdout: IO[str] | None = None,
         stderr: IO[str] | None = None) -> int:
     """``exo twin``: run the twin until SIGINT/SIGTERM, ``{"stop": true}`` on stdin
     or ``seconds``; print the ready line, and with ``json_out`` one JSON object at
-    the end. Returns the exit status (2: refused parameters or a port taken)."""
+    the end. With ``robot`` (a robot file, instead of ``params``, ``namespace`` and
+    ``port_base``) every arm of the file: one ready line per arm, the JSON
+    ``{"arms": {namespace: ...}}``. Returns the exit status (2: a refused robot or
+    parameter file, or a port taken)."""
     stop = threading.Event()
     # A signal only sets ``stop`` (also one the exo command's handler took before).
     with StopOnSignals(stop, armed=True):
-        return _run(params, namespace, port_base, json_out, seconds, stop,
+        return _run(params, namespace, port_base, robot, json_out, seconds, stop,
                     sys.stdin if stdin is None else stdin,
                     sys.stdout if stdout is None else stdout,
                     sys.stderr if stderr is None else stderr)
 
 
-def _run(params: str, namespace: str, port_base: int | None, json_out: bool,
-         seconds: float | None, stop: threading.Event, stdin: IO[str], stdout: IO[str],
-         stderr: IO[str]) -> int:
+def _run(params: str | None, namespace: str, port_base: int | None, robot: str | None,
+         json_out: bool, seconds: float | None, stop: threading.Event, stdin: IO[str],
+         stdout: IO[str], stderr: IO[str]) -> int:
     import can
     from exo_drivers.errors import DriverError
     from exo_fusion.sensors import FusionError
 
     try:
-        twin = Twin(params, namespace, port_base=port_base)
+        if (params is None) == (robot is None):
+            raise ValueError("give a parameter file or a robot file (--robot), not both")
+        twin = (RobotTwin.of_robot(robot) if robot is not None
+                else RobotTwin([(params, namespace, port_base)]))
         twin.start()
     except (FusionError, DriverError, can.CanError, ValueError, OSError) as exc:
         print("exo twin: " + " ".join(str(exc).split()), file=stderr, flush=True)
@@ -588,14 +729,15 @@ def _run(params: str, namespace: str, port_base: int | None, json_out: bool,
     sys.setswitchinterval(SWITCH_INTERVAL)
     gc.freeze()
     try:
-        print(twin.ready_line(), file=stdout, flush=True)
+        for arm in twin.twins.values():
+            print(arm.ready_line(), file=stdout, flush=True)
 
         def commands() -> None:
             for line in _lines(stdin):  # EOF ends the commands, not the twin
                 if not line.strip():
                     continue
                 try:
-                    if apply_command(twin, line):
+                    if apply_command(twin.twins, line):
                         stop.set()
                 except ValueError as exc:
                     print(f"exo twin: command refused: {exc}", file=stderr, flush=True)
@@ -614,7 +756,9 @@ def _run(params: str, namespace: str, port_base: int | None, json_out: bool,
             print(f"exo twin: {exc}", file=stderr, flush=True)
             return 1
     if json_out:
-        print(json.dumps(twin.summary()), file=stdout, flush=True)
+        summary = twin.summary() if robot is not None else twin.summary()["arms"][
+            next(iter(twin.twins))]  # one arm: its summary as it always was
+        print(json.dumps(summary), file=stdout, flush=True)
     return 0
 
 
@@ -623,24 +767,45 @@ class TwinError(RuntimeError):
 
 
 class TwinProcess:
-    """``exo twin PARAMS --json`` as a child process (context manager: started on
-    entry, always reaped on exit).
+    """``exo twin PARAMS --json`` (or ``exo twin --robot FILE --json``) as a child
+    process (context manager: started on entry, always reaped on exit).
 
-    :param ready_timeout: how long to wait for the ready line [s].
+    :param params: the arm's parameter file; None with ``robot``.
+    :param robot: a robot file instead (every arm of it in the one child):
+        :attr:`arms` has each arm's addresses, :attr:`addresses` the first's.
+    :param ready_timeout: how long to wait for the ready line(s) [s].
+    :raises ValueError: for both or neither of ``params`` and ``robot``, or a
+        robot file that is refused.
     """
 
-    def __init__(self, params: str | Path, namespace: str = "right", *,
+    def __init__(self, params: str | Path | None = None, namespace: str = "right", *,
+                 robot: str | Path | None = None,
                  port_base: int | None = None, seconds: float | None = None,
                  ready_timeout: float = 60.0, env: Mapping[str, str] | None = None) -> None:
-        self.params = str(params)
-        self.addresses = twin_addresses(namespace, port_base)
+        if (params is None) == (robot is None):
+            raise ValueError("TwinProcess takes a parameter file or a robot file (robot=), "
+                             "not both")
+        self.robot: str | None = None
+        if robot is not None:
+            from .robot import load_robot
+
+            arms = load_robot(robot)  # refused here, before a child starts
+            self.robot = str(arms.path)
+            #: namespace -> the arm's addresses (one for a parameter file).
+            self.arms = {a.namespace: a.addresses for a in arms}
+        else:
+            addresses = twin_addresses(namespace, port_base)
+            self.arms = {addresses.namespace: addresses}
+        self.params = str(params) if params is not None else self.robot
+        self.addresses = next(iter(self.arms.values()))
         self.namespace = self.addresses.namespace
         self.port_base = port_base
         self.seconds = seconds
         self.ready_timeout = ready_timeout
         self.env = dict(os.environ if env is None else env)
         self.proc: subprocess.Popen[str] | None = None
-        self.ready_line = ""
+        self.ready_line = ""  # the first arm's
+        self.ready_lines: list[str] = []  # one per arm
         self._lines: queue.Queue[str | None] = queue.Queue()
         self._stdout: list[str] = []
         self._stderr: list[str] = []
@@ -659,14 +824,18 @@ class TwinProcess:
         return "".join(self._stderr)
 
     def start(self) -> str:
-        """Start the child and wait for its ready line (returned).
+        """Start the child and wait for its ready line (returned; of a robot: every
+        arm's, the first one's returned).
 
         :raises TwinError: when it exits or is not ready within ``ready_timeout``
             (the message carries its stderr); the child is reaped.
         """
-        cmd = [sys.executable, "-m", "exo_bringup.twin", self.params,
-               "--namespace", self.namespace, "--json"]
-        if self.port_base is not None:
+        if self.robot is not None:
+            cmd = [sys.executable, "-m", "exo_bringup.twin", "--robot", self.robot, "--json"]
+        else:
+            cmd = [sys.executable, "-m", "exo_bringup.twin", str(self.params),
+                   "--namespace", self.namespace, "--json"]
+        if self.port_base is not None and self.robot is None:
             cmd += ["--port-base", str(self.port_base)]
         if self.seconds is not None:
             cmd += ["--seconds", str(self.seconds)]
@@ -686,11 +855,15 @@ class TwinProcess:
             else:
                 what = "exited before it was ready"
             if line is not None and " ready" in line:
-                self.ready_line = line.strip()
-                return self.ready_line
+                self.ready_lines.append(line.strip())
+                if len(self.ready_lines) == len(self.arms):
+                    self.ready_line = self.ready_lines[0]
+                    return self.ready_line
+                continue
             if line is None:
                 self.close()
-                raise TwinError(f"exo twin {self.params} /{self.namespace}: {what}; "
+                arms = ", ".join(f"/{ns}" for ns in self.arms)
+                raise TwinError(f"exo twin {self.params} {arms}: {what}; "
                                 f"stderr: {self.stderr.strip() or '(empty)'}")
 
     def _read_out(self) -> None:
@@ -719,10 +892,17 @@ class TwinProcess:
         except OSError as exc:
             raise TwinError(f"cannot write to exo twin: {exc}") from exc
 
-    def set_wrench(self, sensor: str, wrench: Sequence[float]) -> None:
+    def set_wrench(self, sensor: str, wrench: Sequence[float],
+                   namespace: str | None = None) -> None:
         """Have one box stream a constant wrench [N, N·m] (asynchronous: takes
-        effect when the child has read the line)."""
-        self.send({"wrench": {sensor: [float(v) for v in wrench]}})
+        effect when the child has read the line).
+
+        :param namespace: the arm (a robot's; default the first).
+        """
+        command: dict[str, Any] = {"wrench": {sensor: [float(v) for v in wrench]}}
+        if namespace is not None:
+            command["namespace"] = namespace
+        self.send(command)
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> dict[str, Any]:
         """Signal the child, wait for it and return its JSON summary.
@@ -773,9 +953,14 @@ class TwinProcess:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The twin's command line: ``exo twin``'s and ``python -m exo_bringup.twin``'s."""
-    parser.add_argument("params", help="ROS 2 parameter file (its sensors decide the F/T boxes)")
-    parser.add_argument("--namespace", default="right", help="arm namespace (default right)")
+    """The twin's command line: ``exo twin``'s and ``python -m exo_bringup.twin``'s
+    (check them with :func:`check_arguments`)."""
+    parser.add_argument("params", nargs="?", default=None,
+                        help="ROS 2 parameter file (its sensors decide the F/T boxes)")
+    parser.add_argument("--robot", default=None, metavar="FILE",
+                        help="a robot file (config/robot_bimanual.yaml): every arm it lists, "
+                             "in this one process, instead of PARAMS")
+    parser.add_argument("--namespace", default=None, help="arm namespace (default right)")
     parser.add_argument("--port-base", type=int, default=None,
                         help="first port (default: fixed per namespace, right 27100)")
     parser.add_argument("--json", action="store_true",
@@ -783,8 +968,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=None, help="stop after this long")
 
 
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse a command line that gives both or neither of PARAMS and ``--robot``, or
+    ``--robot`` with ``--namespace``/``--port-base`` (the robot file has them); fill
+    in the default namespace.
+
+    :raises SystemExit: status 2, through ``parser.error`` (usage and the reason).
+    """
+    if args.robot is not None:
+        if args.params is not None:
+            parser.error("PARAMS and --robot exclude each other (the robot file names "
+                         "each arm's parameter file)")
+        if args.namespace is not None or args.port_base is not None:
+            parser.error("--namespace and --port-base are the robot file's with --robot")
+    elif args.params is None:
+        parser.error("give a parameter file (PARAMS) or a robot file (--robot FILE)")
+    if args.namespace is None:
+        args.namespace = "right"
+
+
+def run_arguments(args: argparse.Namespace) -> int:
+    """:func:`run` of a command line checked by :func:`check_arguments`."""
+    return run(args.params, args.namespace, args.port_base, args.json, args.seconds,
+               robot=args.robot)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m exo_bringup.twin PARAMS [...]``: :func:`run` from its command line
+    """``python -m exo_bringup.twin PARAMS [...]`` (or ``--robot FILE [...]``): :func:`run`
+    from its command line
     (what ``exo twin`` runs; the bringup and the launch files start the twin so, with
     no dependency on the ``exo`` command's package). SIGINT and SIGTERM stop it with
     status 0; once it is done both are ignored (the process is ending).
@@ -792,11 +1003,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     :returns: the exit status of :func:`run`.
     """
     parser = argparse.ArgumentParser(prog="exo twin",
-                                     description="the emulated robot of one arm")
+                                     description="the emulated robot of one arm, or of every "
+                                                 "arm of a robot file")
     add_arguments(parser)
     args = parser.parse_args(argv)
+    check_arguments(parser, args)
     with StopOnSignals(armed=True, ignore_after=argv is None):
-        return run(args.params, args.namespace, args.port_base, args.json, args.seconds)
+        return run_arguments(args)
 
 
 if __name__ == "__main__":

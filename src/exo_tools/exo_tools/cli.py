@@ -28,7 +28,9 @@ Subcommands:
 * ``exo twin PARAMS_FILE [--namespace NS] [--port-base P] [--json]
   [--seconds S]``: the emulated robot of one arm as a process of its own
   (F/T boxes and CAN drives on 127.0.0.1, :mod:`exo_bringup.twin`); JSON
-  commands on stdin, until SIGINT/SIGTERM.
+  commands on stdin, until SIGINT/SIGTERM. ``exo twin --robot FILE [--json]
+  [--seconds S]``: every arm of a robot file (:mod:`exo_bringup.robot`) in
+  the one process.
 * ``exo replay BAG --params PARAMS --out DIR [--no-compensate]``: offline
   re-fusion of a recorded session; ``exo report BAG... [--out DIR]``: its
   power exchange and actuation stress (:mod:`exo_tools.replay`).
@@ -151,9 +153,10 @@ def _bringup(args: argparse.Namespace) -> int:
 
 
 def _twin(args: argparse.Namespace) -> int:
-    from exo_bringup.twin import run
+    from exo_bringup.twin import check_arguments, run_arguments
 
-    return run(args.params, args.namespace, args.port_base, args.json, args.seconds)
+    check_arguments(args.twin_parser, args)
+    return run_arguments(args)
 
 
 def _config(args: argparse.Namespace) -> Any:
@@ -478,11 +481,12 @@ def build_parser() -> argparse.ArgumentParser:
     bringup.add_argument("--namespace", default="right", help="arm namespace (default right)")
     bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
     bringup.set_defaults(func=_bringup)
-    twin = sub.add_parser("twin", help="the emulated robot of one arm, as its own process")
+    twin = sub.add_parser("twin", help="the emulated robot of one arm (or of a robot file's "
+                                       "arms), as its own process")
     from exo_bringup.twin import add_arguments as twin_arguments
 
     twin_arguments(twin)  # python -m exo_bringup.twin takes the same
-    twin.set_defaults(func=_twin)
+    twin.set_defaults(func=_twin, twin_parser=twin)
     sim = sub.add_parser("sim", help="one trial of the paper's task on the simulated arm")
     sim.add_argument("params", help="ROS 2 parameter file (sensor set, filter)")
     sim.add_argument("--no-compensate", action="store_true",
