@@ -173,3 +173,93 @@ def test_a_robot_twin_whose_port_is_taken_binds_nothing(tmp_path):
     from exo_bringup.twin import free_port_base as first_free
 
     assert first_free([robot.arm("right").port_base]) == robot.arm("right").port_base
+
+
+# ------------------------------------------------------------------ exo bringup --robot
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux's /proc/PID/task/PID/children)."""
+    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    return [int(p) for p in text.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def _both_running(process: Any) -> None:
+    wait_for(lambda: process.stdout.count(" running (") == 2 or not process.running(),
+             timeout=90, what="both arms running", period=0.1)
+    assert process.running(), process.stderr
+    assert "/right running" in process.stdout and "/left running" in process.stdout
+
+
+def _assert_enabled_then_off(summary: dict, log: str) -> None:
+    for ns, arm in summary["arms"].items():
+        for nid, drive in arm["drives"].items():
+            states = [s for _, s in drive["events"]]
+            assert "operation enabled" in states, (ns, nid, states, log)
+            assert drive["state"] != "operation enabled", (ns, nid, states, log)  # torque off
+
+
+def test_exo_bringup_robot_one_process_runs_both_arms_to_operation_enabled(tmp_path):
+    from exo_bringup.twin import TwinProcess
+    from ros_processes import Process, console_script
+
+    robot = free_robot(tmp_path, "config_b.yaml")  # two sensors: the lightest full arm
+    exo = console_script("exo_tools", "exo")
+    with TwinProcess(robot=robot) as twin:
+        with Process(exo + ["bringup", "--robot", str(robot), "--twin", "--one-process",
+                            "--seconds", "2"]) as bringup:
+            assert bringup.wait(timeout=120) == 0, bringup.stderr
+        summary = twin.stop(signal.SIGINT)
+    assert "/right running" in bringup.stdout and "/left running" in bringup.stdout
+    assert "Traceback" not in bringup.stderr, bringup.stderr
+    _assert_enabled_then_off(summary, bringup.stderr)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--robot", str(ROBOT), str(CONFIG / "config_a.yaml")], "PARAMS and --robot exclude"),
+    (["--robot", str(ROBOT), "--namespace", "left"], "--namespace and --port-base are the"),
+    ([str(CONFIG / "config_a.yaml"), "--one-process"], "are for a robot file"),
+    ([], "give a parameter file"),
+])
+def test_exo_bringup_refuses_arguments_that_do_not_go_together(capsys, args, message):
+    from exo_tools.cli import main
+
+    assert main(["bringup", *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_bad_robot_file_is_refused_by_exo_bringup_before_anything_starts(tmp_path, capsys):
+    from exo_tools.cli import main
+
+    bad = write(tmp_path / "robot.yaml", "arms: [{namespace: right}]\n")
+    assert main(["bringup", "--robot", str(bad), "--emulate"]) == 2
+    assert "arms[0]: missing 'params'" in capsys.readouterr().err
+
+
+def test_exo_bringup_robot_per_arm_process_ctrl_c_ends_every_child(tmp_path):
+    """Both arms' processes against one robot twin reach Operation Enabled; SIGINT to
+    the supervisor alone ends both with the torque off, status 0, no orphans."""
+    from exo_bringup.twin import TwinProcess
+    from ros_processes import Process, console_script
+
+    robot = free_robot(tmp_path, "config_b.yaml")
+    exo = console_script("exo_tools", "exo")
+    with TwinProcess(robot=robot) as twin:
+        with Process(exo + ["bringup", "--robot", str(robot), "--twin",
+                            "--per-arm-process"]) as bringup:
+            _both_running(bringup)
+            children = _children(bringup.pid)
+            assert len(children) == 2  # one plain `exo bringup` per arm
+            assert bringup.stop(signal.SIGINT, timeout=90) == 0, bringup.stderr
+        assert not [pid for pid in children if _alive(pid)]  # no orphans
+        assert "Traceback" not in bringup.stderr, bringup.stderr
+        summary = twin.stop(signal.SIGINT)
+    _assert_enabled_then_off(summary, bringup.stderr)
+

@@ -9,10 +9,20 @@ parameters, services and diagnostics. With ``emulate`` the robot's twin
 and a joint plant behind a CAN transport) runs as a process of its own and
 is stopped with the bringup; with ``twin`` a twin already running for the
 same namespace is used; otherwise the parameter file's devices.
+
+A robot file's arms (:mod:`exo_bringup.robot`, ``exo bringup --robot``) run
+either composed side by side in this one process (:class:`RobotGraph`,
+:func:`run_robot`) or as one plain single-arm ``exo bringup`` process per arm
+under a supervisor that stops them all (:func:`run_per_arm`); with ``emulate``
+one twin process emulates every arm (``exo twin --robot``).
 """
 
 from __future__ import annotations
 
+import shutil
+import signal
+import subprocess
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,10 +36,17 @@ from exo_fusion.params import load_config
 
 from .composed import ComposedArm
 from .realtime import apply_realtime
+from .robot import Robot, load_robot, per_arm_commands
 from .twin import TWIN_OVERRIDES, TwinProcess, twin_overrides  # noqa: F401 (re-exported)
 
 #: Longest wait at start-up for the F/T sensors to tare themselves (tare_on_start) [s].
 TARE_WAIT = 10.0
+#: ``exo bringup --robot``'s default: one process per arm (True) or every arm in one
+#: (provisional: to be set from bench/bench_bimanual.py's figures, docs/benchmarks.md).
+PER_ARM_PROCESS = True
+#: [s] from the stop of an arm's process to SIGTERM, and from SIGTERM to SIGKILL: the
+#: torque off and the nodes' end take a few seconds on a loaded machine.
+CHILD_STOP_TIMEOUT = 30.0
 
 
 class ArmGraph:
@@ -143,6 +160,93 @@ class ArmGraph:
         return summary
 
 
+class RobotGraph:
+    """Every arm of a robot file composed side by side in this one process (an
+    :class:`ArmGraph` per arm, each in a context of its own: each loads its own
+    parameter file), with one twin process for all the arms (``emulate``).
+
+    The ``realtime.*`` settings are the process's: the first arm's apply.
+
+    :param robot: a robot file or a loaded one.
+    :param emulate: start ``exo twin --robot`` and point every arm at it.
+    :param twin: use a twin of the robot already running.
+    :raises ValueError: for a refused robot file.
+    :raises FusionError, DriverInitializationError, TwinError: as :class:`ArmGraph`.
+    """
+
+    def __init__(self, robot: Robot | str | Path, *, emulate: bool = True, twin: bool = False,
+                 realtime: bool = True, wait_tared: bool = True) -> None:
+        self.robot = robot if isinstance(robot, Robot) else load_robot(robot)
+        self.twin: TwinProcess | None = None
+        self.arms: dict[str, ArmGraph] = {}
+        try:
+            if emulate:
+                self.twin = TwinProcess(robot=self.robot.path)
+                self.twin.start()
+            for i, arm in enumerate(self.robot):
+                self.arms[arm.namespace] = ArmGraph(
+                    arm.params, namespace=arm.namespace, emulate=False, twin=emulate or twin,
+                    port_base=arm.port_base, realtime=realtime and i == 0, wait_tared=False)
+            if wait_tared:
+                self.wait_until_tared()
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def realtime(self) -> list[str]:
+        """What the realtime settings did (the first arm's), one line each."""
+        return next(iter(self.arms.values())).realtime if self.arms else []
+
+    def wait_until_tared(self, stop: Any = None) -> None:
+        """:meth:`ArmGraph.wait_until_tared` of every arm with ``tare_on_start``."""
+        for graph in self.arms.values():
+            if graph.arm.tare_on_start and not (stop is not None and stop.is_set()):
+                graph.wait_until_tared(stop)
+
+    def apply_wrench(self, namespace: str, sensor: str, wrench: Sequence[float]) -> None:
+        """Set an emulated sensor's wrench [N, N·m] on one arm.
+
+        :raises TwinError: without a twin of this bringup's own.
+        """
+        if self.twin is None:
+            from .twin import TwinError
+
+            raise TwinError("apply_wrench needs the bringup's own twin (emulate=True)")
+        self.twin.set_wrench(sensor, wrench, namespace)
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin every arm's executor in turn (parameters, services, diagnostics: the
+        1 kHz path runs in each arm's CAN threads) for ``seconds``."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            for graph in self.arms.values():
+                if graph.context.ok():
+                    graph.executor.spin_once(timeout_sec=0.005)
+
+    def close(self) -> dict[str, Any] | None:
+        """Stop every arm (torque off first), then the twin.
+
+        :returns: the twin's summary (``{"arms": {...}}``), if it ran one.
+        """
+        for graph in reversed(list(self.arms.values())):
+            graph.close()
+        self.arms.clear()
+        summary = None
+        if self.twin is not None:
+            try:
+                summary = self.twin.stop()
+            finally:
+                self.twin.close()
+                self.twin = None
+        return summary
+
+
+def _against(emulate: bool, twin: bool) -> str:
+    return " against its twin (a process of its own)" if emulate else (
+        " against a running twin" if twin else "")
+
+
 def run(params: str, namespace: str, emulate: bool, seconds: float | None,
         twin: bool = False, port_base: int | None = None) -> int:
     """``exo bringup``: run until SIGINT or SIGTERM (or for ``seconds``); then the
@@ -168,11 +272,9 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
                 graph.wait_until_tared(stop)
                 if stop.is_set():
                     return 0
-            against = " against its twin (a process of its own)" if emulate else (
-                " against a running twin" if twin else "")
             print(f"exo bringup: /{namespace} running "
-                  f"({', '.join(n.get_name() for n in graph.nodes)}){against}; Ctrl-C stops",
-                  flush=True)
+                  f"({', '.join(n.get_name() for n in graph.nodes)}){_against(emulate, twin)}; "
+                  "Ctrl-C stops", flush=True)
             for line in graph.realtime:
                 print(f"exo bringup: {line}", flush=True)
             deadline = None if seconds is None else time.monotonic() + seconds
@@ -184,3 +286,122 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
         finally:
             graph.close()
     return 0
+
+
+def run_robot(robot: str | Path, emulate: bool, seconds: float | None,
+              twin: bool = False) -> int:
+    """``exo bringup --robot FILE --one-process``: every arm composed in this process
+    (:class:`RobotGraph`), as :func:`run` does one arm. Returns 0 (also on a signal).
+
+    :raises ValueError: for a refused robot file.
+    :raises FusionError, DriverError, TwinError: for a refused start-up.
+    """
+    from exo_core.shutdown import StopOnSignals
+
+    with StopOnSignals() as stop:
+        try:
+            graph = RobotGraph(robot, emulate=emulate, twin=twin, wait_tared=False)
+        except KeyboardInterrupt:
+            return 0  # stopped during start-up: RobotGraph has cleaned up
+        stop.arm()  # the executors spin from here on: a signal only sets the flag
+        try:
+            graph.wait_until_tared(stop)
+            if stop.is_set():
+                return 0
+            for ns, arm in graph.arms.items():
+                print(f"exo bringup: /{ns} running "
+                      f"({', '.join(n.get_name() for n in arm.nodes)}){_against(emulate, twin)}"
+                      "; Ctrl-C stops", flush=True)
+            for line in graph.realtime:
+                print(f"exo bringup: {line}", flush=True)
+            deadline = None if seconds is None else time.monotonic() + seconds
+            while not stop.is_set() and all(a.context.ok() for a in graph.arms.values()):
+                left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+                if left <= 0:
+                    break
+                graph.spin_for(left)
+        finally:
+            graph.close()
+    return 0
+
+
+def _stop_children(children: list[subprocess.Popen[bytes]]) -> None:
+    """SIGINT to every child still running (all at once), then SIGTERM, then SIGKILL
+    to those still running after :data:`CHILD_STOP_TIMEOUT` each; all reaped."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        running = [c for c in children if c.poll() is None]
+        if not running:
+            return
+        if sig != signal.SIGINT:
+            print(f"exo bringup: pid {', '.join(str(c.pid) for c in running)} still running: "
+                  f"{signal.Signals(sig).name}", file=sys.stderr, flush=True)
+        for child in running:
+            try:
+                child.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + CHILD_STOP_TIMEOUT
+        for child in running:
+            try:
+                child.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def run_per_arm(robot: str | Path, emulate: bool, seconds: float | None, twin: bool = False,
+                exo: Sequence[str] | None = None) -> int:
+    """``exo bringup --robot FILE --per-arm-process``: one plain single-arm ``exo
+    bringup`` child per arm (:func:`~exo_bringup.robot.per_arm_commands`), with
+    ``emulate`` against one twin process of the robot started here.
+
+    SIGINT or SIGTERM here (or one arm's process ending by itself) stops every
+    child: SIGINT to each (the torque off), then SIGTERM and SIGKILL to a child
+    that does not end; no child outlives this process (``setpriv --pdeathsig``
+    where there is ``setpriv``: even if this one is killed).
+
+    :param exo: how to run ``exo`` (default ``python -m exo_tools.cli``).
+    :returns: 0, or the first non-zero status of an arm's process.
+    :raises ValueError: for a refused robot file.
+    :raises TwinError: when the twin does not start.
+    """
+    from exo_core.shutdown import StopOnSignals
+
+    robot = robot if isinstance(robot, Robot) else load_robot(robot)
+    exo = list(exo) if exo is not None else [sys.executable, "-m", "exo_tools.cli"]
+    # The children die with this process even if it is killed (SIGTERM: a clean stop).
+    prefix = ["setpriv", "--pdeathsig", "TERM"] if shutil.which("setpriv") else []
+    children: list[subprocess.Popen[bytes]] = []
+    codes: list[int] = []
+    twin_process: TwinProcess | None = None
+    with StopOnSignals() as stop:
+        try:
+            if emulate:
+                twin_process = TwinProcess(robot=robot.path)
+                twin_process.start()
+            stop.arm()  # from here a signal only sets the flag: every child gets stopped
+            for cmd in per_arm_commands(robot, exo, twin=emulate or twin, seconds=seconds):
+                if stop.is_set():
+                    break
+                children.append(subprocess.Popen([*prefix, *cmd], stdin=subprocess.DEVNULL))
+            while not stop.is_set():
+                done = [c.returncode for c in children if c.poll() is not None]
+                if len(done) == len(children) or (seconds is None and done) or any(done):
+                    break  # all done, or one arm ended by itself: the others stop too
+                if twin_process is not None and twin_process.returncode is not None:
+                    print("exo bringup: the twin ended", file=sys.stderr, flush=True)
+                    codes.append(1)
+                    break
+                stop.event.wait(0.2)
+        except KeyboardInterrupt:
+            pass  # stopped while the twin started: it is closed below
+        finally:
+            stop.arm()  # a second signal must not cut the children's stop short
+            _stop_children(children)
+            codes += [c.returncode for c in children]
+            if twin_process is not None:
+                try:
+                    if twin_process.returncode is None:
+                        twin_process.stop()
+                finally:
+                    twin_process.close()
+    return next((c for c in codes if c), 0)

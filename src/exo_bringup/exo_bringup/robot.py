@@ -20,7 +20,7 @@ where the host's drivers look against the twin). Any other key is refused.
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -189,4 +189,24 @@ def load_robot(path: str | Path) -> Robot:
     return Robot(path.resolve(), parse_arms(data, path.resolve().parent, str(path)))
 
 
-__all__ = ["ArmSpec", "Robot", "load_robot", "parse_arms"]
+def per_arm_commands(robot: Robot, exo: Sequence[str], *, twin: bool = False,
+                     seconds: float | None = None) -> list[list[str]]:
+    """The command line of each arm's own process: a plain single-arm ``exo bringup``
+    (the design's answer where one process cannot hold both arms at 1 kHz).
+
+    :param exo: how to run the ``exo`` command (``[sys.executable, "-m", "exo_tools.cli"]``).
+    :param twin: against a running twin of the robot (``--twin`` on the arm's port base).
+    :param seconds: each arm stops after this long.
+    """
+    out = []
+    for arm in robot:
+        cmd = [*exo, "bringup", str(arm.params), "--namespace", arm.namespace]
+        if twin:
+            cmd += ["--twin", "--port-base", str(arm.port_base)]
+        if seconds is not None:
+            cmd += ["--seconds", repr(float(seconds))]
+        out.append(cmd)
+    return out
+
+
+__all__ = ["ArmSpec", "Robot", "load_robot", "parse_arms", "per_arm_commands"]

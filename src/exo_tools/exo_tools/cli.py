@@ -11,6 +11,9 @@ Subcommands:
   reason on stderr.
 * ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--seconds S]``:
   one arm's whole graph in one process (with the device emulators).
+  ``exo bringup --robot FILE [--emulate | --twin] [--per-arm-process |
+  --one-process] [--seconds S]``: every arm of a robot file, one process per
+  arm or all in one (:mod:`exo_bringup.bringup`).
 * ``exo sim PARAMS_FILE [--no-compensate] [--seed N] [--bag DIR] [--fast]
   [--segments N] [--fault SENSOR@S[-S]]... [--detach] [--json]``: one trial
   of the paper's task on the simulated arm and operator, through the node
@@ -144,12 +147,39 @@ def _bringup(args: argparse.Namespace) -> int:
         print("exo bringup: --emulate starts a twin, --twin uses a running one: not both",
               file=sys.stderr)
         return EXIT_INVALID
+    refused = _bringup_refused(args)
+    if refused:
+        print(f"exo bringup: {refused}", file=sys.stderr)
+        return EXIT_INVALID
     try:
-        return run(args.params, args.namespace, args.emulate, args.seconds, args.twin,
-                   args.port_base)
-    except (FusionError, DriverError, TwinError) as exc:
+        if args.robot is None:
+            return run(args.params, args.namespace or "right", args.emulate, args.seconds,
+                       args.twin, args.port_base)
+        from exo_bringup.bringup import PER_ARM_PROCESS, run_per_arm, run_robot
+
+        if args.per_arm_process if args.per_arm_process is not None else PER_ARM_PROCESS:
+            # Each arm a plain `exo bringup` of this same interpreter and package.
+            return run_per_arm(args.robot, args.emulate, args.seconds, args.twin,
+                               exo=[sys.executable, "-m", "exo_tools.cli"])
+        return run_robot(args.robot, args.emulate, args.seconds, args.twin)
+    except (FusionError, DriverError, TwinError, ValueError) as exc:
         print("exo bringup: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
+
+
+def _bringup_refused(args: argparse.Namespace) -> str | None:
+    """Why ``exo bringup``'s arguments do not go together (None: they do)."""
+    if args.robot is None:
+        if args.params is None:
+            return "give a parameter file (PARAMS) or a robot file (--robot FILE)"
+        if args.per_arm_process is not None:
+            return "--per-arm-process and --one-process are for a robot file (--robot)"
+        return None
+    if args.params is not None:
+        return "PARAMS and --robot exclude each other (the robot file names each arm's file)"
+    if args.namespace is not None or args.port_base is not None:
+        return "--namespace and --port-base are the robot file's with --robot"
+    return None
 
 
 def _twin(args: argparse.Namespace) -> int:
@@ -470,15 +500,25 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--plot", metavar="PNG",
                       help="draw the contributions along the task's path with R(θ)")
     tune.set_defaults(func=_tune)
-    bringup = sub.add_parser("bringup", help="run one arm's graph in one process")
-    bringup.add_argument("params", help="ROS 2 parameter file")
+    bringup = sub.add_parser("bringup", help="run one arm's graph in one process (or a "
+                                             "robot file's arms)")
+    bringup.add_argument("params", nargs="?", default=None, help="ROS 2 parameter file")
+    bringup.add_argument("--robot", default=None, metavar="FILE",
+                         help="a robot file (config/robot_bimanual.yaml): every arm it lists, "
+                              "instead of PARAMS")
+    arms = bringup.add_mutually_exclusive_group()
+    arms.add_argument("--per-arm-process", dest="per_arm_process", action="store_true",
+                      default=None,
+                      help="with --robot: one exo bringup process per arm (the default)")
+    arms.add_argument("--one-process", dest="per_arm_process", action="store_false",
+                      help="with --robot: every arm composed in this one process")
     bringup.add_argument("--emulate", action="store_true",
                          help="start the robot's twin as a process and run against it")
     bringup.add_argument("--twin", action="store_true",
                          help="run against a twin already running (exo twin) for the namespace")
     bringup.add_argument("--port-base", type=int, default=None,
                          help="the twin's port base (default: the namespace's)")
-    bringup.add_argument("--namespace", default="right", help="arm namespace (default right)")
+    bringup.add_argument("--namespace", default=None, help="arm namespace (default right)")
     bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
     bringup.set_defaults(func=_bringup)
     twin = sub.add_parser("twin", help="the emulated robot of one arm (or of a robot file's "
