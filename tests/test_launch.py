@@ -261,3 +261,17 @@ def test_bimanual_launch_starts_two_arms():
     names = [name for _, _, name, _ in v.table()]
     assert names == [f"/right/{n}" for _, _, n in _ft("lower", "wrist") + CONTROL] + [
         f"/left/{n}" for _, _, n in _ft("upper", "wrist") + CONTROL]
+
+
+def test_bimanual_launch_of_a_robot_file_starts_one_twin_then_both_arms():
+    robot = CONFIG / "robot_bimanual.yaml"
+    v = Visit(LAUNCH_DIR / "bimanual.launch.py", robot=str(robot), emulate="true")
+    (twin,) = v.processes
+    cmd = [v.launch.utilities.perform_substitutions(v.context, part) for part in twin.cmd]
+    assert cmd[1:] == ["-m", "exo_bringup.twin", "--robot", str(robot.resolve())]
+    assert not v.nodes  # the drivers wait for the twin's ready line
+    v.twin_ready()
+    rows = {name: parameters for _, _, name, parameters in v.table()}
+    assert list(rows) == [f"/{ns}/{n}" for ns in ("right", "left")
+                          for _, _, n in _ft("upper", "lower", "wrist") + CONTROL]
+    assert rows["/left/ft_upper"]["port"] == 27200 and rows["/right/ft_upper"]["port"] == 27100

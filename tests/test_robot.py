@@ -263,3 +263,22 @@ def test_exo_bringup_robot_per_arm_process_ctrl_c_ends_every_child(tmp_path):
         summary = twin.stop(signal.SIGINT)
     _assert_enabled_then_off(summary, bringup.stderr)
 
+
+# ------------------------------------------------------------------ bimanual.launch.py robot:=
+
+def test_the_robot_launch_plan_is_each_arm_on_its_ports_and_one_twin():
+    from exo_bringup.launch_plan import check_bimanual_arguments, robot_plan
+
+    plan = robot_plan(ROBOT, emulate=True, composed=True, python="python3")
+    assert plan.robot == str(ROBOT.resolve())
+    assert plan.twin == ("python3", "-m", "exo_bringup.twin", "--robot", str(ROBOT.resolve()))
+    assert [a.namespace for a in plan.arms] == ["right", "left"]
+    for arm, base in zip(plan.arms, (27100, 27200)):
+        assert arm.twin is None and arm.composed and arm.port_base == base  # the robot's twin
+        assert arm.node_overrides["ft_upper"]["port"] == base
+        assert arm.node_overrides["joint_can"]["buses"][0] == f"udp://127.0.0.1:{base + 10}=1,2,3"
+        assert list(arm.overrides_document())[0].startswith(f"/{arm.namespace}/")
+    assert robot_plan(ROBOT).twin is None  # the robot's own devices: no twin
+    check_bimanual_arguments("", "a.yaml", "b.yaml")  # the two-file form
+    with pytest.raises(ValueError, match="robot:= and right_params:=/left_params:= exclude"):
+        check_bimanual_arguments(str(ROBOT), "a.yaml", "")

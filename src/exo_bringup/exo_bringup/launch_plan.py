@@ -13,6 +13,11 @@ the tests and ``ros2 run`` users can read the same plan:
   127.0.0.1 (:func:`~exo_bringup.twin.twin_overrides`, and for separate
   processes :data:`PROCESS_TWIN_OVERRIDES`), and the command of the twin
   itself (``exo twin PARAMS --namespace NS --port-base P``).
+
+``launch/bimanual.launch.py robot:=FILE`` turns a :class:`RobotPlan`
+(:func:`robot_plan`) into launch actions: each arm of the robot file
+(:mod:`exo_bringup.robot`) as above, on its own port base, and with
+``emulate`` one twin for all of them (``exo twin --robot FILE``).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Any
 from exo_core.files import shipped_file
 from exo_core.names import ft_node
 
+from .robot import load_robot
 from .twin import port_base_of, twin_addresses, twin_overrides
 
 #: The separate processes besides the F/T nodes: (package, executable, node name).
@@ -167,7 +173,7 @@ def _values(pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
 
 def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = False,
              composed: bool = False, port_base: int | None = None,
-             python: str | None = None) -> ArmPlan:
+             python: str | None = None, own_twin: bool = True) -> ArmPlan:
     """The processes of one arm from its parameter file (pure, reads the file).
 
     :param params: ROS 2 parameter file; its ``sensors`` decide the F/T nodes.
@@ -176,6 +182,8 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     :param composed: the one ``composed_arm`` process instead of one per node.
     :param port_base: the twin's first port (default: the namespace's).
     :param python: the interpreter that runs ``exo twin`` (default: this one).
+    :param own_twin: with ``emulate``, the arm's own twin process (False: a robot's
+        twin emulates it, :func:`robot_plan`; ``twin`` is None).
     :raises exo_fusion.sensors.FusionError: for a refused parameter file.
     :raises ValueError: for an empty namespace or a bad port base.
     """
@@ -203,7 +211,7 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
             NodeSpec(package, executable, name, overrides[name])
             for package, executable, name in CONTROL_NODES)
     twin = None
-    if emulate:
+    if emulate and own_twin:
         twin = (python or sys.executable, "-m", "exo_bringup.twin", path,
                 "--namespace", ns, "--port-base", str(base))
     return ArmPlan(params=path, namespace=ns, sensors=sensors, emulate=emulate,
@@ -211,5 +219,47 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
                    twin=twin)
 
 
-__all__ = ["ArmPlan", "NodeSpec", "arm_plan", "default_params", "parse_bool",
-           "parse_port_base"]
+@dataclass(frozen=True)
+class RobotPlan:
+    """The processes of every arm of a robot file (:func:`robot_plan`).
+
+    :param robot: the robot file (absolute).
+    :param arms: each arm's plan, in the file's order (their ``twin`` is None).
+    :param twin: the command line of ``exo twin --robot`` (with ``emulate``), else None.
+    """
+
+    robot: str
+    arms: tuple[ArmPlan, ...]
+    twin: tuple[str, ...] | None
+
+
+def robot_plan(robot: str | Path, *, emulate: bool = False, composed: bool = False,
+               python: str | None = None) -> RobotPlan:
+    """The processes of a robot file's arms (pure, reads the files): each arm's
+    :func:`arm_plan` on its namespace and port base; with ``emulate`` one twin
+    process for every arm.
+
+    :raises ValueError: for a refused robot file.
+    :raises exo_fusion.sensors.FusionError: for a refused parameter file.
+    """
+    loaded = load_robot(robot)
+    arms = tuple(arm_plan(a.params, a.namespace, emulate=emulate, composed=composed,
+                          port_base=a.port_base, python=python, own_twin=False)
+                 for a in loaded)
+    twin = ((python or sys.executable, "-m", "exo_bringup.twin", "--robot", str(loaded.path))
+            if emulate else None)
+    return RobotPlan(robot=str(loaded.path), arms=arms, twin=twin)
+
+
+def check_bimanual_arguments(robot: str, right_params: str, left_params: str) -> None:
+    """``bimanual.launch.py``: ``robot:=`` names each arm's parameter file itself.
+
+    :raises ValueError: for ``robot`` with ``right_params`` or ``left_params``.
+    """
+    if robot.strip() and (right_params.strip() or left_params.strip()):
+        raise ValueError("robot:= and right_params:=/left_params:= exclude each other "
+                         "(the robot file names each arm's parameter file)")
+
+
+__all__ = ["ArmPlan", "NodeSpec", "RobotPlan", "arm_plan", "check_bimanual_arguments",
+           "default_params", "parse_bool", "parse_port_base", "robot_plan"]

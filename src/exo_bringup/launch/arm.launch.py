@@ -66,6 +66,17 @@ def _when_ready(actions: list):
     return on_stdout
 
 
+def plan_nodes(plan: ArmPlan) -> list[Node]:
+    """The Node actions of a plan (``bimanual.launch.py`` uses it too)."""
+    overrides_file = None
+    if plan.composed and plan.overrides_document():
+        with tempfile.NamedTemporaryFile('w', prefix='exo_arm_', suffix='.yaml',
+                                         delete=False) as f:
+            overrides_file = f.name
+        plan.write_overrides(overrides_file)
+    return [_node(plan, spec, overrides_file) for spec in plan.nodes]
+
+
 def arm_actions(context: LaunchContext) -> list:
     """The actions of :func:`arm_plan` for this launch's arguments."""
     def arg(name: str) -> str:
@@ -75,13 +86,7 @@ def arm_actions(context: LaunchContext) -> list:
                     emulate=parse_bool(arg('emulate'), 'emulate'),
                     composed=parse_bool(arg('composed'), 'composed'),
                     port_base=parse_port_base(arg('port_base')))
-    overrides_file = None
-    if plan.composed and plan.overrides_document():
-        with tempfile.NamedTemporaryFile('w', prefix='exo_arm_', suffix='.yaml',
-                                         delete=False) as f:
-            overrides_file = f.name
-        plan.write_overrides(overrides_file)
-    nodes = [_node(plan, spec, overrides_file) for spec in plan.nodes]
+    nodes = plan_nodes(plan)
     if plan.twin is None:
         return nodes
     twin = ExecuteProcess(cmd=list(plan.twin), name=f'exo_twin_{plan.namespace}',
