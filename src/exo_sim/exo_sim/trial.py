@@ -115,11 +115,17 @@ class Plant:
 
     Until :attr:`released` the exoskeleton's brakes hold it (the drives are not
     yet enabled): the operator rests at the start posture and the sensors are tared.
+
+    :param path: the operator's intent (default: the single-arm task's of ``seed``).
+    :param stream: which of the seed's sensor streams the boxes draw (0: the single-arm
+        trial's; another arm of the same trial uses another, so its boxes have their own
+        noise and bias).
     """
 
     def __init__(self, models: Models, config: FusionConfig, seed: int, segments: int,
                  faults: Sequence[Fault | DriveFault | ControlFault] = (),
-                 detach: bool = False) -> None:
+                 detach: bool = False, path: JointPath | None = None,
+                 stream: int = 0) -> None:
         arm, exo, human = models.arm, models.exo, models.human
         for f in faults:  # the tare needs every box before the brakes release
             if f.start < TARE_TIME:
@@ -132,7 +138,7 @@ class Plant:
         #: Joints whose drive is out of Operation Enabled: their brake holds them.
         self.braked = np.zeros(N_JOINTS, dtype=bool)
         self.arm, self.exo, self.human = arm, exo, human
-        self.path = models.path(seed, segments)
+        self.path = models.path(seed, segments) if path is None else path
         self.dt = config.sample_period
         self.steps = int(round(self.path.hand.duration / self.dt))
         self.sensors = config.sensors
@@ -145,7 +151,7 @@ class Plant:
         # seed gives each sensor the same noise level, bias and noise in every configuration.
         self.ft = {}
         for i, s in enumerate(SENSORS):
-            rng = np.random.default_rng([seed, 1, i])
+            rng = np.random.default_rng([seed, 1, i] if stream == 0 else [seed, 1, i, stream])
             level, bias = rng.uniform(1.2, 2.2), rng.normal(0.0, 1.0, 6) * np.array(
                 [0.5, 0.5, 1.0, 0.02, 0.02, 0.02])
             if s in self.sensors:
@@ -167,6 +173,7 @@ class Plant:
         self._q_d, self._dq_d = self.path(np.arange(self.steps + 1) * self.dt)
         self.pointer_exo = exo.getFrameId("pointer_tip")
         self.pointer_human = human.getFrameId("pointer_tip")
+        self._hand_joint = human.frames[self.pointer_human].parentJoint
         self.sensor_frames = {s: exo.getFrameId(arm.frame_names[s]) for s in self.sensors}
 
     def measure(self) -> None:
@@ -192,6 +199,22 @@ class Plant:
             else:
                 self._frozen_at.pop(s, None)
             self.readings[s] = reading
+
+    def hand(self) -> tuple[np.ndarray, np.ndarray]:
+        """The operator's pointer tip at step k: position [m] and velocity [m/s], in the
+        arm's base frame (world-aligned; after :meth:`measure`)."""
+        position = self.human_data.oMf[self.pointer_human].translation.copy()
+        velocity = pin.getFrameVelocity(self.human, self.human_data, self.pointer_human,
+                                        pin.LOCAL_WORLD_ALIGNED).linear.copy()
+        return position, velocity
+
+    def add_hand_force(self, force: np.ndarray) -> None:
+        """A force [N] on the operator's pointer tip for this period, in the arm's base
+        axes (after :meth:`measure`, which starts each period's external forces afresh)."""
+        j = self._hand_joint
+        tip = self.human_data.oMf[self.pointer_human].translation
+        about_origin = pin.Force(np.asarray(force, dtype=float), np.cross(tip, force))
+        self._fext[j] = self._fext[j] + self.human_data.oMi[j].actInv(about_origin)
 
     def _active(self, sensor: str, kinds: Sequence[str], t: float) -> bool:
         return any(f.sensor == sensor and f.kind in kinds and f.active(t) for f in self.faults)
@@ -365,16 +388,35 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
         raise ValueError("control faults need the node graph (exo sim without --fast): "
                          "the fast path has no control process to kill")
     p = Plant(models, config, seed, segments, faults, detach)
-    cycle = ControlCycle.build(config, {"fusion": {"fault_compensation": fault_compensation}},
-                               models.arm)
-    drives = SimDrives(cycle.drive, p.dt)
-    metrics = Metrics(p, record)
-    rest = tare_steps(p.dt)
-    zero = np.zeros(7)
-    for k in range(p.steps):
+    arm = ArmRun(p, ControlCycle.build(
+        config, {"fusion": {"fault_compensation": fault_compensation}}, models.arm), record)
+    for _ in range(p.steps):
         p.measure()
+        p.advance(arm.control())
+    return arm.result(config, seed)
+
+
+class ArmRun:
+    """One arm's stack on its plant, a period at a time: the body of :func:`run_trial`'s
+    loop, also the bimanual trial's per arm (:mod:`exo_sim.bimanual`).
+
+    Each period: :meth:`Plant.measure` (and any forces added to it), then
+    :meth:`control`, then :meth:`Plant.advance` with its torque.
+    """
+
+    def __init__(self, plant: Plant, cycle: ControlCycle, record: bool = False) -> None:
+        self.plant, self.cycle = plant, cycle
+        self.drives = SimDrives(cycle.drive, plant.dt)
+        self.metrics = Metrics(plant, record)
+        self.rest = tare_steps(plant.dt)
+        self._zero = np.zeros(7)
+
+    def control(self) -> np.ndarray:
+        """The stack's period on the plant's measurements: returns the torque [N·m] the
+        drives apply in it (the last RPDO's)."""
+        p, cycle, drives = self.plant, self.cycle, self.drives
         readings = p.delivered()
-        if k == rest:  # the brakes release on tared sensors (the cycle holds until then)
+        if p.k == self.rest:  # the brakes release on tared sensors (the cycle holds until then)
             cycle.tare()
             p.released = True
         applied = drives.applied()
@@ -383,7 +425,10 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
         q, dq = drives.feedback(p.encoder_counts())
         drives.command(cycle.step(stamp, q, dq))
         if p.released:
-            metrics.add(p, wrenches, zero if cycle.gamma is None else cycle.gamma,
-                        cycle.sensor_torques, applied)
-        p.advance(applied)
-    return metrics.result(p, config, seed, cycle.fusion.fusion.events)
+            self.metrics.add(p, wrenches, self._zero if cycle.gamma is None else cycle.gamma,
+                             cycle.sensor_torques, applied)
+        return applied
+
+    def result(self, config: FusionConfig, seed: int) -> TrialResult:
+        """The trial's metrics (after its last period)."""
+        return self.metrics.result(self.plant, config, seed, self.cycle.fusion.fusion.events)

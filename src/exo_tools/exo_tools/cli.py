@@ -21,7 +21,9 @@ Subcommands:
 * ``exo experiment [--trials N] [--out DIR] [--noise-model constant|wrench|both]
   [--json]``: the paper's experiment (cases A, B and C compensated,
   uncompensated and rows removed), with a report, figures and
-  ``results.json``; ``both`` compares the constant R with R(θ).
+  ``results.json``; ``both`` compares the constant R with R(θ). With
+  ``--bimanual [--task carry|mirror|both]``: both arms, the sensor set per arm
+  (:mod:`exo_sim.bimanual_experiment`).
 * ``exo sweep [--trials N] [--reading ...] [--q-scale ...] [--strength ...]
   [--stiffness ...] [--noise-model ...] [--out DIR] [--json]``: the Fig. 7 tests over a grid, the
   predicted effect next to the measured one (:mod:`exo_sim.sweep`).
@@ -353,26 +355,33 @@ def _experiment(args: argparse.Namespace) -> int:
         write_outputs,
     )
 
-    if args.trials < 1 or not args.operator_strength > 0:
-        print("exo experiment: --trials must be >= 1 and --operator-strength > 0",
+    if args.trials < 1 or not args.operator_strength > 0 or not 1 <= args.segments <= 16:
+        print("exo experiment: --trials must be >= 1, --operator-strength > 0 and "
+              "--segments 1-16",
               file=sys.stderr)
         return EXIT_INVALID
     from exo_fusion.sensors import FusionError
 
     directory = Path(args.config_dir) if args.config_dir else None
+    if args.bimanual:
+        return _experiment_bimanual(args, directory)
+    if args.task is not None:
+        print("exo experiment: --task is for --bimanual", file=sys.stderr)
+        return EXIT_INVALID
     both = args.noise_model == "both"
     extra: dict[str, Any] = {}
     try:
         results = run_experiment(args.trials, seed=args.seed, workers=args.workers,
                                  progress=None if args.json else progress_bar,
                                  config_dir=directory, operator_strength=args.operator_strength,
-                                 noise_model="constant" if both else args.noise_model)
+                                 noise_model="constant" if both else args.noise_model,
+                                 segments=args.segments)
         if both:  # the same seeds again with R(θ), compared case by case
             wrench = run_experiment(args.trials, seed=args.seed, workers=args.workers,
                                     progress=None if args.json else progress_bar,
                                     config_dir=directory,
                                     operator_strength=args.operator_strength,
-                                    noise_model="wrench")
+                                    noise_model="wrench", segments=args.segments)
             extra = {"noise_models": {"wrench": summary(wrench)},
                      "noise_model_comparison": noise_model_comparison(results, wrench,
                                                                       directory)}
@@ -394,6 +403,50 @@ def _experiment(args: argparse.Namespace) -> int:
             d = data["paired"][key]
             print(f"{key}: compensated - uncompensated {_g3(d['mean_difference'] * 1e3)} mW "
                   f"(d_z {_g3(d['d_z'])}), paired p = {_g3(d['p'])}, Welch p = {_g3(p)}")
+        if args.out:
+            print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def _experiment_bimanual(args: argparse.Namespace, directory: Any) -> int:
+    from pathlib import Path
+
+    from exo_fusion.sensors import FusionError
+    from exo_sim.bimanual import TASKS
+    from exo_sim.bimanual_experiment import run_bimanual_experiment, summary, write_outputs
+    from exo_sim.experiment import progress_bar
+
+    if args.noise_model == "both":
+        print("exo experiment: --bimanual takes --noise-model constant or wrench, not both",
+              file=sys.stderr)
+        return EXIT_INVALID
+    tasks = TASKS if args.task in (None, "both") else (args.task,)
+    try:
+        results = run_bimanual_experiment(args.trials, seed=args.seed, tasks=tasks,
+                                          workers=args.workers,
+                                          progress=None if args.json else progress_bar,
+                                          segments=args.segments, config_dir=directory,
+                                          operator_strength=args.operator_strength,
+                                          noise_model=args.noise_model)
+    except FusionError as exc:
+        print("exo experiment: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+    settings = {"seed": args.seed, "tasks": list(tasks), "segments": args.segments,
+                "operator_strength": args.operator_strength,
+                "noise_model": args.noise_model or "the files'"}
+    if args.out:
+        data = write_outputs(results, Path(args.out), directory, **settings)
+    else:
+        data = summary(results, directory)
+        data["settings"] = settings
+    if args.json:
+        print(json.dumps(data))
+    else:
+        for task, block in data["tasks"].items():
+            for key, d in block["tests"].items():
+                print(f"{task} {key}: compensated - uncompensated "
+                      f"{_g3(d['mean_difference'] * 1e3)} mW (d_z {_g3(d['d_z'])}), "
+                      f"paired p = {_g3(d['p'])}, Welch p = {_g3(d['welch_p'])}")
         if args.out:
             print(f"report: {Path(args.out) / 'report.md'}")
     return 0
@@ -566,6 +619,15 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--noise-model", choices=("constant", "wrench", "both"), default=None,
                      help="every case's noise_model (default: the files'); both: the cases "
                           "under each, the same seeds, compared in the report")
+    exp.add_argument("--bimanual", action="store_true",
+                     help="both arms: the sensor set per arm (A/A, B/B, C/C, A/B), "
+                          "the bimanual tasks")
+    exp.add_argument("--task", choices=("carry", "mirror", "both"), default=None,
+                     help="with --bimanual: carry an object, a mirrored reach, or both "
+                          "(default both)")
+    exp.add_argument("--segments", type=int, default=16,
+                     help="moves of the task per trial (default 16, the paper's; fewer "
+                          "for a quick look)")
     exp.add_argument("--json", action="store_true", help="print one JSON object")
     exp.set_defaults(func=_experiment)
     sweep = sub.add_parser("sweep", help="the Fig. 7 tests over a grid: predicted and measured")

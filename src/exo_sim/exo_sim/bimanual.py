@@ -1,0 +1,235 @@
+"""Both arms, one operator: the bimanual tasks and one trial of them (pure: numpy, pinocchio).
+
+Geometry. The two arms' bases (their shoulder joint centres) sit
+:data:`SHOULDER_SPAN` apart on the world x axis (x points to the operator's
+right), the right one at +span/2. The left URDF is the right one mirrored
+through the sagittal plane (x -> -x, angles anatomical), so both arms' base
+frames have the world's axes and a left posture q puts the left pointer
+where the mirror image of the right pointer at q is.
+
+Tasks (``docs/simulation.md``, with their sources in rehabilitation practice):
+
+* ``carry`` — both hands carry one object between the markers. The object's
+  centre visits the single-arm task's 3 × 3 grid moved to the midline; each
+  hand holds one end, :data:`OBJECT_WIDTH` apart (so the right hand's path is
+  the single-arm task's own, and the left hand's is it moved by the width).
+  In the simulated operator the object is a spring-damper between the two
+  pointer tips (stiffness and damping :data:`OBJECT_STIFFNESS`,
+  :data:`OBJECT_DAMPING`, rest length the width) plus its weight, half on each
+  hand: the hands are coupled, and what one arm's exoskeleton does the other
+  hand feels through the object.
+* ``mirror`` — a mirrored symmetric reach: each hand does the single-arm task
+  in its own half of the workspace, the left's path the exact mirror image of
+  the right's (in phase, on the same metronome). The arms are not coupled;
+  the intents are exact mirror images, so an asymmetry in the metrics comes
+  from the robot side: each box's own noise and bias, and the sensor sets.
+
+One trial (:func:`run_bimanual_trial`) steps both arms' plants and stacks
+(:class:`~exo_sim.trial.ArmRun`: the stack's one cycle per arm) in lock step,
+measuring both before either controls (the object's force needs both hands).
+Metrics: the paper's per arm (eqs. 27-28, path error), a symmetry index per
+metric (:func:`symmetry_index`) and, for ``carry``, the object's mean force.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from exo_bringup.cycle import ControlCycle
+from exo_fusion.params import FusionConfig
+
+from .task import CENTRE_X, JointPath, hand_path, joint_path
+from .trial import ArmRun, Models, Plant, TrialResult
+
+ARMS = ("right", "left")
+TASKS = ("carry", "mirror")
+#: [m] between the two shoulder joint centres (assumption: about a mean adult male's
+#: biacromial breadth, of the order of 0.40 m; docs/reference/human-arm.md).
+SHOULDER_SPAN = 0.40
+#: [m] between the hands on the object: with the object at the midline each hand is at
+#: its single-arm task's centre column (10 cm medial of its shoulder).
+OBJECT_WIDTH = SHOULDER_SPAN + 2 * CENTRE_X
+OBJECT_MASS = 0.5  # [kg] a light box or tray, as in bimanual practice (assumption)
+#: Object spring-damper between the pointer tips: [N/m] and [N·s/m] (assumption: a
+#: gripped rigid object, the order of the wrist cuff's 3 kN/m, softer for two grips).
+OBJECT_STIFFNESS = 1000.0
+OBJECT_DAMPING = 20.0
+GRAVITY = 9.81  # [m/s²]
+#: World position [m] of each arm's base (shoulder joint centre).
+BASES = {"right": np.array([SHOULDER_SPAN / 2, 0.0, 0.0]),
+         "left": np.array([-SHOULDER_SPAN / 2, 0.0, 0.0])}
+MIRROR = np.diag([-1.0, 1.0, 1.0])  # the sagittal plane (x -> -x)
+#: Each arm's sensor stream (:class:`~exo_sim.trial.Plant`'s ``stream``): the right
+#: arm's boxes are the single-arm trial's.
+STREAMS = {"right": 0, "left": 2}
+
+
+class BimanualError(ValueError):
+    """A bimanual trial cannot be set up (unknown task, arms missing)."""
+
+
+def left_waypoints(right: np.ndarray, task: str) -> np.ndarray:
+    """The left hand's waypoints [m] (its base frame) for the right's (the right's base frame).
+
+    :raises BimanualError: for an unknown task.
+    """
+    if task == "carry":  # the object's other end: the same world path, one width to the left
+        world = right + BASES["right"] - np.array([OBJECT_WIDTH, 0.0, 0.0])
+        return world - BASES["left"]
+    if task == "mirror":
+        return right @ MIRROR.T
+    raise BimanualError(f"task must be one of {TASKS}, not {task!r}")
+
+
+class BimanualModels:
+    """Both arms' models (:class:`~exo_sim.trial.Models` per side) and the trials' paths.
+
+    :param operator_strength: see :class:`~exo_sim.trial.Models`.
+    """
+
+    def __init__(self, operator_strength: float = 1.0) -> None:
+        self.arms = {side: Models(side=side, operator_strength=operator_strength)
+                     for side in ARMS}
+        self.operator_strength = operator_strength
+        self._paths: dict[tuple[str, int, int], dict[str, JointPath]] = {}
+
+    def paths(self, task: str, seed: int, segments: int = 16) -> dict[str, JointPath]:
+        """Both hands' intents of trial ``seed``: the right's is the single-arm trial's.
+
+        :raises BimanualError: for an unknown task.
+        :raises exo_sim.task.TaskError: when a hand's target is out of reach.
+        """
+        key = (task, seed, segments)
+        if key not in self._paths:
+            right = self.arms["right"].path(seed, segments)
+            hand = dataclasses.replace(right.hand,
+                                       waypoints=left_waypoints(right.hand.waypoints, task))
+            # The mirrored reach needs no IK: the left URDF is the right's mirror image
+            # with anatomical angles, so the mirrored path has the same joint angles
+            # (test_bimanual checks it against the IK).
+            left = JointPath(hand, right.spline) if task == "mirror" \
+                else joint_path(self.arms["left"].arm, hand)
+            self._paths[key] = {"right": right, "left": left}
+        return self._paths[key]
+
+
+class ObjectCoupling:
+    """The carried object: a spring-damper between the pointer tips, and its weight.
+
+    :param stiffness: [N/m]; :param damping: [N·s/m]; :param width: rest length [m];
+    :param mass: [kg], half of its weight on each hand.
+    """
+
+    def __init__(self, stiffness: float = OBJECT_STIFFNESS, damping: float = OBJECT_DAMPING,
+                 width: float = OBJECT_WIDTH, mass: float = OBJECT_MASS) -> None:
+        self.stiffness, self.damping, self.width, self.mass = stiffness, damping, width, mass
+
+    def forces(self, right: tuple[np.ndarray, np.ndarray], left: tuple[np.ndarray, np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Forces [N] on the right and the left hand (world axes) and the spring's force
+        on the right hand alone, from each hand's (position [m] in its base frame,
+        velocity [m/s]).
+
+        The spring acts along the vector between the hands (its rest vector is the
+        width along x: the object is held level), equal and opposite on the two.
+        """
+        (p_r, v_r), (p_l, v_l) = right, left
+        stretch = (p_r + BASES["right"]) - (p_l + BASES["left"]) \
+            - np.array([self.width, 0.0, 0.0])
+        spring = -self.stiffness * stretch - self.damping * (v_r - v_l)
+        weight = np.array([0.0, 0.0, -self.mass * GRAVITY / 2])
+        return spring + weight, -spring + weight, spring
+
+
+def symmetry_index(right: float, left: float) -> float | None:
+    """Robinson's symmetry index [%]: 100 (x_R − x_L) / ((|x_R| + |x_L|) / 2); 0 is
+    symmetric, ±200 one-sided; None when both are 0 (docs/simulation.md)."""
+    scale = (abs(right) + abs(left)) / 2
+    return None if scale == 0.0 else 100.0 * (right - left) / scale
+
+
+@dataclass
+class BimanualResult:
+    """Metrics of one bimanual trial: each arm's, the symmetry between them, the object's."""
+
+    task: str
+    seed: int
+    arms: dict[str, TrialResult]
+    object_force: float | None  # [N] mean magnitude of the object's spring force (carry)
+    trace: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def symmetry(self) -> dict[str, float | None]:
+        """Symmetry indices [%] right against left: power exchange per sensor both arms
+        have, mean actuation stress over the joints, path error."""
+        r, l = self.arms["right"], self.arms["left"]
+        out = {f"power_{s}": symmetry_index(r.power_exchange[s], l.power_exchange[s])
+               for s in r.power_exchange if s in l.power_exchange}
+        out["actuation_stress"] = symmetry_index(float(np.mean(r.actuation_stress)),
+                                                 float(np.mean(l.actuation_stress)))
+        out["path_error"] = symmetry_index(r.path_error, l.path_error)
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {"task": self.task, "seed": self.seed, "object_force_n": self.object_force,
+                "symmetry": self.symmetry(),
+                "arms": {side: r.summary() for side, r in self.arms.items()}}
+
+
+def run_bimanual_trial(models: BimanualModels, configs: Mapping[str, FusionConfig], seed: int,
+                       task: str = "carry", record: bool = False, segments: int = 16,
+                       coupling: ObjectCoupling | None = None) -> BimanualResult:
+    """Simulate one bimanual trial, each arm with its own config (fast path).
+
+    :param configs: ``right`` and ``left``: each arm's sensors and filter.
+    :param seed: the trial's seed (the right arm's path and boxes are the single-arm
+        trial's of that seed; the left's boxes have their own stream).
+    :param task: ``carry`` or ``mirror``.
+    :param coupling: the carried object (default: :class:`ObjectCoupling`'s; ``carry``
+        only).
+    :raises BimanualError: for an unknown task, a missing arm, or a coupling with
+        ``mirror``.
+    """
+    if task not in TASKS:
+        raise BimanualError(f"task must be one of {TASKS}, not {task!r}")
+    if set(configs) != set(ARMS):
+        raise BimanualError(f"configs must have the arms {ARMS}, not {sorted(configs)}")
+    if task == "mirror" and coupling is not None:
+        raise BimanualError("the mirrored reach has no object to couple the hands")
+    obj = (coupling or ObjectCoupling()) if task == "carry" else None
+    paths = models.paths(task, seed, segments)
+    runs = {}
+    for side in ARMS:
+        m, config = models.arms[side], configs[side]
+        plant = Plant(m, config, seed, segments, path=paths[side], stream=STREAMS[side])
+        runs[side] = ArmRun(plant, ControlCycle.build(config, None, m.arm), record)
+    right, left = runs["right"].plant, runs["left"].plant
+    steps = right.steps
+    if left.steps != steps:  # the same beats: one clock for both hands
+        raise BimanualError(f"the arms' tasks differ in length ({steps} and {left.steps} periods)")
+    k0, k1 = runs["right"].metrics.k0, runs["right"].metrics.k1
+    object_force, spring_trace = 0.0, []
+    for k in range(steps):
+        right.measure()
+        left.measure()
+        if obj is not None:
+            f_r, f_l, spring = obj.forces(right.hand(), left.hand())
+            right.add_hand_force(f_r)
+            left.add_hand_force(f_l)
+            if k0 <= k < k1:
+                object_force += float(np.linalg.norm(spring))
+            if record:
+                spring_trace.append(spring)
+        applied = {side: run.control() for side, run in runs.items()}
+        right.advance(applied["right"])
+        left.advance(applied["left"])
+    result = BimanualResult(task, seed, {side: run.result(configs[side], seed)
+                                         for side, run in runs.items()},
+                            None if obj is None else object_force / (k1 - k0))
+    if record and obj is not None:
+        result.trace["object_spring"] = np.array(spring_trace)  # [N] on the right hand
+    return result
