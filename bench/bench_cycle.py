@@ -430,15 +430,17 @@ def cpu_seconds(pid: int) -> float:
 
 
 class Child:
-    """One control process (this script with ``--child``), its stdout read by a thread."""
+    """One control process (this script with ``--child``, or ``cmd``), its stdout read
+    by a thread: JSON lines into :attr:`lines`, the others into :attr:`text`."""
 
-    def __init__(self, kind: str, port_base: int, logs: Path, profile: bool) -> None:
+    def __init__(self, kind: str, port_base: int, logs: Path, profile: bool,
+                 cmd: Sequence[str] | None = None) -> None:
         self.kind = kind
         self.log = logs / f"{kind}.log"
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind,
-               "--port-base", str(port_base)]
-        if profile:
-            cmd.append("--profile")
+        self.text: list[str] = []
+        if cmd is None:
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind,
+                   "--port-base", str(port_base)] + (["--profile"] if profile else [])
         prefix = ["setpriv", "--pdeathsig", "TERM"] if shutil.which("setpriv") else []
         with open(self.log, "wb") as err:
             self.proc = subprocess.Popen([*prefix, *cmd], stdin=subprocess.PIPE,
@@ -454,6 +456,8 @@ class Child:
             if line.startswith("{"):
                 with contextlib.suppress(json.JSONDecodeError):
                     self.lines.put(json.loads(line))
+            else:
+                self.text.append(line)
         self.lines.put(None)
 
     def tail(self, n: int = 20) -> str:

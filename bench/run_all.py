@@ -8,7 +8,9 @@ simulation's (fast path and lock-step graph, simulated seconds per wall
 second) under ``sim``, the upper sensor unplugged mid-trial under ``faults``,
 faults inside a running trial through the node graph under ``trial_faults``,
 the 1 kHz cycle against ``exo twin`` (a bare floor and the composed stack,
-``--cycle-seconds`` each, 60 s by default) under ``cycle``.
+``--cycle-seconds`` each, 60 s by default) under ``cycle``, two arms at 1 kHz
+against one robot twin (one arm alone, both in one process, one process per
+arm; ``--bimanual-seconds`` each, 60 s by default) under ``bimanual``.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_bimanual  # noqa: E402
 import bench_cycle  # noqa: E402
 import bench_drivers  # noqa: E402
 import bench_faults  # noqa: E402
@@ -36,10 +39,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="measurement window of each graph benchmark and period [s]")
     parser.add_argument("--cycle-seconds", type=float, default=60.0,
                         help="steady-state window of each run of bench_cycle [s]")
+    parser.add_argument("--bimanual-seconds", type=float, default=60.0,
+                        help="steady-state window of each run of bench_bimanual [s]")
     args = parser.parse_args(argv)
     drivers = bench_drivers.run([])
     graph_procs = bench_graph_procs.run(args.graph_seconds)
     cycle = bench_cycle.run(args.cycle_seconds)  # floor, then stack, each against its twin
+    bimanual = bench_bimanual.run(args.bimanual_seconds)  # one arm, one process, per arm
     sim = bench_sim.run()
     faults = bench_faults.run()
     trial_faults = bench_trial_faults.run()
@@ -47,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     figures["drivers"] = drivers
     figures["graph_procs"] = graph_procs
     figures["cycle"] = cycle
+    figures["bimanual"] = bimanual
     figures["sim"] = sim
     figures["faults"] = faults
     figures["trial_faults"] = trial_faults

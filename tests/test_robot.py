@@ -282,3 +282,30 @@ def test_the_robot_launch_plan_is_each_arm_on_its_ports_and_one_twin():
     check_bimanual_arguments("", "a.yaml", "b.yaml")  # the two-file form
     with pytest.raises(ValueError, match="robot:= and right_params:=/left_params:= exclude"):
         check_bimanual_arguments(str(ROBOT), "a.yaml", "")
+
+
+# ------------------------------------------------------------------ bench/bench_bimanual.py
+
+def test_bench_bimanual_per_arm_run_ends_with_one_json_line():
+    """Smoke test (its shape, never a timing): the two-process run, shortest."""
+    import json
+    import math
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    proc = subprocess.run([sys.executable, str(REPO / "bench" / "bench_bimanual.py"),
+                           "--only", "per_arm", "--seconds", "1", "--warmup", "0", "--json"],
+                          capture_output=True, text=True, timeout=240, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (line,) = proc.stdout.strip().splitlines()  # --json: the JSON line only
+    run = json.loads(line)["bimanual"]["per_arm"]
+    assert set(run) == {"bench_right", "bench_left", "seconds"}
+    for ns in ("bench_right", "bench_left"):
+        arm = run[ns]
+        assert set(arm) == {"missed_pct", "latency_ms", "cpu_cores"}
+        # Each arm's process cycled: the twin timed complete cycles of both arms.
+        assert all(isinstance(v, float) and math.isfinite(v) and v > 0
+                   for v in arm["latency_ms"].values()), (ns, arm)
+        assert arm["cpu_cores"] > 0, ns
