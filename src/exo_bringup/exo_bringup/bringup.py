@@ -403,9 +403,14 @@ def run_per_arm(robot: str | Path, emulate: bool, seconds: float | None, twin: b
             _stop_children(children)
             codes += [c.returncode for c in children]
             if twin_process is not None:
+                from .twin import TwinError
+
                 try:
                     if twin_process.returncode is None:
                         twin_process.stop()
+                except TwinError as exc:  # the arms are stopped: report, do not mask
+                    print(f"exo bringup: {' '.join(str(exc).split())}", file=sys.stderr,
+                          flush=True)
                 finally:
                     twin_process.close()
     return next((c for c in codes if c), 0)
