@@ -73,8 +73,8 @@ def write_robot(path: Path) -> dict[str, int]:
     for ns in ARMS:
         bases[ns] = free_port_base(start)
         start = bases[ns] + 100
-    arms = "".join(f"  - {{namespace: {ns}, params: {CONFIG}, port_base: {base}}}\n"
-                   for ns, base in bases.items())
+    arms = "".join(f"  - {{namespace: {ns}, params: {CONFIG}, port_base: {base}, "
+                   f"side: {ns.removeprefix('bench_')}}}\n" for ns, base in bases.items())
     path.write_text("arms:\n" + arms, encoding="utf-8")
     return bases
 

@@ -7,6 +7,8 @@
 #   params     its ROS 2 parameter file, relative to this file's directory: the
 #              sensor set and filter, and on the robot its CAN buses and F/T
 #              sensor addresses (joint_can, ft_<sensor>)
+#   side       optional: right or left, the URDF the arm's fusion loads (over the
+#              file's side parameter; default: the namespace, when it is right or left)
 #   port_base  optional: the twin's first UDP port on 127.0.0.1 (F/T boxes on
 #              base+0..2, CAN buses on base+10..12); default the namespace's
 #              (right 27100, left 27200). Two arms' ports must not overlap.

@@ -40,11 +40,12 @@ def test_params_are_relative_to_the_robot_file_and_port_base_is_optional(tmp_pat
     robot = load_robot(write(tmp_path / "robot.yaml", """\
         arms:
           - {namespace: /right/, params: sub/a.yaml, port_base: 30000}
-          - {namespace: arm_3, params: sub/a.yaml}
+          - {namespace: arm_3, params: sub/a.yaml, side: left}
         """))
     assert robot.path == (tmp_path / "robot.yaml").resolve()
     assert robot.arms[0] == ArmSpec("right", (tmp_path / "sub" / "a.yaml").resolve(), 30000)
     assert robot.arms[1].port_base == twin_addresses("arm_3").ft["upper"][1]
+    assert [a.side for a in robot] == ["right", "left"]  # the namespace's, or the file's
     assert robot.arms[0].ports == [30000, 30001, 30002, 30010, 30011, 30012]
 
 
@@ -79,6 +80,9 @@ A = str(CONFIG / "config_a.yaml")  # an absolute path stays as it is
      "arms\\[1\\]: the twin ports of /left \\(port_base 30010\\) overlap those of /right "
      "\\(port 30010"),
     ("arms: [\n", "not YAML"),
+    (f"arms: [{{namespace: arm_3, params: {A}}}]\n", "side missing: the arm /arm_3 needs side"),
+    (f"arms: [{{namespace: left, params: {A}, side: middle}}]\n",
+     "side must be one of right, left, not 'middle'"),
 ])
 def test_a_bad_robot_file_is_refused_naming_the_problem(tmp_path, text, message):
     path = write(tmp_path / "robot.yaml", text)
@@ -192,10 +196,12 @@ def _alive(pid: int) -> bool:
 
 
 def _both_running(process: Any) -> None:
-    wait_for(lambda: process.stdout.count(" running (") == 2 or not process.running(),
+    wait_for(lambda: process.stdout.count(".urdf (") == 2 or not process.running(),
              timeout=90, what="both arms running", period=0.1)
     assert process.running(), process.stderr
-    assert "/right running" in process.stdout and "/left running" in process.stdout
+    # Each arm's fusion on its own URDF (the per-arm processes got --side).
+    assert "/right running exo_ul8_right.urdf" in process.stdout, process.stdout
+    assert "/left running exo_ul8_left.urdf" in process.stdout, process.stdout
 
 
 def _assert_enabled_then_off(summary: dict, log: str) -> None:
@@ -217,14 +223,17 @@ def test_exo_bringup_robot_one_process_runs_both_arms_to_operation_enabled(tmp_p
                             "--seconds", "2"]) as bringup:
             assert bringup.wait(timeout=120) == 0, bringup.stderr
         summary = twin.stop(signal.SIGINT)
-    assert "/right running" in bringup.stdout and "/left running" in bringup.stdout
+    # Each arm's fusion on its own URDF, though both arms share one parameter file.
+    assert "/right running exo_ul8_right.urdf" in bringup.stdout, bringup.stdout
+    assert "/left running exo_ul8_left.urdf" in bringup.stdout, bringup.stdout
     assert "Traceback" not in bringup.stderr, bringup.stderr
     _assert_enabled_then_off(summary, bringup.stderr)
 
 
 @pytest.mark.parametrize("args, message", [
     (["--robot", str(ROBOT), str(CONFIG / "config_a.yaml")], "PARAMS and --robot exclude"),
-    (["--robot", str(ROBOT), "--namespace", "left"], "--namespace and --port-base are the"),
+    (["--robot", str(ROBOT), "--namespace", "left"], "--namespace, --port-base and --side are"),
+    (["--robot", str(ROBOT), "--side", "left"], "--namespace, --port-base and --side are"),
     ([str(CONFIG / "config_a.yaml"), "--one-process"], "are for a robot file"),
     ([], "give a parameter file"),
 ])
@@ -278,6 +287,7 @@ def test_the_robot_launch_plan_is_each_arm_on_its_ports_and_one_twin():
         assert arm.node_overrides["ft_upper"]["port"] == base
         assert arm.node_overrides["joint_can"]["buses"][0] == f"udp://127.0.0.1:{base + 10}=1,2,3"
         assert list(arm.overrides_document())[0].startswith(f"/{arm.namespace}/")
+        assert arm.node_overrides["fusion"]["side"] == arm.namespace  # each arm its URDF
     assert robot_plan(ROBOT).twin is None  # the robot's own devices: no twin
     check_bimanual_arguments("", "a.yaml", "b.yaml")  # the two-file form
     with pytest.raises(ValueError, match="robot:= and right_params:=/left_params:= exclude"):

@@ -59,6 +59,8 @@ class ArmGraph:
     :param params: ROS 2 parameter file (``config/config_a.yaml``...).
     :param emulate: start the twin as a process and point the drivers at it.
     :param twin: use a twin already running for ``namespace`` (and ``port_base``).
+    :param side: the arm's URDF (``right``, ``left``) for the fusion, over the file's
+        ``side`` (None: the file's).
     :param realtime: apply the ``realtime.*`` parameters to this process.
     :param wait_tared: with ``tare_on_start``, return only once every sensor is tared
         (:meth:`wait_until_tared`; ``exo bringup`` waits itself, with its stop flag).
@@ -71,8 +73,10 @@ class ArmGraph:
     def __init__(self, params: str | Path, *, namespace: str = "right", emulate: bool = True,
                  twin: bool = False, port_base: int | None = None,
                  context: rclpy.Context | None = None, realtime: bool = True,
-                 wait_tared: bool = True) -> None:
+                 wait_tared: bool = True, side: str | None = None) -> None:
         self.config = load_config(params)  # refuse a bad file before anything starts
+        if side is not None and side not in ("right", "left"):
+            raise ValueError(f"side must be right or left, not {side!r}")
         self.namespace = namespace
         self.twin: TwinProcess | None = None
         self.arm: ComposedArm | None = None
@@ -82,7 +86,9 @@ class ArmGraph:
             if emulate:
                 self.twin = TwinProcess(params, namespace, port_base=port_base)
                 self.twin.start()
-            overrides = twin_overrides(namespace, port_base) if emulate or twin else {}
+            overrides = dict(twin_overrides(namespace, port_base)) if emulate or twin else {}
+            if side is not None:  # read-only: given at the node's creation
+                overrides["fusion"] = [*overrides.get("fusion", ()), ("side", side)]
             if not self.context.ok():
                 rclpy.init(context=self.context,
                            args=["--ros-args", "--params-file", str(params)])
@@ -121,6 +127,11 @@ class ArmGraph:
     @property
     def nodes(self) -> list[Node]:
         return self.arm.nodes if self.arm is not None else []
+
+    @property
+    def urdf_name(self) -> str:
+        """The file name of the URDF the arm's fusion loaded (``exo_ul8_left.urdf``)."""
+        return self.arm.fusion.arm.urdf.name
 
     def node(self, name: str) -> Any:
         return next(n for n in self.nodes if n.get_name() == name)
@@ -190,7 +201,8 @@ class RobotGraph:
             for i, arm in enumerate(self.robot):
                 self.arms[arm.namespace] = ArmGraph(
                     arm.params, namespace=arm.namespace, emulate=False, twin=emulate or twin,
-                    port_base=arm.port_base, realtime=realtime and i == 0, wait_tared=False)
+                    port_base=arm.port_base, realtime=realtime and i == 0, wait_tared=False,
+                    side=arm.side)
             if wait_tared:
                 self.wait_until_tared()
         except BaseException:
@@ -252,7 +264,7 @@ def _against(emulate: bool, twin: bool) -> str:
 
 
 def run(params: str, namespace: str, emulate: bool, seconds: float | None,
-        twin: bool = False, port_base: int | None = None) -> int:
+        twin: bool = False, port_base: int | None = None, side: str | None = None) -> int:
     """``exo bringup``: run until SIGINT or SIGTERM (or for ``seconds``); then the
     torque off, the nodes destroyed, the twin stopped. Returns 0 (also on a signal).
 
@@ -267,7 +279,7 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
     with StopOnSignals() as stop:
         try:
             graph = ArmGraph(params, namespace=namespace, emulate=emulate, twin=twin,
-                             port_base=port_base, wait_tared=False)
+                             port_base=port_base, wait_tared=False, side=side)
         except KeyboardInterrupt:
             return 0  # stopped during start-up: ArmGraph has cleaned up
         stop.arm()  # the executor spins from here on: a signal only sets the flag
@@ -276,7 +288,7 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
                 graph.wait_until_tared(stop)
                 if stop.is_set():
                     return 0
-            print(f"exo bringup: /{namespace} running "
+            print(f"exo bringup: /{namespace} running {graph.urdf_name} "
                   f"({', '.join(n.get_name() for n in graph.nodes)}){_against(emulate, twin)}; "
                   "Ctrl-C stops", flush=True)
             for line in graph.realtime:
@@ -313,7 +325,7 @@ def run_robot(robot: str | Path, emulate: bool, seconds: float | None,
             if stop.is_set():
                 return 0
             for ns, arm in graph.arms.items():
-                print(f"exo bringup: /{ns} running "
+                print(f"exo bringup: /{ns} running {arm.urdf_name} "
                       f"({', '.join(n.get_name() for n in arm.nodes)}){_against(emulate, twin)}"
                       "; Ctrl-C stops", flush=True)
             for line in graph.realtime:

@@ -173,7 +173,8 @@ def _values(pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
 
 def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = False,
              composed: bool = False, port_base: int | None = None,
-             python: str | None = None, own_twin: bool = True) -> ArmPlan:
+             python: str | None = None, own_twin: bool = True,
+             side: str | None = None) -> ArmPlan:
     """The processes of one arm from its parameter file (pure, reads the file).
 
     :param params: ROS 2 parameter file; its ``sensors`` decide the F/T nodes.
@@ -184,10 +185,15 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     :param python: the interpreter that runs ``exo twin`` (default: this one).
     :param own_twin: with ``emulate``, the arm's own twin process (False: a robot's
         twin emulates it, :func:`robot_plan`; ``twin`` is None).
+    :param side: the fusion's ``side`` (``right``, ``left``: the URDF) over the file's
+        (None: the file's).
     :raises exo_fusion.sensors.FusionError: for a refused parameter file.
-    :raises ValueError: for an empty namespace or a bad port base.
+    :raises ValueError: for an empty namespace, a bad port base or side.
     """
     from exo_fusion.params import load_config
+
+    if side is not None and side not in ("right", "left"):
+        raise ValueError(f"side must be right or left, not {side!r}")
 
     path = str(Path(params).resolve())
     sensors = tuple(load_config(path).sensors)
@@ -196,6 +202,8 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     overrides: dict[str, dict[str, Any]] = {ft_node(s): {"sensor": s} for s in sensors}
     for _, _, name in CONTROL_NODES:
         overrides[name] = {}
+    if side is not None:
+        overrides["fusion"]["side"] = side
     if emulate:
         for node, pairs in twin_overrides(ns, base).items():
             if node in overrides:  # not the boxes of sensors the file has not
@@ -244,7 +252,8 @@ def robot_plan(robot: str | Path, *, emulate: bool = False, composed: bool = Fal
     """
     loaded = load_robot(robot)
     arms = tuple(arm_plan(a.params, a.namespace, emulate=emulate, composed=composed,
-                          port_base=a.port_base, python=python, own_twin=False)
+                          port_base=a.port_base, python=python, own_twin=False,
+                          side=a.side)
                  for a in loaded)
     twin = ((python or sys.executable, "-m", "exo_bringup.twin", "--robot", str(loaded.path))
             if emulate else None)

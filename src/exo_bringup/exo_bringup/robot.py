@@ -12,9 +12,12 @@ A plain YAML file (not a ROS 2 parameter file) that ``exo twin --robot``,
 
 Per arm: ``namespace`` (a ROS name, no slashes), ``params`` (the arm's ROS 2
 parameter file: its sensors, filter and, on the robot, its buses and sensor
-addresses) and optional ``port_base`` (the twin's first port; its F/T boxes and
-CAN buses are :func:`~exo_bringup.twin.twin_addresses` of it, which is also
-where the host's drivers look against the twin). Any other key is refused.
+addresses), optional ``side`` (``right`` or ``left``: the URDF the fusion loads,
+its ``side`` parameter; default the namespace when it is ``right`` or ``left``,
+so one parameter file serves both arms) and optional ``port_base`` (the twin's
+first port; its F/T boxes and CAN buses are
+:func:`~exo_bringup.twin.twin_addresses` of it, which is also where the host's
+drivers look against the twin). Any other key is refused.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ from .twin import TwinAddresses, port_base_of, twin_addresses, twin_ports
 
 #: The keys of the file and of each arm.
 TOP_KEYS = frozenset({"arms"})
-ARM_KEYS = frozenset({"namespace", "params", "port_base"})
+ARM_KEYS = frozenset({"namespace", "params", "side", "port_base"})
+#: The arms a URDF is shipped for (the fusion's ``side``).
+SIDES = ("right", "left")
 REQUIRED_ARM_KEYS = ("namespace", "params")
 #: A ROS name token: the namespace of each arm's nodes (``/right/fusion``).
 _NAMESPACE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
@@ -42,11 +47,14 @@ class ArmSpec:
     :param namespace: the arm's namespace, without slashes (``right``).
     :param params: its ROS 2 parameter file (absolute).
     :param port_base: the twin's first port (the file's or the namespace's default).
+    :param side: the arm's URDF (``right``, ``left``): the fusion's ``side``, which
+        overrides the parameter file's.
     """
 
     namespace: str
     params: Path
     port_base: int
+    side: str = "right"
 
     @property
     def addresses(self) -> TwinAddresses:
@@ -158,7 +166,14 @@ def parse_arms(data: Any, base_dir: str | Path, source: str = "robot file"
             twin_addresses(name, port_base)  # the range check
         except ValueError as exc:
             raise ValueError(f"{where}: {exc}") from None
-        arm = ArmSpec(name, path, int(port_base))
+        side = entry.get("side", name if name in SIDES else None)
+        if side is None:
+            raise ValueError(f"{where}: side missing: the arm /{name} needs side: right or "
+                             "left (the URDF its fusion loads; only the namespaces right and "
+                             "left give it)")
+        if side not in SIDES:
+            raise ValueError(f"{where}: side must be one of {', '.join(SIDES)}, not {side!r}")
+        arm = ArmSpec(name, path, int(port_base), side)
         for port in arm.ports:
             if port in owner:
                 raise ValueError(f"{where}: the twin ports of /{name} (port_base {port_base}) "
@@ -200,7 +215,8 @@ def per_arm_commands(robot: Robot, exo: Sequence[str], *, twin: bool = False,
     """
     out = []
     for arm in robot:
-        cmd = [*exo, "bringup", str(arm.params), "--namespace", arm.namespace]
+        cmd = [*exo, "bringup", str(arm.params), "--namespace", arm.namespace,
+               "--side", arm.side]
         if twin:
             cmd += ["--twin", "--port-base", str(arm.port_base)]
         if seconds is not None:

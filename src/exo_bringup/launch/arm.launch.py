@@ -85,7 +85,8 @@ def arm_actions(context: LaunchContext) -> list:
     plan = arm_plan(arg('params') or default_params(), arg('namespace'),
                     emulate=parse_bool(arg('emulate'), 'emulate'),
                     composed=parse_bool(arg('composed'), 'composed'),
-                    port_base=parse_port_base(arg('port_base')))
+                    port_base=parse_port_base(arg('port_base')),
+                    side=arg('side').strip() or None)
     nodes = plan_nodes(plan)
     if plan.twin is None:
         return nodes
@@ -106,6 +107,9 @@ def generate_launch_description() -> LaunchDescription:
                               description='ROS 2 parameter file of the arm '
                                           '(default: the installed config_a.yaml)'),
         DeclareLaunchArgument('namespace', default_value='right', description='arm namespace'),
+        DeclareLaunchArgument('side', default_value='',
+                              description="the arm's URDF for the fusion, right or left "
+                                          "(default: the parameter file's side)"),
         DeclareLaunchArgument('emulate', default_value='false',
                               description='start the emulated robot (exo twin) and run '
                                           'against it'),

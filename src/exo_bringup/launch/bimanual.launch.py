@@ -58,6 +58,7 @@ def bimanual_actions(context: LaunchContext) -> list:
             PythonLaunchDescriptionSource(arm),
             launch_arguments={'params': LaunchConfiguration(f'{side}_params'),
                               'namespace': side,
+                              'side': side,  # the arm's own URDF, whatever the file says
                               'port_base': '',  # each arm its namespace's ports
                               'emulate': LaunchConfiguration('emulate'),
                               'composed': LaunchConfiguration('composed')}.items())])

@@ -156,7 +156,7 @@ def _bringup(args: argparse.Namespace) -> int:
     try:
         if args.robot is None:
             return run(args.params, args.namespace or "right", args.emulate, args.seconds,
-                       args.twin, args.port_base)
+                       args.twin, args.port_base, args.side)
         from exo_bringup.bringup import PER_ARM_PROCESS, run_per_arm, run_robot
 
         if args.per_arm_process if args.per_arm_process is not None else PER_ARM_PROCESS:
@@ -179,8 +179,8 @@ def _bringup_refused(args: argparse.Namespace) -> str | None:
         return None
     if args.params is not None:
         return "PARAMS and --robot exclude each other (the robot file names each arm's file)"
-    if args.namespace is not None or args.port_base is not None:
-        return "--namespace and --port-base are the robot file's with --robot"
+    if args.namespace is not None or args.port_base is not None or args.side is not None:
+        return "--namespace, --port-base and --side are the robot file's with --robot"
     return None
 
 
@@ -572,6 +572,8 @@ def build_parser() -> argparse.ArgumentParser:
     bringup.add_argument("--port-base", type=int, default=None,
                          help="the twin's port base (default: the namespace's)")
     bringup.add_argument("--namespace", default=None, help="arm namespace (default right)")
+    bringup.add_argument("--side", choices=("right", "left"), default=None,
+                         help="the arm's URDF for the fusion (default: the file's side)")
     bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
     bringup.set_defaults(func=_bringup)
     twin = sub.add_parser("twin", help="the emulated robot of one arm (or of a robot file's "
