@@ -43,7 +43,9 @@ class ArmKinematics:
     """Forward kinematics and Jacobians of one arm, loaded from its URDF.
 
     :param urdf: path of the URDF; default: the shipped arm of ``side``.
-    :param side: ``"right"`` or ``"left"`` (used when ``urdf`` is not given).
+    :param side: ``"right"`` or ``"left"``: the shipped URDF when ``urdf`` is not
+        given, and :attr:`side`, which arm it is (the left works in the mirrored half
+        of the workspace).
     :raises FusionError: when the model has not 7 revolute joints in a chain
         or lacks one of the sensor frames ``upper_ft``, ``lower_ft``, ``wrist_ft``.
     """
@@ -53,6 +55,7 @@ class ArmKinematics:
             from exo_description import urdf_path
 
             urdf = urdf_path(side)
+        self.side = side
         self.urdf = Path(urdf)
         self.model = pin.buildModelFromUrdf(str(self.urdf))
         self.data = self.model.createData()

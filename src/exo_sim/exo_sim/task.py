@@ -50,10 +50,14 @@ class TaskError(ValueError):
     """The task cannot be built (a target out of reach, bad timing)."""
 
 
-def markers() -> np.ndarray:
-    """Marker positions [m] in the spatial frame, in visiting order, shape (9, 3)."""
-    return np.array([[CENTRE_X + (c - 1) * SPACING, PLANE_Y, TOP_Z - r * SPACING]
+def markers(side: str = "right") -> np.ndarray:
+    """Marker positions [m] in the arm's base frame, in visiting order, shape (9, 3):
+    for the left arm the mirror image (x -> -x; its URDF is the right one mirrored)."""
+    grid = np.array([[CENTRE_X + (c - 1) * SPACING, PLANE_Y, TOP_Z - r * SPACING]
                      for c, r in ORDER])
+    if side == "left":
+        grid[:, 0] = -grid[:, 0]
+    return grid
 
 
 def minimum_jerk(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -160,7 +164,7 @@ class InverseKinematics:
 def centre_posture(arm: ArmKinematics) -> np.ndarray:
     """The posture [rad] at the grid's centre marker (IK from :data:`NOMINAL`): the
     shipped files' rest posture and ``exo tune``'s default posture."""
-    return InverseKinematics(arm).solve(markers()[4], NOMINAL, iterations=500)
+    return InverseKinematics(arm).solve(markers(arm.side)[4], NOMINAL, iterations=500)
 
 
 def marker_postures(arm: ArmKinematics) -> np.ndarray:
@@ -169,7 +173,7 @@ def marker_postures(arm: ArmKinematics) -> np.ndarray:
     ik = InverseKinematics(arm)
     q = NOMINAL.copy()
     out = []
-    for point in markers():
+    for point in markers(arm.side):
         q = ik.solve(point, q, iterations=500)
         out.append(q)
     return np.array(out)
@@ -178,7 +182,11 @@ def marker_postures(arm: ArmKinematics) -> np.ndarray:
 def ideal_postures(arm: ArmKinematics, rate: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
     """(times [s], postures [rad]) of the ideal trial path (no landing or timing noise)
     sampled at ``rate`` [Hz]."""
-    path = joint_path(arm, hand_path(None))
+    hand = hand_path(None)
+    if arm.side == "left":  # the mirrored half of the workspace
+        hand = HandPath(hand.waypoints * [-1.0, 1.0, 1.0], hand.starts, hand.durations,
+                        hand.duration)
+    path = joint_path(arm, hand)
     t = np.arange(0.0, path.hand.duration, 1.0 / rate)
     return t, path(t)[0]
 

@@ -72,7 +72,8 @@ def _tune(args: argparse.Namespace) -> int:
         from exo_fusion.kinematics import ArmKinematics
         from exo_sim.task import centre_posture
 
-        arm = ArmKinematics()
+        side = args.side or str(read_parameter_file(args.params).get("side", "right"))
+        arm = ArmKinematics(side=side)  # R(θ) and the task's posture are the arm's own
         posture = centre_posture(arm) if args.posture is None else np.array(args.posture)
         report = tune_report(config, arm, posture)
         if args.plot:
@@ -547,6 +548,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--uncompensated", choices=("zero_reading", "rows_removed"),
                       help="report the set without re-tuning (compensate: false), in this "
                            "reading (see the uncompensated parameter)")
+    tune.add_argument("--side", choices=("right", "left"), default=None,
+                      help="the arm whose kinematics R(θ) uses (default: the file's side)")
     tune.add_argument("--posture", type=float, nargs=7, metavar="Q",
                       help="7 joint angles [rad] for R(θ) and the contributions there "
                            "(default: the task's centre marker)")
