@@ -287,11 +287,45 @@ def test_the_robot_launch_plan_is_each_arm_on_its_ports_and_one_twin():
         assert arm.node_overrides["ft_upper"]["port"] == base
         assert arm.node_overrides["joint_can"]["buses"][0] == f"udp://127.0.0.1:{base + 10}=1,2,3"
         assert list(arm.overrides_document())[0].startswith(f"/{arm.namespace}/")
-        assert arm.node_overrides["fusion"]["side"] == arm.namespace  # each arm its URDF
-    assert robot_plan(ROBOT).twin is None  # the robot's own devices: no twin
+        # Each arm its URDF: the left's overrides the file's side (right).
+        assert arm.node_overrides["fusion"].get("side", "right") == arm.namespace
     check_bimanual_arguments("", "a.yaml", "b.yaml")  # the two-file form
     with pytest.raises(ValueError, match="robot:= and right_params:=/left_params:= exclude"):
         check_bimanual_arguments(str(ROBOT), "a.yaml", "")
+
+
+def test_arms_sharing_a_device_on_the_robot_are_refused(tmp_path, capsys):
+    """On the robot itself (no twin) two arms on one CAN channel would both be masters
+    of drives 1-7: refused, naming the devices, by every way of starting them. The
+    shipped file (both arms on config_a.yaml, the nodes' default buses and boxes) is for
+    the twin; a file per arm with its own buses and boxes passes."""
+    from exo_bringup.launch_plan import robot_plan
+    from exo_bringup.robot import check_own_devices, shared_devices
+    from exo_tools.cli import main
+
+    shared = shared_devices(load_robot(ROBOT))
+    assert "/left's joint_can and /right's joint_can both open CAN socketcan:can0" in shared
+    assert any("ft_wrist" in s and "F/T box 127.0.0.1:49152" in s for s in shared)
+    with pytest.raises(ValueError, match="without --emulate or --twin.*can0"):
+        robot_plan(ROBOT)
+    assert main(["bringup", "--robot", str(ROBOT)]) == 2
+    assert "both open CAN socketcan:can1" in capsys.readouterr().err
+    text = (CONFIG / "config_a.yaml").read_text()
+    for i, sensor in enumerate(("upper", "lower", "wrist")):
+        text = text.replace(f"    sensor: {sensor}\n",
+                            f"    sensor: {sensor}\n    address: 192.168.1.{20 + i}\n")
+    text += ('/**/joint_can:\n  ros__parameters:\n'
+             '    buses: ["can3=1,2,3", "can4=4,5,6", "can5=7"]\n')
+    (tmp_path / "left.yaml").write_text(text)
+    own = write(tmp_path / "robot.yaml", f"""\
+        arms:
+          - {{namespace: right, params: {CONFIG / "config_a.yaml"}}}
+          - {{namespace: left, params: left.yaml}}
+        """)
+    assert shared_devices(load_robot(own)) == []
+    check_own_devices(load_robot(own))
+    plan = robot_plan(own)
+    assert plan.twin is None and [a.namespace for a in plan.arms] == ["right", "left"]
 
 
 # ------------------------------------------------------------------ bench/bench_bimanual.py

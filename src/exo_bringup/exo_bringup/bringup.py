@@ -36,7 +36,7 @@ from exo_fusion.params import load_config
 
 from .composed import ComposedArm
 from .realtime import apply_realtime
-from .robot import Robot, load_robot, per_arm_commands
+from .robot import Robot, check_own_devices, load_robot, per_arm_commands, side_of
 from .twin import TWIN_OVERRIDES, TwinProcess, twin_overrides  # noqa: F401 (re-exported)
 
 #: Longest wait at start-up for the F/T sensors to tare themselves (tare_on_start) [s].
@@ -60,7 +60,8 @@ class ArmGraph:
     :param emulate: start the twin as a process and point the drivers at it.
     :param twin: use a twin already running for ``namespace`` (and ``port_base``).
     :param side: the arm's URDF (``right``, ``left``) for the fusion, over the file's
-        ``side`` (None: the file's).
+        ``side`` (None: the namespace's when it is ``right`` or ``left``, else the
+        file's; :func:`~exo_bringup.robot.side_of`).
     :param realtime: apply the ``realtime.*`` parameters to this process.
     :param wait_tared: with ``tare_on_start``, return only once every sensor is tared
         (:meth:`wait_until_tared`; ``exo bringup`` waits itself, with its stop flag).
@@ -75,8 +76,7 @@ class ArmGraph:
                  context: rclpy.Context | None = None, realtime: bool = True,
                  wait_tared: bool = True, side: str | None = None) -> None:
         self.config = load_config(params)  # refuse a bad file before anything starts
-        if side is not None and side not in ("right", "left"):
-            raise ValueError(f"side must be right or left, not {side!r}")
+        side = side_of(namespace, side)
         self.namespace = namespace
         self.twin: TwinProcess | None = None
         self.arm: ComposedArm | None = None
@@ -185,15 +185,19 @@ class RobotGraph:
     :param robot: a robot file or a loaded one.
     :param emulate: start ``exo twin --robot`` and point every arm at it.
     :param twin: use a twin of the robot already running.
-    :raises ValueError: for a refused robot file.
+    :raises ValueError: for a refused robot file, or (on the robot itself) arms that
+        share a CAN channel or an F/T box (:func:`~exo_bringup.robot.check_own_devices`).
     :raises FusionError, DriverInitializationError, TwinError: as :class:`ArmGraph`.
     """
 
     def __init__(self, robot: Robot | str | Path, *, emulate: bool = True, twin: bool = False,
                  realtime: bool = True, wait_tared: bool = True) -> None:
         self.robot = robot if isinstance(robot, Robot) else load_robot(robot)
+        if not (emulate or twin):
+            check_own_devices(self.robot)  # two masters on one bus: refused before starting
         self.twin: TwinProcess | None = None
         self.arms: dict[str, ArmGraph] = {}
+        self.realtime: list[str] = []  # what the realtime settings did, one line each
         try:
             if emulate:
                 self.twin = TwinProcess(robot=self.robot.path)
@@ -201,18 +205,16 @@ class RobotGraph:
             for i, arm in enumerate(self.robot):
                 self.arms[arm.namespace] = ArmGraph(
                     arm.params, namespace=arm.namespace, emulate=False, twin=emulate or twin,
-                    port_base=arm.port_base, realtime=realtime and i == 0, wait_tared=False,
+                    port_base=arm.port_base, realtime=False, wait_tared=False,
                     side=arm.side)
+            if realtime and self.arms:  # once every arm's objects exist (gc.freeze, threads)
+                first = next(iter(self.arms.values()))
+                self.realtime = apply_realtime(first.arm.realtime)
             if wait_tared:
                 self.wait_until_tared()
         except BaseException:
             self.close()
             raise
-
-    @property
-    def realtime(self) -> list[str]:
-        """What the realtime settings did (the first arm's), one line each."""
-        return next(iter(self.arms.values())).realtime if self.arms else []
 
     def wait_until_tared(self, stop: Any = None) -> None:
         """:meth:`ArmGraph.wait_until_tared` of every arm with ``tare_on_start``."""
@@ -245,8 +247,12 @@ class RobotGraph:
 
         :returns: the twin's summary (``{"arms": {...}}``), if it ran one.
         """
+        failure: BaseException | None = None
         for graph in reversed(list(self.arms.values())):
-            graph.close()
+            try:  # one arm's failure must not leave the next arm's torque on
+                graph.close()
+            except Exception as exc:  # noqa: BLE001 (re-raised below, after the rest)
+                failure = failure or exc
         self.arms.clear()
         summary = None
         if self.twin is not None:
@@ -255,6 +261,8 @@ class RobotGraph:
             finally:
                 self.twin.close()
                 self.twin = None
+        if failure is not None:
+            raise failure
         return summary
 
 
@@ -372,17 +380,21 @@ def run_per_arm(robot: str | Path, emulate: bool, seconds: float | None, twin: b
 
     SIGINT or SIGTERM here (or one arm's process ending by itself) stops every
     child: SIGINT to each (the torque off), then SIGTERM and SIGKILL to a child
-    that does not end; no child outlives this process (``setpriv --pdeathsig``
-    where there is ``setpriv``: even if this one is killed).
+    that does not end; no arm's process outlives this one (``setpriv --pdeathsig``
+    where there is ``setpriv``: even if this one is killed; the ``emulate`` twin is
+    started without it, as the single-arm bringup's).
 
     :param exo: how to run ``exo`` (default ``python -m exo_tools.cli``).
     :returns: 0, or the first non-zero status of an arm's process.
-    :raises ValueError: for a refused robot file.
+    :raises ValueError: for a refused robot file, or (on the robot itself) arms that share
+        a CAN channel or an F/T box.
     :raises TwinError: when the twin does not start.
     """
     from exo_core.shutdown import StopOnSignals
 
     robot = robot if isinstance(robot, Robot) else load_robot(robot)
+    if not (emulate or twin):
+        check_own_devices(robot)  # two masters on one bus: refused before starting
     exo = list(exo) if exo is not None else [sys.executable, "-m", "exo_tools.cli"]
     # The children die with this process even if it is killed (SIGTERM: a clean stop).
     prefix = ["setpriv", "--pdeathsig", "TERM"] if shutil.which("setpriv") else []

@@ -31,7 +31,7 @@ from typing import Any
 from exo_core.files import shipped_file
 from exo_core.names import ft_node
 
-from .robot import load_robot
+from .robot import check_own_devices, load_robot, side_of
 from .twin import port_base_of, twin_addresses, twin_overrides
 
 #: The separate processes besides the F/T nodes: (package, executable, node name).
@@ -186,14 +186,12 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     :param own_twin: with ``emulate``, the arm's own twin process (False: a robot's
         twin emulates it, :func:`robot_plan`; ``twin`` is None).
     :param side: the fusion's ``side`` (``right``, ``left``: the URDF) over the file's
-        (None: the file's).
+        (None: the namespace's when it is ``right`` or ``left``, else the file's).
     :raises exo_fusion.sensors.FusionError: for a refused parameter file.
     :raises ValueError: for an empty namespace, a bad port base or side.
     """
-    from exo_fusion.params import load_config
+    from exo_fusion.params import load_config, read_parameter_file
 
-    if side is not None and side not in ("right", "left"):
-        raise ValueError(f"side must be right or left, not {side!r}")
 
     path = str(Path(params).resolve())
     sensors = tuple(load_config(path).sensors)
@@ -202,8 +200,9 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     overrides: dict[str, dict[str, Any]] = {ft_node(s): {"sensor": s} for s in sensors}
     for _, _, name in CONTROL_NODES:
         overrides[name] = {}
-    if side is not None:
-        overrides["fusion"]["side"] = side
+    side = side_of(ns, side)
+    if side is not None and side != read_parameter_file(path).get("side", "right"):
+        overrides["fusion"]["side"] = side  # the file's own side needs no override
     if emulate:
         for node, pairs in twin_overrides(ns, base).items():
             if node in overrides:  # not the boxes of sensors the file has not
@@ -247,10 +246,13 @@ def robot_plan(robot: str | Path, *, emulate: bool = False, composed: bool = Fal
     :func:`arm_plan` on its namespace and port base; with ``emulate`` one twin
     process for every arm.
 
-    :raises ValueError: for a refused robot file.
+    :raises ValueError: for a refused robot file, or (without ``emulate``) arms that share
+        a CAN channel or an F/T box.
     :raises exo_fusion.sensors.FusionError: for a refused parameter file.
     """
     loaded = load_robot(robot)
+    if not emulate:
+        check_own_devices(loaded)  # two masters on one bus: refused before starting
     arms = tuple(arm_plan(a.params, a.namespace, emulate=emulate, composed=composed,
                           port_base=a.port_base, python=python, own_twin=False,
                           side=a.side)

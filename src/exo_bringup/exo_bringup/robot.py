@@ -35,6 +35,21 @@ TOP_KEYS = frozenset({"arms"})
 ARM_KEYS = frozenset({"namespace", "params", "side", "port_base"})
 #: The arms a URDF is shipped for (the fusion's ``side``).
 SIDES = ("right", "left")
+
+
+def side_of(namespace: str, side: str | None = None) -> str | None:
+    """The URDF side of an arm: ``side`` if given, else its namespace when that is
+    ``right`` or ``left`` (a left arm never runs the right URDF by default), else None
+    (the parameter file's ``side``).
+
+    :raises ValueError: for a ``side`` that is neither.
+    """
+    if side is not None:
+        if side not in SIDES:
+            raise ValueError(f"side must be one of {', '.join(SIDES)}, not {side!r}")
+        return side
+    name = namespace.strip().strip("/")
+    return name if name in SIDES else None
 REQUIRED_ARM_KEYS = ("namespace", "params")
 #: A ROS name token: the namespace of each arm's nodes (``/right/fusion``).
 _NAMESPACE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
@@ -204,6 +219,67 @@ def load_robot(path: str | Path) -> Robot:
     return Robot(path.resolve(), parse_arms(data, path.resolve().parent, str(path)))
 
 
+def devices(arm: ArmSpec) -> dict[str, str]:
+    """The robot's devices this arm's drivers open (not against a twin): each CAN
+    channel of ``joint_can`` (``can_interface:channel``) and each active sensor's Net F/T
+    box (``address:port``), with the nodes' defaults for what the file does not set;
+    device -> what in the arm opens it.
+
+    :raises exo_fusion.sensors.FusionError: for a parameter file that is refused.
+    """
+    from exo_core.params import table_values
+    from exo_drivers.ft_sensor_params import parameter_table
+    from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
+    from exo_fusion.params import load_config, read_parameter_file
+
+    out: dict[str, str] = {}
+    can = table_values(CAN_PARAMETERS, read_parameter_file(arm.params, "joint_can"))
+    channels = [can["can_channel"]] if can["can_channel"] else \
+        [str(b).split("=", 1)[0].strip() for b in can["buses"]]
+    for channel in channels:
+        out[f"CAN {can['can_interface']}:{channel}"] = "joint_can"
+    for sensor in load_config(arm.params).sensors:
+        node = f"ft_{sensor}"
+        ft = table_values(parameter_table(sensor), read_parameter_file(arm.params, node))
+        out[f"F/T box {ft['address']}:{ft['port']}"] = node
+    return out
+
+
+def shared_devices(robot: Robot) -> list[str]:
+    """Devices of the robot that two of its arms would both open on the robot itself
+    (a CAN channel, an F/T box): one sentence each; empty when every arm has its own.
+    Two arms on one bus would both be masters of drives 1-7 (both send SYNC, NMT,
+    RPDOs), one physical arm commanded twice and the other not at all.
+
+    :raises exo_fusion.sensors.FusionError: for a parameter file that is refused.
+    """
+    owner: dict[str, tuple[str, str]] = {}
+    out = []
+    for arm in robot:
+        for device, user in devices(arm).items():
+            if device in owner:
+                other, other_user = owner[device]
+                out.append(f"/{arm.namespace}'s {user} and /{other}'s {other_user} both open "
+                           f"{device}")
+            else:
+                owner[device] = (arm.namespace, user)
+    return out
+
+
+def check_own_devices(robot: Robot) -> None:
+    """Refuse a robot whose arms share a device on the robot itself (not against a
+    twin, which gives each arm its own ports).
+
+    :raises ValueError: naming the robot file and every shared device.
+    :raises exo_fusion.sensors.FusionError: for a parameter file that is refused.
+    """
+    shared = shared_devices(robot)
+    if shared:
+        raise ValueError(f"robot file {robot.path}: on the robot (without --emulate or "
+                         f"--twin) " + "; ".join(shared) + ": give each arm a parameter "
+                         "file with its own joint_can buses and ft_<sensor> addresses")
+
+
 def per_arm_commands(robot: Robot, exo: Sequence[str], *, twin: bool = False,
                      seconds: float | None = None) -> list[list[str]]:
     """The command line of each arm's own process: a plain single-arm ``exo bringup``
@@ -225,4 +301,5 @@ def per_arm_commands(robot: Robot, exo: Sequence[str], *, twin: bool = False,
     return out
 
 
-__all__ = ["ArmSpec", "Robot", "load_robot", "parse_arms", "per_arm_commands"]
+__all__ = ["ArmSpec", "Robot", "check_own_devices", "devices", "load_robot", "parse_arms",
+           "per_arm_commands", "shared_devices"]

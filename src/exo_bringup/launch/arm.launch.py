@@ -109,7 +109,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('namespace', default_value='right', description='arm namespace'),
         DeclareLaunchArgument('side', default_value='',
                               description="the arm's URDF for the fusion, right or left "
-                                          "(default: the parameter file's side)"),
+                                          "(default: the namespace's when it is right or "
+                                          "left, else the parameter file's side)"),
         DeclareLaunchArgument('emulate', default_value='false',
                               description='start the emulated robot (exo twin) and run '
                                           'against it'),
