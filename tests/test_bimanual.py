@@ -19,7 +19,6 @@ import pytest
 from exo_fusion.kinematics import ArmKinematics
 from exo_sim.bimanual import (
     BASES,
-    MIRROR,
     OBJECT_WIDTH,
     BimanualError,
     BimanualModels,
@@ -29,6 +28,7 @@ from exo_sim.bimanual import (
 )
 from exo_sim.bimanual_experiment import run_bimanual_experiment, write_outputs
 from exo_sim.experiment import case_config
+from exo_sim.task import MIRROR
 from exo_sim.trial import Plant, run_trial
 
 SEGMENTS = 1  # one move per trial: the machinery, not the statistics
@@ -70,6 +70,9 @@ def test_each_hands_joint_path_reaches_its_intended_point(models: BimanualModels
         assert np.allclose(right - left, [OBJECT_WIDTH, 0.0, 0.0], atol=1e-12)
     else:  # mirror images through the midline
         assert np.allclose(left, right @ MIRROR.T, atol=1e-12)
+        # ...and the left arm's own single-arm task of that seed (its mirrored half)
+        own = models.arms["left"].path(3, SEGMENTS)
+        assert np.allclose(own.hand.position(t), paths["left"].hand.position(t), atol=1e-12)
 
 
 def test_object_forces_are_the_springs_gradient_and_opposite() -> None:
@@ -192,3 +195,15 @@ def test_experiment_pairs_by_seed_and_writes_its_report(tmp_path) -> None:
     report = (tmp_path / "report.md").read_text()
     for name in ("bimanual_power_exchange.png", "bimanual_symmetry.png", "bimanual_hands.png"):
         assert f"]({name})" in report and (tmp_path / name).stat().st_size > 1000
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--bimanual", "--noise-model", "both"], "--bimanual takes --noise-model constant or"),
+    (["--task", "carry"], "--task is for --bimanual"),
+    (["--bimanual", "--segments", "0"], "--segments 1-16"),
+])
+def test_exo_experiment_bimanual_refuses_bad_arguments(capsys, args, message) -> None:
+    from exo_tools.cli import main
+
+    assert main(["experiment", *args]) == 2
+    assert message in capsys.readouterr().err

@@ -43,7 +43,7 @@ import numpy as np
 from exo_bringup.cycle import ControlCycle
 from exo_fusion.params import FusionConfig
 
-from .task import CENTRE_X, JointPath, hand_path, joint_path
+from .task import CENTRE_X, HandPath, JointPath, joint_path, mirrored
 from .trial import ArmRun, Models, Plant, TrialResult
 
 ARMS = ("right", "left")
@@ -63,7 +63,6 @@ GRAVITY = 9.81  # [m/s²]
 #: World position [m] of each arm's base (shoulder joint centre).
 BASES = {"right": np.array([SHOULDER_SPAN / 2, 0.0, 0.0]),
          "left": np.array([-SHOULDER_SPAN / 2, 0.0, 0.0])}
-MIRROR = np.diag([-1.0, 1.0, 1.0])  # the sagittal plane (x -> -x)
 #: Each arm's sensor stream (:class:`~exo_sim.trial.Plant`'s ``stream``): the right
 #: arm's boxes are the single-arm trial's.
 STREAMS = {"right": 0, "left": 2}
@@ -73,16 +72,17 @@ class BimanualError(ValueError):
     """A bimanual trial cannot be set up (unknown task, arms missing)."""
 
 
-def left_waypoints(right: np.ndarray, task: str) -> np.ndarray:
-    """The left hand's waypoints [m] (its base frame) for the right's (the right's base frame).
+def left_hand(right: HandPath, task: str) -> HandPath:
+    """The left hand's path (its base frame) for the right's (the right's base frame),
+    on the same beats.
 
     :raises BimanualError: for an unknown task.
     """
     if task == "carry":  # the object's other end: the same world path, one width to the left
-        world = right + BASES["right"] - np.array([OBJECT_WIDTH, 0.0, 0.0])
-        return world - BASES["left"]
+        world = right.waypoints + BASES["right"] - np.array([OBJECT_WIDTH, 0.0, 0.0])
+        return dataclasses.replace(right, waypoints=world - BASES["left"])
     if task == "mirror":
-        return right @ MIRROR.T
+        return mirrored(right)
     raise BimanualError(f"task must be one of {TASKS}, not {task!r}")
 
 
@@ -107,8 +107,7 @@ class BimanualModels:
         key = (task, seed, segments)
         if key not in self._paths:
             right = self.arms["right"].path(seed, segments)
-            hand = dataclasses.replace(right.hand,
-                                       waypoints=left_waypoints(right.hand.waypoints, task))
+            hand = left_hand(right.hand, task)
             # The mirrored reach needs no IK: the left URDF is the right's mirror image
             # with anatomical angles, so the mirrored path has the same joint angles
             # (test_bimanual checks it against the IK).

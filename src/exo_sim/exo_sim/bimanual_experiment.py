@@ -28,7 +28,6 @@ own kinematics).
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -36,13 +35,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from exo_fusion.params import FusionConfig
 from exo_fusion.predict import predict
 
 from .bimanual import ARMS, TASKS, BimanualModels, BimanualResult, run_bimanual_trial
-from .experiment import case_config, paired_difference, worker_context
+from .experiment import case_config, paired_difference, welch_p, worker_context
 
 #: case: (the right arm's single-arm case, the left arm's).
 BIMANUAL_CASES: dict[str, tuple[str, str]] = {
@@ -143,8 +141,7 @@ def _power(rs: Sequence[BimanualResult], side: str, sensor: str) -> list[float]:
 def _compare(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
     """Paired difference a − b and, beside it, Welch's two-sample p."""
     out = paired_difference(a, b)
-    p = float(stats.ttest_ind(a, b, equal_var=False).pvalue) if len(a) >= 2 else math.nan
-    out["welch_p"] = None if math.isnan(p) else p
+    out["welch_p"] = welch_p(a, b)
     return out
 
 
@@ -170,19 +167,29 @@ def tests(by_case: dict[str, list[BimanualResult]]) -> dict[str, dict[str, Any]]
 
 def symmetry_tests(by_case: dict[str, list[BimanualResult]]) -> dict[str, dict[str, Any]]:
     """|SI| of the wrist's power exchange [%], A/B (compensated, uncompensated) against
-    A/A, paired by seed."""
+    A/A, paired by seed (an SI that is not defined, both powers 0, counts as 0:
+    symmetric).
+
+    :raises ValueError: when the cases' seeds differ (they cannot be paired).
+    """
     def wrist(case: str) -> list[float]:
         return [abs(r.symmetry()["power_wrist"] or 0.0) for r in by_case[case]]
 
-    return {f"{case} vs A/A": _compare(wrist(case), wrist("A/A"))
-            for case in ("A/B_compensated", "A/B_uncompensated")
-            if case in by_case and "A/A" in by_case}
+    out = {}
+    for case in ("A/B_compensated", "A/B_uncompensated"):
+        if case not in by_case or "A/A" not in by_case:
+            continue
+        if [r.seed for r in by_case[case]] != [r.seed for r in by_case["A/A"]]:
+            raise ValueError(f"{case} and A/A: the seeds differ, they cannot be paired")
+        out[f"{case} vs A/A"] = _compare(wrist(case), wrist("A/A"))
+    return out
 
 
-def predictions(directory: Path | None = None, cases: Sequence[str] | None = None
-                ) -> dict[str, dict[str, list[float]]]:
+def predictions(directory: Path | None = None, cases: Sequence[str] | None = None,
+                noise_model: str | None = None) -> dict[str, dict[str, list[float]]]:
     """Per case and arm: the felt damping ratio against A per joint (``exo tune``'s
-    prediction at the task's centre posture with the arm's own kinematics)."""
+    prediction at the centre of the arm's own half of the task, with its own
+    kinematics; ``noise_model`` as the run's)."""
     from exo_fusion.kinematics import ArmKinematics
 
     from .task import centre_posture
@@ -190,22 +197,24 @@ def predictions(directory: Path | None = None, cases: Sequence[str] | None = Non
     out: dict[str, dict[str, list[float]]] = {}
     arms = {side: ArmKinematics(side=side) for side in ARMS}
     postures = {side: centre_posture(arm) for side, arm in arms.items()}
-    baseline = case_config("A", directory)
+    baseline = case_config("A", directory, noise_model)
     for case in cases or BIMANUAL_CASES:
-        configs = case_configs(case, directory)
+        configs = case_configs(case, directory, noise_model)
         out[case] = {side: predict(configs[side], baseline=baseline, arm=arms[side],
                                    posture=postures[side])["damping_ratio"]
                      for side in ARMS}
     return out
 
 
-def summary(results: Results, directory: Path | None = None) -> dict[str, Any]:
-    """The JSON of ``exo experiment --bimanual``."""
+def summary(results: Results, directory: Path | None = None,
+            noise_model: str | None = None) -> dict[str, Any]:
+    """The JSON of ``exo experiment --bimanual`` (``noise_model``: the run's, for the
+    predictions)."""
     out: dict[str, Any] = {"trials": min(len(rs) for by_case in results.values()
                                          for rs in by_case.values()),
                            "tasks": {},
                            "predicted_damping_ratio": predictions(
-                               directory, list(next(iter(results.values()))))}
+                               directory, list(next(iter(results.values()))), noise_model)}
     for task, by_case in results.items():
         cases = {}
         for case, rs in by_case.items():
@@ -224,12 +233,12 @@ def summary(results: Results, directory: Path | None = None) -> dict[str, Any]:
 
 
 def write_outputs(results: Results, out: Path, directory: Path | None = None,
-                  **settings: Any) -> dict[str, Any]:
+                  noise_model: str | None = None, **settings: Any) -> dict[str, Any]:
     """``results.json``, the figures (PNG) and ``report.md`` in ``out``."""
     from .bimanual_report import write_report
 
     out.mkdir(parents=True, exist_ok=True)
-    data = summary(results, directory)
+    data = summary(results, directory, noise_model)
     data["settings"] = settings
     (out / "results.json").write_text(json.dumps(data, indent=1))
     write_report(results, data, out)

@@ -137,18 +137,22 @@ def _power(results: dict[str, list[TrialResult]], case: str, sensor: str) -> lis
     return [r.power_exchange[sensor] for r in results[case]]
 
 
+def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
+    """Welch's two-sample t-test's two-sided p (equal means, unknown variances: the
+    paper's test); None with fewer than two values on a side or no variance."""
+    if len(a) < 2 or len(b) < 2:
+        return None
+    p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    return None if math.isnan(p) else p
+
+
 def ttests(results: dict[str, list[TrialResult]],
            against: str = "uncompensated") -> dict[str, float | None]:
     """Welch two-sample t-test p-values (the paper's test), compensated against
     ``against`` (``uncompensated`` or ``rows_removed``) power exchange."""
-    out: dict[str, float | None] = {}
-    for key, (config, sensor) in TTESTS.items():
-        a = _power(results, f"{config}_compensated", sensor)
-        b = _power(results, f"{config}_{against}", sensor)
-        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue) \
-            if len(a) >= 2 and len(b) >= 2 else math.nan
-        out[key] = None if math.isnan(p) else p
-    return out
+    return {key: welch_p(_power(results, f"{config}_compensated", sensor),
+                         _power(results, f"{config}_{against}", sensor))
+            for key, (config, sensor) in TTESTS.items()}
 
 
 def paired_difference(a: Sequence[float], b: Sequence[float],

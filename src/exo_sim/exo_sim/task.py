@@ -42,6 +42,9 @@ REST_TIME = 1.5  # [s] at the first marker before the first beat (tare, settle) 
 #: Nominal posture [rad] the null space pulls toward: shoulder flexed and
 #: slightly abducted, elbow bent, forearm and wrist neutral. It fixes the swivel.
 NOMINAL = np.array([0.35, 1.0, 0.3, 0.9, 0.0, -0.1, 0.0])
+#: The sagittal plane's reflection (x -> -x): the left arm's half of the workspace (its
+#: URDF is the right one mirrored, with anatomical angles).
+MIRROR = np.diag([-1.0, 1.0, 1.0])
 #: Serpentine through the 3 × 3 grid: (column, row) from top left.
 ORDER = ((0, 0), (1, 0), (2, 0), (2, 1), (1, 1), (0, 1), (0, 2), (1, 2), (2, 2))
 
@@ -55,9 +58,7 @@ def markers(side: str = "right") -> np.ndarray:
     for the left arm the mirror image (x -> -x; its URDF is the right one mirrored)."""
     grid = np.array([[CENTRE_X + (c - 1) * SPACING, PLANE_Y, TOP_Z - r * SPACING]
                      for c, r in ORDER])
-    if side == "left":
-        grid[:, 0] = -grid[:, 0]
-    return grid
+    return grid @ MIRROR if side == "left" else grid
 
 
 def minimum_jerk(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -86,6 +87,11 @@ class HandPath:
             out[moving] = self.waypoints[i] + np.outer(s[moving],
                                                        self.waypoints[i + 1] - self.waypoints[i])
         return out
+
+
+def mirrored(hand: HandPath) -> HandPath:
+    """The same path in the other half of the workspace (:data:`MIRROR`), same timing."""
+    return HandPath(hand.waypoints @ MIRROR, hand.starts, hand.durations, hand.duration)
 
 
 def hand_path(rng: np.random.Generator | None = None, landing_sd: float = 0.005,
@@ -183,10 +189,7 @@ def ideal_postures(arm: ArmKinematics, rate: float = 10.0) -> tuple[np.ndarray, 
     """(times [s], postures [rad]) of the ideal trial path (no landing or timing noise)
     sampled at ``rate`` [Hz]."""
     hand = hand_path(None)
-    if arm.side == "left":  # the mirrored half of the workspace
-        hand = HandPath(hand.waypoints * [-1.0, 1.0, 1.0], hand.starts, hand.durations,
-                        hand.duration)
-    path = joint_path(arm, hand)
+    path = joint_path(arm, mirrored(hand) if arm.side == "left" else hand)
     t = np.arange(0.0, path.hand.duration, 1.0 / rate)
     return t, path(t)[0]
 

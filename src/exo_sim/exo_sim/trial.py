@@ -45,7 +45,7 @@ from exo_fusion.params import FusionConfig
 
 from . import plant
 from .faults import NO_SAMPLE, ControlFault, DriveFault, Fault
-from .task import JointPath, hand_path, joint_path
+from .task import JointPath, hand_path, joint_path, mirrored
 
 TARE_TIME = 0.5  # [s] at rest, controller holding, before the admittance starts
 
@@ -97,11 +97,13 @@ class Models:
         self._paths: dict[tuple[int, int], JointPath] = {}
 
     def path(self, seed: int, segments: int = 16) -> JointPath:
-        """The operator's intent of trial ``seed`` (the same in every configuration)."""
+        """The operator's intent of trial ``seed`` (the same in every configuration; a
+        left arm's in its own, mirrored, half of the workspace)."""
         key = (seed, segments)
         if key not in self._paths:
-            self._paths[key] = joint_path(self.arm, hand_path(np.random.default_rng(seed),
-                                                              segments=segments))
+            hand = hand_path(np.random.default_rng(seed), segments=segments)
+            self._paths[key] = joint_path(self.arm,
+                                          mirrored(hand) if self.arm.side == "left" else hand)
         return self._paths[key]
 
 

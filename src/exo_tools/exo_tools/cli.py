@@ -429,16 +429,16 @@ def _experiment_bimanual(args: argparse.Namespace, directory: Any) -> int:
                                           segments=args.segments, config_dir=directory,
                                           operator_strength=args.operator_strength,
                                           noise_model=args.noise_model)
-    except FusionError as exc:
+    except (FusionError, ValueError) as exc:  # a refused file, task or target
         print("exo experiment: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
     settings = {"seed": args.seed, "tasks": list(tasks), "segments": args.segments,
                 "operator_strength": args.operator_strength,
                 "noise_model": args.noise_model or "the files'"}
     if args.out:
-        data = write_outputs(results, Path(args.out), directory, **settings)
+        data = write_outputs(results, Path(args.out), directory, args.noise_model, **settings)
     else:
-        data = summary(results, directory)
+        data = summary(results, directory, args.noise_model)
         data["settings"] = settings
     if args.json:
         print(json.dumps(data))
@@ -576,7 +576,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="the twin's port base (default: the namespace's)")
     bringup.add_argument("--namespace", default=None, help="arm namespace (default right)")
     bringup.add_argument("--side", choices=("right", "left"), default=None,
-                         help="the arm's URDF for the fusion (default: the file's side)")
+                         help="the arm's URDF for the fusion (default: the namespace's when "
+                              "it is right or left, else the file's side)")
     bringup.add_argument("--seconds", type=float, default=None, help="stop after this long")
     bringup.set_defaults(func=_bringup)
     twin = sub.add_parser("twin", help="the emulated robot of one arm (or of a robot file's "
