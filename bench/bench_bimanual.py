@@ -51,6 +51,7 @@ from bench_cycle import (  # noqa: E402 (the 1 kHz benchmark's helpers, one copy
     READY_TIMEOUT,
     WARMUP,
     Child,
+    _unwinding,
     cpu_seconds,
     free_port_base,
     sleep_watching,
@@ -240,10 +241,6 @@ def run(seconds: float = 60.0, only: str | None = None, warmup: float = WARMUP,
             results[kind] = measure(kind, seconds, warmup, Path(tmp), log)
     log(table(results))
     return {kind: r["figures"] for kind, r in results.items()}
-
-
-def _unwinding(signum: int, frame: Any) -> None:
-    raise SystemExit(128 + signum)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -53,6 +53,16 @@ PER_ARM_PROCESS = True
 CHILD_STOP_TIMEOUT = 30.0
 
 
+def _stop_twin(twin: TwinProcess | None) -> dict[str, Any] | None:
+    """Stop and close a bringup's own twin (None: it has none); the twin's summary."""
+    if twin is None:
+        return None
+    try:
+        return twin.stop()
+    finally:
+        twin.close()
+
+
 class ArmGraph:
     """The composed nodes of one arm (and its twin); :meth:`spin_for` runs the executor.
 
@@ -165,13 +175,8 @@ class ArmGraph:
             self.arm.close()
             self.arm = None
         rclpy.try_shutdown(context=self.context)
-        summary = None
-        if self.twin is not None:
-            try:
-                summary = self.twin.stop()
-            finally:
-                self.twin.close()
-                self.twin = None
+        twin, self.twin = self.twin, None
+        summary = _stop_twin(twin)
         return summary
 
 
@@ -254,13 +259,8 @@ class RobotGraph:
             except Exception as exc:  # noqa: BLE001 (re-raised below, after the rest)
                 failure = failure or exc
         self.arms.clear()
-        summary = None
-        if self.twin is not None:
-            try:
-                summary = self.twin.stop()
-            finally:
-                self.twin.close()
-                self.twin = None
+        twin, self.twin = self.twin, None
+        summary = _stop_twin(twin)
         if failure is not None:
             raise failure
         return summary
