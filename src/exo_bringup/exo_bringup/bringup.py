@@ -42,11 +42,12 @@ from .twin import TWIN_OVERRIDES, TwinProcess, twin_overrides  # noqa: F401 (re-
 #: Longest wait at start-up for the F/T sensors to tare themselves (tare_on_start) [s].
 TARE_WAIT = 10.0
 #: ``exo bringup --robot``'s default: one process per arm (True) or every arm in one.
-#: bench/bench_bimanual.py (docs/benchmarks.md, "Two arms at 1 kHz"): on the shared
-#: 2-core machine one process does not hold two arms at 1 kHz (81-83 % of cycles
-#: missed in a short run; one arm alone 70-80 % under the same load), and one process
-#: per arm did no worse (78-81 %), so the design's answer is the default: each arm's
-#: cycle in an interpreter (and GIL) of its own, which more cores can run in parallel.
+#: bench/bench_bimanual.py (docs/benchmarks.md, "Two arms at 1 kHz"), 60 s runs on 2
+#: cores against one twin of both arms: one process per arm missed 50-51 % of the
+#: cycles (175 complete cycles/s per arm), one process for both 74 % (126/s): its two
+#: cycles share one GIL (0.88 cores for the process). Neither holds 1 kHz here (one
+#: arm alone misses 49 % against a two-arm twin), but only one process per arm can use
+#: more cores.
 PER_ARM_PROCESS = True
 #: [s] from the stop of an arm's process to SIGTERM, and from SIGTERM to SIGKILL: the
 #: torque off and the nodes' end take a few seconds on a loaded machine.
