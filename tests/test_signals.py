@@ -124,6 +124,10 @@ def test_the_separate_nodes_of_an_arm(sig, tmp_path):
     ns = f"sep_{_tag(sig)}"
     base = free_port_base()
     plan = arm_plan(PARAMS, ns, emulate=True, port_base=base)
+    # Seven Python processes start at once: as in the composed test below, joint_can's
+    # heartbeat once stalled past the drives' 0.5 s during the start (CI: the drives
+    # never got enabled, "master heartbeat resumed"). This test is about signals.
+    plan.node_overrides["joint_can"]["consumer_heartbeat_time"] = 2.0
     overrides = plan.write_overrides(tmp_path / "overrides.yaml")
     with contextlib.ExitStack() as stack:
         twin = stack.enter_context(TwinProcess(PARAMS, ns, port_base=base))
