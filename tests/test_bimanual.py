@@ -130,14 +130,27 @@ def test_symmetry_index() -> None:
     assert symmetry_index(0.0, 0.0) is None
 
 
-def test_mirror_trial_runs_the_single_arm_cycle_on_each_arm(models: BimanualModels) -> None:
+@pytest.fixture(scope="module")
+def mixed_mirror() -> dict:
+    """The mixed case on the mirrored reach, 2 trials of one move (seeds 5, 6), with A/A:
+    the experiment's machinery, and its trials for the tests below."""
+    return run_bimanual_experiment(2, seed=5, tasks=["mirror"], segments=SEGMENTS,
+                                   cases=["A/A", "A/B_compensated", "A/B_uncompensated"],
+                                   workers=2)
+
+
+@pytest.fixture(scope="module")
+def single(models: BimanualModels):
+    """The single-arm trial of seed 5 (configuration A, one move)."""
+    return run_trial(models.arms["right"], case_config("A"), 5, segments=SEGMENTS)
+
+
+def test_mirror_trial_runs_the_single_arm_cycle_on_each_arm(mixed_mirror, single) -> None:
     """The right arm of the uncoupled mirrored reach is the single-arm trial of the same
     seed, to the last bit (one cycle, no second copy of it), and the left arm runs its
     own config: B's sensors only."""
-    a, b = case_config("A"), case_config("B_compensated")
-    result = run_bimanual_trial(models, {"right": a, "left": b}, 4, "mirror",
-                                segments=SEGMENTS)
-    single = run_trial(models.arms["right"], a, 4, segments=SEGMENTS)
+    result = mixed_mirror["mirror"]["A/B_compensated"][0]
+    assert result.seed == 5
     right, left = result.arms["right"], result.arms["left"]
     assert right.power_exchange == single.power_exchange
     assert right.actuation_stress == single.actuation_stress
@@ -147,11 +160,10 @@ def test_mirror_trial_runs_the_single_arm_cycle_on_each_arm(models: BimanualMode
     assert math.isfinite(result.symmetry()["power_wrist"])
 
 
-def test_carry_couples_the_hands_through_the_object(models: BimanualModels) -> None:
+def test_carry_couples_the_hands_through_the_object(models: BimanualModels, single) -> None:
     a = case_config("A")
-    carry = run_bimanual_trial(models, {"right": a, "left": a}, 4, "carry", segments=SEGMENTS,
+    carry = run_bimanual_trial(models, {"right": a, "left": a}, 5, "carry", segments=SEGMENTS,
                                record=True)
-    single = run_trial(models.arms["right"], a, 4, segments=SEGMENTS)
     # The right hand's intent is the single-arm trial's; the object changes what it feels.
     assert carry.arms["right"].power_exchange != single.power_exchange
     spring = carry.trace["object_spring"]
@@ -175,14 +187,11 @@ def test_bad_trials_are_refused(models: BimanualModels) -> None:
         run_bimanual_experiment(1, cases=["A/Z"])
 
 
-def test_experiment_pairs_by_seed_and_writes_its_report(tmp_path) -> None:
+def test_experiment_pairs_by_seed_and_writes_its_report(tmp_path, mixed_mirror) -> None:
     """The mixed case on the mirrored reach, 2 trials: the full right arm does not notice
     the left arm's compensation (nothing couples them: a difference of exactly 0), and
     the left arm's does."""
-    cases = ["A/A", "A/B_compensated", "A/B_uncompensated"]
-    results = run_bimanual_experiment(2, seed=5, tasks=["mirror"], segments=SEGMENTS,
-                                      cases=cases, workers=2)
-    data = write_outputs(results, tmp_path, seed=5)
+    data = write_outputs(mixed_mirror, tmp_path, seed=5)
     block = data["tasks"]["mirror"]
     neighbour = block["tests"]["A/B neighbour right wrist"]
     assert neighbour["mean_difference"] == 0.0

@@ -91,14 +91,17 @@ def test_tune_missing_file_exits_2():
     assert result.returncode == 2 and "cannot read parameter file" in result.stderr
 
 
-def test_tune_left_arm_mirrors_the_right():
+def test_tune_left_arm_mirrors_the_right(capsys):
     """--side left: the left URDF at the centre of its own (mirrored) half of the task.
     The left URDF is the right's mirror image with anatomical angles, so the posture is
     the same angles and R(θ) the same matrix: a check of both URDFs against each other."""
-    right = json.loads(run("tune", str(CONFIG / "config_b.yaml"), "--json").stdout)["posture"]
-    done = run("tune", str(CONFIG / "config_b.yaml"), "--json", "--side", "left")
-    assert done.returncode == 0, done.stderr
-    left = json.loads(done.stdout)["posture"]
+    from exo_tools.cli import main
+
+    def tune(*args: str) -> dict:
+        assert main(["tune", str(CONFIG / "config_b.yaml"), "--json", *args]) == 0
+        return json.loads(capsys.readouterr().out)["posture"]
+
+    right, left = tune(), tune("--side", "left")
     np.testing.assert_allclose(left["angles"], right["angles"], atol=1e-9)
     np.testing.assert_allclose(left["measurement_noise"], right["measurement_noise"],
                                rtol=1e-9, atol=1e-15)

@@ -226,10 +226,19 @@ def test_exo_sim_cli_prints_the_metrics_as_json():
     assert bad.returncode == 2 and "missing.yaml" in bad.stderr
 
 
-def test_experiment_writes_report_figures_and_results(tmp_path):
-    from exo_sim.experiment import CASES, run_experiment, write_outputs
+@pytest.fixture(scope="module")
+def two_trials() -> dict:
+    """Every case, 2 trials of one move, the files' (constant) R: the report's test and
+    the noise models' constant side (one run for both: the suite's time budget)."""
+    from exo_sim.experiment import run_experiment
 
-    results = run_experiment(trials=2, segments=1, workers=1)
+    return run_experiment(trials=2, segments=1, workers=2)
+
+
+def test_experiment_writes_report_figures_and_results(tmp_path, two_trials):
+    from exo_sim.experiment import CASES, write_outputs
+
+    results = two_trials
     data = write_outputs(results, tmp_path)
     assert data["trials"] == 2 and set(data["cases"]) == set(CASES)
     tests = {"B/lower", "B/wrist", "C/upper", "C/wrist"}
@@ -288,19 +297,22 @@ def test_paired_statistics_are_scipys_one_sample_test_of_the_differences():
         paired_difference([1.0, 2.0], [1.0])
 
 
-def test_experiment_compares_the_noise_models_on_the_same_seeds(tmp_path):
+def test_experiment_compares_the_noise_models_on_the_same_seeds(tmp_path, two_trials):
     """--noise-model both's parts: the cases under R(θ) (the fusion's Γ̂ differs from
     the constant R's), compared per case and sensor, paired by seed, with predictions."""
     from exo_sim.experiment import (
+        CASES,
         NOISE_CASES,
+        case_config,
         noise_model_comparison,
         run_experiment,
         summary,
         write_outputs,
     )
 
-    constant = run_experiment(trials=2, segments=1, workers=1, noise_model="constant")
-    wrench = run_experiment(trials=2, segments=1, workers=1, noise_model="wrench")
+    constant = two_trials  # the files' noise model is the constant R:
+    assert {case_config(case).noise_model for case in CASES} == {"constant"}
+    wrench = run_experiment(trials=2, segments=1, workers=2, noise_model="wrench")
     comparison = noise_model_comparison(constant, wrench)
     assert set(comparison) == set(NOISE_CASES)
     a = comparison["A"]

@@ -110,7 +110,7 @@ class BimanualModels:
             hand = left_hand(right.hand, task)
             # The mirrored reach needs no IK: the left URDF is the right's mirror image
             # with anatomical angles, so the mirrored path has the same joint angles
-            # (test_bimanual checks it against the IK).
+            # (test_bimanual checks it with the left arm's forward kinematics).
             left = JointPath(hand, right.spline) if task == "mirror" \
                 else joint_path(self.arms["left"].arm, hand)
             self._paths[key] = {"right": right, "left": left}
