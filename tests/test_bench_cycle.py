@@ -17,7 +17,7 @@ KEYS = {"missed_pct", "latency_ms", "cpu_cores", "seconds"}
 
 def test_bench_cycle_runs_both_and_ends_with_one_json_line():
     proc = subprocess.run([sys.executable, str(REPO / "bench" / "bench_cycle.py"),
-                           "--seconds", "2", "--warmup", "1", "--json"],
+                           "--seconds", "1", "--warmup", "0", "--json"],  # shape only
                           capture_output=True, text=True, timeout=240, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
     lines = proc.stdout.strip().splitlines()

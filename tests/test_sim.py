@@ -216,7 +216,7 @@ def test_exo_sim_cli_prints_the_metrics_as_json():
     exo = REPO / ".venv" / "bin" / "exo"
     cmd = [str(exo)] if exo.exists() else [sys.executable, "-m", "exo_tools.cli"]
     out = subprocess.run(cmd + ["sim", str(CONFIG / "config_a.yaml"), "--seed", "2", "--json",
-                                "--fast"],
+                                "--fast", "--segments", "1"],  # the output's shape
                          capture_output=True, text=True, timeout=240, check=True)
     data = json.loads(out.stdout)
     assert set(data["power_exchange"]) == {"upper", "lower", "wrist"}
