@@ -111,7 +111,8 @@ class Watch:
         safe state, reported), ``fusion/joint_torques`` and ``admittance/reference``
         only need their publisher matched."""
         return all(self.never.get(n) == () or (
-            n in DOWNSTREAM and self.fusion_stopped and self.never.get("fusion") == ()
+            n in DOWNSTREAM and n in self.never  # a node not heard yet is not connected
+            and self.fusion_stopped and self.never.get("fusion") == ()
             and set(self.never[n]) <= set(DOWNSTREAM.values()) and self.matched(n))
             for n in nodes)
 

@@ -3,13 +3,13 @@
 Subcommands:
 
 * ``exo tune PARAMS_FILE [--json] [--uncompensated READING] [--posture Q1 ... Q7]
-  [--plot PNG]``: what the fusion filter does with the file's sensor set
+  [--side right|left] [--plot PNG]``: what the fusion filter does with the file's sensor set
   (feasibility, covariances, gains, contributions, ``dynamics_error``) and the
   state-dependent R(θ) at a posture (default the task's centre) with the
   contributions there; ``--plot`` draws the contributions along the task's
   path. An infeasible set or a bad file exits with status 2 and a one-line
   reason on stderr.
-* ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--seconds S]``:
+* ``exo bringup PARAMS_FILE [--emulate] [--namespace NS] [--side S] [--seconds S]``:
   one arm's whole graph in one process (with the device emulators).
   ``exo bringup --robot FILE [--emulate | --twin] [--per-arm-process |
   --one-process] [--seconds S]``: every arm of a robot file, one process per
