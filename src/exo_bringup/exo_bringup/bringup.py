@@ -24,7 +24,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -272,6 +272,26 @@ def _against(emulate: bool, twin: bool) -> str:
         " against a running twin" if twin else "")
 
 
+def _serve(arms: Mapping[str, ArmGraph], realtime: Sequence[str],
+           spin_for: Callable[[float], None], ok: Callable[[], bool], stop: Any,
+           seconds: float | None, against: str) -> None:
+    """What ``exo bringup`` does once the arms run (one arm or a robot's in this
+    process): a running line per arm (its URDF, its nodes), the realtime settings' lines,
+    then spin until ``stop``, the end of a context (``ok``) or ``seconds``."""
+    for ns, arm in arms.items():
+        print(f"exo bringup: /{ns.strip('/')} running {arm.urdf_name} "
+              f"({', '.join(n.get_name() for n in arm.nodes)}){against}; Ctrl-C stops",
+              flush=True)
+    for line in realtime:
+        print(f"exo bringup: {line}", flush=True)
+    deadline = None if seconds is None else time.monotonic() + seconds
+    while ok() and not stop.is_set():
+        left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+        if left <= 0:
+            break
+        spin_for(left)
+
+
 def run(params: str, namespace: str, emulate: bool, seconds: float | None,
         twin: bool = False, port_base: int | None = None, side: str | None = None) -> int:
     """``exo bringup``: run until SIGINT or SIGTERM (or for ``seconds``); then the
@@ -297,17 +317,8 @@ def run(params: str, namespace: str, emulate: bool, seconds: float | None,
                 graph.wait_until_tared(stop)
                 if stop.is_set():
                     return 0
-            print(f"exo bringup: /{namespace} running {graph.urdf_name} "
-                  f"({', '.join(n.get_name() for n in graph.nodes)}){_against(emulate, twin)}; "
-                  "Ctrl-C stops", flush=True)
-            for line in graph.realtime:
-                print(f"exo bringup: {line}", flush=True)
-            deadline = None if seconds is None else time.monotonic() + seconds
-            while graph.context.ok() and not stop.is_set():
-                left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
-                if left <= 0:
-                    break
-                graph.spin_for(left)
+            _serve({namespace: graph}, graph.realtime, graph.spin_for, graph.context.ok, stop,
+                   seconds, _against(emulate, twin))
         finally:
             graph.close()
     return 0
@@ -333,18 +344,9 @@ def run_robot(robot: str | Path, emulate: bool, seconds: float | None,
             graph.wait_until_tared(stop)
             if stop.is_set():
                 return 0
-            for ns, arm in graph.arms.items():
-                print(f"exo bringup: /{ns} running {arm.urdf_name} "
-                      f"({', '.join(n.get_name() for n in arm.nodes)}){_against(emulate, twin)}"
-                      "; Ctrl-C stops", flush=True)
-            for line in graph.realtime:
-                print(f"exo bringup: {line}", flush=True)
-            deadline = None if seconds is None else time.monotonic() + seconds
-            while not stop.is_set() and all(a.context.ok() for a in graph.arms.values()):
-                left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
-                if left <= 0:
-                    break
-                graph.spin_for(left)
+            _serve(graph.arms, graph.realtime, graph.spin_for,
+                   lambda: all(a.context.ok() for a in graph.arms.values()), stop, seconds,
+                   _against(emulate, twin))
         finally:
             graph.close()
     return 0
