@@ -181,13 +181,14 @@ def parse_arms(data: Any, base_dir: str | Path, source: str = "robot file"
             twin_addresses(name, port_base)  # the range check
         except ValueError as exc:
             raise ValueError(f"{where}: {exc}") from None
-        side = entry.get("side", name if name in SIDES else None)
+        try:  # one rule for every start path: the file's side, else the namespace's
+            side = side_of(name, entry.get("side"))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
         if side is None:
             raise ValueError(f"{where}: side missing: the arm /{name} needs side: right or "
                              "left (the URDF its fusion loads; only the namespaces right and "
                              "left give it)")
-        if side not in SIDES:
-            raise ValueError(f"{where}: side must be one of {', '.join(SIDES)}, not {side!r}")
         arm = ArmSpec(name, path, int(port_base), side)
         for port in arm.ports:
             if port in owner:
