@@ -315,9 +315,9 @@ def test_the_master_heartbeat_is_watched_by_every_drive(arm):
         entry = int.from_bytes(d.node.get_data(cia402.CONSUMER_HEARTBEAT_TIME, 1), "little")
         assert cia402.parse_consumer_heartbeat_entry(entry) == (127, 1000)
     # A closed master beats no more: each drive reacts by itself, with an EMCY 0x8130.
-    # close()'s Shutdown is a synchronous RPDO: applied only if a SYNC comes before the
-    # SYNC stops (then Ready to Switch On, and the 0x6007 quick stop ends in Switch On
-    # Disabled); otherwise the drive is still in Operation Enabled: Quick Stop Active.
+    # close()'s Shutdown (an RPDO, and an SDO to a drive last seen in Operation Enabled)
+    # leaves Ready to Switch On, and the 0x6007 quick stop ends in Switch On Disabled; a
+    # drive that confirmed neither is still in Operation Enabled: Quick Stop Active.
     master.close()
     assert wait_for(lambda: all(d.watchdog_events for d in by_id.values()))
     for d in by_id.values():
@@ -447,3 +447,52 @@ def test_a_missed_cycle_budget_that_can_never_be_exceeded_is_refused():
     with pytest.raises(DriverInitializationError, match="missed_cycle_budget"):
         CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(unique_buses()), interface="virtual",
                      missed_cycle_window=100, missed_cycle_budget=100)
+
+
+def test_close_takes_the_torque_off_by_sdo_when_no_sync_comes_to_apply_it():
+    """The SYNC producer stalls (here the test, which produces it, stops) with the arm in
+    Operation Enabled: close()'s Shutdown RPDO waits for a SYNC that does not come, so
+    the drives get Shutdown by SDO too, applied at once (CI: a Ctrl-C'd arm's drives
+    were still in Operation Enabled when its twin stopped). The SYNC that comes back
+    finds them pre-operational: the Enable Operation its RPDO had pending is not applied."""
+    import threading
+
+    from exo_drivers.cia402_emulator import EmulatedDriveBus
+
+    specs = unique_buses()
+    emulators = [EmulatedDriveBus(b.channel, list(b.node_ids), listen_sync=False)
+                 for b in parse_buses(specs)]
+    stop = threading.Event()
+
+    def produce_sync() -> None:
+        while not stop.wait(0.002):
+            for e in emulators:
+                e.sync()
+
+    producer = threading.Thread(target=produce_sync, daemon=True)
+    producer.start()
+    master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual",
+                          sync_producer=False, sync_period=0.002, command_timeout=0.05,
+                          heartbeat_period=0.05, heartbeat_timeout=0.5, cycle_timeout=1.0,
+                          consumer_heartbeat_time=1.0, missed_cycle_window=1000,
+                          missed_cycle_budget=999)
+    by_id = drives(emulators)
+    try:
+        master.open()
+        assert wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states))
+        stop.set()
+        producer.join()
+        assert all(d.state == State.OPERATION_ENABLED for d in by_id.values())
+        master.close()
+        assert {d.state for d in by_id.values()} == {State.READY_TO_SWITCH_ON}
+        assert master.unconfirmed_torque_off == []
+        for e in emulators:
+            e.sync()  # the SYNC comes back
+        for d in by_id.values():
+            assert d.state == State.READY_TO_SWITCH_ON and d.applied_torque == 0
+            assert not d.watchdog_events  # the master stopped them, not their watchdogs
+    finally:
+        stop.set()
+        master.close()
+        for e in emulators:
+            e.close()

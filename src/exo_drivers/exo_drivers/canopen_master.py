@@ -66,6 +66,10 @@ ECHOING_INTERFACES = frozenset({"socketcan", "virtual"})
 #: How long close() waits for the transmit lock [s] before it closes without the
 #: drives' Shutdown.
 CLOSE_LOCK_WAIT = 1.0
+#: [s] how long close() waits for each drive's answer to its SDO Shutdown (a
+#: drive on a bus that is gone must not hold the close up for the configuration's
+#: ``sdo_timeout`` per drive; its heartbeat watchdog stops it).
+CLOSE_SDO_TIMEOUT = 0.2
 #: Complete cycles after which a bus with no SYNC counted is reported (no missed-cycle
 #: count on it: e.g. SocketCAN's loopback switched off).
 SYNC_SILENCE_CYCLES = 100
@@ -414,6 +418,9 @@ class CiA402Master:
         self._stop_word = cia402.CW_DISABLE_OPERATION  # the last torque-off's controlword
         self._tx_lock = threading.RLock()  # decisions + RPDO sends
         self.cycles = 0
+        #: The drives (node ids) that did not confirm the last :meth:`close`'s SDO
+        #: Shutdown (empty: every drive out of Operation Enabled).
+        self.unconfirmed_torque_off: list[int] = []
         self.stale_commands = 0
         self.rejected_frames = 0
         self.error_frames = 0
@@ -798,12 +805,18 @@ class CiA402Master:
 
     def close(self) -> None:
         """Torque off, stop SYNC, put the nodes to pre-operational, stop the heartbeat,
-        disconnect. The drives' consumer heartbeat then ends in their 0x6007 reaction:
-        Switch On Disabled from Ready to Switch On, but the Shutdown sent here is a
-        synchronous RPDO, applied only if a SYNC follows it before the SYNC stops, so a
-        drive may still be in Operation Enabled with its last torque until its consumer
-        time expires (then Quick Stop Active): disable the drives first, as
-        ``joint_can_node`` does."""
+        disconnect. The drives' consumer heartbeat then ends in their 0x6007 reaction.
+
+        The Shutdown sent here is a synchronous RPDO, applied only if a SYNC follows it
+        before NMT Pre-operational (and it replaces a pending RPDO's Enable Operation).
+        So every drive whose last report is still Operation Enabled (no SYNC came to
+        walk it down: a SYNC producer that stalls, ``joint_can_node``'s walk-down cut
+        short) also gets Shutdown by SDO (0x6040, CiA 402 transition 8): acyclic,
+        applied at once, from whatever state the drive is really in. The drives that
+        did not confirm it are :attr:`unconfirmed_torque_off`; they
+        keep their last torque until their consumer time expires (then Quick Stop
+        Active). Walk the drives down first, as ``joint_can_node`` does: one SYNC
+        does it for all, the SDOs go one drive at a time."""
         self.enabled = False
         self._operational = False  # leaving Operation Enabled is expected from here on
         # A receive thread stuck in a send holds the transmit lock: close all the same
@@ -822,6 +835,9 @@ class CiA402Master:
             logger.error("close: the transmit lock stayed held for %.1f s (a send hangs); "
                          "no Shutdown or NMT sent, the drives' heartbeat watchdogs stop them",
                          CLOSE_LOCK_WAIT)
+        # Not under the transmit lock: the receive thread that brings the SDO answers
+        # may be waiting for it in a TPDO handler.
+        self.unconfirmed_torque_off = [] if stuck else self._disable_by_sdo()
         self._stop_sync()
         for net in () if stuck else self._networks.values():  # a stuck send holds their locks
             try:
@@ -841,6 +857,34 @@ class CiA402Master:
             net.disconnect()
         self._networks.clear()
         self._network_of.clear()
+
+    def _disable_by_sdo(self) -> list[int]:
+        """Shutdown by SDO download of the controlword (0x6040) at every drive whose
+        last TPDO1 reported Operation Enabled, :data:`CLOSE_SDO_TIMEOUT` for each
+        answer. (Shutdown, not Disable Operation: its word is also Switch On, which
+        would take a drive that did leave Operation Enabled unseen from Ready to Switch
+        On to Switched On.)
+
+        :returns: the node ids that did not confirm it (no answer, an SDO abort, a bus
+            gone), in node id order.
+        """
+        word = cia402.CW_SHUTDOWN.to_bytes(2, "little")
+        unconfirmed = []
+        for j, nid in enumerate(self.node_ids):
+            if self.feedback.states[j] != State.OPERATION_ENABLED:
+                continue
+            net = self._network_of.get(nid)
+            if net is None:
+                continue  # not open (or closed already): there is no bus to send on
+            node = net.nodes[nid]
+            node.sdo.RESPONSE_TIMEOUT = CLOSE_SDO_TIMEOUT
+            try:
+                node.sdo.download(cia402.CONTROLWORD, 0, word)
+            except (SdoError, can.CanError, OSError):
+                unconfirmed.append(nid)
+            finally:
+                node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
+        return unconfirmed
 
     @property
     def receiving(self) -> bool:

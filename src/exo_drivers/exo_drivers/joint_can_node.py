@@ -270,12 +270,19 @@ class JointCanNode(Node):
 
     def destroy_node(self) -> None:
         """Torque off (every drive out of Operation Enabled), close the master
-        (Shutdown, NMT pre-operational), destroy the node."""
+        (Shutdown, by SDO too at a drive not seen out of Operation Enabled; NMT
+        pre-operational), destroy the node."""
         if hasattr(self, "master"):
             try:
                 self._disable_drives()
             finally:
                 self.master.close()
+                if self.master.unconfirmed_torque_off:
+                    self.get_logger().error(
+                        "shutdown: drives "
+                        f"{', '.join(map(str, self.master.unconfirmed_torque_off))} confirmed "
+                        "the torque off neither by PDO nor by SDO: their heartbeat watchdogs "
+                        "stop them (consumer_heartbeat_time)")
         super().destroy_node()
 
     def _disable_drives(self) -> None:
@@ -287,7 +294,9 @@ class JointCanNode(Node):
         its last torque. With the master disabled, each drive's next TPDO is
         answered with Disable Operation (then Shutdown), so this waits a few SYNC
         periods, :data:`STOP_WAIT` at most, and no longer than :data:`STOP_QUIET`
-        without a complete cycle (the lock-step simulation, a bus that is gone).
+        without a complete cycle (the lock-step simulation, a SYNC producer that
+        stalls, a bus that is gone): a drive still in Operation Enabled then gets
+        Shutdown by SDO in the master's close, which needs no SYNC.
         """
         m = self.master
         m.enabled = False  # no command from here on; the TPDO handler disables
@@ -299,11 +308,16 @@ class JointCanNode(Node):
             if m.cycles != cycles:
                 cycles, last = m.cycles, now
             if now - last > quiet:
-                return  # no SYNC, no answer to wait for (close sends Shutdown all the same)
+                # No SYNC, no answer to wait for: close() sends Shutdown by SDO.
+                self.get_logger().info(
+                    f"shutdown: no complete cycle for {now - last:.3f} s; the torque off "
+                    "goes by SDO")
+                return
             if now - start > STOP_WAIT:
                 self.get_logger().warning(
-                    "shutdown: not every drive confirmed the torque off "
-                    f"({', '.join(s.value for s in m.feedback.states)})")
+                    "shutdown: not every drive confirmed the torque off within "
+                    f"{STOP_WAIT} s ({', '.join(s.value for s in m.feedback.states)}); "
+                    "the rest goes by SDO")
                 return
             time.sleep(m.sync_period / 2)
         if m.cycles:
