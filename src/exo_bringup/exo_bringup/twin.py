@@ -320,6 +320,7 @@ class Twin:
         self.node_ids: list[int] = [int(n) for n in self.defaults["node_ids"]]
         self.plant = JointPlant(self.sync_period)
         self.boxes: dict[str, Any] = {}  # sensor -> NetFTEmulator
+        self._box_list: tuple[Any, ...] = ()  # the boxes, for the 1 kHz tick (no list each)
         self.buses: list[Any] = []  # EmulatedDriveBus
         self.drives: dict[int, Any] = {}  # node id -> EmulatedDrive
         #: node id -> [(time.time() [s], state)], from the first state on.
@@ -374,6 +375,7 @@ class Twin:
                 self.boxes[sensor] = NetFTEmulator(rate=1.0 / self.sync_period,
                                                    records_per_packet=1, host=host, port=port,
                                                    lockstep=True)
+            self._box_list = tuple(self.boxes.values())
             scalings = joint_scalings(self.defaults, len(self.node_ids))
             self.started = time.time()
             for hub, (_, ids) in zip(self.addresses.hub_channels, self.addresses.buses):
@@ -407,7 +409,7 @@ class Twin:
                 box.close()
             except Exception:  # noqa: BLE001 - closing: the others still close
                 pass
-        self.boxes = {}
+        self.boxes, self._box_list = {}, ()
         # In parallel: each network's receive thread may wait out its 1 s read.
         closers = [threading.Thread(target=bus.close, daemon=True) for bus in self.buses]
         for t in closers:
@@ -461,7 +463,7 @@ class Twin:
         """Period ``cycle``: every box's datagram, then the SYNC on every bus."""
         from exo_drivers.errors import DriverOperationError
 
-        for box in list(self.boxes.values()):
+        for box in self._box_list:
             if box.streaming:
                 try:
                     box.emit()

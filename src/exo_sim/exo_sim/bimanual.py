@@ -127,6 +127,10 @@ class ObjectCoupling:
     def __init__(self, stiffness: float = OBJECT_STIFFNESS, damping: float = OBJECT_DAMPING,
                  width: float = OBJECT_WIDTH, mass: float = OBJECT_MASS) -> None:
         self.stiffness, self.damping, self.width, self.mass = stiffness, damping, width, mass
+        # Made once, not every period: the right tip's offset from the left at rest
+        # (base to base, less the rest vector) [m], and each hand's half weight [N].
+        self._offset = BASES["right"] - BASES["left"] - np.array([width, 0.0, 0.0])
+        self._weight = np.array([0.0, 0.0, -mass * GRAVITY / 2])
 
     def forces(self, right: tuple[np.ndarray, np.ndarray], left: tuple[np.ndarray, np.ndarray]
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -138,10 +142,9 @@ class ObjectCoupling:
         width along x: the object is held level), equal and opposite on the two.
         """
         (p_r, v_r), (p_l, v_l) = right, left
-        stretch = (p_r + BASES["right"]) - (p_l + BASES["left"]) \
-            - np.array([self.width, 0.0, 0.0])
+        stretch = p_r - p_l + self._offset  # (p_r + base_r) - (p_l + base_l) - rest
         spring = -self.stiffness * stretch - self.damping * (v_r - v_l)
-        weight = np.array([0.0, 0.0, -self.mass * GRAVITY / 2])
+        weight = self._weight
         return spring + weight, -spring + weight, spring
 
 
