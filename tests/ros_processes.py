@@ -41,6 +41,22 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+
+def child_pids(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux's /proc/PID/task/PID/children)."""
+    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    return [int(p) for p in text.split()]
+
+
+def pid_alive(pid: int) -> bool:
+    """``pid`` runs (it exists and is no zombie)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
 class Process:
     """One child process, its stdout and stderr collected by threads (context manager:
     killed and reaped on exit if still running).

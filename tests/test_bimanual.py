@@ -16,7 +16,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from conftest import CONFIG
 from exo_fusion.kinematics import ArmKinematics
+from exo_fusion.params import load_config
 from exo_sim.bimanual import (
     BASES,
     OBJECT_WIDTH,
@@ -160,10 +162,17 @@ def test_mirror_trial_runs_the_single_arm_cycle_on_each_arm(mixed_mirror, single
     assert math.isfinite(result.symmetry()["power_wrist"])
 
 
-def test_carry_couples_the_hands_through_the_object(models: BimanualModels, single) -> None:
-    a = case_config("A")
-    carry = run_bimanual_trial(models, {"right": a, "left": a}, 5, "carry", segments=SEGMENTS,
-                               record=True)
+PAIR = {"right": "config_a.yaml", "left": "config_b.yaml"}  # a mixed pair, A/B
+
+
+@pytest.fixture(scope="module")
+def carry(models: BimanualModels):
+    """The mixed pair (right A, left B) carrying the object, seed 5, one move, recorded."""
+    configs = {side: load_config(CONFIG / name) for side, name in PAIR.items()}
+    return run_bimanual_trial(models, configs, 5, "carry", segments=SEGMENTS, record=True)
+
+
+def test_carry_couples_the_hands_through_the_object(carry, single) -> None:
     # The right hand's intent is the single-arm trial's; the object changes what it feels.
     assert carry.arms["right"].power_exchange != single.power_exchange
     spring = carry.trace["object_spring"]
@@ -172,6 +181,40 @@ def test_carry_couples_the_hands_through_the_object(models: BimanualModels, sing
     assert 0.0 < carry.object_force < 10 * 0.5 * 9.81
     assert np.max(np.linalg.norm(spring, axis=1)) / 1000.0 < 0.02
     assert carry.arms["right"].path_error < 0.02 and carry.arms["left"].path_error < 0.02
+
+
+#: Periods of the node graph's bimanual trial: the tare (500) and 0.7 s of the carried
+#: object's motion. The glue, each period exactly; not the metrics (the fast path has
+#: the whole task).
+GRAPH_STEPS = 1200
+
+
+def test_the_bimanual_graph_equals_the_fast_path_to_round_off(models: BimanualModels,
+                                                              carry) -> None:
+    """The mixed pair carrying the object through both arms' stacks, a process each
+    (``exo_sim.bimanual_graph``): every period of both arms' stacks, DDS hops, RDT
+    datagrams and CAN frames is the fast path's to round-off, the object's force between
+    the hands too. The left stack must load the left URDF for this: the fast path's left
+    arm runs on the left kinematics."""
+    from exo_sim.bimanual_graph import run_bimanual_graph_trial
+
+    params = {side: CONFIG / name for side, name in PAIR.items()}
+    configs = {side: load_config(path) for side, path in params.items()}
+    graph = run_bimanual_graph_trial(models, params, configs, seed=5, task="carry",
+                                     segments=SEGMENTS, record=True, steps=GRAPH_STEPS,
+                                     namespaces={"right": "r_graph", "left": "l_graph"})
+    for side in ("right", "left"):
+        g, f = graph.arms[side].trace, carry.arms[side].trace
+        n = g["t"].size
+        assert n == GRAPH_STEPS - 500  # every period after the tare, both arms
+        for key in ("gamma_hat", "gamma_sensors", "pointer_exo", "pointer_human", "torque"):
+            np.testing.assert_allclose(g[key], f[key][:n], rtol=0, atol=1e-9, err_msg=side)
+        assert np.ptp(f["pointer_exo"][:n], axis=0).max() > 0.01  # the arm moved [m]
+    assert set(graph.arms["left"].power_exchange) == {"lower", "wrist"}  # B on the left
+    spring = graph.trace["object_spring"]
+    np.testing.assert_allclose(spring, carry.trace["object_spring"][:GRAPH_STEPS], rtol=0,
+                               atol=1e-9)
+    assert np.abs(spring).max() > 0.1  # the hands were coupled [N]
 
 
 def test_bad_trials_are_refused(models: BimanualModels) -> None:

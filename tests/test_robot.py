@@ -181,20 +181,6 @@ def test_a_robot_twin_whose_port_is_taken_binds_nothing(tmp_path):
 
 # ------------------------------------------------------------------ exo bringup --robot
 
-def _children(pid: int) -> list[int]:
-    """The child processes of ``pid`` (Linux's /proc/PID/task/PID/children)."""
-    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    return [int(p) for p in text.split()]
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return state != "Z"
-
-
 def _both_running(process: Any) -> None:
     wait_for(lambda: process.stdout.count(".urdf (") == 2 or not process.running(),
              timeout=90, what="both arms running", period=0.1)
@@ -269,7 +255,7 @@ def test_exo_bringup_robot_per_arm_process_ctrl_c_ends_every_child(tmp_path):
     """Both arms' processes against one robot twin reach Operation Enabled; SIGINT to
     the supervisor alone ends both with the torque off, status 0, no orphans."""
     from exo_bringup.twin import TwinProcess
-    from ros_processes import Process, console_script
+    from ros_processes import Process, child_pids, console_script, pid_alive
 
     robot = free_robot(tmp_path, "config_b.yaml")
     exo = console_script("exo_tools", "exo")
@@ -277,10 +263,10 @@ def test_exo_bringup_robot_per_arm_process_ctrl_c_ends_every_child(tmp_path):
         with Process(exo + ["bringup", "--robot", str(robot), "--twin",
                             "--per-arm-process"]) as bringup:
             _both_running(bringup)
-            children = _children(bringup.pid)
+            children = child_pids(bringup.pid)
             assert len(children) == 2  # one plain `exo bringup` per arm
             assert bringup.stop(signal.SIGINT, timeout=90) == 0, bringup.stderr
-        assert not [pid for pid in children if _alive(pid)]  # no orphans
+        assert not [pid for pid in children if pid_alive(pid)]  # no orphans
         assert "Traceback" not in bringup.stderr, bringup.stderr
         summary = twin.stop(signal.SIGINT)
     _assert_enabled_then_off(summary, bringup.stderr)

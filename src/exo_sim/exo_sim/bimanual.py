@@ -182,6 +182,68 @@ class BimanualResult:
                 "arms": {side: r.summary() for side, r in self.arms.items()}}
 
 
+def bimanual_plants(models: BimanualModels, configs: Mapping[str, FusionConfig], seed: int,
+                    task: str, segments: int = 16, coupling: ObjectCoupling | None = None
+                    ) -> dict[str, Plant]:
+    """Both arms' plants of one trial, each on its hand's path and its own noise stream
+    (the fast path's and the node graph's, :mod:`exo_sim.bimanual_graph`).
+
+    :raises BimanualError: for an unknown task, a missing arm, a coupling with
+        ``mirror``, or tasks of different lengths.
+    """
+    if task not in TASKS:
+        raise BimanualError(f"task must be one of {TASKS}, not {task!r}")
+    if set(configs) != set(ARMS):
+        raise BimanualError(f"configs must have the arms {ARMS}, not {sorted(configs)}")
+    if task == "mirror" and coupling is not None:
+        raise BimanualError("the mirrored reach has no object to couple the hands")
+    paths = models.paths(task, seed, segments)
+    plants = {side: Plant(models.arms[side], configs[side], seed, segments, path=paths[side],
+                          stream=STREAMS[side]) for side in ARMS}
+    steps = {plant.steps for plant in plants.values()}
+    if len(steps) != 1:  # the same beats: one clock for both hands
+        raise BimanualError(f"the arms' tasks differ in length ({sorted(steps)} periods)")
+    return plants
+
+
+class Hands:
+    """What couples the two arms in a period, after both plants' ``measure``: the
+    carried object's forces on both hands (``carry``; nothing in ``mirror``), and its
+    tally. One copy for the fast path and the node graph.
+
+    :param window: the periods [k0, k1) the metrics cover.
+    """
+
+    def __init__(self, task: str, coupling: ObjectCoupling | None, window: tuple[int, int],
+                 record: bool = False) -> None:
+        self.task = task
+        self.obj = (coupling or ObjectCoupling()) if task == "carry" else None
+        self.window, self.record = window, record
+        self._total = 0.0
+        self._trace: list[np.ndarray] = []
+
+    def couple(self, k: int, right: Plant, left: Plant) -> None:
+        """Period ``k``: the object's forces onto both hands."""
+        if self.obj is None:
+            return
+        f_r, f_l, spring = self.obj.forces(right.hand(), left.hand())
+        right.add_hand_force(f_r)
+        left.add_hand_force(f_l)
+        if self.window[0] <= k < self.window[1]:
+            self._total += float(np.linalg.norm(spring))
+        if self.record:
+            self._trace.append(spring)
+
+    def result(self, seed: int, arms: dict[str, TrialResult]) -> BimanualResult:
+        """The trial's result from each arm's."""
+        k0, k1 = self.window
+        result = BimanualResult(self.task, seed, arms,
+                                None if self.obj is None else self._total / (k1 - k0))
+        if self.record and self.obj is not None:
+            result.trace["object_spring"] = np.array(self._trace)  # [N] on the right hand
+        return result
+
+
 def run_bimanual_trial(models: BimanualModels, configs: Mapping[str, FusionConfig], seed: int,
                        task: str = "carry", record: bool = False, segments: int = 16,
                        coupling: ObjectCoupling | None = None) -> BimanualResult:
@@ -196,42 +258,19 @@ def run_bimanual_trial(models: BimanualModels, configs: Mapping[str, FusionConfi
     :raises BimanualError: for an unknown task, a missing arm, or a coupling with
         ``mirror``.
     """
-    if task not in TASKS:
-        raise BimanualError(f"task must be one of {TASKS}, not {task!r}")
-    if set(configs) != set(ARMS):
-        raise BimanualError(f"configs must have the arms {ARMS}, not {sorted(configs)}")
-    if task == "mirror" and coupling is not None:
-        raise BimanualError("the mirrored reach has no object to couple the hands")
-    obj = (coupling or ObjectCoupling()) if task == "carry" else None
-    paths = models.paths(task, seed, segments)
-    runs = {}
-    for side in ARMS:
-        m, config = models.arms[side], configs[side]
-        plant = Plant(m, config, seed, segments, path=paths[side], stream=STREAMS[side])
-        runs[side] = ArmRun(plant, ControlCycle.build(config, None, m.arm), record)
-    right, left = runs["right"].plant, runs["left"].plant
-    steps = right.steps
-    if left.steps != steps:  # the same beats: one clock for both hands
-        raise BimanualError(f"the arms' tasks differ in length ({steps} and {left.steps} periods)")
-    k0, k1 = runs["right"].metrics.k0, runs["right"].metrics.k1
-    object_force, spring_trace = 0.0, []
-    for k in range(steps):
+    plants = bimanual_plants(models, configs, seed, task, segments, coupling)
+    runs = {side: ArmRun(plants[side], ControlCycle.build(configs[side], None,
+                                                         models.arms[side].arm), record)
+            for side in ARMS}
+    right, left = plants["right"], plants["left"]
+    metrics = runs["right"].metrics
+    hands = Hands(task, coupling, (metrics.k0, metrics.k1), record)
+    for k in range(right.steps):
         right.measure()
         left.measure()
-        if obj is not None:
-            f_r, f_l, spring = obj.forces(right.hand(), left.hand())
-            right.add_hand_force(f_r)
-            left.add_hand_force(f_l)
-            if k0 <= k < k1:
-                object_force += float(np.linalg.norm(spring))
-            if record:
-                spring_trace.append(spring)
+        hands.couple(k, right, left)
         applied = {side: run.control() for side, run in runs.items()}
         right.advance(applied["right"])
         left.advance(applied["left"])
-    result = BimanualResult(task, seed, {side: run.result(configs[side], seed)
-                                         for side, run in runs.items()},
-                            None if obj is None else object_force / (k1 - k0))
-    if record and obj is not None:
-        result.trace["object_spring"] = np.array(spring_trace)  # [N] on the right hand
-    return result
+    return hands.result(seed, {side: run.result(configs[side], seed)
+                               for side, run in runs.items()})

@@ -43,6 +43,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -94,13 +95,14 @@ class LockstepError(RuntimeError):
 
 
 def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[str, int]],
-                     buses: Sequence[tuple[int, Sequence[int]]], fault_compensation: bool
-                     ) -> dict[str, Any]:
+                     buses: Sequence[tuple[int, Sequence[int]]], fault_compensation: bool,
+                     side: str | None = None) -> dict[str, Any]:
     """The stack's parameter overrides for a simulated robot (a ROS 2 parameter file's
     content, loaded after the arm's own file).
 
     :param ft: sensor -> (host, port) of its F/T box.
     :param buses: (hub port, node ids) of each CAN bus.
+    :param side: the fusion's URDF (``right``, ``left``; None: the arm's file's).
     """
     ns = "/" + namespace.strip("/")
     out: dict[str, Any] = {"/**": {"ros__parameters": {"use_sim_time": True}}}
@@ -128,6 +130,8 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
     out[f"{ns}/fusion"] = {"ros__parameters": {
         "compensate": config.compensate, "uncompensated": config.uncompensated,
         "fault_compensation": fault_compensation}}
+    if side is not None:
+        out[f"{ns}/fusion"]["ros__parameters"]["side"] = side
     return out
 
 
@@ -197,11 +201,48 @@ class StackProcess:
         return code
 
 
+class SimClock:
+    """The simulated robot's ``/clock``: its publisher and the time it last published.
+
+    One per robot: the graph of each of its arms publishes and reads the time here
+    (:class:`LockstepGraph`'s ``robot``), so every arm's stack runs on one clock.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._pub = node.create_publisher(Clock, topics.CLOCK, RELIABLE)
+        self.now = 0  # [ns] the time last published
+
+    def publish(self, ns: int) -> None:
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+        self._pub.publish(msg)
+        self.now = ns
+
+
+@dataclass
+class SimRobot:
+    """What the arms of one simulated robot share (:mod:`exo_sim.bimanual_graph`): the
+    ROS context and executor of this process, and the one clock. Its owner shuts them
+    down; an arm's graph only adds and removes its own node."""
+
+    context: Any
+    executor: Any
+    clock: SimClock
+
+
 class LockstepGraph:
     """The simulated robot of one trial, and the stack's process against it.
 
     :param params: the ROS 2 parameter file the stack loads (as ``--params-file``).
     :param config: the fusion config it gives (with ``compensate`` as wanted).
+    :param plant: the arm's plant, made by the caller (a bimanual trial's arm, with its
+        own path and noise stream); default: the single-arm trial's of ``seed``.
+    :param side: the URDF the stack's fusion loads (``right``, ``left``; default: its
+        parameter file's).
+    :param robot: one arm of a robot whose arms share this process's context, executor
+        and clock; default: an arm alone, with its own.
+    :param wait: wait for the stack's process to be up before returning (False: the
+        caller calls :meth:`wait_for_stack`, after starting its other arms).
     """
 
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
@@ -209,20 +250,27 @@ class LockstepGraph:
                  bag: str | Path | None = None,
                  faults: Sequence[Fault | DriveFault | ControlFault] = (),
                  detach: bool = False, fault_compensation: bool = True,
-                 realtime: bool = False) -> None:
+                 realtime: bool = False, plant: Plant | None = None, side: str | None = None,
+                 robot: SimRobot | None = None, wait: bool = True) -> None:
         self.realtime = realtime
         self.models, self.config, self.seed = models, config, seed
-        self.plant = Plant(models, config, seed, segments, faults, detach)
+        self.plant = plant if plant is not None else Plant(models, config, seed, segments,
+                                                           faults, detach)
         self.metrics = Metrics(self.plant, record)
         self.dt_ns = int(round(config.sample_period * 1e9))
         self.namespace = namespace.strip("/")
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, args=[])
+        self._owned = robot is None
+        if robot is None:
+            self.context = rclpy.Context()
+            rclpy.init(context=self.context, args=[])
+            self.executor = EventsExecutor(context=self.context)
+        else:
+            self.context, self.executor = robot.context, robot.executor
+        self.clock: SimClock | None = None if robot is None else robot.clock
         self.boxes: dict[str, NetFTEmulator] = {}
         self.buses: list[EmulatedDriveBus] = []
         self.drives: list[Any] = []
         self.stack: StackProcess | None = None
-        self.executor = EventsExecutor(context=self.context)
         self.sim: Node | None = None
         self._counts = np.zeros(N_JOINTS)  # the plant's joint positions [counts]
         self._applied = np.zeros(N_JOINTS)  # the torque the drives apply this period [N·m]
@@ -230,7 +278,10 @@ class LockstepGraph:
         self.recorded = 0  # messages into the bag
         self.events: list[tuple[float, str]] = []
         self._faulted: list[DriveFault] = []
-        self._now = 0
+        self._rest = tare_steps(self.plant.dt)  # the period of the tare
+        self._period = 0  # [ns] the current period's stamp (its /clock)
+        self._sending: list[str] = []  # the boxes that sent this period's sample
+        self._rpdos: list[int] = []  # every drive's RPDO count before this period's SYNC
         # A killed control process: when (trial time [s], time.monotonic() [s]), and the
         # consumer heartbeat time of the arm's own file, which the drives get then.
         self.kill = next((f for f in faults if isinstance(f, ControlFault)), None)
@@ -249,8 +300,9 @@ class LockstepGraph:
             self.stack = StackProcess(params, stack_parameters(
                 self.namespace, config, {s: b.address for s, b in self.boxes.items()},
                 [(bus.network.bus.address[1], ids) for bus, ids in zip(self.buses, BUS_LAYOUT)],
-                fault_compensation), self.namespace)
-            self._wait_for_stack()
+                fault_compensation, side), self.namespace)
+            if wait:
+                self.wait_for_stack()
         except BaseException:
             self.close()
             raise
@@ -277,7 +329,8 @@ class LockstepGraph:
     def _start_sim_node(self) -> None:
         node = Node("simulation", context=self.context, namespace=self.namespace)
         self.sim = node
-        self._clock_pub = node.create_publisher(Clock, topics.CLOCK, RELIABLE)
+        if self.clock is None:  # an arm alone: its own
+            self.clock = SimClock(node)
         self.wrenches: dict[str, WrenchStamped | None] = {s: None for s in self.config.sensors}
         #: Readers of the stack's best-effort streams and cycle topics, the bag's too: each
         #: must have matched its writer before the first period (a best-effort sample sent
@@ -356,7 +409,12 @@ class LockstepGraph:
         self.writer.write(channel, self._now, data)
         self.recorded += 1
 
-    def _wait_for_stack(self) -> None:
+    @property
+    def _now(self) -> int:
+        """[ns] the simulated time last published on ``/clock``."""
+        return 0 if self.clock is None else self.clock.now
+
+    def wait_for_stack(self) -> None:
         """Until the stack's nodes are up: its cycle runs on the CAN cycle (its
         ``/rosout`` says so, see :meth:`_start_sim_node`), every box streams to its F/T
         node, every drive is NMT operational, the stack's cycle topics and services
@@ -428,10 +486,7 @@ class LockstepGraph:
             spin(timeout_sec=0.001)
 
     def _publish_clock(self, ns: int) -> None:
-        msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
-        self._clock_pub.publish(msg)
-        self._now = ns
+        self.clock.publish(ns)
 
     def _tare(self) -> None:
         for s, client in self._tare_clients.items():
@@ -441,9 +496,12 @@ class LockstepGraph:
                 raise LockstepError(f"{ft_node(s)}/tare refused: {future.result().message}")
 
     def run(self) -> TrialResult:
-        """The whole trial; the same metrics as :func:`exo_sim.trial.run_trial`."""
-        p, metrics = self.plant, self.metrics
-        rest = tare_steps(p.dt)
+        """The whole trial; the same metrics as :func:`exo_sim.trial.run_trial`.
+
+        Each period: :meth:`measure`, :meth:`send`, :meth:`collect`, the next
+        ``/clock``, :meth:`finish` (a robot of several arms does each step for every arm
+        before the next step, :mod:`exo_sim.bimanual_graph`)."""
+        p = self.plant
         start = time.monotonic()
         for k in range(p.steps):
             if self.kill is not None and self.killed is None and k * p.dt >= self.kill.start:
@@ -455,50 +513,83 @@ class LockstepGraph:
                 ahead = start + k * p.dt - time.monotonic()
                 if ahead > 0:
                     time.sleep(ahead)
-            p.measure()
-            if k == rest:  # the sensors tared (the stack commands from now on), brakes off
-                self._tare()
-                p.released = True
-            now, t = self._now, k * p.dt
-            # 1. the F/T boxes that are plugged in send this period's sample
-            sending = [s for s in self.boxes if p.streaming(s, t)]
-            for s, box in self.boxes.items():
-                self._send_sample(box, p, s, t, s in sending)
-            for f in p.drive_faults:  # a drive faults: EMCY, then Fault in its TPDO1
-                if f.start <= t and f not in self._faulted:
-                    self._faulted.append(f)
-                    self.drives[f.joint - 1].fault(f.code)
-            # 2. SYNC; the drives answer; the stack's cycle commands
-            self._counts = p.encoder_counts()
-            rpdos = [d.rpdos for d in self.drives]
-            for bus in self.buses:
-                bus.sync()
-            self.wait(lambda: all(d.rpdos > n for d, n in zip(self.drives, rpdos)),
-                      "command at every drive after the SYNC")
-            if p.released:  # a drive out of Operation Enabled brakes its joint
-                p.braked[:] = [d.state != State.OPERATION_ENABLED for d in self.drives]
-            # The cycle's topics: joint_commands is the last of its cycle (reliable;
-            # publication order is kept), joint_states (best effort) follows it.
-            self.wait(lambda: self._fresh("command", now), "command of this period")
-            self._publish_clock(now + self.dt_ns)  # the stack takes it while the plant steps
-            if p.released:
-                wrenches = {s: wrench_vector(self.wrenches[s]) for s in sending
-                            if self._fresh_wrench(s, now)}
-                fresh = not self.stopped and self._fresh("gamma", now)
-                gamma = np.array(self.last["gamma"].effort) if fresh else np.zeros(N_JOINTS)
-                padded = np.zeros((len(self.config.sensors), N_JOINTS))
-                for i, s in enumerate(self.config.sensors):
-                    row = self.sensor_rows[s]
-                    if row is not None and stamp_ns(row) == now:
-                        padded[i, :len(row.effort)] = row.effort
-                metrics.add(p, wrenches, gamma, padded, self._applied)
-            # 3. the plant advances
-            p.advance(self._applied.copy())
+            self.measure()
+            self.send()
+            self.collect()
+            self._publish_clock(self._period + self.dt_ns)  # the stack takes it as the plant steps
+            self.finish()
+        return self.end()
+
+    @property
+    def period_ns(self) -> int:
+        """[ns] the current period's stamp (its ``/clock``), from :meth:`send` on."""
+        return self._period
+
+    def measure(self) -> None:
+        """A period's first step: the plant's kinematics and what the boxes read (forces
+        on the operator's hands may be added after it, as by a carried object)."""
+        self.plant.measure()
+
+    def send(self) -> None:
+        """The tare at its period; the boxes that are plugged in send this period's
+        sample; the drive faults due; then the SYNC on every bus (the drives answer,
+        the stack's cycle runs and commands)."""
+        p = self.plant
+        k = p.k
+        if k == self._rest:  # the sensors tared (the stack commands from now on), brakes off
+            self._tare()
+            p.released = True
+        self._period, t = self._now, k * p.dt
+        # 1. the F/T boxes that are plugged in send this period's sample
+        self._sending = [s for s in self.boxes if p.streaming(s, t)]
+        for s, box in self.boxes.items():
+            self._send_sample(box, p, s, t, s in self._sending)
+        for f in p.drive_faults:  # a drive faults: EMCY, then Fault in its TPDO1
+            if f.start <= t and f not in self._faulted:
+                self._faulted.append(f)
+                self.drives[f.joint - 1].fault(f.code)
+        # 2. SYNC; the drives answer; the stack's cycle commands
+        self._counts = p.encoder_counts()
+        self._rpdos = [d.rpdos for d in self.drives]
+        for bus in self.buses:
+            bus.sync()
+
+    def collect(self) -> None:
+        """Wait for every drive's RPDO and the cycle's ``joint_commands``."""
+        p, now, rpdos = self.plant, self._period, self._rpdos
+        self.wait(lambda: all(d.rpdos > n for d, n in zip(self.drives, rpdos)),
+                  "command at every drive after the SYNC")
+        if p.released:  # a drive out of Operation Enabled brakes its joint
+            p.braked[:] = [d.state != State.OPERATION_ENABLED for d in self.drives]
+        # The cycle's topics: joint_commands is the last of its cycle (reliable;
+        # publication order is kept), joint_states (best effort) follows it.
+        self.wait(lambda: self._fresh("command", now), "command of this period")
+
+    def finish(self) -> None:
+        """The period's metrics (Γ̂, Γ_s and the wrenches of its stamp, eqs. 27-28), then
+        the plant advances one period with the torques the drives applied."""
+        p, now = self.plant, self._period
+        if p.released:
+            wrenches = {s: wrench_vector(self.wrenches[s]) for s in self._sending
+                        if self._fresh_wrench(s, now)}
+            fresh = not self.stopped and self._fresh("gamma", now)
+            gamma = np.array(self.last["gamma"].effort) if fresh else np.zeros(N_JOINTS)
+            padded = np.zeros((len(self.config.sensors), N_JOINTS))
+            for i, s in enumerate(self.config.sensors):
+                row = self.sensor_rows[s]
+                if row is not None and stamp_ns(row) == now:
+                    padded[i, :len(row.effort)] = row.effort
+            self.metrics.add(p, wrenches, gamma, padded, self._applied)
+        # 3. the plant advances
+        p.advance(self._applied.copy())
+
+    def end(self) -> TrialResult:
+        """After the last period: what is still in flight, the trial's metrics."""
         if self.killed is None:
-            self._drain(now)
+            self._drain(self._period)
         else:
             self._drive_events()
-        result = metrics.result(p, self.config, self.seed, [])
+        result = self.metrics.result(self.plant, self.config, self.seed, [])
         result.diagnostics = {name: dict(values) for name, values in self.diagnostics.items()}
         return result
 
@@ -632,7 +723,8 @@ class LockstepGraph:
             self.executor.remove_node(self.sim)
             self.sim.destroy_node()
             self.sim = None
-        self.executor.shutdown()
+        if self._owned:  # a robot's arm: the robot shuts them down
+            self.executor.shutdown()
         # In parallel: each network's receive thread may wait out its 1 s read.
         closers = [threading.Thread(target=bus.close, daemon=True) for bus in self.buses]
         for t in closers:
@@ -643,7 +735,8 @@ class LockstepGraph:
         for box in self.boxes.values():
             box.__exit__(None, None, None)
         self.boxes.clear()
-        rclpy.try_shutdown(context=self.context)
+        if self._owned:
+            rclpy.try_shutdown(context=self.context)
         if self.writer is not None:
             self.writer.close()
             self.writer = None

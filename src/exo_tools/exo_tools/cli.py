@@ -18,6 +18,8 @@ Subcommands:
   [--segments N] [--fault SENSOR@S[-S]]... [--detach] [--json]``: one trial
   of the paper's task on the simulated arm and operator, through the node
   graph lock-step (or the fast path), with sensors unplugged on the way.
+  ``exo sim --robot FILE [--task carry|mirror]``: one bimanual trial, a stack
+  per arm of the robot file (:mod:`exo_sim.bimanual_graph`).
 * ``exo experiment [--trials N] [--out DIR] [--noise-model constant|wrench|both]
   [--json]``: the paper's experiment (cases A, B and C compensated,
   uncompensated and rows removed), with a report, figures and
@@ -217,6 +219,11 @@ def _sim(args: argparse.Namespace) -> int:
     from exo_sim.faults import ControlFault, DriveFault, Fault, parse_fault
     from exo_sim.trial import TARE_TIME, Models, run_trial
 
+    if args.robot is not None or args.task is not None:
+        return _sim_robot(args)
+    if args.params is None:
+        print("exo sim: give a parameter file (or --robot FILE for both arms)", file=sys.stderr)
+        return EXIT_INVALID
     try:
         config = _config(args)
         if args.fast and args.bag:
@@ -299,6 +306,117 @@ def _sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sim_robot(args: argparse.Namespace) -> int:
+    """``exo sim --robot FILE [--task carry|mirror]``: one bimanual trial, each arm on its
+    parameter file, through both arms' stacks lock-step (or the fast path)."""
+    import dataclasses
+    import os
+    import time
+
+    from exo_bringup.robot import load_robot
+    from exo_fusion.params import load_config
+    from exo_fusion.sensors import FusionError
+    from exo_sim.bimanual import ARMS, BimanualError, BimanualModels, run_bimanual_trial
+    from exo_sim.task import TaskError
+
+    task = args.task or "carry"
+    try:
+        if args.robot is None:
+            raise ValueError("--task is for a robot file's arms (--robot FILE)")
+        if args.params is not None:
+            raise ValueError("PARAMS and --robot exclude each other (the robot file names "
+                             "each arm's file)")
+        given = [flag for flag, on in (("--bag", args.bag), ("--fault", args.fault),
+                                       ("--freeze", args.freeze), ("--detach", args.detach),
+                                       ("--realtime", args.realtime),
+                                       ("--drop-uncompensated", args.drop_uncompensated))
+                 if on]
+        if given:
+            raise ValueError(f"{', '.join(given)}: one arm's (not with --robot)")
+        if not 1 <= args.segments <= 16:
+            raise TaskError(f"--segments must be 1-16, not {args.segments}")
+        robot = load_robot(args.robot)
+        sides = sorted(arm.side for arm in robot.arms)
+        if sides != sorted(ARMS):
+            raise ValueError(f"{robot.path}: the bimanual trial needs one right and one left "
+                             f"arm, not the sides {', '.join(sides)}")
+        arms = {arm.side: arm for arm in robot.arms}
+        configs = {}
+        for side, arm in arms.items():
+            config = load_config(arm.params)
+            if args.no_compensate:
+                config = dataclasses.replace(config, compensate=False)
+                config.build()
+            configs[side] = config
+    except (FusionError, TaskError, BimanualError, ValueError) as exc:
+        print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_INVALID
+    from exo_core.shutdown import StopOnSignals
+
+    models = BimanualModels()
+    if args.fast:
+        with StopOnSignals() as stop:
+            try:
+                if stop.is_set():
+                    raise KeyboardInterrupt
+                wall = time.monotonic()
+                result = run_bimanual_trial(models, configs, args.seed, task,
+                                            segments=args.segments)
+                wall = time.monotonic() - wall
+            except KeyboardInterrupt:
+                print(f"exo sim: stopped by {_signal_name(stop.signum)}: no result",
+                      file=sys.stderr)
+                return 0
+    else:
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        from exo_sim.bimanual_graph import BimanualGraph
+        from exo_sim.graph import LockstepError
+
+        with StopOnSignals(armed=True) as stop:
+            try:
+                wall = time.monotonic()
+                graph = BimanualGraph(
+                    models, {side: arm.params for side, arm in arms.items()}, configs,
+                    args.seed, task, args.segments,
+                    namespaces={side: arm.namespace for side, arm in arms.items()},
+                    arm_class=_stoppable_graph(stop.event))
+                try:
+                    result = graph.run()
+                finally:
+                    graph.close()
+                wall = time.monotonic() - wall
+            except SimStopped as exc:
+                print(f"exo sim: stopped by {_signal_name(stop.signum)} at step {exc.step}: "
+                      "no result", file=sys.stderr)
+                return 0
+            except LockstepError as exc:
+                print(f"exo sim: {exc}", file=sys.stderr)
+                return 1
+    if args.json:
+        print(json.dumps(result.summary()))
+        return 0
+    duration = result.arms["right"].duration
+    print(f"exo sim: {robot.path}: {task}, seed {args.seed}, {duration:.1f} s simulated "
+          f"{'(fast path)' if args.fast else '(node graph, a stack per arm)'} in {wall:.1f} s "
+          f"({duration / wall:.2f}× real time)")
+    for side in ARMS:
+        arm, r = arms[side], result.arms[side]
+        print(f"  /{arm.namespace} ({side}): {arm.params.name}, sensors {', '.join(r.sensors)}, "
+              f"{'compensated' if r.compensate else 'uncompensated'}")
+        for sensor, power in r.power_exchange.items():
+            print(f"    power exchange {sensor:5s} {power * 1e3:8.3f} mW")
+        print("    actuation stress [%] " + " ".join(f"J{j + 1} {v:.2f}"
+                                                 for j, v in enumerate(r.actuation_stress)))
+        print(f"    pointer path error {r.path_error * 1e3:.1f} mm")
+        for t, event in r.events:
+            print(f"    {t:7.3f} s  {event}")
+    print("  symmetry index [%] " + ", ".join(
+        f"{name} {'-' if v is None else f'{v:+.1f}'}" for name, v in result.symmetry().items()))
+    if result.object_force is not None:
+        print(f"  object: mean spring force {result.object_force:.3f} N")
+    return 0
+
+
 class SimStopped(Exception):
     """A node-graph trial stopped by a signal (:attr:`step`: the period it was in)."""
 
@@ -313,6 +431,20 @@ def _signal_name(signum: int | None) -> str:
     return signal.Signals(signum).name if signum is not None else "a signal"
 
 
+def _stoppable_graph(stop: Any) -> Any:
+    """:class:`exo_sim.graph.LockstepGraph` ended by ``stop`` (a threading.Event): its
+    :meth:`~exo_sim.graph.LockstepGraph.poll_stop`, in every wait (start-up included),
+    raises :class:`SimStopped`."""
+    from exo_sim.graph import LockstepGraph
+
+    class StoppableGraph(LockstepGraph):
+        def poll_stop(self) -> None:  # start-up included
+            if stop.is_set():
+                raise SimStopped(self.plant.k)
+
+    return StoppableGraph
+
+
 def _graph_trial(stop: Any, models: Any, params: str, config: Any, seed: int,
                  **kwargs: Any) -> Any:
     """:func:`exo_sim.graph.run_graph_trial`, ended by ``stop`` (a threading.Event).
@@ -325,14 +457,7 @@ def _graph_trial(stop: Any, models: Any, params: str, config: Any, seed: int,
     :raises SimStopped: when ``stop`` was set.
     :raises exo_sim.graph.LockstepError: when the graph does not answer.
     """
-    from exo_sim.graph import LockstepGraph
-
-    class StoppableGraph(LockstepGraph):
-        def poll_stop(self) -> None:  # start-up included
-            if stop.is_set():
-                raise SimStopped(self.plant.k)
-
-    graph = StoppableGraph(models, params, config, seed, **kwargs)
+    graph = _stoppable_graph(stop)(models, params, config, seed, **kwargs)
     try:
         result = graph.run()
     finally:
@@ -587,7 +712,13 @@ def build_parser() -> argparse.ArgumentParser:
     twin_arguments(twin)  # python -m exo_bringup.twin takes the same
     twin.set_defaults(func=_twin, twin_parser=twin)
     sim = sub.add_parser("sim", help="one trial of the paper's task on the simulated arm")
-    sim.add_argument("params", help="ROS 2 parameter file (sensor set, filter)")
+    sim.add_argument("params", nargs="?", default=None,
+                     help="ROS 2 parameter file (sensor set, filter)")
+    sim.add_argument("--robot", default=None, metavar="FILE",
+                     help="both arms of a robot file (config/robot_bimanual.yaml), each on "
+                          "its parameter file: one bimanual trial, a stack per arm")
+    sim.add_argument("--task", choices=("carry", "mirror"), default=None,
+                     help="with --robot: carry an object (default) or a mirrored reach")
     sim.add_argument("--no-compensate", action="store_true",
                      help="the uncompensated filter (full-set R, missing rows removed)")
     sim.add_argument("--seed", type=int, default=1, help="trial seed (default 1)")

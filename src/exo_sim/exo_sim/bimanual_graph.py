@@ -1,0 +1,139 @@
+"""One bimanual trial through both arms' stacks, each in a process of its own, lock-step.
+
+This process is the simulated robot of two arms and its operator: both arms'
+plants (:func:`~exo_sim.bimanual.bimanual_plants`, the fast path's), the
+carried object between the operator's hands (:class:`~exo_sim.bimanual.Hands`),
+and each arm's device emulators (Net F/T boxes, CiA 402 drives), as
+:class:`~exo_sim.graph.LockstepGraph` has them for one arm. Each arm's stack is
+``python -m exo_bringup.composed`` in its namespace (``/right``, ``/left``),
+its fusion on its own URDF; the two talk to their own emulators over the real
+protocols on 127.0.0.1 and run on one ``/clock``.
+
+Each period k, every step for both arms before the next step:
+1. both plants measure; the object's forces go onto both hands;
+2. each arm's boxes send their samples and its buses the SYNC (both stacks
+   compute at once, each in its process);
+3. each arm's RPDOs and ``joint_commands`` are waited for;
+4. ``/clock`` moves on, once for the robot;
+5. each arm's metrics, then both plants advance.
+
+The same seed gives the same trial as :func:`~exo_sim.bimanual.run_bimanual_trial`,
+to round-off (tests/test_bimanual.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import rclpy
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+
+from exo_fusion.params import FusionConfig
+
+from .bimanual import ARMS, BimanualModels, BimanualResult, Hands, ObjectCoupling, \
+    bimanual_plants
+from .graph import LockstepGraph, SimClock, SimRobot
+
+
+class BimanualGraph:
+    """Both arms of one bimanual trial and their stacks' processes.
+
+    :param params: ``right`` and ``left``: each arm's ROS 2 parameter file.
+    :param configs: each arm's fusion config (with ``compensate`` as wanted).
+    :param namespaces: each arm's stack's namespace (default: its side's name).
+    :param steps: only the first periods (a test of the glue; the metrics then cover
+        only what ran of their window); default: the whole task.
+    :param arm_class: the graph of one arm (a subclass: ``exo sim``'s, which a signal
+        stops through :meth:`~exo_sim.graph.LockstepGraph.poll_stop`).
+    :raises exo_sim.bimanual.BimanualError: for a refused task or configs.
+    :raises exo_sim.graph.LockstepError: when a stack's process does not come up.
+    """
+
+    def __init__(self, models: BimanualModels, params: Mapping[str, str | Path],
+                 configs: Mapping[str, FusionConfig], seed: int, task: str = "carry",
+                 segments: int = 16, record: bool = False,
+                 coupling: ObjectCoupling | None = None, steps: int | None = None,
+                 namespaces: Mapping[str, str] | None = None,
+                 arm_class: type[LockstepGraph] = LockstepGraph) -> None:
+        self.seed, self.configs = seed, dict(configs)
+        plants = bimanual_plants(models, configs, seed, task, segments, coupling)
+        namespaces = dict(namespaces or {side: side for side in ARMS})
+        self.steps = plants["right"].steps if steps is None else min(steps,
+                                                                    plants["right"].steps)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, args=[])
+        self.executor = EventsExecutor(context=self.context)
+        self._clock_node = Node("simulation_clock", context=self.context)
+        self.robot = SimRobot(self.context, self.executor, SimClock(self._clock_node))
+        self.arms: dict[str, LockstepGraph] = {}
+        try:
+            for side in ARMS:  # both stacks start at once, then both are waited for
+                self.arms[side] = arm_class(
+                    models.arms[side], params[side], configs[side], seed, segments, record,
+                    namespace=namespaces[side], plant=plants[side], side=side,
+                    robot=self.robot, wait=False)
+            for arm in self.arms.values():
+                arm.wait_for_stack()
+        except BaseException:
+            self.close()
+            raise
+        right = self.arms["right"].metrics
+        self.hands = Hands(task, coupling, (right.k0, right.k1), record)
+
+    def run(self) -> BimanualResult:
+        """The whole trial (or its first :attr:`steps` periods)."""
+        arms = list(self.arms.values())
+        right, left = self.arms["right"].plant, self.arms["left"].plant
+        dt_ns = arms[0].dt_ns
+        for k in range(self.steps):
+            for arm in arms:
+                arm.measure()
+            self.hands.couple(k, right, left)
+            for arm in arms:
+                arm.send()
+            for arm in arms:
+                arm.collect()
+            self.robot.clock.publish(arms[0].period_ns + dt_ns)  # one clock for both stacks
+            for arm in arms:
+                arm.finish()
+        results = {side: arm.end() for side, arm in self.arms.items()}
+        for side, arm in self.arms.items():
+            results[side].events = arm.result_events()
+        return self.hands.result(self.seed, results)
+
+    def close(self) -> dict[str, int | None]:
+        """Stop both stacks (their drives off first) and devices, then this process's
+        ROS context (idempotent).
+
+        :returns: each arm's stack process's exit status (None: killed).
+        """
+        codes = {side: arm.close() for side, arm in self.arms.items()}
+        self.arms.clear()
+        if self.context.ok():
+            self._clock_node.destroy_node()
+            self.executor.shutdown()
+            rclpy.try_shutdown(context=self.context)
+        return codes
+
+
+def run_bimanual_graph_trial(models: BimanualModels, params: Mapping[str, str | Path],
+                             configs: Mapping[str, FusionConfig], seed: int,
+                             task: str = "carry", segments: int = 16, record: bool = False,
+                             coupling: ObjectCoupling | None = None,
+                             steps: int | None = None,
+                             namespaces: Mapping[str, str] | None = None) -> BimanualResult:
+    """One bimanual trial through both arms' stacks, lock-step (see the module docstring);
+    the same result as :func:`~exo_sim.bimanual.run_bimanual_trial`.
+
+    :param steps, namespaces: see :class:`BimanualGraph`.
+    :raises exo_sim.graph.LockstepError: when a stack's process does not come up or stops
+        answering.
+    """
+    graph = BimanualGraph(models, params, configs, seed, task, segments, record, coupling,
+                          steps, namespaces)
+    try:
+        return graph.run()
+    finally:
+        graph.close()
