@@ -211,9 +211,6 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 def _sim(args: argparse.Namespace) -> int:
-    import os
-    import time
-
     from exo_fusion.sensors import FusionError
     from exo_sim.task import TaskError
     from exo_sim.faults import ControlFault, DriveFault, Fault, parse_fault
@@ -247,45 +244,18 @@ def _sim(args: argparse.Namespace) -> int:
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
-    from exo_core.shutdown import StopOnSignals
-
     models = Models()
     faulty = {"faults": faults, "detach": args.detach,
               "fault_compensation": not args.drop_uncompensated}
-    if args.fast:
-        # No middleware, no callbacks: a signal may interrupt anywhere.
-        with StopOnSignals() as stop:
-            try:
-                if stop.is_set():  # a signal before this handler was in
-                    raise KeyboardInterrupt
-                wall = time.monotonic()
-                result = run_trial(models, config, args.seed, segments=args.segments, **faulty)
-                wall = time.monotonic() - wall
-            except KeyboardInterrupt:
-                print(f"exo sim: stopped by {_signal_name(stop.signum)}: no result",
-                      file=sys.stderr)
-                return 0
-    else:
-        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        from exo_sim.graph import LockstepError
-
-        # The graph's callbacks run in rclpy's C++ executor: a signal only sets the
-        # flag, the lock-step loop ends at its next wait and closes the bag complete.
-        with StopOnSignals(armed=True) as stop:
-            try:
-                wall = time.monotonic()
-                result = _graph_trial(stop.event, models, args.params, config, args.seed,
-                                      segments=args.segments, bag=args.bag,
-                                      realtime=args.realtime, **faulty)
-                wall = time.monotonic() - wall
-            except SimStopped as exc:
-                bag = f"; bag {args.bag} closed" if args.bag else ""
-                print(f"exo sim: stopped by {_signal_name(stop.signum)} at step {exc.step}: "
-                      f"no result{bag}", file=sys.stderr)
-                return 0
-            except LockstepError as exc:
-                print(f"exo sim: {exc}", file=sys.stderr)
-                return 1
+    ran = _run_sim(
+        (lambda: run_trial(models, config, args.seed, segments=args.segments, **faulty))
+        if args.fast else None,
+        lambda stop: _graph_trial(stop, models, args.params, config, args.seed,
+                                  segments=args.segments, bag=args.bag,
+                                  realtime=args.realtime, **faulty), args.bag)
+    if isinstance(ran, int):
+        return ran
+    result, wall = ran
     if args.json:
         print(json.dumps(result.summary()))
         return 0
@@ -310,8 +280,6 @@ def _sim_robot(args: argparse.Namespace) -> int:
     """``exo sim --robot FILE [--task carry|mirror]``: one bimanual trial, each arm on its
     parameter file, through both arms' stacks lock-step (or the fast path)."""
     import dataclasses
-    import os
-    import time
 
     from exo_bringup.robot import load_robot
     from exo_fusion.params import load_config
@@ -351,47 +319,26 @@ def _sim_robot(args: argparse.Namespace) -> int:
     except (FusionError, TaskError, BimanualError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
-    from exo_core.shutdown import StopOnSignals
-
     models = BimanualModels()
-    if args.fast:
-        with StopOnSignals() as stop:
-            try:
-                if stop.is_set():
-                    raise KeyboardInterrupt
-                wall = time.monotonic()
-                result = run_bimanual_trial(models, configs, args.seed, task,
-                                            segments=args.segments)
-                wall = time.monotonic() - wall
-            except KeyboardInterrupt:
-                print(f"exo sim: stopped by {_signal_name(stop.signum)}: no result",
-                      file=sys.stderr)
-                return 0
-    else:
-        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        from exo_sim.bimanual_graph import BimanualGraph
-        from exo_sim.graph import LockstepError
 
-        with StopOnSignals(armed=True) as stop:
-            try:
-                wall = time.monotonic()
-                graph = BimanualGraph(
-                    models, {side: arm.params for side, arm in arms.items()}, configs,
-                    args.seed, task, args.segments,
-                    namespaces={side: arm.namespace for side, arm in arms.items()},
-                    arm_class=_stoppable_graph(stop.event))
-                try:
-                    result = graph.run()
-                finally:
-                    graph.close()
-                wall = time.monotonic() - wall
-            except SimStopped as exc:
-                print(f"exo sim: stopped by {_signal_name(stop.signum)} at step {exc.step}: "
-                      "no result", file=sys.stderr)
-                return 0
-            except LockstepError as exc:
-                print(f"exo sim: {exc}", file=sys.stderr)
-                return 1
+    def graph_trial(stop: Any) -> Any:
+        from exo_sim.bimanual_graph import BimanualGraph
+
+        graph = BimanualGraph(models, {side: arm.params for side, arm in arms.items()},
+                              configs, args.seed, task, args.segments,
+                              namespaces={side: arm.namespace for side, arm in arms.items()},
+                              arm_class=_stoppable_graph(stop))
+        try:
+            return graph.run()
+        finally:
+            graph.close()
+
+    ran = _run_sim((lambda: run_bimanual_trial(models, configs, args.seed, task,
+                                               segments=args.segments))
+                   if args.fast else None, graph_trial)
+    if isinstance(ran, int):
+        return ran
+    result, wall = ran
     if args.json:
         print(json.dumps(result.summary()))
         return 0
@@ -415,6 +362,51 @@ def _sim_robot(args: argparse.Namespace) -> int:
     if result.object_force is not None:
         print(f"  object: mean spring force {result.object_force:.3f} N")
     return 0
+
+
+def _run_sim(fast: Any, graph: Any, bag: str | None = None) -> tuple[Any, float] | int:
+    """A trial of ``exo sim``, which SIGINT or SIGTERM stops: ``fast()`` (the fast path)
+    if given, else ``graph(stop)`` (the node graph; ``stop`` a threading.Event).
+
+    :returns: (the result, its wall time [s]), or the exit status: 0 when stopped by a
+        signal (said on stderr), 1 when the graph stopped answering.
+    """
+    import os
+    import time
+
+    from exo_core.shutdown import StopOnSignals
+
+    if fast is not None:
+        # No middleware, no callbacks: a signal may interrupt anywhere.
+        with StopOnSignals() as stop:
+            try:
+                if stop.is_set():  # a signal before this handler was in
+                    raise KeyboardInterrupt
+                wall = time.monotonic()
+                result = fast()
+                return result, time.monotonic() - wall
+            except KeyboardInterrupt:
+                print(f"exo sim: stopped by {_signal_name(stop.signum)}: no result",
+                      file=sys.stderr)
+                return 0
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from exo_sim.graph import LockstepError
+
+    # The graph's callbacks run in rclpy's C++ executor: a signal only sets the
+    # flag, the lock-step loop ends at its next wait and closes the bag complete.
+    with StopOnSignals(armed=True) as stop:
+        try:
+            wall = time.monotonic()
+            result = graph(stop.event)
+            return result, time.monotonic() - wall
+        except SimStopped as exc:
+            closed = f"; bag {bag} closed" if bag else ""
+            print(f"exo sim: stopped by {_signal_name(stop.signum)} at step {exc.step}: "
+                  f"no result{closed}", file=sys.stderr)
+            return 0
+        except LockstepError as exc:
+            print(f"exo sim: {exc}", file=sys.stderr)
+            return 1
 
 
 class SimStopped(Exception):
