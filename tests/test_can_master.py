@@ -449,12 +449,18 @@ def test_a_missed_cycle_budget_that_can_never_be_exceeded_is_refused():
                      missed_cycle_window=100, missed_cycle_budget=100)
 
 
-def test_close_takes_the_torque_off_by_sdo_when_no_sync_comes_to_apply_it():
+@pytest.mark.parametrize("latched, off", [
+    (False, State.READY_TO_SWITCH_ON),
+    (True, State.QUICK_STOP_ACTIVE),  # a Quick Stop latched before: brake and hold
+])
+def test_close_takes_the_torque_off_by_sdo_when_no_sync_comes_to_apply_it(latched, off):
     """The SYNC producer stalls (here the test, which produces it, stops) with the arm in
-    Operation Enabled: close()'s Shutdown RPDO waits for a SYNC that does not come, so
-    the drives get Shutdown by SDO too, applied at once (CI: a Ctrl-C'd arm's drives
-    were still in Operation Enabled when its twin stopped). The SYNC that comes back
-    finds them pre-operational: the Enable Operation its RPDO had pending is not applied."""
+    Operation Enabled under torque: close()'s Shutdown RPDO waits for a SYNC that does
+    not come, so the drives get Shutdown by SDO too, applied at once, their torque off
+    (CI: a Ctrl-C'd arm's drives were still in Operation Enabled when its twin stopped).
+    A SYNC that comes back finds them pre-operational: nothing enables them again. A
+    drive that does not answer the SDO is reported, still enabled (its watchdog stops it).
+    With a Quick Stop latched (the master lost the arm) the SDO carries Quick Stop."""
     import threading
 
     from exo_drivers.cia402_emulator import EmulatedDriveBus
@@ -472,25 +478,34 @@ def test_close_takes_the_torque_off_by_sdo_when_no_sync_comes_to_apply_it():
     producer = threading.Thread(target=produce_sync, daemon=True)
     producer.start()
     master = CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual",
-                          sync_producer=False, sync_period=0.002, command_timeout=0.05,
+                          sync_producer=False, sync_period=0.002, command_timeout=5.0,
                           heartbeat_period=0.05, heartbeat_timeout=0.5, cycle_timeout=1.0,
                           consumer_heartbeat_time=1.0, missed_cycle_window=1000,
                           missed_cycle_budget=999)
     by_id = drives(emulators)
+    deaf = by_id[4]
     try:
         master.open()
         assert wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states))
+        deaf.network.unsubscribe(0x600 + 4, deaf.node.sdo.on_request)  # its SDO goes deaf
+        assert wait_for(lambda: master.command(np.full(7, 0.2))
+                        and all(d.applied_torque != 0 for d in by_id.values()))
         stop.set()
         producer.join()
+        if latched:
+            master.torque_off("the test: the arm is lost", quick_stop=True)
         assert all(d.state == State.OPERATION_ENABLED for d in by_id.values())
         master.close()
-        assert {d.state for d in by_id.values()} == {State.READY_TO_SWITCH_ON}
-        assert master.unconfirmed_torque_off == []
+        for nid, d in by_id.items():
+            if nid != 4:
+                assert d.state == off and d.applied_torque == 0, nid
+        assert deaf.state == State.OPERATION_ENABLED and deaf.applied_torque != 0
+        assert master.unconfirmed_torque_off == [4]
         for e in emulators:
             e.sync()  # the SYNC comes back
-        for d in by_id.values():
-            assert d.state == State.READY_TO_SWITCH_ON and d.applied_torque == 0
-            assert not d.watchdog_events  # the master stopped them, not their watchdogs
+        for nid, d in by_id.items():
+            if nid != 4:
+                assert d.state == off and d.applied_torque == 0, nid
     finally:
         stop.set()
         master.close()

@@ -33,8 +33,10 @@ def test_exo_sim_robot_runs_a_stack_per_arm_and_ctrl_c_ends_them(tmp_path) -> No
                              or not sim.running(), timeout=90)  # in its lock-step loop
             assert sim.running(), sim.stderr
             stacks = child_pids(sim.pid)
+            publishers = probe.node.count_publishers("/clock")
             assert len(stacks) == 2, stacks  # a stack per arm
             assert sim.stop(signal.SIGINT, timeout=60) == 0, sim.stderr
+    assert publishers == 1  # one /clock for both stacks
     assert "stopped by SIGINT at step" in sim.stderr, sim.stderr
     assert "Traceback" not in sim.stderr, sim.stderr
     assert wait_for(lambda: not [p for p in stacks if pid_alive(p)], timeout=10)
@@ -64,3 +66,27 @@ def test_exo_sim_robot_needs_a_right_and_a_left_arm(tmp_path, capsys) -> None:
                      f"  - {{namespace: b, side: right, params: {CONFIG / 'config_a.yaml'}}}\n")
     assert main(["sim", "--robot", str(robot), "--fast"]) == 2
     assert "one right and one left arm, not the sides right, right" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("joint_can, message", [
+    ("", "no ros__parameters for '/**' or node 'joint_can'"),
+    ("/**/joint_can:\n  ros__parameters:\n    consumer_heartbeat_time: abc\n",
+     "joint_can's consumer_heartbeat_time must be a positive number [s], not 'abc'"),
+])
+def test_exo_sim_refuses_an_arm_file_the_graph_cannot_run(tmp_path, capsys, joint_can,
+                                                           message) -> None:
+    """An arm's file that the fusion accepts but whose joint_can the graph cannot read:
+    refused before anything starts (status 2, the file named), one arm or a robot's."""
+    from exo_tools.cli import main
+
+    arm = tmp_path / "arm.yaml"
+    arm.write_text("/**/fusion:\n  ros__parameters:\n    sensors: [lower, wrist]\n"
+                   + joint_can)
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("arms:\n"
+                     f"  - {{namespace: right, params: {CONFIG / 'config_a.yaml'}}}\n"
+                     f"  - {{namespace: left, params: {arm}}}\n")
+    for args in ([str(arm)], ["--robot", str(robot)]):
+        assert main(["sim", *args, "--segments", "1"]) == 2
+        err = capsys.readouterr().err
+        assert message in err and str(arm) in err, err

@@ -816,9 +816,15 @@ class CiA402Master:
         did not confirm it are :attr:`unconfirmed_torque_off`; they
         keep their last torque until their consumer time expires (then Quick Stop
         Active). Walk the drives down first, as ``joint_can_node`` does: one SYNC
-        does it for all, the SDOs go one drive at a time."""
+        does it for all, the SDOs go one drive at a time.
+
+        With a Quick Stop latched (:meth:`torque_off` with ``quick_stop``: the master
+        lost the arm) both carry Quick Stop instead of Shutdown: a drive not yet seen
+        in Quick Stop Active brakes and holds, its power stage is not switched off."""
         self.enabled = False
         self._operational = False  # leaving Operation Enabled is expected from here on
+        word = cia402.CW_QUICK_STOP if self.fault is not None \
+            and self._stop_word == cia402.CW_QUICK_STOP else cia402.CW_SHUTDOWN
         # A receive thread stuck in a send holds the transmit lock: close all the same
         # (the heartbeat stops below, and the drives' watchdogs take the torque off).
         stuck = not self._tx_lock.acquire(timeout=CLOSE_LOCK_WAIT)
@@ -826,7 +832,7 @@ class CiA402Master:
             try:
                 for nid in list(self._network_of):
                     try:
-                        self._send(nid, cia402.CW_SHUTDOWN, 0)
+                        self._send(nid, word, 0)
                     except (can.CanError, OSError):  # closing: the bus may already be gone
                         pass
             finally:
@@ -836,8 +842,9 @@ class CiA402Master:
                          "no Shutdown or NMT sent, the drives' heartbeat watchdogs stop them",
                          CLOSE_LOCK_WAIT)
         # Not under the transmit lock: the receive thread that brings the SDO answers
-        # may be waiting for it in a TPDO handler.
-        self.unconfirmed_torque_off = [] if stuck else self._disable_by_sdo()
+        # may be waiting for it in a TPDO handler. Stuck: nothing was sent to anyone.
+        self.unconfirmed_torque_off = self._enabled_ids() if stuck else \
+            self._disable_by_sdo(word)
         self._stop_sync()
         for net in () if stuck else self._networks.values():  # a stuck send holds their locks
             try:
@@ -858,21 +865,24 @@ class CiA402Master:
         self._networks.clear()
         self._network_of.clear()
 
-    def _disable_by_sdo(self) -> list[int]:
-        """Shutdown by SDO download of the controlword (0x6040) at every drive whose
-        last TPDO1 reported Operation Enabled, :data:`CLOSE_SDO_TIMEOUT` for each
-        answer. (Shutdown, not Disable Operation: its word is also Switch On, which
-        would take a drive that did leave Operation Enabled unseen from Ready to Switch
-        On to Switched On.)
+    def _enabled_ids(self) -> list[int]:
+        """The drives (node ids) whose last TPDO1 reported Operation Enabled."""
+        return [nid for j, nid in enumerate(self.node_ids)
+                if self.feedback.states[j] == State.OPERATION_ENABLED]
+
+    def _disable_by_sdo(self, controlword: int = cia402.CW_SHUTDOWN) -> list[int]:
+        """``controlword`` (Shutdown, or Quick Stop) by SDO download of 0x6040 at every
+        drive whose last TPDO1 reported Operation Enabled, :data:`CLOSE_SDO_TIMEOUT`
+        for each answer. (Shutdown, not Disable Operation: its word is also Switch On,
+        which would take a drive that did leave Operation Enabled unseen from Ready to
+        Switch On to Switched On.)
 
         :returns: the node ids that did not confirm it (no answer, an SDO abort, a bus
             gone), in node id order.
         """
-        word = cia402.CW_SHUTDOWN.to_bytes(2, "little")
+        word = controlword.to_bytes(2, "little")
         unconfirmed = []
-        for j, nid in enumerate(self.node_ids):
-            if self.feedback.states[j] != State.OPERATION_ENABLED:
-                continue
+        for nid in self._enabled_ids():
             net = self._network_of.get(nid)
             if net is None:
                 continue  # not open (or closed already): there is no bus to send on

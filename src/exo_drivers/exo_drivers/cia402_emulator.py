@@ -339,6 +339,13 @@ class EmulatedDrive:
             old = self.state
             self.state = cia402.drive_transition(self.state, word, self.controlword)
             self.controlword = word
+            # The torque goes with Operation Enabled at once, also when the word came by
+            # SDO (between SYNCs, or with no SYNC to follow: NMT Pre-operational).
+            off = old == State.OPERATION_ENABLED and self.state != State.OPERATION_ENABLED
+            if off:
+                self.applied_torque = 0
+        if off and self.torque_sink is not None:
+            self.torque_sink(0)
         self._changed(old)
 
     def _changed(self, old: State, cause: str = "controlword") -> None:

@@ -117,20 +117,28 @@ class BimanualModels:
         return self._paths[key]
 
 
+@dataclass(frozen=True)
 class ObjectCoupling:
     """The carried object: a spring-damper between the pointer tips, and its weight.
 
     :param stiffness: [N/m]; :param damping: [N·s/m]; :param width: rest length [m];
-    :param mass: [kg], half of its weight on each hand.
+    :param mass: [kg], half of its weight on each hand. (Frozen: its rest offset and
+    weight are made once, from these.)
     """
 
-    def __init__(self, stiffness: float = OBJECT_STIFFNESS, damping: float = OBJECT_DAMPING,
-                 width: float = OBJECT_WIDTH, mass: float = OBJECT_MASS) -> None:
-        self.stiffness, self.damping, self.width, self.mass = stiffness, damping, width, mass
+    stiffness: float = OBJECT_STIFFNESS
+    damping: float = OBJECT_DAMPING
+    width: float = OBJECT_WIDTH
+    mass: float = OBJECT_MASS
+    _offset: np.ndarray = field(init=False, repr=False, compare=False)
+    _weight: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
         # Made once, not every period: the right tip's offset from the left at rest
         # (base to base, less the rest vector) [m], and each hand's half weight [N].
-        self._offset = BASES["right"] - BASES["left"] - np.array([width, 0.0, 0.0])
-        self._weight = np.array([0.0, 0.0, -mass * GRAVITY / 2])
+        object.__setattr__(self, "_offset",
+                           BASES["right"] - BASES["left"] - np.array([self.width, 0.0, 0.0]))
+        object.__setattr__(self, "_weight", np.array([0.0, 0.0, -self.mass * GRAVITY / 2]))
 
     def forces(self, right: tuple[np.ndarray, np.ndarray], left: tuple[np.ndarray, np.ndarray]
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

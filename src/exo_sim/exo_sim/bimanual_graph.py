@@ -47,6 +47,9 @@ class BimanualGraph:
         only what ran of their window); default: the whole task.
     :param arm_class: the graph of one arm (a subclass: ``exo sim``'s, which a signal
         stops through :meth:`~exo_sim.graph.LockstepGraph.poll_stop`).
+
+    Faults are not part of it (the plants have none; a killed control process and the
+    wall-clock pacing are the single-arm trial's).
     :raises exo_sim.bimanual.BimanualError: for a refused task or configs.
     :raises exo_sim.graph.LockstepError: when a stack's process does not come up.
     """
@@ -62,13 +65,14 @@ class BimanualGraph:
         namespaces = dict(namespaces or {side: side for side in ARMS})
         self.steps = plants["right"].steps if steps is None else min(steps,
                                                                     plants["right"].steps)
+        self.arms: dict[str, LockstepGraph] = {}
+        self._clock_node: Node | None = None
         self.context = rclpy.Context()
         rclpy.init(context=self.context, args=[])
-        self.executor = EventsExecutor(context=self.context)
-        self._clock_node = Node("simulation_clock", context=self.context)
-        self.robot = SimRobot(self.context, self.executor, SimClock(self._clock_node))
-        self.arms: dict[str, LockstepGraph] = {}
         try:
+            self.executor = EventsExecutor(context=self.context)
+            self._clock_node = Node("simulation_clock", context=self.context)
+            self.robot = SimRobot(self.context, self.executor, SimClock(self._clock_node))
             for side in ARMS:  # both stacks start at once, then both are waited for
                 self.arms[side] = arm_class(
                     models.arms[side], params[side], configs[side], seed, segments, record,
@@ -104,17 +108,34 @@ class BimanualGraph:
         return self.hands.result(self.seed, results)
 
     def close(self) -> dict[str, int | None]:
-        """Stop both stacks (their drives off first) and devices, then this process's
-        ROS context (idempotent).
+        """Stop both stacks (SIGINT to both at once: their drives off first) and the
+        devices, then this process's ROS context (idempotent; an arm whose close fails
+        does not keep the other open).
 
         :returns: each arm's stack process's exit status (None: killed).
         """
-        codes = {side: arm.close() for side, arm in self.arms.items()}
-        self.arms.clear()
-        if self.context.ok():
-            self._clock_node.destroy_node()
-            self.executor.shutdown()
-            rclpy.try_shutdown(context=self.context)
+        codes: dict[str, int | None] = {}
+        try:
+            for arm in self.arms.values():
+                if arm.stack is not None:
+                    arm.stack.interrupt()
+            arms, self.arms = self.arms, {}
+            failure: BaseException | None = None
+            for side, arm in arms.items():
+                try:
+                    codes[side] = arm.close()
+                except BaseException as exc:  # noqa: BLE001 - the others close, then raise
+                    failure = failure or exc
+            if failure is not None:
+                raise failure
+        finally:
+            if self.context.ok():
+                if self._clock_node is not None:
+                    self._clock_node.destroy_node()
+                    self._clock_node = None
+                if hasattr(self, "executor"):
+                    self.executor.shutdown()
+                rclpy.try_shutdown(context=self.context)
         return codes
 
 

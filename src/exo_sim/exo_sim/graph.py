@@ -71,7 +71,7 @@ from exo_drivers.cia402 import State
 from exo_drivers.joint_can_params import PARAMETERS as JOINT_CAN_PARAMETERS
 from exo_drivers.netft_emulator import NetFTEmulator
 from exo_drivers.rdt import RECORD_STRUCT, STATUS_ERROR_SUMMARY
-from exo_fusion.params import FusionConfig, read_parameter_file
+from exo_fusion.params import FusionConfig, ParameterError, read_parameter_file
 
 from .faults import FLOOD_DATAGRAMS, ControlFault, DriveFault, Fault
 from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, tare_steps
@@ -135,6 +135,21 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
     return out
 
 
+def arm_consumer_time(params: str | Path) -> float:
+    """The drives' consumer heartbeat time [s] of an arm's parameter file (``joint_can``'s,
+    or its default): what they get when a trial kills the control process.
+
+    :raises ValueError: (a :class:`~exo_fusion.params.ParameterError`) naming the file, for a
+        file without a ``joint_can`` section or a value that is no positive number.
+    """
+    value = read_parameter_file(params, "joint_can").get(
+        "consumer_heartbeat_time", JOINT_CAN_PARAMETERS["consumer_heartbeat_time"].default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ParameterError(f"{params}: joint_can's consumer_heartbeat_time must be a "
+                             f"positive number [s], not {value!r}")
+    return float(value)
+
+
 class StackProcess:
     """The composed stack of one arm as a child process (``python -m exo_bringup.composed``).
 
@@ -148,6 +163,7 @@ class StackProcess:
         with os.fdopen(fd, "w") as f:
             yaml.safe_dump(overrides, f)
         self.lines: deque[str] = deque(maxlen=200)  # the tail, for error messages
+        self._interrupted = False
         # The stack dies with this process, even on SIGKILL (setpriv where it exists).
         prefix = ["setpriv", "--pdeathsig", "TERM"] if shutil.which("setpriv") else []
         cmd = [*prefix, sys.executable, "-m", "exo_bringup.composed", "--ros-args",
@@ -176,6 +192,12 @@ class StackProcess:
             tail = "\n".join(list(self.lines)[-15:])
             raise LockstepError(f"the stack's process exited with {code}:\n{tail}")
 
+    def interrupt(self) -> None:
+        """SIGINT, once (the drives get their torque off): :meth:`close` then waits."""
+        if not self._interrupted and self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            self._interrupted = True
+
     def close(self) -> int | None:
         """SIGINT (the drives get their torque off), then wait; kill after 10 s.
 
@@ -184,7 +206,7 @@ class StackProcess:
         process = self.process
         code: int | None
         if process.poll() is None:
-            process.send_signal(signal.SIGINT)
+            self.interrupt()
             try:
                 code = process.wait(10)
             except subprocess.TimeoutExpired:
@@ -286,8 +308,7 @@ class LockstepGraph:
         # consumer heartbeat time of the arm's own file, which the drives get then.
         self.kill = next((f for f in faults if isinstance(f, ControlFault)), None)
         self.killed: tuple[float, float] | None = None
-        self._arm_consumer_time = float(read_parameter_file(params, "joint_can").get(
-            "consumer_heartbeat_time", JOINT_CAN_PARAMETERS["consumer_heartbeat_time"].default))
+        self._arm_consumer_time = arm_consumer_time(params)
         try:
             if bag is not None:
                 from exo_bag import BagWriter  # only when a bag is recorded

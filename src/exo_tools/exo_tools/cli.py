@@ -194,8 +194,9 @@ def _twin(args: argparse.Namespace) -> int:
     return run_arguments(args)
 
 
-def _config(args: argparse.Namespace) -> Any:
-    """The parameter file's FusionConfig, uncompensated with ``--no-compensate``.
+def _config(args: argparse.Namespace, params: Any = None) -> Any:
+    """The parameter file's FusionConfig (``params``, default ``args.params``),
+    uncompensated with ``--no-compensate``.
 
     :raises FusionError: for a refused file or an infeasible compensation.
     """
@@ -203,7 +204,7 @@ def _config(args: argparse.Namespace) -> Any:
 
     from exo_fusion.params import load_config
 
-    config = load_config(args.params)
+    config = load_config(args.params if params is None else params)
     if args.no_compensate:
         config = dataclasses.replace(config, compensate=False)
         config.build()
@@ -225,6 +226,10 @@ def _sim(args: argparse.Namespace) -> int:
         config = _config(args)
         if args.fast and args.bag:
             raise FusionError("--bag records the node graph's topics: not with --fast")
+        if not args.fast:
+            from exo_sim.graph import arm_consumer_time
+
+            arm_consumer_time(args.params)  # what the graph reads of joint_can
         if not 1 <= args.segments <= 16:
             raise TaskError(f"--segments must be 1-16, not {args.segments}")
         faults = [parse_fault(text) for text in args.fault] + [
@@ -279,10 +284,7 @@ def _sim(args: argparse.Namespace) -> int:
 def _sim_robot(args: argparse.Namespace) -> int:
     """``exo sim --robot FILE [--task carry|mirror]``: one bimanual trial, each arm on its
     parameter file, through both arms' stacks lock-step (or the fast path)."""
-    import dataclasses
-
     from exo_bringup.robot import load_robot
-    from exo_fusion.params import load_config
     from exo_fusion.sensors import FusionError
     from exo_sim.bimanual import ARMS, BimanualError, BimanualModels, run_bimanual_trial
     from exo_sim.task import TaskError
@@ -309,13 +311,16 @@ def _sim_robot(args: argparse.Namespace) -> int:
             raise ValueError(f"{robot.path}: the bimanual trial needs one right and one left "
                              f"arm, not the sides {', '.join(sides)}")
         arms = {arm.side: arm for arm in robot.arms}
-        configs = {}
-        for side, arm in arms.items():
-            config = load_config(arm.params)
-            if args.no_compensate:
-                config = dataclasses.replace(config, compensate=False)
-                config.build()
-            configs[side] = config
+        configs = {side: _config(args, arm.params) for side, arm in arms.items()}
+        if not args.fast:
+            from exo_sim.graph import arm_consumer_time
+
+            for arm in arms.values():
+                arm_consumer_time(arm.params)  # what the graph reads of joint_can
+        periods = {side: c.sample_period for side, c in configs.items()}
+        if len(set(periods.values())) != 1:  # one clock for both arms
+            raise BimanualError(f"the arms' sample_period differ ({periods}): one clock "
+                                "steps both")
     except (FusionError, TaskError, BimanualError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
