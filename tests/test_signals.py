@@ -149,10 +149,14 @@ def test_the_separate_nodes_of_an_arm(sig, tmp_path):
     _assert_torque_off(summary, nodes[2].stderr)  # joint_can's: Disable Operation, Shutdown
 
 
-@pytest.mark.parametrize("sig", SIGNALS)
+@pytest.mark.parametrize("sig", [pytest.param(signal.SIGINT, id="SIGINT")])
 def test_composed_arm_exo_bringup_record_and_sim(sig, tmp_path):
     """At once: composed_arm against a twin, ``exo bringup --emulate`` (its own twin),
-    ``exo record`` of a topic and ``exo sim --bag`` in its lock-step loop."""
+    ``exo record`` of a topic and ``exo sim --bag`` in its lock-step loop.
+
+    Ctrl-C's SIGINT only: SIGTERM takes the same handler in these processes
+    (``exo_core.shutdown.STOP_SIGNALS``), and the separate nodes' test above runs both;
+    the two together took 40 s of the suite's 15 minutes."""
     composed_ns, bringup_ns = f"cmp_{_tag(sig)}", f"bru_{_tag(sig)}"
     topic = f"/rec_{_tag(sig)}/joint_states"
     base = free_port_base()

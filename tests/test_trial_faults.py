@@ -4,9 +4,6 @@ and CANopen frames): what each does to the trial, and what the drivers count."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -99,12 +96,25 @@ def test_a_killed_control_process_in_a_trial_the_drives_stop_by_themselves(model
     the arm's file) has passed since the last master heartbeat it got, before the kill,
     then goes to Quick Stop Active (its brake holds): by the emulator's own account,
     at most that time plus its monitoring tick after that heartbeat. Up to the kill
-    the trial is the fast path's; after it the hand stays put."""
+    the trial is the fast path's; after it the hand stays put.
+
+    Run as ``exo sim --fault control:kill@2 --json`` runs it (its graph trial, in this
+    process): the check a user runs lists, with their times, each drive's reaction and
+    the safe state in its JSON."""
+    import threading
+
+    from exo_tools.cli import _graph_trial
+
     params = CONFIG / "config_a.yaml"
     config = load_config(params)
-    graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
-                            faults=[ControlFault(2.0)])
+    graph = _graph_trial(threading.Event(), models, str(params), config, 8, segments=1,
+                         record=True, faults=[ControlFault(2.0)])
     fast = run_trial(models, config, seed=8, segments=1, record=True)
+    switches = json.loads(json.dumps(graph.summary()))["switches"]  # what --json prints
+    drives = [s for s in switches if s["event"].startswith("drive J")]
+    assert sorted(s["event"][:8] for s in drives) == [f"drive J{j}" for j in range(1, 8)]
+    assert all(2.0 < s["t"] for s in drives)
+    assert switches[-1]["event"].startswith("safe state: every drive stopped")
     reactions = [e for _, e in graph.events if e.startswith("drive J")]
     assert len(reactions) == 7
     assert all("heartbeat watchdog (150 ms)" in e and
@@ -131,25 +141,10 @@ def test_a_killed_control_process_in_a_trial_the_drives_stop_by_themselves(model
 @pytest.mark.parametrize("fault, why", [
     ("drive:J3@2", "the fast path has no drives"),
     ("control:kill@2", "the fast path has no control process to kill")])
-def test_the_fast_path_refuses_drive_and_control_faults_on_the_command_line(fault, why):
-    result = subprocess.run([sys.executable, "-m", "exo_tools.cli", "sim",
-                             str(CONFIG / "config_a.yaml"), "--fast", "--segments", "1",
-                             "--fault", fault], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2
-    assert why in result.stderr
+def test_the_fast_path_refuses_drive_and_control_faults_on_the_command_line(fault, why,
+                                                                            capsys):
+    from exo_tools.cli import main
 
-
-def test_exo_sim_reports_the_drives_stopping_after_a_killed_control_process():
-    """The check a user runs: ``exo sim --fault control:kill@S --json`` lists, with
-    their times, each drive's reaction and the safe state (the node graph's events
-    reach the command line's output)."""
-    result = subprocess.run([sys.executable, "-m", "exo_tools.cli", "sim",
-                             str(CONFIG / "config_a.yaml"), "--segments", "1", "--seed", "8",
-                             "--fault", "control:kill@2", "--json"], capture_output=True,
-                            text=True, timeout=300, env={**os.environ})
-    assert result.returncode == 0, result.stderr
-    switches = json.loads(result.stdout)["switches"]
-    drives = [s for s in switches if s["event"].startswith("drive J")]
-    assert sorted(s["event"][:8] for s in drives) == [f"drive J{j}" for j in range(1, 8)]
-    assert all(2.0 < s["t"] for s in drives)
-    assert switches[-1]["event"].startswith("safe state: every drive stopped")
+    assert main(["sim", str(CONFIG / "config_a.yaml"), "--fast", "--segments", "1",
+                 "--fault", fault]) == 2
+    assert why in capsys.readouterr().err
