@@ -149,8 +149,10 @@ def test_a_sensor_fault_through_the_graph_equals_the_fast_path():
     config = load_config(params)
     faults = [Fault("lower", 2.0, 2.6)]
     graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
+                            steps=3300,  # the sensor back at 3.1 s, and 0.2 s more
                             faults=faults)
-    fast = run_trial(models, config, seed=8, segments=1, record=True, faults=faults)
+    fast = run_trial(models, config, seed=8, segments=1, record=True, faults=faults,
+                     steps=3300)
     assert [e for _, e in graph.events] == [e for _, e in fast.events]
     assert [t for t, _ in graph.events] == pytest.approx([2.005, 3.1])
     for key in ("gamma_hat", "gamma_sensors", "pointer_exo", "torque"):
@@ -165,8 +167,10 @@ def test_the_safe_state_through_the_graph_equals_the_fast_path():
     config = load_config(params)
     faults = [Fault("wrist", 2.0)]
     graph = run_graph_trial(models, params, config, seed=9, segments=1, record=True,
+                            steps=2500,  # the safe state at 2.005 s, and 0.5 s more
                             faults=faults)
-    fast = run_trial(models, config, seed=9, segments=1, record=True, faults=faults)
+    fast = run_trial(models, config, seed=9, segments=1, record=True, faults=faults,
+                     steps=2500)
     assert [e for _, e in graph.events] == [e for _, e in fast.events]
     (t, event), = fast.events
     assert t == pytest.approx(2.005) and event.startswith("safe state")

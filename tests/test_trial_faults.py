@@ -20,6 +20,14 @@ PROTOCOL_FAULTS = [Fault("lower", 2.0, 2.1, "corrupt"), Fault("wrist", 2.2, 2.4,
                    Fault("upper", 2.7, 2.8, "status"), Fault("lower", 3.5, 3.503, "burst")]
 
 
+#: Periods of these trials (of the task's 5000 with one move): the protocol faults' last
+#: one ends at 3.503 s, its sensor back at 3.3 s; a drive fault and a kill come at 2.0 s
+#: and what follows them shows within 0.6 s (the arm stopped where it was, or the drives'
+#: 150 ms watchdogs). The suite's time goes to what the trials show, not the rest.
+PROTOCOL_STEPS = 3600
+AFTER_STEPS = 2600
+
+
 @pytest.fixture(scope="module")
 def models() -> Models:
     return Models()
@@ -39,9 +47,11 @@ def test_protocol_faults_in_a_trial_are_what_the_fast_path_makes_of_them(models)
     sensor_timeout: no switch)."""
     params = CONFIG / "config_a.yaml"
     config = load_config(params)
+    steps = PROTOCOL_STEPS
     graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
-                            faults=PROTOCOL_FAULTS)
-    fast = run_trial(models, config, seed=8, segments=1, record=True, faults=PROTOCOL_FAULTS)
+                            faults=PROTOCOL_FAULTS, steps=steps)
+    fast = run_trial(models, config, seed=8, segments=1, record=True, faults=PROTOCOL_FAULTS,
+                     steps=steps)
     events = [e for _, e in graph.events]
     assert events == [e for _, e in fast.events]
     assert [e.split(" ")[:2] for e in events] == [["lower", "lost"], ["lower", "back:"],
@@ -49,7 +59,7 @@ def test_protocol_faults_in_a_trial_are_what_the_fast_path_makes_of_them(models)
     assert [t for t, _ in graph.events][::2] == pytest.approx([2.005, 2.705])
     for key in ("gamma_hat", "gamma_sensors", "pointer_exo", "torque"):
         np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)
-    steps, dt = 5000, config.sample_period
+    dt = config.sample_period
     assert graph.trace["t"][-1] == pytest.approx((steps - 1) * dt)
     corrupt, flood, status, burst = (_periods(f, steps, dt) for f in PROTOCOL_FAULTS)
     assert (corrupt, flood, status, burst) == (100, 200, 100, 3)
@@ -72,8 +82,8 @@ def test_a_drive_fault_in_a_trial_stops_the_arm_where_it_is(models):
     params = CONFIG / "config_a.yaml"
     config = load_config(params)
     graph = run_graph_trial(models, params, config, seed=8, segments=1, record=True,
-                            faults=[DriveFault(3, 2.0)])
-    fast = run_trial(models, config, seed=8, segments=1, record=True)
+                            faults=[DriveFault(3, 2.0)], steps=AFTER_STEPS)
+    fast = run_trial(models, config, seed=8, segments=1, record=True, steps=AFTER_STEPS)
     (t, event), = graph.events
     assert event.startswith("safe state: emergency stop: joint_can: EMCY 0x2310") \
         and "drive 3" in event
@@ -88,6 +98,7 @@ def test_a_drive_fault_in_a_trial_stops_the_arm_where_it_is(models):
     assert not np.any(graph.trace["torque"][after][1:])  # the fault period's RPDO aside
     moving = fast.trace["pointer_exo"][after]
     assert np.linalg.norm(moving - moving[0], axis=1).max() > 0.05  # without it: 5 cm on
+    assert graph.trace["t"].size == fast.trace["t"].size == AFTER_STEPS - 500  # after the tare
 
 
 def test_a_killed_control_process_in_a_trial_the_drives_stop_by_themselves(models):
@@ -108,8 +119,8 @@ def test_a_killed_control_process_in_a_trial_the_drives_stop_by_themselves(model
     params = CONFIG / "config_a.yaml"
     config = load_config(params)
     graph = _graph_trial(threading.Event(), models, str(params), config, 8, segments=1,
-                         record=True, faults=[ControlFault(2.0)])
-    fast = run_trial(models, config, seed=8, segments=1, record=True)
+                         record=True, faults=[ControlFault(2.0)], steps=AFTER_STEPS)
+    fast = run_trial(models, config, seed=8, segments=1, record=True, steps=AFTER_STEPS)
     switches = json.loads(json.dumps(graph.summary()))["switches"]  # what --json prints
     drives = [s for s in switches if s["event"].startswith("drive J")]
     assert sorted(s["event"][:8] for s in drives) == [f"drive J{j}" for j in range(1, 8)]

@@ -35,6 +35,7 @@ from exo_fusion.params import FusionConfig
 from .bimanual import ARMS, BimanualModels, BimanualResult, Hands, ObjectCoupling, \
     bimanual_plants
 from .graph import LockstepGraph, SimClock, SimRobot
+from .trial import run_steps
 
 
 class BimanualGraph:
@@ -63,8 +64,7 @@ class BimanualGraph:
         self.seed, self.configs = seed, dict(configs)
         plants = bimanual_plants(models, configs, seed, task, segments, coupling)
         namespaces = dict(namespaces or {side: side for side in ARMS})
-        self.steps = plants["right"].steps if steps is None else min(steps,
-                                                                    plants["right"].steps)
+        self.steps = run_steps(plants["right"], steps)
         self.arms: dict[str, LockstepGraph] = {}
         self._clock_node: Node | None = None
         self.context = rclpy.Context()

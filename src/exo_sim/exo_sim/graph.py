@@ -74,7 +74,7 @@ from exo_drivers.rdt import RECORD_STRUCT, STATUS_ERROR_SUMMARY
 from exo_fusion.params import FusionConfig, ParameterError, read_parameter_file
 
 from .faults import FLOOD_DATAGRAMS, ControlFault, DriveFault, Fault
-from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, tare_steps
+from .trial import SCALINGS, Metrics, Models, Plant, TrialResult, run_steps, tare_steps
 
 WAIT = 20.0  # [s] wall: longest wait for one stage of one period before giving up
 START_WAIT = 60.0  # [s] wall: longest wait for the stack's process to come up
@@ -265,6 +265,7 @@ class LockstepGraph:
         and clock; default: an arm alone, with its own.
     :param wait: wait for the stack's process to be up before returning (False: the
         caller calls :meth:`wait_for_stack`, after starting its other arms).
+    :param steps: see :func:`exo_sim.trial.run_trial`.
     """
 
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
@@ -273,12 +274,14 @@ class LockstepGraph:
                  faults: Sequence[Fault | DriveFault | ControlFault] = (),
                  detach: bool = False, fault_compensation: bool = True,
                  realtime: bool = False, plant: Plant | None = None, side: str | None = None,
-                 robot: SimRobot | None = None, wait: bool = True) -> None:
+                 robot: SimRobot | None = None, wait: bool = True,
+                 steps: int | None = None) -> None:
         self.realtime = realtime
         self.models, self.config, self.seed = models, config, seed
         self.plant = plant if plant is not None else Plant(models, config, seed, segments,
                                                            faults, detach)
         self.metrics = Metrics(self.plant, record)
+        self.steps = run_steps(self.plant, steps)  # the periods :meth:`run` runs
         self.dt_ns = int(round(config.sample_period * 1e9))
         self.namespace = namespace.strip("/")
         self._owned = robot is None
@@ -524,7 +527,7 @@ class LockstepGraph:
         before the next step, :mod:`exo_sim.bimanual_graph`)."""
         p = self.plant
         start = time.monotonic()
-        for k in range(p.steps):
+        for k in range(self.steps):
             if self.kill is not None and self.killed is None and k * p.dt >= self.kill.start:
                 self._kill_stack(k * p.dt)
             if self.killed is not None:
@@ -768,7 +771,8 @@ def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, se
                     segments: int = 16, record: bool = False, bag: str | Path | None = None,
                     faults: Sequence[Fault | DriveFault | ControlFault] = (),
                     detach: bool = False,
-                    fault_compensation: bool = True, realtime: bool = False) -> TrialResult:
+                    fault_compensation: bool = True, realtime: bool = False,
+                    steps: int | None = None) -> TrialResult:
     """One trial through the composed stack in its own process, lock-step (see the
     module docstring).
 
@@ -778,11 +782,12 @@ def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, se
         (the stack's process killed: from then on the robot runs alone, in real time).
     :param realtime: pace the periods to the wall clock (1 kHz at most; the
         results are the same, the stack only waits).
+    :param steps: only the first periods (see :func:`exo_sim.trial.run_trial`).
     :raises LockstepError: when the stack's process does not come up or stops answering.
     """
     graph = LockstepGraph(models, params, config, seed, segments, record, bag=bag,
                           faults=faults, detach=detach, fault_compensation=fault_compensation,
-                          realtime=realtime)
+                          realtime=realtime, steps=steps)
     try:
         result = graph.run()
     finally:

@@ -323,7 +323,7 @@ class Metrics:
         out = TrialResult(
             sensors=p.sensors, compensate=config.compensate, seed=seed,
             power_exchange={s: mean_power(times, self.power[j]) for j, s in enumerate(p.sensors)},
-            actuation_stress=(self.stress / n).tolist(), duration=p.steps * p.dt,
+            actuation_stress=(self.stress / n).tolist(), duration=p.k * p.dt,
             path_error=self.path_error / n, saturation=self.saturated / n,
             events=[(t * 1e-9, e) for t, e in events])
         if self.record:
@@ -371,7 +371,7 @@ class SimDrives:
 
 def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = False,
               segments: int = 16, faults: Sequence[Fault] = (), detach: bool = False,
-              fault_compensation: bool = True) -> TrialResult:
+              fault_compensation: bool = True, steps: int | None = None) -> TrialResult:
     """Simulate one trial of the task with ``config``'s sensors and filter (fast path).
 
     :param seed: the trial's seed: the operator's path variation, the sensors'
@@ -381,6 +381,8 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
     :param faults: sensor faults (:class:`Fault`; drive faults need the node graph).
     :param detach: an unplugged sensor's cuff comes off too.
     :param fault_compensation: the fusion's degraded sets compensated (eq. 24), or not.
+    :param steps: only the first periods (a test of what happens up to there; the
+        metrics then cover only what ran of their window); default: the whole task.
     :raises ValueError: for a drive or control fault, or a fault before the tare.
     """
     if any(isinstance(f, DriveFault) for f in faults):
@@ -392,10 +394,15 @@ def run_trial(models: Models, config: FusionConfig, seed: int, record: bool = Fa
     p = Plant(models, config, seed, segments, faults, detach)
     arm = ArmRun(p, ControlCycle.build(
         config, {"fusion": {"fault_compensation": fault_compensation}}, models.arm), record)
-    for _ in range(p.steps):
+    for _ in range(run_steps(p, steps)):
         p.measure()
         p.advance(arm.control())
     return arm.result(config, seed)
+
+
+def run_steps(p: Plant, steps: int | None) -> int:
+    """The periods a trial runs: the whole task, or its first ``steps``."""
+    return p.steps if steps is None else max(0, min(int(steps), p.steps))
 
 
 class ArmRun:
