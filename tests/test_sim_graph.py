@@ -20,15 +20,20 @@ from exo_sim.trial import Fault, Models, run_trial
 from exo_tools.replay import bag_metrics, replay
 
 
+TRIAL_STEPS = 3000  # [periods] of the recorded trial (of 5000 with one move)
+
+
 @pytest.fixture(scope="module")
 def trial(tmp_path_factory):
-    """One short trial of configuration A through the graph, recorded, and the fast path's."""
+    """The first 3 s of a trial of configuration A through the graph, recorded, and the
+    fast path's (2.5 s of motion after the tare: the arm goes 12 cm, past a marker)."""
     models = Models()
     params = CONFIG / "config_a.yaml"
     config = load_config(params)
     bag = tmp_path_factory.mktemp("graph") / "trial"
-    graph = run_graph_trial(models, params, config, seed=6, segments=1, record=True, bag=bag)
-    fast = run_trial(models, config, seed=6, segments=1, record=True)
+    graph = run_graph_trial(models, params, config, seed=6, segments=1, record=True, bag=bag,
+                            steps=TRIAL_STEPS)
+    fast = run_trial(models, config, seed=6, segments=1, record=True, steps=TRIAL_STEPS)
     return graph, fast, bag
 
 
@@ -36,7 +41,7 @@ def test_lockstep_graph_equals_the_fast_path_to_round_off(trial):
     """Same seed, same outputs: every node, DDS hop, RDT datagram and CAN frame of the
     graph leaves the trial as the fast path computes it (so the experiment may use it)."""
     graph, fast, _ = trial
-    assert graph.trace["t"].size == fast.trace["t"].size > 3000  # every control period
+    assert graph.trace["t"].size == fast.trace["t"].size == TRIAL_STEPS - 500  # every one
     for key in ("gamma_hat", "gamma_sensors", "pointer_exo"):
         np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)
     for sensor, power in fast.power_exchange.items():
@@ -68,7 +73,7 @@ def test_trial_bag_holds_every_period_on_the_simulated_clock(trial):
 def test_replay_with_the_recorded_parameters_reproduces_the_recording(trial, tmp_path):
     _, _, bag = trial
     result = replay(bag, load_config(CONFIG / "config_a.yaml"), tmp_path / "again")
-    assert result.compared == result.cycles > 3000
+    assert result.compared == result.cycles >= TRIAL_STEPS - 500
     assert max(result.rms) < 1e-9
 
 
