@@ -257,13 +257,10 @@ def _sim(args: argparse.Namespace) -> int:
         if args.fast else None,
         lambda stop: _graph_trial(stop, models, args.params, config, args.seed,
                                   segments=args.segments, bag=args.bag,
-                                  realtime=args.realtime, **faulty), args.bag)
+                                  realtime=args.realtime, **faulty), args.bag, args.json)
     if isinstance(ran, int):
         return ran
     result, wall = ran
-    if args.json:
-        print(json.dumps(result.summary()))
-        return 0
     print(f"exo sim: {args.params}: sensors {', '.join(config.sensors)}, "
           f"{'compensated' if config.compensate else 'uncompensated'}, seed {args.seed}, "
           f"{result.duration:.1f} s simulated {'(fast path)' if args.fast else '(node graph)'}"
@@ -340,13 +337,10 @@ def _sim_robot(args: argparse.Namespace) -> int:
 
     ran = _run_sim((lambda: run_bimanual_trial(models, configs, args.seed, task,
                                                segments=args.segments))
-                   if args.fast else None, graph_trial)
+                   if args.fast else None, graph_trial, json_out=args.json)
     if isinstance(ran, int):
         return ran
     result, wall = ran
-    if args.json:
-        print(json.dumps(result.summary()))
-        return 0
     duration = result.arms["right"].duration
     print(f"exo sim: {robot.path}: {task}, seed {args.seed}, {duration:.1f} s simulated "
           f"{'(fast path)' if args.fast else '(node graph, a stack per arm)'} in {wall:.1f} s "
@@ -369,13 +363,25 @@ def _sim_robot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_sim(fast: Any, graph: Any, bag: str | None = None) -> tuple[Any, float] | int:
+def _run_sim(fast: Any, graph: Any, bag: str | None = None,
+             json_out: bool = False) -> tuple[Any, float] | int:
     """A trial of ``exo sim``, which SIGINT or SIGTERM stops: ``fast()`` (the fast path)
     if given, else ``graph(stop)`` (the node graph; ``stop`` a threading.Event).
 
-    :returns: (the result, its wall time [s]), or the exit status: 0 when stopped by a
-        signal (said on stderr), 1 when the graph stopped answering.
+    :param json_out: print the result's summary as one JSON object (``--json``).
+    :returns: (the result, its wall time [s]) to print; or the exit status: 0 when the
+        JSON is printed or a signal stopped it (said on stderr), 1 when the graph
+        stopped answering.
     """
+    ran = _run_trial(fast, graph, bag)
+    if json_out and not isinstance(ran, int):
+        print(json.dumps(ran[0].summary()))
+        return 0
+    return ran
+
+
+def _run_trial(fast: Any, graph: Any, bag: str | None) -> tuple[Any, float] | int:
+    """:func:`_run_sim`'s trial, stopped by a signal."""
     import os
     import time
 
