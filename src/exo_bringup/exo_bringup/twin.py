@@ -39,7 +39,7 @@ import sys
 import threading
 import time
 import zlib
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -235,11 +235,15 @@ class _Clock:
 
     :param twins: the arms, ticked in this order.
     :param period: [s].
+    :param hooks: what the robot does around every period's ticks (a simulated
+        operator): ``before_tick(cycle)`` before the first arm's, ``after_tick(cycle)``
+        after the last arm's SYNC.
     """
 
-    def __init__(self, twins: Sequence[Twin], period: float) -> None:
+    def __init__(self, twins: Sequence[Twin], period: float, hooks: Any = None) -> None:
         self.twins = list(twins)
         self.period = period
+        self.hooks = hooks
         self._stop = threading.Event()
         self._failure: BaseException | None = None
         names = ", ".join(t.namespace for t in self.twins)
@@ -272,6 +276,9 @@ class _Clock:
         period = self.period
         perf = time.perf_counter
         twins = self.twins
+        before = after = None
+        if self.hooks is not None:
+            before, after = self.hooks.before_tick, self.hooks.after_tick
         t0 = perf() + period
         k = 0  # slot of the clock grid t0 + k·period (never drifts)
         cycle = 0
@@ -285,11 +292,15 @@ class _Clock:
             lateness = perf() - deadline
             skipped = int(lateness / period) if lateness >= period else 0
             k += skipped  # skip the missed slots, no burst
+            if before is not None:
+                before(cycle)
             for twin in twins:
                 if lateness > period / 2:
                     twin.late_syncs += 1
                 twin.skipped_slots += skipped
                 twin._tick(cycle)
+            if after is not None:
+                after(cycle)
             cycle += 1
             k += 1
 
@@ -301,12 +312,17 @@ class Twin:
     :param namespace: the arm (``right``, ``/left``...).
     :param port_base: overrides the namespace's default (:func:`twin_addresses`).
     :param sync_period: the clock's period [s].
+    :param plant: the arm's dynamics behind the drives: anything with
+        ``connect(drive, j, scaling)`` (:meth:`JointPlant.connect`'s wiring) and
+        ``position``, ``velocity`` [rad, rad/s]; default a :class:`JointPlant` (a robot
+        twin with the simulated operator gives the simulation's, :mod:`exo_sim.operator_twin`).
     :raises exo_fusion.sensors.FusionError: for a parameter file that is refused.
     :raises ValueError: for a bad namespace, port base or period.
     """
 
     def __init__(self, params: str | Path, namespace: str = "right", *,
-                 port_base: int | None = None, sync_period: float = 1e-3) -> None:
+                 port_base: int | None = None, sync_period: float = 1e-3,
+                 plant: Any = None) -> None:
         from exo_fusion.params import load_config
 
         if not (math.isfinite(sync_period) and 1e-4 <= sync_period <= 0.1):
@@ -318,7 +334,7 @@ class Twin:
         self.sync_period = float(sync_period)
         self.defaults = drive_defaults()
         self.node_ids: list[int] = [int(n) for n in self.defaults["node_ids"]]
-        self.plant = JointPlant(self.sync_period)
+        self.plant = JointPlant(self.sync_period) if plant is None else plant
         self.boxes: dict[str, Any] = {}  # sensor -> NetFTEmulator
         self._box_list: tuple[Any, ...] = ()  # the boxes, for the 1 kHz tick (no list each)
         self.buses: list[Any] = []  # EmulatedDriveBus
@@ -547,21 +563,28 @@ class RobotTwin:
 
     :param arms: (parameter file, namespace, port base or None) per arm.
     :param sync_period: the clock's period [s].
+    :param plants: namespace -> that arm's plant (:class:`Twin`'s ``plant``).
+    :param operator: the robot's simulated operator (:mod:`exo_sim.operator_twin`): the
+        clock's ``hooks`` (:class:`_Clock`), and its ``summary()`` in :meth:`summary`.
     :raises ValueError: for no arm, a duplicate namespace, or what :class:`Twin` refuses.
     :raises exo_fusion.sensors.FusionError: for a parameter file that is refused.
     """
 
     def __init__(self, arms: Sequence[tuple[str | Path, str, int | None]], *,
-                 sync_period: float = 1e-3) -> None:
+                 sync_period: float = 1e-3, plants: Mapping[str, Any] | None = None,
+                 operator: Any = None) -> None:
         if not arms:
             raise ValueError("a robot twin needs at least one arm")
+        plants = dict(plants or {})
         self.twins: dict[str, Twin] = {}
         for params, namespace, port_base in arms:
-            twin = Twin(params, namespace, port_base=port_base, sync_period=sync_period)
+            twin = Twin(params, namespace, port_base=port_base, sync_period=sync_period,
+                        plant=plants.get(_name(namespace)))
             if twin.namespace in self.twins:
                 raise ValueError(f"duplicate arm namespace {twin.namespace!r}")
             self.twins[twin.namespace] = twin
         self.sync_period = float(sync_period)
+        self.operator = operator
         self._clock: _Clock | None = None
 
     @classmethod
@@ -593,7 +616,7 @@ class RobotTwin:
         except BaseException:
             self.close()
             raise
-        self._clock = _Clock(list(self.twins.values()), self.sync_period)
+        self._clock = _Clock(list(self.twins.values()), self.sync_period, self.operator)
         for twin in self.twins.values():
             twin._clock = self._clock
         self._clock.start()
@@ -617,8 +640,12 @@ class RobotTwin:
         return self._clock is not None and self._clock.alive
 
     def summary(self) -> dict[str, Any]:
-        """``{"arms": {namespace: Twin.summary()}}``."""
-        return {"arms": {ns: twin.summary() for ns, twin in self.twins.items()}}
+        """``{"arms": {namespace: Twin.summary()}}``, and ``"operator"`` (its summary)
+        with a simulated operator."""
+        out: dict[str, Any] = {"arms": {ns: twin.summary() for ns, twin in self.twins.items()}}
+        if self.operator is not None:
+            out["operator"] = self.operator.summary()
+        return out
 
 
 # --- exo twin ------------------------------------------------------------------
@@ -626,11 +653,13 @@ class RobotTwin:
 _COMMAND_KEYS = frozenset({"wrench", "stop", "namespace"})
 
 
-def apply_command(twin: Twin | Mapping[str, Twin], line: str) -> bool:
+def apply_command(twin: Twin | Mapping[str, Twin], line: str, wrenches: bool = True) -> bool:
     """Apply one stdin command line; True for ``{"stop": true}``.
 
     :param twin: the arm, or the robot's arms by namespace: a ``"namespace"``
         field picks the arm of a ``"wrench"`` (default the first).
+    :param wrenches: whether ``"wrench"`` commands are taken (not with a simulated
+        operator: its cuffs make the wrenches).
     :raises ValueError: for a line that is no command (nothing is changed).
     """
     twins = {twin.namespace: twin} if isinstance(twin, Twin) else dict(twin)
@@ -648,11 +677,14 @@ def apply_command(twin: Twin | Mapping[str, Twin], line: str) -> bool:
         raise ValueError(f"no arm {namespace!r} (arms: {', '.join(twins)})")
     else:
         arm = twins[namespace.strip("/")]
-    wrenches = cmd.get("wrench", {})
-    if not isinstance(wrenches, dict):
+    given = cmd.get("wrench", {})
+    if not isinstance(given, dict):
         raise ValueError('"wrench" must map sensor names to six numbers')
+    if given and not wrenches:
+        raise ValueError("the simulated operator's cuffs make the wrenches (--operator): "
+                         "no wrench commands")
     checked = {}
-    for sensor, wrench in wrenches.items():  # check all before applying any
+    for sensor, wrench in given.items():  # check all before applying any
         if sensor not in arm.boxes:
             raise ValueError(f"no F/T sensor {sensor!r} on /{arm.namespace} "
                              f"(sensors: {', '.join(arm.sensors)})")
@@ -693,12 +725,15 @@ def _lines(stream: IO[str]) -> Iterator[str]:
 def run(params: str | None, namespace: str = "right", port_base: int | None = None,
         json_out: bool = False, seconds: float | None = None, *, robot: str | None = None,
         stdin: IO[str] | None = None, stdout: IO[str] | None = None,
-        stderr: IO[str] | None = None) -> int:
+        stderr: IO[str] | None = None,
+        make_twin: Callable[[], RobotTwin] | None = None) -> int:
     """``exo twin``: run the twin until SIGINT/SIGTERM, ``{"stop": true}`` on stdin
     or ``seconds``; print the ready line, and with ``json_out`` one JSON object at
     the end. With ``robot`` (a robot file, instead of ``params``, ``namespace`` and
     ``port_base``) every arm of the file: one ready line per arm, the JSON
-    ``{"arms": {namespace: ...}}``. Returns the exit status (2: a refused robot or
+    ``{"arms": {namespace: ...}}``. ``make_twin`` builds the robot's twin instead (a
+    robot file's with the simulated operator, ``exo twin --operator``; its
+    ``ValueError`` is a refusal too). Returns the exit status (2: a refused robot or
     parameter file, or a port taken)."""
     stop = threading.Event()
     # A signal only sets ``stop`` (also one the exo command's handler took before).
@@ -706,12 +741,13 @@ def run(params: str | None, namespace: str = "right", port_base: int | None = No
         return _run(params, namespace, port_base, robot, json_out, seconds, stop,
                     sys.stdin if stdin is None else stdin,
                     sys.stdout if stdout is None else stdout,
-                    sys.stderr if stderr is None else stderr)
+                    sys.stderr if stderr is None else stderr, make_twin)
 
 
 def _run(params: str | None, namespace: str, port_base: int | None, robot: str | None,
          json_out: bool, seconds: float | None, stop: threading.Event, stdin: IO[str],
-         stdout: IO[str], stderr: IO[str]) -> int:
+         stdout: IO[str], stderr: IO[str],
+         make_twin: Callable[[], RobotTwin] | None = None) -> int:
     import can
     from exo_drivers.errors import DriverError
     from exo_fusion.sensors import FusionError
@@ -719,8 +755,11 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
     try:
         if (params is None) == (robot is None):
             raise ValueError("give a parameter file or a robot file (--robot), not both")
-        twin = (RobotTwin.of_robot(robot) if robot is not None
-                else RobotTwin([(params, namespace, port_base)]))
+        if make_twin is not None:
+            twin = make_twin()
+        else:
+            twin = (RobotTwin.of_robot(robot) if robot is not None
+                    else RobotTwin([(params, namespace, port_base)]))
         twin.start()
     except (FusionError, DriverError, can.CanError, ValueError, OSError) as exc:
         print("exo twin: " + " ".join(str(exc).split()), file=stderr, flush=True)
@@ -733,13 +772,15 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
     try:
         for arm in twin.twins.values():
             print(arm.ready_line(), file=stdout, flush=True)
+        if twin.operator is not None:
+            print(twin.operator.ready_line(), file=stdout, flush=True)
 
         def commands() -> None:
             for line in _lines(stdin):  # EOF ends the commands, not the twin
                 if not line.strip():
                     continue
                 try:
-                    if apply_command(twin.twins, line):
+                    if apply_command(twin.twins, line, wrenches=twin.operator is None):
                         stop.set()
                 except ValueError as exc:
                     print(f"exo twin: command refused: {exc}", file=stderr, flush=True)
@@ -751,6 +792,9 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
             if wait <= 0:
                 break
             stop.wait(wait)
+            if twin.operator is not None:  # the operator's news (set off, done)
+                for line in twin.operator.news():
+                    print(line, file=stdout, flush=True)
     finally:
         try:
             twin.close()
@@ -776,6 +820,9 @@ class TwinProcess:
     :param robot: a robot file instead (every arm of it in the one child):
         :attr:`arms` has each arm's addresses, :attr:`addresses` the first's.
     :param ready_timeout: how long to wait for the ready line(s) [s].
+    :param module: the child's module (``python -m``): ``exo_sim.operator_twin`` for a
+        twin with the simulated operator (``args`` ``--operator TASK``).
+    :param args: more arguments for it.
     :raises ValueError: for both or neither of ``params`` and ``robot``, or a
         robot file that is refused.
     """
@@ -783,7 +830,8 @@ class TwinProcess:
     def __init__(self, params: str | Path | None = None, namespace: str = "right", *,
                  robot: str | Path | None = None,
                  port_base: int | None = None, seconds: float | None = None,
-                 ready_timeout: float = 60.0, env: Mapping[str, str] | None = None) -> None:
+                 ready_timeout: float = 60.0, env: Mapping[str, str] | None = None,
+                 module: str = "exo_bringup.twin", args: Sequence[str] = ()) -> None:
         if (params is None) == (robot is None):
             raise ValueError("TwinProcess takes a parameter file or a robot file (robot=), "
                              "not both")
@@ -805,6 +853,7 @@ class TwinProcess:
         self.seconds = seconds
         self.ready_timeout = ready_timeout
         self.env = dict(os.environ if env is None else env)
+        self.module, self.args = module, list(args)
         self.proc: subprocess.Popen[str] | None = None
         self.ready_line = ""  # the first arm's
         self.ready_lines: list[str] = []  # one per arm
@@ -825,6 +874,11 @@ class TwinProcess:
         """What the child wrote to stderr so far."""
         return "".join(self._stderr)
 
+    @property
+    def stdout(self) -> str:
+        """What the child wrote to stdout so far."""
+        return "".join(self._stdout)
+
     def start(self) -> str:
         """Start the child and wait for its ready line (returned; of a robot: every
         arm's, the first one's returned).
@@ -833,10 +887,11 @@ class TwinProcess:
             (the message carries its stderr); the child is reaped.
         """
         if self.robot is not None:
-            cmd = [sys.executable, "-m", "exo_bringup.twin", "--robot", self.robot, "--json"]
+            cmd = [sys.executable, "-m", self.module, "--robot", self.robot, "--json"]
         else:
-            cmd = [sys.executable, "-m", "exo_bringup.twin", str(self.params),
+            cmd = [sys.executable, "-m", self.module, str(self.params),
                    "--namespace", self.namespace, "--json"]
+        cmd += self.args
         if self.port_base is not None and self.robot is None:
             cmd += ["--port-base", str(self.port_base)]
         if self.seconds is not None:

@@ -166,6 +166,11 @@ class Plant:
         self.q_h, self.v_h = np.array(q0), np.zeros(7)
         self.k = 0
         self.released = False
+        #: The period the operator's task starts at (its intent is the path's at
+        #: k - intent_start, the start posture before it and the last one after the end);
+        #: None: the operator waits at the start posture (a live twin's, until its arms
+        #: are enabled, :mod:`exo_sim.operator_twin`).
+        self.intent_start: int | None = 0
         self.readings = {s: np.zeros(6) for s in self.sensors}
         self.true_wrench = {s: np.zeros(6) for s in self.sensors}
         self._frozen_at: dict[str, np.ndarray] = {}
@@ -251,6 +256,13 @@ class Plant:
         return pin.getFrameVelocity(self.exo, self.exo_data, self.sensor_frames[sensor],
                                     pin.LOCAL).vector
 
+    def intent_index(self) -> int:
+        """The period of the operator's path that is its intent at step k (k in a trial)."""
+        start = self.intent_start
+        if start is None:
+            return 0
+        return min(max(self.k - start, 0), self.steps)
+
     def advance(self, torque: np.ndarray) -> None:
         """One period under the drives' applied torques [N·m] (ignored while braked)."""
         dt, k = self.dt, self.k
@@ -266,7 +278,8 @@ class Plant:
                 self.q_e = np.where(self.braked, q_before, self.q_e)
                 self.v_e = np.where(self.braked, 0.0, self.v_e)
         g_h = pin.computeGeneralizedGravity(self.human, self._human_gravity, self.q_h)
-        tau_h = self.operator.torque(self.q_h, self.v_h, self._q_d[k], self._dq_d[k], g_h)
+        i = self.intent_index()
+        tau_h = self.operator.torque(self.q_h, self.v_h, self._q_d[i], self._dq_d[i], g_h)
         a_h = pin.aba(self.human, self.human_data, self.q_h, self.v_h, tau_h, self._fext)
         self.v_h = self.v_h + dt * a_h
         self.q_h = self.q_h + dt * self.v_h
