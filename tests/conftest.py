@@ -144,3 +144,20 @@ def free_port_base() -> int:
     from exo_bringup.twin import free_port_base as first_free
 
     return first_free(random.randrange(20000, 32000, 20) for _ in range(200))
+
+
+def free_robot(tmp_path: Path, params: str = "config_a.yaml") -> Path:
+    """A robot file of both arms on free port bases of their own (tests run in parallel
+    with other twins)."""
+    from exo_bringup.twin import twin_ports
+
+    right = free_port_base()
+    left = free_port_base()
+    while set(twin_ports(left)) & set(twin_ports(right)):
+        left = free_port_base()
+    path = tmp_path / "robot.yaml"
+    path.write_text("arms:\n"
+                    f"  - {{namespace: right, params: {CONFIG / params}, port_base: {right}}}\n"
+                    f"  - {{namespace: left, params: {CONFIG / params}, port_base: {left}}}\n",
+                    encoding="utf-8")
+    return path

@@ -193,6 +193,7 @@ def _loaded(code: str) -> list[str]:
     "exo_core.contract", "exo_core.files", "exo_core.messages",
     "exo_drivers.joint_can_params", "exo_drivers.ft_sensor_params", "exo_fusion.params",
     "exo_admittance.stages", "exo_bringup.cycle", "exo_bringup.realtime", "exo_sim.trial",
+    "exo_sim.operator_twin",
 ])
 def test_pure_modules_load_no_rclpy_and_no_node(module):
     """Tables, validation, the control cycle and the simulation's fast path run without

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from conftest import CONFIG, free_port_base, wait_for
+from conftest import CONFIG, free_robot, wait_for
 from exo_bringup.robot import ArmSpec, load_robot
 from exo_bringup.twin import PORT_BASES, twin_addresses
 
@@ -98,22 +98,6 @@ def test_a_missing_robot_file_is_refused(tmp_path):
 
 # ------------------------------------------------------------------ exo twin --robot
 
-def free_robot(tmp_path: Path, params: str = "config_a.yaml") -> Path:
-    """A robot file of both arms on free port bases of their own (tests run in parallel
-    with other twins)."""
-    from exo_bringup.twin import twin_ports
-
-    right = free_port_base()
-    left = free_port_base()
-    while set(twin_ports(left)) & set(twin_ports(right)):
-        left = free_port_base()
-    return write(tmp_path / "robot.yaml", f"""\
-        arms:
-          - {{namespace: right, params: {CONFIG / params}, port_base: {right}}}
-          - {{namespace: left, params: {CONFIG / params}, port_base: {left}}}
-        """)
-
-
 def test_one_twin_process_emulates_both_arms_independently(tmp_path):
     import numpy as np
 
@@ -181,23 +165,6 @@ def test_a_robot_twin_whose_port_is_taken_binds_nothing(tmp_path):
 
 # ------------------------------------------------------------------ exo bringup --robot
 
-def _both_running(process: Any) -> None:
-    wait_for(lambda: process.stdout.count(".urdf (") == 2 or not process.running(),
-             timeout=90, what="both arms running", period=0.1)
-    assert process.running(), process.stderr
-    # Each arm's fusion on its own URDF (the per-arm processes got --side).
-    assert "/right running exo_ul8_right.urdf" in process.stdout, process.stdout
-    assert "/left running exo_ul8_left.urdf" in process.stdout, process.stdout
-
-
-def _assert_enabled_then_off(summary: dict, log: str) -> None:
-    for ns, arm in summary["arms"].items():
-        for nid, drive in arm["drives"].items():
-            states = [s for _, s in drive["events"]]
-            assert "operation enabled" in states, (ns, nid, states, log)
-            assert drive["state"] != "operation enabled", (ns, nid, states, log)  # torque off
-
-
 def test_exo_bringup_robot_one_process_runs_both_arms_and_ends_torque_off(tmp_path):
     """Both arms composed in one process (``--one-process``), each on its own URDF: the
     drives of one arm at least reach Operation Enabled, every drive ends with the torque off,
@@ -205,7 +172,7 @@ def test_exo_bringup_robot_one_process_runs_both_arms_and_ends_torque_off(tmp_pa
     process cannot hold two arms at 1 kHz (docs/benchmarks.md: 74 % of the cycles
     missed), and in one CI run its drives' heartbeat watchdog kept them from Operation
     Enabled for the whole run. The default design, one process per arm, is required to
-    enable both (the per-arm test below)."""
+    enable both (tests/test_operator_twin.py)."""
     from exo_bringup.twin import TwinProcess
     from ros_processes import Process, console_script
 
@@ -251,25 +218,8 @@ def test_a_bad_robot_file_is_refused_by_exo_bringup_before_anything_starts(tmp_p
     assert "arms[0]: missing 'params'" in capsys.readouterr().err
 
 
-def test_exo_bringup_robot_per_arm_process_ctrl_c_ends_every_child(tmp_path):
-    """Both arms' processes against one robot twin reach Operation Enabled; SIGINT to
-    the supervisor alone ends both with the torque off, status 0, no orphans."""
-    from exo_bringup.twin import TwinProcess
-    from ros_processes import Process, child_pids, console_script, pid_alive
-
-    robot = free_robot(tmp_path, "config_b.yaml")
-    exo = console_script("exo_tools", "exo")
-    with TwinProcess(robot=robot) as twin:
-        with Process(exo + ["bringup", "--robot", str(robot), "--twin",
-                            "--per-arm-process"]) as bringup:
-            _both_running(bringup)
-            children = child_pids(bringup.pid)
-            assert len(children) == 2  # one plain `exo bringup` per arm
-            assert bringup.stop(signal.SIGINT, timeout=90) == 0, bringup.stderr
-        assert not [pid for pid in children if pid_alive(pid)]  # no orphans
-        assert "Traceback" not in bringup.stderr, bringup.stderr
-        summary = twin.stop(signal.SIGINT)
-    _assert_enabled_then_off(summary, bringup.stderr)
+# The default design (a process per arm) to Operation Enabled and Ctrl-C to its supervisor:
+# tests/test_operator_twin.py, against the robot twin with the simulated person in it.
 
 
 # ------------------------------------------------------------------ bimanual.launch.py robot:=

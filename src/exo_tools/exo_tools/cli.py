@@ -37,7 +37,9 @@ Subcommands:
   (F/T boxes and CAN drives on 127.0.0.1, :mod:`exo_bringup.twin`); JSON
   commands on stdin, until SIGINT/SIGTERM. ``exo twin --robot FILE [--json]
   [--seconds S]``: every arm of a robot file (:mod:`exo_bringup.robot`) in
-  the one process.
+  the one process; ``--operator carry|mirror [--seed N] [--segments N]``: with
+  the simulated person in both arms doing the bimanual task
+  (:mod:`exo_sim.operator_twin`).
 * ``exo replay BAG --params PARAMS --out DIR [--no-compensate]``: offline
   re-fusion of a recorded session; ``exo report BAG... [--out DIR]``: its
   power exchange and actuation stress (:mod:`exo_tools.replay`).
@@ -188,10 +190,12 @@ def _bringup_refused(args: argparse.Namespace) -> str | None:
 
 
 def _twin(args: argparse.Namespace) -> int:
-    from exo_bringup.twin import check_arguments, run_arguments
+    from exo_bringup.twin import check_arguments
+    from exo_sim import operator_twin
 
     check_arguments(args.twin_parser, args)
-    return run_arguments(args)
+    operator_twin.check_arguments(args.twin_parser, args)
+    return operator_twin.run_arguments(args)
 
 
 def _config(args: argparse.Namespace, params: Any = None) -> Any:
@@ -713,6 +717,9 @@ def build_parser() -> argparse.ArgumentParser:
     from exo_bringup.twin import add_arguments as twin_arguments
 
     twin_arguments(twin)  # python -m exo_bringup.twin takes the same
+    from exo_sim.operator_twin import add_arguments as operator_arguments
+
+    operator_arguments(twin)  # python -m exo_sim.operator_twin takes the same
     twin.set_defaults(func=_twin, twin_parser=twin)
     sim = sub.add_parser("sim", help="one trial of the paper's task on the simulated arm")
     sim.add_argument("params", nargs="?", default=None,

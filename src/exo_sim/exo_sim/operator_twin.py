@@ -1,0 +1,315 @@
+"""``exo twin --robot FILE --operator TASK``: the robot's twin with the simulated operator in it.
+
+:mod:`exo_bringup.twin` emulates a robot's devices (Net F/T boxes, CiA 402
+drives on ``exo_udp`` CAN, on 127.0.0.1) with a weightless joint model behind
+the drives and boxes that stream what stdin tells them. With a simulated
+operator the twin is the simulation's robot instead, at the wall clock's pace:
+each arm's drives move the exoskeleton of :class:`~exo_sim.trial.Plant` (both
+arms' plants of :func:`~exo_sim.bimanual.bimanual_plants`, the person's two
+arms in their cuffs), the boxes stream the Mini40 readings of its cuffs, and
+in ``carry`` the object couples the two hands (:class:`~exo_sim.bimanual.Hands`,
+the fast path's and the node graph's one copy). Any control stack then runs
+against it as against the robot with a person in it: ``exo bringup --robot FILE
+--twin`` (a process per arm), or ``bimanual.launch.py``.
+
+Each period (the twin's one clock, :class:`~exo_bringup.twin.RobotTwin`'s hooks):
+1. before the arms' ticks: each joint whose drive is not in Operation Enabled
+   is braked; both plants measure; the object's forces go onto both hands;
+   each box takes its cuff's reading;
+2. each arm's tick: every box sends its datagram, then the SYNC: the drives
+   report the exoskeleton's joint positions and apply the torque of their
+   last RPDO;
+3. after the ticks: both plants advance one period under those torques.
+
+The operator waits at the task's start posture until every drive of every
+arm is in Operation Enabled (the stack has tared and taken the arms), then
+does the task once and stays at its last marker. The exoskeleton is
+weightless here, as the plain twin's joints are: the host runs with the
+twin's overrides (:data:`exo_bringup.twin.TWIN_OVERRIDES`: no gravity
+feed-forward). Unlike :mod:`exo_sim.bimanual_graph` nothing waits for the
+stack: a period the host misses is missed, as on the robot; a clock that
+falls behind slows the simulated time down with it (one period per SYNC).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from exo_bringup import twin as twin_cli
+from exo_bringup.twin import RobotTwin
+from exo_core.names import N_JOINTS
+from exo_core.shutdown import StopOnSignals
+from exo_drivers.cia402 import State
+
+if TYPE_CHECKING:  # the simulation (pinocchio) is imported when an operator is made
+    from .trial import Plant
+
+#: The tasks (:data:`exo_sim.bimanual.TASKS`; here too so that the command line needs
+#: no pinocchio to be parsed).
+TASKS = ("carry", "mirror")
+
+
+class OperatorArm:
+    """One arm's plant behind its twin's drives (:class:`~exo_bringup.twin.Twin`'s ``plant``):
+    the drives report the exoskeleton's joints and apply their torque to it.
+
+    :param plant: the arm's simulated exoskeleton and operator.
+    """
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.applied = np.zeros(N_JOINTS)  # [N·m] what the drives apply this period
+        self.drives: list[Any] = [None] * N_JOINTS  # joint -> its EmulatedDrive
+        self._exo_tip = plant.pointer_exo
+        self._human_tip = plant.pointer_human
+        self.start_tip: np.ndarray | None = None  # [m] the operator's pointer at the start
+        self.gap = 0.0  # [m] exoskeleton's pointer to the operator's, this period
+        self.max_gap = 0.0  # [m] the largest gap since the operator started
+        self.travel = 0.0  # [m] the operator's pointer's farthest from its start
+        hand = plant.path.hand  # the task's markers [m], this arm's base frame
+        #: [m] the task's farthest marker from its first: the travel the task asks for.
+        self.task_travel = float(np.linalg.norm(hand.waypoints - hand.waypoints[0],
+                                                axis=1).max())
+
+    def connect(self, drive: Any, j: int, scaling: Any) -> None:
+        """Wire joint ``j``'s emulated drive (``scaling``: its
+        :class:`~exo_drivers.cia402.JointScaling`)."""
+        p = self.plant
+        drive.state_source = lambda: (scaling.position_counts(p.q_e[j]),
+                                      scaling.velocity_counts(p.v_e[j]))
+        drive.torque_sink = lambda permille: self.applied.__setitem__(j, scaling.torque(permille))
+        self.drives[j] = drive
+
+    @property
+    def position(self) -> np.ndarray:
+        """The exoskeleton's joint positions [rad]."""
+        return self.plant.q_e
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """The exoskeleton's joint velocities [rad/s]."""
+        return self.plant.v_e
+
+    @property
+    def enabled(self) -> bool:
+        """Every drive of the arm in Operation Enabled."""
+        return all(d is not None and d.state == State.OPERATION_ENABLED for d in self.drives)
+
+    def brake(self) -> None:
+        """A joint whose drive is not in Operation Enabled is held by its brake."""
+        self.plant.braked[:] = [d is None or d.state != State.OPERATION_ENABLED
+                                for d in self.drives]
+
+    def track(self, started: bool) -> None:
+        """The pointers after :meth:`Plant.measure`: the gap now, and since the start the
+        largest gap and the operator's travel."""
+        p = self.plant
+        human = p.human_data.oMf[self._human_tip].translation
+        self.gap = float(np.linalg.norm(p.exo_data.oMf[self._exo_tip].translation - human))
+        if self.start_tip is None:
+            self.start_tip = human.copy()
+        if started:
+            self.max_gap = max(self.max_gap, self.gap)
+            self.travel = max(self.travel, float(np.linalg.norm(human - self.start_tip)))
+
+
+class SimulatedOperator:
+    """The operator of a robot file's two arms in the twin (the clock's hooks), and the
+    robot's twin with it (:attr:`twin`, not started).
+
+    :param robot: a robot file with one right and one left arm
+        (:func:`exo_bringup.robot.load_robot`).
+    :param task: ``carry`` or ``mirror`` (:mod:`exo_sim.bimanual`).
+    :param seed: the trial's seed (the operator's path variation, the boxes' noise).
+    :param segments: moves of the task (1-16).
+    :raises ValueError: naming the problem, for a refused robot file or parameter file
+        (:class:`~exo_fusion.sensors.FusionError` for the latter), a robot without one
+        right and one left arm, arms of different sample periods, a bad task or segments.
+    """
+
+    def __init__(self, robot: str | Path, task: str = "carry", seed: int = 1,
+                 segments: int = 16) -> None:
+        import pinocchio as pin
+
+        from exo_bringup.robot import load_robot
+        from exo_fusion.params import load_config
+
+        from .bimanual import ARMS, BimanualError, BimanualModels, Hands, bimanual_plants
+
+        if task not in TASKS:
+            raise BimanualError(f"--operator must be one of {', '.join(TASKS)}, not {task!r}")
+        if not 1 <= segments <= 16:
+            raise ValueError(f"segments must be 1-16, not {segments}")
+        spec = load_robot(robot)
+        sides = sorted(arm.side for arm in spec.arms)
+        if sides != sorted(ARMS):
+            raise BimanualError(f"{spec.path}: the simulated operator needs one right and one "
+                                f"left arm, not the sides {', '.join(sides)}")
+        arms = {arm.side: arm for arm in spec.arms}
+        configs = {side: load_config(arm.params) for side, arm in arms.items()}
+        periods = {side: c.sample_period for side, c in configs.items()}
+        if len(set(periods.values())) != 1:
+            raise BimanualError(f"the arms' sample_period differ ({periods}): one clock "
+                                "steps both")
+        self.task, self.seed = task, seed
+        models = BimanualModels()
+        for side in ARMS:  # weightless, as the plain twin's joints (no gravity feed-forward)
+            models.arms[side].exo.gravity = pin.Motion.Zero()
+        plants = bimanual_plants(models, configs, seed, task, segments)
+        for p in plants.values():
+            p.released = True  # the drives' states brake the joints (:meth:`OperatorArm.brake`)
+            p.intent_start = None  # until every drive is enabled
+        self.plants = plants
+        self.hands = Hands(task, None, (0, 0))  # no tally: the twin has no metrics window
+        self.sides = ARMS
+        self.namespaces = {side: arm.namespace for side, arm in arms.items()}
+        self.arms = {side: OperatorArm(plants[side]) for side in ARMS}
+        self.started: float | None = None  # time.time() [s] the operator set off
+        self.twin = RobotTwin([(a.params, a.namespace, a.port_base) for a in spec.arms],
+                              sync_period=periods["right"],
+                              plants={arms[s].namespace: self.arms[s] for s in ARMS},
+                              operator=self)
+        self._boxes: Sequence[tuple[Any, Plant, str]] = ()
+        self._told_start = self._told_done = False
+
+    # --- the clock's hooks (its thread) ----------------------------------------
+    def before_tick(self, cycle: int) -> None:
+        """Brakes, the operator's start, both plants' measurements, the object, the boxes'
+        readings."""
+        if not self._boxes:  # the boxes exist once the twin has started
+            self._boxes = tuple((box, self.plants[side], sensor)
+                                for side in self.sides
+                                for sensor, box in self.twin.twins[self.namespaces[side]]
+                                .boxes.items())
+        arms, plants = self.arms, self.plants
+        for arm in arms.values():
+            arm.brake()
+        if self.started is None and all(arm.enabled for arm in arms.values()):
+            self.started = time.time()
+            for p in plants.values():
+                p.intent_start = p.k
+        right, left = plants["right"], plants["left"]
+        right.measure()
+        left.measure()
+        self.hands.couple(right.k, right, left)
+        started = self.started is not None
+        for arm in arms.values():
+            arm.track(started)
+        for box, p, sensor in self._boxes:
+            box.set_wrench(p.readings[sensor])
+
+    def after_tick(self, cycle: int) -> None:
+        """Both plants advance under the torques the drives applied at the SYNC."""
+        for side, arm in self.arms.items():
+            self.plants[side].advance(arm.applied.copy())
+
+    # --- results --------------------------------------------------------------
+    def ready_line(self) -> str:
+        """The line ``exo twin`` prints after the arms' ready lines."""
+        return (f"exo twin: operator {self.task} (seed {self.seed}) waits at the start "
+                "until every drive is in Operation Enabled")
+
+    def news(self) -> list[str]:
+        """The lines of what happened since the last call (``exo twin`` prints them): the
+        operator setting off, and being done with the task."""
+        out = []
+        right = self.plants["right"]
+        if self.started is not None and not self._told_start:
+            self._told_start = True
+            out.append(f"exo twin: operator set off at period {right.intent_start}: every "
+                       "drive in Operation Enabled")
+        start = right.intent_start
+        if start is not None and right.k - start >= right.steps and not self._told_done:
+            self._told_done = True
+            out.append(f"exo twin: operator done: the task's {right.steps} periods")
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """The operator as JSON-able data: the task, when it set off (``time.time()`` [s],
+        None: never), its progress, and per arm (by namespace) both arms' joints [rad],
+        the gap between the exoskeleton's pointer and the operator's (now, and the largest
+        since the start) and how far the operator's pointer got from its start, against
+        the task's farthest marker [mm]."""
+        right = self.plants["right"]
+        start = right.intent_start
+        done = 0.0 if start is None else min(max(right.k - start, 0) / right.steps, 1.0)
+        return {
+            "task": self.task, "seed": self.seed, "started": self.started,
+            "periods": right.k, "task_periods": right.steps, "progress": done,
+            "arms": {self.namespaces[side]: {
+                "side": side,
+                "exoskeleton_position": self.plants[side].q_e.tolist(),
+                "operator_position": self.plants[side].q_h.tolist(),
+                "pointer_gap_mm": arm.gap * 1e3, "max_pointer_gap_mm": arm.max_gap * 1e3,
+                "operator_travel_mm": arm.travel * 1e3, "task_travel_mm": arm.task_travel * 1e3}
+                for side, arm in self.arms.items()},
+        }
+
+
+# --- exo twin --operator ---------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The simulated operator's options, on top of :func:`exo_bringup.twin.add_arguments`
+    (``exo twin``'s and ``python -m exo_sim.operator_twin``'s)."""
+    parser.add_argument("--operator", choices=TASKS, default=None,
+                        help="with --robot: the simulated person in both arms doing a "
+                             "bimanual task, instead of stdin's wrenches")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="with --operator: the task's path variation and the boxes' "
+                             "noise (default 1)")
+    parser.add_argument("--segments", type=int, default=None,
+                        help="with --operator: moves of the task (1-16, default 16)")
+
+
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse ``--seed``/``--segments`` without ``--operator``, and ``--operator``
+    without a robot file.
+
+    :raises SystemExit: status 2, through ``parser.error``.
+    """
+    if args.operator is None:
+        if args.seed is not None or args.segments is not None:
+            parser.error("--seed and --segments are the simulated operator's: with --operator")
+    elif args.robot is None:
+        parser.error("--operator simulates the person in both arms of a robot file: "
+                     "give --robot FILE")
+
+
+def run_arguments(args: argparse.Namespace) -> int:
+    """:func:`exo_bringup.twin.run` of a checked command line; with ``--operator`` the
+    robot file's twin with the simulated operator in it."""
+    if args.operator is None:
+        return twin_cli.run_arguments(args)
+    seed = 1 if args.seed is None else args.seed
+    segments = 16 if args.segments is None else args.segments
+    return twin_cli.run(None, json_out=args.json, seconds=args.seconds, robot=args.robot,
+                        make_twin=lambda: SimulatedOperator(args.robot, args.operator, seed,
+                                                            segments).twin)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m exo_sim.operator_twin --robot FILE --operator TASK [...]``: what
+    ``exo twin`` runs (SIGINT and SIGTERM stop it with status 0).
+
+    :returns: the exit status of :func:`run_arguments`.
+    """
+    parser = argparse.ArgumentParser(prog="exo twin",
+                                     description="the emulated robot, with the simulated "
+                                                 "operator in a robot file's two arms")
+    twin_cli.add_arguments(parser)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    twin_cli.check_arguments(parser, args)
+    check_arguments(parser, args)
+    with StopOnSignals(armed=True, ignore_after=argv is None):
+        return run_arguments(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
