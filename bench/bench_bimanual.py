@@ -12,7 +12,11 @@ in a session of its own:
   (``exo bringup --robot FILE --twin --one-process``);
 * **per_arm**: one process per arm (``exo bringup --robot FILE --twin
   --per-arm-process``: two plain single-arm ``exo bringup`` children of a
-  supervisor that only waits).
+  supervisor that only waits);
+* **per_arm_operator**: as per_arm, against the twin with the simulated
+  person in both arms carrying the object (``exo twin --robot FILE --operator
+  carry``, :mod:`exo_sim.operator_twin`): what the person's simulation costs
+  the twin's clock.
 
 Per run: wait for every arm's ``running`` line, ``--warmup`` seconds (3),
 then ``--seconds`` (60) of steady state between two CPU readings, then SIGINT
@@ -57,7 +61,8 @@ from bench_cycle import (  # noqa: E402 (the 1 kHz benchmark's helpers, one copy
     sleep_watching,
 )
 
-RUNS = ("one_arm", "one_process", "per_arm")
+RUNS = ("one_arm", "one_process", "per_arm", "per_arm_operator")
+PER_ARM = ("per_arm", "per_arm_operator")  # a process per arm
 ARMS = ("bench_right", "bench_left")  # namespaces of their own: no clash with a live robot
 STOP_WITHIN = 60.0  # [s] SIGINT to the control process -> its exit (both arms' torque off)
 
@@ -86,7 +91,7 @@ def command(kind: str, robot: Path, bases: dict[str, int]) -> tuple[list[str], l
         ns = ARMS[0]
         return (exo_command() + ["bringup", str(CONFIG), "--twin", "--namespace", ns,
                                  "--port-base", str(bases[ns])], [ns])
-    mode = "--one-process" if kind == "one_process" else "--per-arm-process"
+    mode = "--per-arm-process" if kind in PER_ARM else "--one-process"
     return exo_command() + ["bringup", "--robot", str(robot), "--twin", mode], list(ARMS)
 
 
@@ -99,7 +104,7 @@ def children_of(pid: int) -> list[int]:
 def arm_pids(child: Child, arms: list[str], kind: str) -> dict[str, int]:
     """The process that runs each arm's stack: the arm's own child of the supervisor
     (per_arm, told apart by its command line), else the control process itself."""
-    if kind != "per_arm":
+    if kind not in PER_ARM:
         return {ns: child.proc.pid for ns in arms}
     out = {}
     for pid in children_of(child.proc.pid):
@@ -145,12 +150,15 @@ def measure(kind: str, seconds: float, warmup: float, logs: Path,
 
     robot = logs / f"robot_{kind}.yaml"
     bases = write_robot(robot)
-    twin = TwinProcess(robot=robot)
+    operator = ({"module": "exo_sim.operator_twin", "args": ["--operator", "carry"]}
+                if kind == "per_arm_operator" else {})
+    twin = TwinProcess(robot=robot, **operator)
     try:
         twin.start()
     except BaseException:
         twin.close()
         raise
+    ready = time.monotonic()
     cmd, arms = command(kind, robot, bases)
     log(f"[{kind}] twin of {', '.join(ARMS)} on port bases {list(bases.values())}; "
         f"starting {' '.join(cmd[2:])} ...")
@@ -171,6 +179,7 @@ def measure(kind: str, seconds: float, warmup: float, logs: Path,
         finally:
             child.close()
         summary = twin.stop()
+        stopped = time.monotonic()
     if code != 0:
         raise RuntimeError(f"{kind} exited with {code} on SIGINT; log:\n{child.tail()}")
     wall = t1 - t0
@@ -197,6 +206,14 @@ def measure(kind: str, seconds: float, warmup: float, logs: Path,
     if kind == "one_process":
         figures["process_cpu_cores"] = round(cores[pids[arms[0]]], 3)
     figures["seconds"] = round(wall, 2)
+    # The twin's clock over its whole life, ready to stopped (start-up and the stop too):
+    # with the person simulated, one SYNC is one period of the person's time.
+    figures["twin_syncs_per_s"] = round(summary["arms"][arms[0]]["cycles"]["syncs"]
+                                        / (stopped - ready), 1)
+    figures["twin_cpu_cores"] = extra["twin_cpu_cores"]
+    if "operator" in summary:
+        extra["operator"] = {"periods": summary["operator"]["periods"],
+                             "progress": round(summary["operator"]["progress"], 3)}
     return {"figures": figures, "extra": extra}
 
 
@@ -220,6 +237,8 @@ def table(results: dict[str, dict[str, Any]]) -> str:
             lambda r, ns, k=k: fmt(r["figures"][ns]["latency_ms"][k]))
     row("CPU control per arm [cores]", lambda r, ns: fmt(r["figures"][ns]["cpu_cores"]))
     row("CPU twin [cores]", lambda r, ns: fmt(r["extra"]["twin_cpu_cores"]))
+    row("twin SYNCs/s (ready to stopped)", lambda r, ns: fmt(r["figures"]["twin_syncs_per_s"],
+                                                            "{:.0f}"))
     row("drive state changes in the window",
         lambda r, ns: str(r["extra"][ns]["drive_state_changes"]))
     widths = [max(len(str(x[i])) for x in rows) for i in range(len(rows[0]))]
