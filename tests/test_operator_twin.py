@@ -10,7 +10,7 @@ import pytest
 
 from conftest import CONFIG, free_robot, wait_for
 
-#: The exoskeleton's pointer to the operator's [mm]: it stays with the person (1.4-1.5 mm
+#: The exoskeleton's pointer to the operator's [mm]: it stays with the person (1.3-1.5 mm
 #: measured); held by its brakes it would be left behind by the travel itself.
 GAP_MM = 10.0
 
@@ -23,7 +23,7 @@ def test_the_operator_waits_at_the_start_and_the_boxes_stream_its_cuffs(tmp_path
     from exo_drivers.netft import NetFTClient
     from exo_sim.operator_twin import SimulatedOperator
 
-    op = SimulatedOperator(free_robot(tmp_path), "carry", seed=3, segments=1)
+    op = SimulatedOperator(free_robot(tmp_path), "mirror", seed=3, segments=1)
     right = op.plants["right"]
     q0 = right.q_e.copy()
     with op.twin as twin:
@@ -115,7 +115,7 @@ def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
     operator = summary["operator"]
     assert operator["progress"] == 1.0 and operator["task"] == "carry"
     for ns, arm in operator["arms"].items():
-        # The hand got to the marker (141.6 mm: the object's move), the exoskeleton with it.
+        # The hand got to the marker (the object's move: 141.8 mm), the exoskeleton with it.
         assert arm["operator_travel_mm"] > 0.9 * arm["task_travel_mm"] > 100, (ns, arm)
         assert arm["max_pointer_gap_mm"] < GAP_MM, (ns, arm)
     for ns, arm in summary["arms"].items():

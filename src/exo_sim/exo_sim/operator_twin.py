@@ -23,7 +23,8 @@ Each period (the twin's one clock, :class:`~exo_bringup.twin.RobotTwin`'s hooks)
 
 The operator waits at the task's start posture until every drive of every
 arm is in Operation Enabled (the stack has tared and taken the arms), then
-does the task once and stays at its last marker. The exoskeleton is
+does the task's moves once (from its first beat: no second rest) and stays at
+its last marker. The exoskeleton is
 weightless here, as the plain twin's joints are: the host runs with the
 twin's overrides (:data:`exo_bringup.twin.TWIN_OVERRIDES`: no gravity
 feed-forward). Unlike :mod:`exo_sim.bimanual_graph` nothing waits for the
@@ -141,6 +142,7 @@ class SimulatedOperator:
         from exo_fusion.params import load_config
 
         from .bimanual import ARMS, BimanualError, BimanualModels, Hands, bimanual_plants
+        from .task import REST_TIME
 
         if task not in TASKS:
             raise BimanualError(f"--operator must be one of {', '.join(TASKS)}, not {task!r}")
@@ -166,6 +168,11 @@ class SimulatedOperator:
             p.released = True  # the drives' states brake the joints (:meth:`OperatorArm.brake`)
             p.intent_start = None  # until every drive is enabled
         self.plants = plants
+        right = plants["right"]
+        # The task's moves, without its rests (the stack has tared before it enabled
+        # the drives): from the first beat to the end of the last move [periods].
+        self._first = int(round(REST_TIME / right.dt))
+        self._last = right.steps - self._first
         self.hands = Hands(task, None, (0, 0))  # no tally: the twin has no metrics window
         self.sides = ARMS
         self.namespaces = {side: arm.namespace for side, arm in arms.items()}
@@ -193,7 +200,7 @@ class SimulatedOperator:
         if self.started is None and all(arm.enabled for arm in arms.values()):
             self.started = time.time()
             for p in plants.values():
-                p.intent_start = p.k
+                p.intent_start = p.k - self._first  # the path's first beat is now
         right, left = plants["right"], plants["left"]
         right.measure()
         left.measure()
@@ -222,26 +229,34 @@ class SimulatedOperator:
         right = self.plants["right"]
         if self.started is not None and not self._told_start:
             self._told_start = True
-            out.append(f"exo twin: operator set off at period {right.intent_start}: every "
-                       "drive in Operation Enabled")
-        start = right.intent_start
-        if start is not None and right.k - start >= right.steps and not self._told_done:
+            out.append(f"exo twin: operator set off at period "
+                       f"{right.intent_start + self._first}: every drive in Operation Enabled")
+        if self.progress() >= 1.0 and not self._told_done:
             self._told_done = True
-            out.append(f"exo twin: operator done: the task's {right.steps} periods")
+            out.append(f"exo twin: operator done: the task's moves, "
+                       f"{self._last - self._first} periods")
         return out
+
+    def progress(self) -> float:
+        """The share of the task's moves done (0 before the start, 1 at the last marker)."""
+        right = self.plants["right"]
+        start = right.intent_start
+        if start is None:
+            return 0.0
+        done = right.k - start - self._first
+        return min(max(done / (self._last - self._first), 0.0), 1.0)
 
     def summary(self) -> dict[str, Any]:
         """The operator as JSON-able data: the task, when it set off (``time.time()`` [s],
-        None: never), its progress, and per arm (by namespace) both arms' joints [rad],
+        None: never), the periods stepped and the moves' periods, its progress, and per arm (by namespace) both arms' joints [rad],
         the gap between the exoskeleton's pointer and the operator's (now, and the largest
         since the start) and how far the operator's pointer got from its start, against
         the task's farthest marker [mm]."""
         right = self.plants["right"]
-        start = right.intent_start
-        done = 0.0 if start is None else min(max(right.k - start, 0) / right.steps, 1.0)
         return {
             "task": self.task, "seed": self.seed, "started": self.started,
-            "periods": right.k, "task_periods": right.steps, "progress": done,
+            "periods": right.k, "task_periods": self._last - self._first,
+            "progress": self.progress(),
             "arms": {self.namespaces[side]: {
                 "side": side,
                 "exoskeleton_position": self.plants[side].q_e.tolist(),
