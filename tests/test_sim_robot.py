@@ -42,6 +42,26 @@ def test_exo_sim_robot_runs_a_stack_per_arm_and_ctrl_c_ends_them(tmp_path) -> No
     assert wait_for(lambda: not [p for p in stacks if pid_alive(p)], timeout=10)
 
 
+def test_exo_sim_robot_ctrl_c_while_its_stacks_start_leaves_none_behind(tmp_path) -> None:
+    """SIGINT as soon as both stack processes exist (they are still starting: the graph
+    waits for them): status 0, no trial, and neither stack left running."""
+    robot = tmp_path / "robot.yaml"
+    c, b = CONFIG / "config_c.yaml", CONFIG / "config_b.yaml"
+    robot.write_text("arms:\n"
+                     f"  - {{namespace: r_start, side: right, params: {c}}}\n"
+                     f"  - {{namespace: l_start, side: left, params: {b}}}\n")
+    exo = console_script("exo_tools", "exo")
+    with Process(exo + ["sim", "--robot", str(robot), "--segments", "1"]) as sim:
+        wait_for(lambda: len(child_pids(sim.pid)) == 2 or not sim.running(), timeout=60,
+                 what="both stack processes", period=0.02)
+        stacks = child_pids(sim.pid)
+        assert len(stacks) == 2, sim.stderr
+        assert sim.stop(signal.SIGINT, timeout=60) == 0, sim.stderr
+    assert "stopped by SIGINT at step 0: no result" in sim.stderr, sim.stderr
+    assert "Traceback" not in sim.stderr, sim.stderr
+    assert wait_for(lambda: not [p for p in stacks if pid_alive(p)], timeout=10)
+
+
 @pytest.mark.parametrize("args, message", [
     (["--task", "carry", str(CONFIG / "config_a.yaml")], "--task is for a robot file"),
     (["--robot", str(CONFIG / "robot_bimanual.yaml"), str(CONFIG / "config_a.yaml")],

@@ -248,10 +248,10 @@ class SimulatedOperator:
 
     def summary(self) -> dict[str, Any]:
         """The operator as JSON-able data: the task, when it set off (``time.time()`` [s],
-        None: never), the periods stepped and the moves' periods, its progress, and per arm (by namespace) both arms' joints [rad],
-        the gap between the exoskeleton's pointer and the operator's (now, and the largest
-        since the start) and how far the operator's pointer got from its start, against
-        the task's farthest marker [mm]."""
+        None: never), the periods stepped and the moves' periods, its progress, and per
+        arm (by namespace) both arms' joints [rad], the gap between the exoskeleton's
+        pointer and the operator's (now, and the largest since the start) and how far the
+        operator's pointer got from its start, against the task's farthest marker [mm]."""
         right = self.plants["right"]
         return {
             "task": self.task, "seed": self.seed, "started": self.started,
