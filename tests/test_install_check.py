@@ -58,3 +58,19 @@ def test_missing_launch_file_fails(tmp_path):
     (installed / "arm.launch.py").write_text("")
     result = check(tmp_path)
     assert result.returncode == 0 and "1 launch files checked" in result.stdout
+
+
+def test_a_module_that_was_not_installed_fails(tmp_path):
+    """A package whose modules did not land in site-packages (exo_sim without its
+    ``__init__.py``: find_packages found nothing, and colcon installed no module)."""
+    make_tree(tmp_path, executable=True)
+    package = tmp_path / "src" / "pkg_a" / "pkg_a"
+    package.mkdir()
+    (package / "tool.py").write_text("")
+    result = check(tmp_path)
+    assert result.returncode == 1 and "module 'tool.py' not installed" in result.stderr
+    site = tmp_path / "install" / "pkg_a" / "lib" / "python3.11" / "site-packages" / "pkg_a"
+    site.mkdir(parents=True)
+    (site / "tool.py").write_text("")
+    result = check(tmp_path)
+    assert result.returncode == 0 and "1 modules checked" in result.stdout

@@ -1,7 +1,8 @@
 """Check a colcon install tree: every console script a package declares must be
-an executable under ``install/<pkg>/lib/<pkg>/`` (where ``ros2 run`` looks), and
+an executable under ``install/<pkg>/lib/<pkg>/`` (where ``ros2 run`` looks),
 every launch file of ``src/<pkg>/launch/`` must be in ``install/<pkg>/share/<pkg>/launch/``
-(where ``ros2 launch`` looks).
+(where ``ros2 launch`` looks), and every module of ``src/<pkg>/<pkg>/`` must be in the
+package's ``site-packages/<pkg>/`` (a package without ``__init__.py`` installs none).
 
 Usage: python tools/check_install.py INSTALL_DIR SRC_DIR
 """
@@ -29,6 +30,7 @@ def main(argv: list[str]) -> int:
     problems: list[str] = []
     checked = 0
     launch_files = 0
+    modules = 0
     for setup_py in sorted(src.glob("*/setup.py")):
         pkg = setup_py.parent.name
         if not (install / pkg / "share" / pkg / "package.xml").is_file():
@@ -42,6 +44,13 @@ def main(argv: list[str]) -> int:
             checked += 1
             if not (exe.is_file() and os.access(exe, os.X_OK)):
                 problems.append(f"{pkg}: executable {script!r} missing at {exe}")
+        for module in sorted((setup_py.parent / pkg).glob("*.py")):
+            modules += 1
+            installed = list((install / pkg / "lib").glob(
+                f"python3*/site-packages/{pkg}/{module.name}"))
+            if not installed:
+                problems.append(f"{pkg}: module {module.name!r} not installed "
+                                f"(lib/python3*/site-packages/{pkg}/)")
         for launch in sorted((setup_py.parent / "launch").glob("*.launch.py")):
             launch_files += 1
             installed = install / pkg / "share" / pkg / "launch" / launch.name
@@ -51,6 +60,7 @@ def main(argv: list[str]) -> int:
         print(f"check_install: {p}", file=sys.stderr)
     if launch_files:
         print(f"check_install: {launch_files} launch files checked")
+    print(f"check_install: {modules} modules checked")
     print(f"check_install: {checked} executables checked, {len(problems)} problems")
     return 1 if problems else 0
 
