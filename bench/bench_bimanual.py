@@ -24,7 +24,9 @@ to the control process (Ctrl-C: the torque off) and the twin stopped. Per arm,
 from the twin's JSON (as in ``bench_cycle.py``, whose helpers this reuses):
 missed cycles as a share of the cycles judged (``complete + missed``, warm-up
 included), the latency SYNC → the arm's 7th RPDO at the twin (median / p99 /
-max). CPU [cores] from ``/proc/PID/stat`` over the steady window: of the arm's
+max); the twin's SYNCs per second over the steady window (its ``{"status": true}``
+counters at both ends, on its own clock). CPU [cores] from ``/proc/PID/stat`` over
+the steady window: of the arm's
 own process (one_arm, per_arm), or of the one process of both arms, halved
 (one_process; ``process_cpu_cores`` is the whole).
 
@@ -158,7 +160,6 @@ def measure(kind: str, seconds: float, warmup: float, logs: Path,
     except BaseException:
         twin.close()
         raise
-    ready = time.monotonic()
     cmd, arms = command(kind, robot, bases)
     log(f"[{kind}] twin of {', '.join(ARMS)} on port bases {list(bases.values())}; "
         f"starting {' '.join(cmd[2:])} ...")
@@ -172,14 +173,15 @@ def measure(kind: str, seconds: float, warmup: float, logs: Path,
             every = sorted(set(pids.values()))
             w0, t0 = time.time(), time.monotonic()
             cpu0 = {p: cpu_seconds(p) for p in every + [twin.proc.pid]}
+            status0 = twin.status()  # the twin's clock counters at the window's ends
             sleep_watching(seconds, child, twin)
+            status1 = twin.status()
             w1, t1 = time.time(), time.monotonic()
             cpu1 = {p: cpu_seconds(p) for p in every + [twin.proc.pid]}
             code = interrupt(child)
         finally:
             child.close()
         summary = twin.stop()
-        stopped = time.monotonic()
     if code != 0:
         raise RuntimeError(f"{kind} exited with {code} on SIGINT; log:\n{child.tail()}")
     wall = t1 - t0
@@ -206,10 +208,12 @@ def measure(kind: str, seconds: float, warmup: float, logs: Path,
     if kind == "one_process":
         figures["process_cpu_cores"] = round(cores[pids[arms[0]]], 3)
     figures["seconds"] = round(wall, 2)
-    # The twin's clock over its whole life, ready to stopped (start-up and the stop too):
-    # with the person simulated, one SYNC is one period of the person's time.
-    figures["twin_syncs_per_s"] = round(summary["arms"][arms[0]]["cycles"]["syncs"]
-                                        / (stopped - ready), 1)
+    # The twin's clock over the window, by its own counters and clock (with the person
+    # simulated, one SYNC is one period of the person's time).
+    ns0 = arms[0]
+    figures["twin_syncs_per_s"] = round(
+        (status1["arms"][ns0]["syncs"] - status0["arms"][ns0]["syncs"])
+        / (status1["time"] - status0["time"]), 1)
     figures["twin_cpu_cores"] = extra["twin_cpu_cores"]
     if "operator" in summary:
         extra["operator"] = {"periods": summary["operator"]["periods"],
@@ -237,8 +241,8 @@ def table(results: dict[str, dict[str, Any]]) -> str:
             lambda r, ns, k=k: fmt(r["figures"][ns]["latency_ms"][k]))
     row("CPU control per arm [cores]", lambda r, ns: fmt(r["figures"][ns]["cpu_cores"]))
     row("CPU twin [cores]", lambda r, ns: fmt(r["extra"]["twin_cpu_cores"]))
-    row("twin SYNCs/s (ready to stopped)", lambda r, ns: fmt(r["figures"]["twin_syncs_per_s"],
-                                                            "{:.0f}"))
+    row("twin SYNCs/s in the window", lambda r, ns: fmt(r["figures"]["twin_syncs_per_s"],
+                                                       "{:.0f}"))
     row("drive state changes in the window",
         lambda r, ns: str(r["extra"][ns]["drive_state_changes"]))
     widths = [max(len(str(x[i])) for x in rows) for i in range(len(rows[0]))]
@@ -249,7 +253,7 @@ def table(results: dict[str, dict[str, Any]]) -> str:
 
 def run(seconds: float = 60.0, only: str | None = None, warmup: float = WARMUP,
         log: Any = None) -> dict[str, Any]:
-    """The three runs (or ``only`` one), one after the other; ``log`` (default:
+    """The four runs (or ``only`` one), one after the other; ``log`` (default:
     stderr) gets the progress and the table."""
     if log is None:
         def log(text: str) -> None:

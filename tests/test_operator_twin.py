@@ -18,8 +18,7 @@ GAP_MM = 10.0
 def test_the_operator_waits_at_the_start_and_the_boxes_stream_its_cuffs(tmp_path):
     """No host: no drive is enabled, so every joint is braked and the operator stays at
     the start posture; each box streams the Mini40 reading of its cuff (bias and noise
-    about the true wrench), not a constant; a wrench command is refused."""
-    from exo_bringup.twin import apply_command
+    about the true wrench), not a constant."""
     from exo_drivers.netft import NetFTClient
     from exo_sim.operator_twin import SimulatedOperator
 
@@ -38,9 +37,6 @@ def test_the_operator_waits_at_the_start_and_the_boxes_stream_its_cuffs(tmp_path
                 return len(samples) >= 400
 
             wait_for(enough, timeout=60, what="400 samples of the right wrist box")
-            with pytest.raises(ValueError, match="cuffs make the wrenches"):
-                apply_command(twin.twins, '{"wrench": {"wrist": [1, 0, 0, 0, 0, 0]}}',
-                              wrenches=False)
         finally:
             client.close()
         summary = twin.summary()
@@ -67,30 +63,36 @@ def test_exo_twin_with_the_operator_refuses_what_it_cannot_simulate(tmp_path, ca
                           f"side: right, port_base: 27400}}\n"
                           f"  - {{namespace: b, params: {CONFIG / 'config_a.yaml'}, "
                           f"side: right, port_base: 27500}}\n", encoding="utf-8")
-    assert cli.main(["twin", "--robot", str(two_rights), "--operator", "carry"]) == 2
+    # --seconds: should a refusal fail, the twin ends by itself (not at pytest's timeout)
+    assert cli.main(["twin", "--robot", str(two_rights), "--operator", "carry",
+                     "--seconds", "1"]) == 2
     assert "needs one right and one left arm, not the sides right, right" in \
         capsys.readouterr().err
     robot = str(free_robot(tmp_path))
     assert cli.main(["twin", "--robot", robot, "--operator", "carry",
-                     "--segments", "17"]) == 2
+                     "--segments", "17", "--seconds", "1"]) == 2
     assert "segments must be 1-16, not 17" in capsys.readouterr().err
     for argv, message in (
             (["twin", str(CONFIG / "config_a.yaml"), "--operator", "carry"],
              "--operator simulates the person in both arms of a robot file"),
             (["twin", "--robot", robot, "--seed", "3"],
-             "--seed and --segments are the simulated operator's")):
+             "--seed and --segments are the simulated operator's"),
+            (["twin", "--robot", robot, "--operator", "mirror", "--seed", "-1"],
+             "--seed must be >= 0, not -1")):
         with pytest.raises(SystemExit) as exited:
             cli.main(argv)
         assert exited.value.code == 2
         assert message in capsys.readouterr().err
 
 
+@pytest.mark.timeout(600)  # its own waits are the bounds (start-up, the move, the stops)
 def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
     """The product's stacks (``exo bringup --robot FILE --twin``, a process per arm) against
     the twin with the operator carrying the object through one move: the operator sets
     off once all 14 drives are enabled, its hands travel the move, and the exoskeleton's
     pointers stay with the operator's. Then Ctrl-C to the supervisor alone ends both
-    arms' processes with the torque off, status 0, no orphans."""
+    arms' processes with the torque off, status 0, no orphans. A wrench command is
+    refused (the cuffs make the wrenches)."""
     from exo_bringup.twin import TwinProcess
     from ros_processes import Process, child_pids, console_script, pid_alive
 
@@ -98,6 +100,10 @@ def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
     exo = console_script("exo_tools", "exo")
     with TwinProcess(robot=robot, module="exo_sim.operator_twin",
                      args=["--operator", "carry", "--segments", "1"]) as twin:
+        # The cuffs make the wrenches: a wrench on stdin is refused, the twin runs on.
+        twin.set_wrench("wrist", [1.0, 0.0, 0.0, 0.0, 0.0, 0.0], namespace="left")
+        wait_for(lambda: "command refused: the simulated operator's cuffs make the "
+                 "wrenches" in twin.stderr, timeout=20, what="the wrench refused")
         with Process(exo + ["bringup", "--robot", str(robot), "--twin"]) as bringup:
             wait_for(lambda: "operator done" in twin.stdout or not bringup.running(),
                      timeout=240, what="the operator done with the move", period=0.2)

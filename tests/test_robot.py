@@ -294,7 +294,9 @@ def test_bench_bimanual_per_arm_run_ends_with_one_json_line():
     assert proc.returncode == 0, proc.stderr[-3000:]
     (line,) = proc.stdout.strip().splitlines()  # --json: the JSON line only
     run = json.loads(line)["bimanual"]["per_arm"]
-    assert set(run) == {"bench_right", "bench_left", "seconds"}
+    assert set(run) == {"bench_right", "bench_left", "seconds", "twin_syncs_per_s",
+                        "twin_cpu_cores"}
+    assert run["twin_syncs_per_s"] > 0 and run["twin_cpu_cores"] > 0  # the window's clock
     for ns in ("bench_right", "bench_left"):
         arm = run[ns]
         assert set(arm) == {"missed_pct", "latency_ms", "cpu_cores"}

@@ -12,7 +12,10 @@ box send one datagram, sends the SYNC on every bus and runs every drive's
 SYNC handling itself (the twin is the networks' SYNC producer; the host's
 master runs with ``sync_producer: false``): the torque of the previous RPDO
 is applied to the plant, the plant advances one period and the TPDOs go out.
-It measures, per cycle, the time from the SYNC to each drive's RPDO.
+It measures, per cycle, the time from the SYNC to each drive's RPDO. A robot
+twin may have hooks around each period (:class:`RobotTwin`'s ``operator``:
+the simulated person of :mod:`exo_sim.operator_twin`, whose plants advance
+after every arm's SYNC, not in it).
 
 With a robot file (``--robot``, :mod:`exo_bringup.robot`) one process runs a
 :class:`Twin` per arm, on each arm's ports, all ticked by one clock thread
@@ -639,6 +642,13 @@ class RobotTwin:
     def running(self) -> bool:
         return self._clock is not None and self._clock.alive
 
+    def status(self) -> dict[str, Any]:
+        """The clock's counters now (``exo twin``'s ``{"status": true}``): ``time.time()``
+        [s] and per arm the SYNCs sent, cycles complete and missed so far."""
+        return {"time": time.time(),
+                "arms": {ns: {"syncs": t.syncs, "complete": t.complete, "missed": t.missed}
+                         for ns, t in self.twins.items()}}
+
     def summary(self) -> dict[str, Any]:
         """``{"arms": {namespace: Twin.summary()}}``, and ``"operator"`` (its summary)
         with a simulated operator."""
@@ -650,11 +660,12 @@ class RobotTwin:
 
 # --- exo twin ------------------------------------------------------------------
 
-_COMMAND_KEYS = frozenset({"wrench", "stop", "namespace"})
+_COMMAND_KEYS = frozenset({"wrench", "stop", "status", "namespace"})
 
 
-def apply_command(twin: Twin | Mapping[str, Twin], line: str, wrenches: bool = True) -> bool:
-    """Apply one stdin command line; True for ``{"stop": true}``.
+def apply_command(twin: Twin | Mapping[str, Twin], line: str, wrenches: bool = True) -> str:
+    """Apply one stdin command line: ``"stop"`` for ``{"stop": true}``, ``"status"`` for
+    ``{"status": true}`` (the caller prints :meth:`RobotTwin.status`), else ``""``.
 
     :param twin: the arm, or the robot's arms by namespace: a ``"namespace"``
         field picks the arm of a ``"wrench"`` (default the first).
@@ -669,7 +680,7 @@ def apply_command(twin: Twin | Mapping[str, Twin], line: str, wrenches: bool = T
         raise ValueError(f"not JSON: {exc.msg}") from exc
     if not isinstance(cmd, dict) or not set(cmd) - {"namespace"} or set(cmd) - _COMMAND_KEYS:
         raise ValueError('expected {"wrench": {"<sensor>": [fx, fy, fz, tx, ty, tz]}} '
-                         '(and "namespace": "<arm>") or {"stop": true}')
+                         '(and "namespace": "<arm>"), {"status": true} or {"stop": true}')
     namespace = cmd.get("namespace")
     if namespace is None:
         arm = next(iter(twins.values()))
@@ -695,7 +706,9 @@ def apply_command(twin: Twin | Mapping[str, Twin], line: str, wrenches: bool = T
         checked[sensor] = wrench
     for sensor, wrench in checked.items():
         arm.set_wrench(sensor, wrench)
-    return cmd.get("stop") is True
+    if cmd.get("stop") is True:
+        return "stop"
+    return "status" if cmd.get("status") is True else ""
 
 
 def _lines(stream: IO[str]) -> Iterator[str]:
@@ -769,21 +782,32 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
     # a receive thread), and a full collection has nothing old to walk.
     sys.setswitchinterval(SWITCH_INTERVAL)
     gc.freeze()
+    said = threading.Lock()  # the stdin thread's lines and this one's, whole
+
+    def say(line: str) -> None:
+        with said:
+            stdout.write(line + "\n")
+            stdout.flush()
+
     try:
         for arm in twin.twins.values():
-            print(arm.ready_line(), file=stdout, flush=True)
+            say(arm.ready_line())
         if twin.operator is not None:
-            print(twin.operator.ready_line(), file=stdout, flush=True)
+            say(twin.operator.ready_line())
 
         def commands() -> None:
             for line in _lines(stdin):  # EOF ends the commands, not the twin
                 if not line.strip():
                     continue
                 try:
-                    if apply_command(twin.twins, line, wrenches=twin.operator is None):
-                        stop.set()
+                    action = apply_command(twin.twins, line, wrenches=twin.operator is None)
                 except ValueError as exc:
                     print(f"exo twin: command refused: {exc}", file=stderr, flush=True)
+                    continue
+                if action == "stop":
+                    stop.set()
+                elif action == "status":
+                    say("exo twin: status " + json.dumps(twin.status()))
 
         threading.Thread(target=commands, name="twin stdin", daemon=True).start()
         deadline = None if seconds is None else time.monotonic() + seconds
@@ -794,18 +818,22 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
             stop.wait(wait)
             if twin.operator is not None:  # the operator's news (set off, done)
                 for line in twin.operator.news():
-                    print(line, file=stdout, flush=True)
+                    say(line)
     finally:
+        status = 0
         try:
             twin.close()
-        except RuntimeError as exc:
+        except RuntimeError as exc:  # the clock died (of a hook too): what ran is kept
             print(f"exo twin: {exc}", file=stderr, flush=True)
-            return 1
+            status = 1
+    if twin.operator is not None:  # what happened in the last half second
+        for line in twin.operator.news():
+            say(line)
     if json_out:
         summary = twin.summary() if robot is not None else twin.summary()["arms"][
             next(iter(twin.twins))]  # one arm: its summary as it always was
-        print(json.dumps(summary), file=stdout, flush=True)
-    return 0
+        say(json.dumps(summary))
+    return status
 
 
 class TwinError(RuntimeError):
@@ -948,6 +976,26 @@ class TwinProcess:
             self.proc.stdin.flush()
         except OSError as exc:
             raise TwinError(f"cannot write to exo twin: {exc}") from exc
+
+    def status(self, timeout: float = 10.0) -> dict[str, Any]:
+        """The twin's counters now (:meth:`RobotTwin.status`: ``{"status": true}`` on its
+        stdin, its answer line read back).
+
+        :raises TwinError: when it does not answer within ``timeout`` [s].
+        """
+        self.send({"status": True})
+        deadline = time.monotonic() + timeout
+        prefix = "exo twin: status "
+        while True:
+            try:
+                line = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                line = None
+            if line is None:
+                raise TwinError(f"exo twin gave no status within {timeout:g} s; stderr: "
+                                f"{self.stderr.strip() or '(empty)'}")
+            if line.startswith(prefix):
+                return json.loads(line[len(prefix):])
 
     def set_wrench(self, sensor: str, wrench: Sequence[float],
                    namespace: str | None = None) -> None:

@@ -12,14 +12,15 @@ the fast path's and the node graph's one copy). Any control stack then runs
 against it as against the robot with a person in it: ``exo bringup --robot FILE
 --twin`` (a process per arm), or ``bimanual.launch.py``.
 
-Each period (the twin's one clock, :class:`~exo_bringup.twin.RobotTwin`'s hooks):
-1. before the arms' ticks: each joint whose drive is not in Operation Enabled
-   is braked; both plants measure; the object's forces go onto both hands;
-   each box takes its cuff's reading;
+Each period (the twin's one clock, :class:`~exo_bringup.twin.RobotTwin`'s hooks),
+in the lock-step graph's order (:mod:`exo_sim.graph`):
+1. before the arms' ticks: both plants measure; the object's forces go onto
+   both hands; each box takes its cuff's reading;
 2. each arm's tick: every box sends its datagram, then the SYNC: the drives
    report the exoskeleton's joint positions and apply the torque of their
    last RPDO;
-3. after the ticks: both plants advance one period under those torques.
+3. after the ticks: each joint whose drive is not in Operation Enabled is
+   braked, and both plants advance one period under the applied torques.
 
 The operator waits at the task's start posture until every drive of every
 arm is in Operation Enabled (the stack has tared and taken the arms), then
@@ -184,37 +185,42 @@ class SimulatedOperator:
                               operator=self)
         self._boxes: Sequence[tuple[Any, Plant, str]] = ()
         self._told_start = self._told_done = False
+        self.set_off_period: int | None = None  # the period the operator set off at
 
     # --- the clock's hooks (its thread) ----------------------------------------
     def before_tick(self, cycle: int) -> None:
-        """Brakes, the operator's start, both plants' measurements, the object, the boxes'
-        readings."""
+        """Both plants' measurements, the object, the boxes' readings."""
         if not self._boxes:  # the boxes exist once the twin has started
             self._boxes = tuple((box, self.plants[side], sensor)
                                 for side in self.sides
                                 for sensor, box in self.twin.twins[self.namespaces[side]]
                                 .boxes.items())
-        arms, plants = self.arms, self.plants
-        for arm in arms.values():
-            arm.brake()
-        if self.started is None and all(arm.enabled for arm in arms.values()):
-            self.started = time.time()
-            for p in plants.values():
-                p.intent_start = p.k - self._first  # the path's first beat is now
-        right, left = plants["right"], plants["left"]
+        right, left = self.plants["right"], self.plants["left"]
         right.measure()
         left.measure()
         self.hands.couple(right.k, right, left)
         started = self.started is not None
-        for arm in arms.values():
+        for arm in self.arms.values():
             arm.track(started)
         for box, p, sensor in self._boxes:
             box.set_wrench(p.readings[sensor])
 
     def after_tick(self, cycle: int) -> None:
-        """Both plants advance under the torques the drives applied at the SYNC."""
-        for side, arm in self.arms.items():
-            self.plants[side].advance(arm.applied.copy())
+        """After every arm's SYNC, as the lock-step graph does (:meth:`LockstepGraph.collect
+        <exo_sim.graph.LockstepGraph.collect>`): the joints whose drive the SYNC left out of
+        Operation Enabled are braked, the operator sets off once every drive is enabled,
+        and both plants advance under the torques the drives applied at the SYNC."""
+        arms, plants = self.arms, self.plants
+        for arm in arms.values():
+            arm.brake()
+        if self.started is None and all(arm.enabled for arm in arms.values()):
+            k = plants["right"].k
+            for p in plants.values():
+                p.intent_start = k - self._first  # the path's first beat is now
+            self.set_off_period = k
+            self.started = time.time()  # last: what the other threads read is set
+        for side, arm in arms.items():
+            plants[side].advance(arm.applied.copy())
 
     # --- results --------------------------------------------------------------
     def ready_line(self) -> str:
@@ -226,11 +232,11 @@ class SimulatedOperator:
         """The lines of what happened since the last call (``exo twin`` prints them): the
         operator setting off, and being done with the task."""
         out = []
-        right = self.plants["right"]
-        if self.started is not None and not self._told_start:
+        period = self.set_off_period
+        if period is not None and not self._told_start:
             self._told_start = True
-            out.append(f"exo twin: operator set off at period "
-                       f"{right.intent_start + self._first}: every drive in Operation Enabled")
+            out.append(f"exo twin: operator set off at period {period}: every drive in "
+                       "Operation Enabled")
         if self.progress() >= 1.0 and not self._told_done:
             self._told_done = True
             out.append(f"exo twin: operator done: the task's moves, "
@@ -283,11 +289,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Refuse ``--seed``/``--segments`` without ``--operator``, and ``--operator``
-    without a robot file.
+    """Refuse ``--seed``/``--segments`` without ``--operator``, ``--operator``
+    without a robot file, and a negative ``--seed``.
 
     :raises SystemExit: status 2, through ``parser.error``.
     """
+    if args.seed is not None and args.seed < 0:
+        parser.error(f"--seed must be >= 0, not {args.seed}")
     if args.operator is None:
         if args.seed is not None or args.segments is not None:
             parser.error("--seed and --segments are the simulated operator's: with --operator")
@@ -303,9 +311,15 @@ def run_arguments(args: argparse.Namespace) -> int:
         return twin_cli.run_arguments(args)
     seed = 1 if args.seed is None else args.seed
     segments = 16 if args.segments is None else args.segments
+
+    def make_twin() -> RobotTwin:
+        try:
+            return SimulatedOperator(args.robot, args.operator, seed, segments).twin
+        except ImportError as exc:  # a refusal of its own line, not a traceback
+            raise ValueError(f"--operator needs the simulation's modules: {exc}") from exc
+
     return twin_cli.run(None, json_out=args.json, seconds=args.seconds, robot=args.robot,
-                        make_twin=lambda: SimulatedOperator(args.robot, args.operator, seed,
-                                                            segments).twin)
+                        make_twin=make_twin)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
