@@ -56,7 +56,10 @@ def test_the_operator_waits_at_the_start_and_the_boxes_stream_its_cuffs(tmp_path
 
 
 def test_exo_twin_with_the_operator_refuses_what_it_cannot_simulate(tmp_path, capsys):
+    from exo_sim import bimanual, operator_twin
     from exo_tools import cli
+
+    assert operator_twin.TASKS == bimanual.TASKS  # the command line's copy, kept light
 
     two_rights = tmp_path / "two_rights.yaml"
     two_rights.write_text(f"arms:\n  - {{namespace: a, params: {CONFIG / 'config_a.yaml'}, "

@@ -8,9 +8,9 @@ each arm's drives move the exoskeleton of :class:`~exo_sim.trial.Plant` (both
 arms' plants of :func:`~exo_sim.bimanual.bimanual_plants`, the person's two
 arms in their cuffs), the boxes stream the Mini40 readings of its cuffs, and
 in ``carry`` the object couples the two hands (:class:`~exo_sim.bimanual.Hands`,
-the fast path's and the node graph's one copy). Any control stack then runs
+the fast path's and the node graph's one copy). The product's stacks then run
 against it as against the robot with a person in it: ``exo bringup --robot FILE
---twin`` (a process per arm), or ``bimanual.launch.py``.
+--twin`` (a process per arm, or ``--one-process``).
 
 Each period (the twin's one clock, :class:`~exo_bringup.twin.RobotTwin`'s hooks),
 in the lock-step graph's order (:mod:`exo_sim.graph`):
@@ -25,9 +25,8 @@ in the lock-step graph's order (:mod:`exo_sim.graph`):
 The operator waits at the task's start posture until every drive of every
 arm is in Operation Enabled (the stack has tared and taken the arms), then
 does the task's moves once (from its first beat: no second rest) and stays at
-its last marker. The exoskeleton is
-weightless here, as the plain twin's joints are: the host runs with the
-twin's overrides (:data:`exo_bringup.twin.TWIN_OVERRIDES`: no gravity
+its last marker. The exoskeleton is weightless here, as the plain twin's joints
+are: the host runs with the twin's overrides (:data:`exo_bringup.twin.TWIN_OVERRIDES`: no gravity
 feed-forward). Unlike :mod:`exo_sim.bimanual_graph` nothing waits for the
 stack: a period the host misses is missed, as on the robot; a clock that
 falls behind slows the simulated time down with it (one period per SYNC).
