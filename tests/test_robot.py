@@ -241,6 +241,17 @@ def test_the_robot_launch_plan_is_each_arm_on_its_ports_and_one_twin():
     check_bimanual_arguments("", "a.yaml", "b.yaml")  # the two-file form
     with pytest.raises(ValueError, match="robot:= and right_params:=/left_params:= exclude"):
         check_bimanual_arguments(str(ROBOT), "a.yaml", "")
+    # twin:= a robot twin already running (with the simulated person: exo twin --operator):
+    # the same arms on the twin's ports, and no twin process of the launch's own.
+    running = robot_plan(ROBOT, twin=True, python="python3")
+    assert running.twin is None
+    for arm, emulated in zip(running.arms, robot_plan(ROBOT, emulate=True).arms):
+        assert arm.emulate and arm.twin is None
+        assert arm.node_overrides == emulated.node_overrides
+    with pytest.raises(ValueError, match="emulate:= starts a twin, twin:= uses a running one"):
+        robot_plan(ROBOT, emulate=True, twin=True)
+    with pytest.raises(ValueError, match="twin:= runs the arms of a robot file"):
+        check_bimanual_arguments("", "", "", twin=True)
 
 
 def test_arms_sharing_a_device_on_the_robot_are_refused(tmp_path, capsys):

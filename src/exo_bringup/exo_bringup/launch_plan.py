@@ -241,35 +241,46 @@ class RobotPlan:
 
 
 def robot_plan(robot: str | Path, *, emulate: bool = False, composed: bool = False,
-               python: str | None = None) -> RobotPlan:
+               python: str | None = None, twin: bool = False) -> RobotPlan:
     """The processes of a robot file's arms (pure, reads the files): each arm's
     :func:`arm_plan` on its namespace and port base; with ``emulate`` one twin
     process for every arm.
 
-    :raises ValueError: for a refused robot file, or (without ``emulate``) arms that share
-        a CAN channel or an F/T box.
+    :param twin: the arms against a robot twin already running (``exo twin --robot
+        FILE``, with the simulated person too: ``--operator``): its ports, no twin
+        process (``exo bringup --robot FILE --twin``'s).
+    :raises ValueError: for a refused robot file, ``emulate`` with ``twin``, or (on the
+        robot itself) arms that share a CAN channel or an F/T box.
     :raises exo_fusion.sensors.FusionError: for a refused parameter file.
     """
+    if emulate and twin:
+        raise ValueError("emulate:= starts a twin, twin:= uses a running one: not both")
     loaded = load_robot(robot)
-    if not emulate:
+    if not (emulate or twin):
         check_own_devices(loaded)  # two masters on one bus: refused before starting
-    arms = tuple(arm_plan(a.params, a.namespace, emulate=emulate, composed=composed,
+    arms = tuple(arm_plan(a.params, a.namespace, emulate=emulate or twin, composed=composed,
                           port_base=a.port_base, python=python, own_twin=False,
                           side=a.side)
                  for a in loaded)
-    twin = ((python or sys.executable, "-m", "exo_bringup.twin", "--robot", str(loaded.path))
-            if emulate else None)
-    return RobotPlan(robot=str(loaded.path), arms=arms, twin=twin)
+    command = ((python or sys.executable, "-m", "exo_bringup.twin", "--robot", str(loaded.path))
+               if emulate else None)
+    return RobotPlan(robot=str(loaded.path), arms=arms, twin=command)
 
 
-def check_bimanual_arguments(robot: str, right_params: str, left_params: str) -> None:
-    """``bimanual.launch.py``: ``robot:=`` names each arm's parameter file itself.
+def check_bimanual_arguments(robot: str, right_params: str, left_params: str,
+                             twin: bool = False) -> None:
+    """``bimanual.launch.py``: ``robot:=`` names each arm's parameter file itself, and
+    ``twin:=`` (a robot twin already running) is a robot file's.
 
-    :raises ValueError: for ``robot`` with ``right_params`` or ``left_params``.
+    :raises ValueError: for ``robot`` with ``right_params`` or ``left_params``, or
+        ``twin`` without ``robot``.
     """
     if robot.strip() and (right_params.strip() or left_params.strip()):
         raise ValueError("robot:= and right_params:=/left_params:= exclude each other "
                          "(the robot file names each arm's parameter file)")
+    if twin and not robot.strip():
+        raise ValueError("twin:= runs the arms of a robot file against its running twin: "
+                         "give robot:=FILE")
 
 
 __all__ = ["ArmPlan", "NodeSpec", "RobotPlan", "arm_plan", "check_bimanual_arguments",

@@ -4,6 +4,7 @@ or every arm of a robot file.
     ros2 launch exo_bringup bimanual.launch.py right_params:=right.yaml left_params:=left.yaml
     ros2 launch exo_bringup bimanual.launch.py emulate:=true
     ros2 launch exo_bringup bimanual.launch.py robot:=/path/to/robot_bimanual.yaml emulate:=true
+    ros2 launch exo_bringup bimanual.launch.py robot:=/path/to/robot_bimanual.yaml twin:=true
 
 Each arm's file holds its own buses and sensor addresses; with ``emulate``
 each arm gets its own twin, on its namespace's ports (right 27100, left
@@ -13,7 +14,9 @@ each arm gets its own twin, on its namespace's ports (right 27100, left
 ``config/robot_bimanual.yaml``) instead of ``right_params``/``left_params``:
 its arms, each on its namespace, parameter file and port base; with
 ``emulate`` one twin process for all of them (``exo twin --robot``), the
-nodes started once it is ready. What starts is
+nodes started once it is ready; with ``twin`` against a robot twin already
+running (``exo twin --robot FILE``, or with the simulated person in both arms
+``exo twin --robot FILE --operator carry``). What starts is
 :func:`exo_bringup.launch_plan.robot_plan`.
 """
 
@@ -50,7 +53,8 @@ def bimanual_actions(context: LaunchContext) -> list:
         return LaunchConfiguration(name).perform(context)
 
     robot = arg('robot')
-    check_bimanual_arguments(robot, arg('right_params'), arg('left_params'))
+    check_bimanual_arguments(robot, arg('right_params'), arg('left_params'),
+                             parse_bool(arg('twin'), 'twin'))
     if not robot.strip():
         arm = PathJoinSubstitution([ThisLaunchFileDir(), 'arm.launch.py'])
         # A scoped group per arm: one arm's launch configurations never leak into the other's.
@@ -64,7 +68,8 @@ def bimanual_actions(context: LaunchContext) -> list:
                               'composed': LaunchConfiguration('composed')}.items())])
             for side in ARMS]
     plan = robot_plan(robot, emulate=parse_bool(arg('emulate'), 'emulate'),
-                      composed=parse_bool(arg('composed'), 'composed'))
+                      composed=parse_bool(arg('composed'), 'composed'),
+                      twin=parse_bool(arg('twin'), 'twin'))
     arm_launch = _arm_launch()
     nodes = [node for arm in plan.arms for node in arm_launch.plan_nodes(arm)]
     if plan.twin is None:
@@ -93,5 +98,8 @@ def generate_launch_description() -> LaunchDescription:
                               description='start each arm\'s emulated robot and run against it'),
         DeclareLaunchArgument('composed', default_value='false',
                               description='one composed_arm process per arm'),
+        DeclareLaunchArgument('twin', default_value='false',
+                              description='with robot: run against a robot twin already '
+                                          'running (exo twin --robot FILE [--operator carry])'),
     ]
     return LaunchDescription([*arguments, OpaqueFunction(function=bimanual_actions)])

@@ -10,7 +10,8 @@ arms in their cuffs), the boxes stream the Mini40 readings of its cuffs, and
 in ``carry`` the object couples the two hands (:class:`~exo_sim.bimanual.Hands`,
 the fast path's and the node graph's one copy). The product's stacks then run
 against it as against the robot with a person in it: ``exo bringup --robot FILE
---twin`` (a process per arm, or ``--one-process``).
+--twin`` (a process per arm, or ``--one-process``), or ``ros2 launch exo_bringup
+bimanual.launch.py robot:=FILE twin:=true``.
 
 Each period (the twin's one clock, :class:`~exo_bringup.twin.RobotTwin`'s hooks),
 in the lock-step graph's order (:mod:`exo_sim.graph`):
