@@ -275,3 +275,17 @@ def test_bimanual_launch_of_a_robot_file_starts_one_twin_then_both_arms():
     assert list(rows) == [f"/{ns}/{n}" for ns in ("right", "left")
                           for _, _, n in _ft("upper", "lower", "wrist") + CONTROL]
     assert rows["/left/ft_upper"]["port"] == 27200 and rows["/right/ft_upper"]["port"] == 27100
+
+
+def test_bimanual_launch_against_a_running_twin_starts_both_arms_and_no_twin():
+    """``twin:=true``: a robot twin is already running (``exo twin --robot FILE``, with
+    ``--operator`` the simulated person): both arms' nodes at once, on its ports, and no
+    twin of the launch's own."""
+    robot = CONFIG / "robot_bimanual.yaml"
+    v = Visit(LAUNCH_DIR / "bimanual.launch.py", robot=str(robot), twin="true")
+    assert not v.processes  # no twin process
+    rows = {name: parameters for _, _, name, parameters in v.table()}
+    assert list(rows) == [f"/{ns}/{n}" for ns in ("right", "left")
+                          for _, _, n in _ft("upper", "lower", "wrist") + CONTROL]
+    assert rows["/left/ft_upper"]["port"] == 27200 and rows["/right/ft_upper"]["port"] == 27100
+    assert rows["/right/joint_can"]["sync_producer"] is False  # the twin's clock syncs

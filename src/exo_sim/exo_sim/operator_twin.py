@@ -11,7 +11,9 @@ in ``carry`` the object couples the two hands (:class:`~exo_sim.bimanual.Hands`,
 the fast path's and the node graph's one copy). The product's stacks then run
 against it as against the robot with a person in it: ``exo bringup --robot FILE
 --twin`` (a process per arm, or ``--one-process``), or ``ros2 launch exo_bringup
-bimanual.launch.py robot:=FILE twin:=true``.
+bimanual.launch.py robot:=FILE twin:=true composed:=true`` (composed: with a process per
+node, 12 of them, the exoskeleton did not keep up with the person on 2 cores,
+docs/bringup.md).
 
 Each period (the twin's one clock, :class:`~exo_bringup.twin.RobotTwin`'s hooks),
 in the lock-step graph's order (:mod:`exo_sim.graph`):
