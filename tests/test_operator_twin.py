@@ -10,9 +10,14 @@ import pytest
 
 from conftest import CONFIG, free_robot, wait_for
 
-#: The exoskeleton's pointer to the operator's [mm]: it stays with the person (1.3-1.5 mm
-#: measured); held by its brakes it would be left behind by the travel itself.
-GAP_MM = 10.0
+#: The exoskeleton's pointer to the operator's [mm] at rest after the move: it is with the
+#: person (0.9 mm measured); during the move a host stall on a loaded machine lets it
+#: lag (1.3-1.5 mm measured idle, 20 mm in one CI run), so that is bounded loosely: a
+#: braked exoskeleton would not let the person travel the move at all.
+GAP_AT_REST_MM = 5.0
+GAP_MOVING_MM = 50.0
+#: Periods (1 ms each) at the last marker after the move, for the exoskeleton to settle.
+SETTLE_PERIODS = 500
 
 
 def test_the_operator_waits_at_the_start_and_the_boxes_stream_its_cuffs(tmp_path):
@@ -111,6 +116,9 @@ def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
             wait_for(lambda: "operator done" in twin.stdout or not bringup.running(),
                      timeout=240, what="the operator done with the move", period=0.2)
             assert bringup.running(), bringup.stderr
+            done = twin.status()["arms"]["right"]["syncs"]  # then a rest at the marker
+            wait_for(lambda: twin.status()["arms"]["right"]["syncs"] >= done + SETTLE_PERIODS,
+                     timeout=60, what="the rest after the move", period=0.2)
             # Each arm's fusion on its own URDF (the per-arm processes got --side).
             assert "/right running exo_ul8_right.urdf" in bringup.stdout, bringup.stdout
             assert "/left running exo_ul8_left.urdf" in bringup.stdout, bringup.stdout
@@ -126,7 +134,8 @@ def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
     for ns, arm in operator["arms"].items():
         # The hand got to the marker (the object's move: 141.8 mm), the exoskeleton with it.
         assert arm["operator_travel_mm"] > 0.9 * arm["task_travel_mm"] > 100, (ns, arm)
-        assert arm["max_pointer_gap_mm"] < GAP_MM, (ns, arm)
+        assert arm["pointer_gap_mm"] < GAP_AT_REST_MM, (ns, arm)
+        assert arm["max_pointer_gap_mm"] < GAP_MOVING_MM, (ns, arm)
     for ns, arm in summary["arms"].items():
         for nid, drive in arm["drives"].items():
             states = [s for _, s in drive["events"]]

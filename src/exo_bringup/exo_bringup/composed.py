@@ -46,7 +46,7 @@ from rclpy.parameter import Parameter
 
 from exo_admittance.admittance import AdmittanceError
 from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
-from exo_core.executor import spin_until_shutdown
+from exo_core.executor import EXECUTOR_SHUTDOWN, spin_until_shutdown, watched_end
 from exo_core.names import ft_node
 from exo_core.params import Param, Table
 from exo_core.ros import declare_table
@@ -237,11 +237,17 @@ def main(args: Sequence[str] | None = None) -> None:
             raise SystemExit(1) from exc
         finally:
             stop.arm()  # a second signal must not cut the torque-off short
-            if executor is not None:
-                executor.shutdown()
-            if arm is not None:
-                arm.close()
-            rclpy.try_shutdown(context=context)
+            # Watched as every node's end (exo_core.executor.run_node): a hang says where.
+            with watched_end():
+                if executor is not None:
+                    executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN)
+                if arm is not None:
+                    arm.close()
+                rclpy.try_shutdown(context=context)
+                # The last references here: the C++ executor's threads and the DDS
+                # participant (rcl_context_fini) end within the watched clean-up.
+                executor = arm = None
+                context.destroy()
 
 
 __all__ = ["ComposedArm", "main"]

@@ -3,9 +3,10 @@ stopping it cleanly on SIGINT and SIGTERM."""
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import rclpy
@@ -15,7 +16,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from .shutdown import StopOnSignals
 
-__all__ = ["SPIN_TIMEOUT", "run_node", "spin_until_shutdown"]
+__all__ = ["CLEANUP_REPORT", "EXECUTOR_SHUTDOWN", "EXIT_WATCHDOG", "SPIN_TIMEOUT", "run_node",
+           "spin_until_shutdown", "watched_end"]
 
 SPIN_TIMEOUT = 0.1  # [s] longest wait of one spin_once (also the shutdown latency)
 CLEANUP_REPORT = 5.0  # [s] a clean-up still running after this dumps every thread's stack
@@ -40,6 +42,21 @@ def spin_until_shutdown(executor: Any, context: rclpy.Context | None = None,
     context = context if context is not None else executor.context
     while context.ok() and not (stop is not None and stop.is_set()):
         executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+
+
+@contextlib.contextmanager
+def watched_end() -> Iterator[None]:
+    """A process main's clean-up (the torque off, the nodes, the context), watched: still
+    running after :data:`CLEANUP_REPORT` it dumps every thread's stack on stderr (a hang
+    says where instead of hanging silently); from its end on, the rest of the process's
+    end (atexit, the interpreter's finalization) is watched by :data:`EXIT_WATCHDOG`
+    (stacks, then status 1: loud, not hung). :func:`run_node`'s and the composed arm's."""
+    faulthandler.dump_traceback_later(CLEANUP_REPORT, exit=False)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+        faulthandler.dump_traceback_later(EXIT_WATCHDOG, exit=True)
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
@@ -84,9 +101,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
             raise SystemExit(1) from exc
         finally:
             stop.arm()  # a second Ctrl-C must not cut the torque-off short
-            # A clean-up that hangs says where, on stderr, instead of hanging silently.
-            faulthandler.dump_traceback_later(CLEANUP_REPORT, exit=False)
-            try:
+            with watched_end():
                 context = rclpy.get_default_context()
                 if executor is not None:
                     executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN)
@@ -98,7 +113,3 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
                 # within the watched clean-up.
                 executor = node = None
                 context.destroy()
-            finally:
-                faulthandler.cancel_dump_traceback_later()
-                # From here to the exit (atexit, the interpreter's finalization).
-                faulthandler.dump_traceback_later(EXIT_WATCHDOG, exit=True)
