@@ -46,31 +46,31 @@ def test_missing_executable_fails(tmp_path):
     assert result.returncode == 1 and "executable 'tool_node' missing" in result.stderr
 
 
+def _fails_until_installed(root, source, installed, problem: str, checked: str) -> None:
+    """A source file without its installed copy is a problem; with it the tree passes."""
+    source.parent.mkdir(parents=True, exist_ok=True)
+    source.write_text("")
+    result = check(root)
+    assert result.returncode == 1 and problem in result.stderr
+    installed.parent.mkdir(parents=True, exist_ok=True)
+    installed.write_text("")
+    result = check(root)
+    assert result.returncode == 0 and checked in result.stdout
+
+
 def test_missing_launch_file_fails(tmp_path):
     make_tree(tmp_path, executable=True)
-    launch = tmp_path / "src" / "pkg_a" / "launch"
-    launch.mkdir()
-    (launch / "arm.launch.py").write_text("")
-    result = check(tmp_path)
-    assert result.returncode == 1 and "launch file 'arm.launch.py' missing" in result.stderr
-    installed = tmp_path / "install" / "pkg_a" / "share" / "pkg_a" / "launch"
-    installed.mkdir()
-    (installed / "arm.launch.py").write_text("")
-    result = check(tmp_path)
-    assert result.returncode == 0 and "1 launch files checked" in result.stdout
+    _fails_until_installed(
+        tmp_path, tmp_path / "src" / "pkg_a" / "launch" / "arm.launch.py",
+        tmp_path / "install" / "pkg_a" / "share" / "pkg_a" / "launch" / "arm.launch.py",
+        "launch file 'arm.launch.py' missing", "1 launch files checked")
 
 
 def test_a_module_that_was_not_installed_fails(tmp_path):
     """A package whose modules did not land in site-packages (exo_sim without its
     ``__init__.py``: find_packages found nothing, and colcon installed no module)."""
     make_tree(tmp_path, executable=True)
-    package = tmp_path / "src" / "pkg_a" / "pkg_a"
-    package.mkdir()
-    (package / "tool.py").write_text("")
-    result = check(tmp_path)
-    assert result.returncode == 1 and "module 'tool.py' not installed" in result.stderr
     site = tmp_path / "install" / "pkg_a" / "lib" / "python3.11" / "site-packages" / "pkg_a"
-    site.mkdir(parents=True)
-    (site / "tool.py").write_text("")
-    result = check(tmp_path)
-    assert result.returncode == 0 and "1 modules checked" in result.stdout
+    _fails_until_installed(tmp_path, tmp_path / "src" / "pkg_a" / "pkg_a" / "tool.py",
+                           site / "tool.py", "module 'tool.py' not installed",
+                           "1 modules checked")

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -188,6 +189,36 @@ class BimanualResult:
         return {"task": self.task, "seed": self.seed, "object_force_n": self.object_force,
                 "symmetry": self.symmetry(),
                 "arms": {side: r.summary() for side, r in self.arms.items()}}
+
+
+def robot_arms(robot: str | Path, what: str = "a bimanual simulation") -> dict[str, Any]:
+    """A robot file's arms by side, for a bimanual simulation of ``what`` (``exo sim
+    --robot``'s trial, ``exo twin --operator``'s person): one right and one left arm.
+
+    :returns: side -> its :class:`~exo_bringup.robot.ArmSpec`, in the file's order.
+    :raises ValueError: for a robot file that is refused; :class:`BimanualError` for
+        sides other than one right and one left.
+    """
+    from exo_bringup.robot import load_robot
+
+    spec = load_robot(robot)
+    sides = sorted(arm.side for arm in spec.arms)
+    if sides != sorted(ARMS):
+        raise BimanualError(f"{spec.path}: {what} needs one right and one left arm, not the "
+                            f"sides {', '.join(sides)}")
+    return {arm.side: arm for arm in spec.arms}
+
+
+def one_sample_period(configs: Mapping[str, FusionConfig]) -> float:
+    """The arms' common sample period [s] (one clock steps both).
+
+    :raises BimanualError: when the arms' ``sample_period`` differ.
+    """
+    periods = {side: c.sample_period for side, c in configs.items()}
+    if len(set(periods.values())) != 1:
+        raise BimanualError(f"the arms' sample_period differ ({periods}): one clock "
+                            "steps both")
+    return next(iter(periods.values()))
 
 
 def bimanual_plants(models: BimanualModels, configs: Mapping[str, FusionConfig], seed: int,

@@ -67,7 +67,6 @@ from exo_core.messages import stamp_ns, wrench_vector
 from exo_core.names import N_JOINTS, ft_node
 from exo_core.ros import qos
 from exo_drivers.cia402_emulator import EmulatedDriveBus
-from exo_drivers.cia402 import State
 from exo_drivers.joint_can_params import PARAMETERS as JOINT_CAN_PARAMETERS
 from exo_drivers.netft_emulator import NetFTEmulator
 from exo_drivers.rdt import RECORD_STRUCT, STATUS_ERROR_SUMMARY
@@ -584,7 +583,7 @@ class LockstepGraph:
         self.wait(lambda: all(d.rpdos > n for d, n in zip(self.drives, rpdos)),
                   "command at every drive after the SYNC")
         if p.released:  # a drive out of Operation Enabled brakes its joint
-            p.braked[:] = [d.state != State.OPERATION_ENABLED for d in self.drives]
+            p.brake_disabled(self.drives)
         # The cycle's topics: joint_commands is the last of its cycle (reliable;
         # publication order is kept), joint_states (best effort) follows it.
         self.wait(lambda: self._fresh("command", now), "command of this period")
@@ -640,7 +639,7 @@ class LockstepGraph:
         self._counts = p.encoder_counts()
         for bus in self.buses:
             bus.sync()
-        p.braked[:] = [d.state != State.OPERATION_ENABLED for d in self.drives]
+        p.brake_disabled(self.drives)
         n = len(self.config.sensors)
         self.metrics.add(p, {}, np.zeros(N_JOINTS), np.zeros((n, N_JOINTS)), self._applied)
         p.advance(self._applied.copy())

@@ -49,7 +49,6 @@ from exo_bringup import twin as twin_cli
 from exo_bringup.twin import RobotTwin
 from exo_core.names import N_JOINTS
 from exo_core.shutdown import StopOnSignals
-from exo_drivers.cia402 import State
 
 if TYPE_CHECKING:  # the simulation (pinocchio) is imported when an operator is made
     from .trial import Plant
@@ -100,16 +99,6 @@ class OperatorArm:
         """The exoskeleton's joint velocities [rad/s]."""
         return self.plant.v_e
 
-    @property
-    def enabled(self) -> bool:
-        """Every drive of the arm in Operation Enabled."""
-        return all(d is not None and d.state == State.OPERATION_ENABLED for d in self.drives)
-
-    def brake(self) -> None:
-        """A joint whose drive is not in Operation Enabled is held by its brake."""
-        self.plant.braked[:] = [d is None or d.state != State.OPERATION_ENABLED
-                                for d in self.drives]
-
     def track(self, started: bool) -> None:
         """The pointers after :meth:`Plant.measure`: the gap now, and since the start the
         largest gap and the operator's travel."""
@@ -141,34 +130,26 @@ class SimulatedOperator:
                  segments: int = 16) -> None:
         import pinocchio as pin
 
-        from exo_bringup.robot import load_robot
         from exo_fusion.params import load_config
 
-        from .bimanual import ARMS, BimanualError, BimanualModels, Hands, bimanual_plants
+        from .bimanual import (ARMS, BimanualError, BimanualModels, Hands, bimanual_plants,
+                               one_sample_period, robot_arms)
         from .task import REST_TIME
 
         if task not in TASKS:
             raise BimanualError(f"--operator must be one of {', '.join(TASKS)}, not {task!r}")
         if not 1 <= segments <= 16:
             raise ValueError(f"segments must be 1-16, not {segments}")
-        spec = load_robot(robot)
-        sides = sorted(arm.side for arm in spec.arms)
-        if sides != sorted(ARMS):
-            raise BimanualError(f"{spec.path}: the simulated operator needs one right and one "
-                                f"left arm, not the sides {', '.join(sides)}")
-        arms = {arm.side: arm for arm in spec.arms}
+        arms = robot_arms(robot, "the simulated operator")
         configs = {side: load_config(arm.params) for side, arm in arms.items()}
-        periods = {side: c.sample_period for side, c in configs.items()}
-        if len(set(periods.values())) != 1:
-            raise BimanualError(f"the arms' sample_period differ ({periods}): one clock "
-                                "steps both")
+        period = one_sample_period(configs)
         self.task, self.seed = task, seed
         models = BimanualModels()
         for side in ARMS:  # weightless, as the plain twin's joints (no gravity feed-forward)
             models.arms[side].exo.gravity = pin.Motion.Zero()
         plants = bimanual_plants(models, configs, seed, task, segments)
         for p in plants.values():
-            p.released = True  # the drives' states brake the joints (:meth:`OperatorArm.brake`)
+            p.released = True  # the drives' states brake the joints (Plant.brake_disabled)
             p.intent_start = None  # until every drive is enabled
         self.plants = plants
         right = plants["right"]
@@ -177,12 +158,11 @@ class SimulatedOperator:
         self._first = int(round(REST_TIME / right.dt))
         self._last = right.steps - self._first
         self.hands = Hands(task, None, (0, 0))  # no tally: the twin has no metrics window
-        self.sides = ARMS
         self.namespaces = {side: arm.namespace for side, arm in arms.items()}
         self.arms = {side: OperatorArm(plants[side]) for side in ARMS}
         self.started: float | None = None  # time.time() [s] the operator set off
-        self.twin = RobotTwin([(a.params, a.namespace, a.port_base) for a in spec.arms],
-                              sync_period=periods["right"],
+        self.twin = RobotTwin([(a.params, a.namespace, a.port_base) for a in arms.values()],
+                              sync_period=period,
                               plants={arms[s].namespace: self.arms[s] for s in ARMS},
                               operator=self)
         self._boxes: Sequence[tuple[Any, Plant, str]] = ()
@@ -193,8 +173,7 @@ class SimulatedOperator:
     def before_tick(self, cycle: int) -> None:
         """Both plants' measurements, the object, the boxes' readings."""
         if not self._boxes:  # the boxes exist once the twin has started
-            self._boxes = tuple((box, self.plants[side], sensor)
-                                for side in self.sides
+            self._boxes = tuple((box, p, sensor) for side, p in self.plants.items()
                                 for sensor, box in self.twin.twins[self.namespaces[side]]
                                 .boxes.items())
         right, left = self.plants["right"], self.plants["left"]
@@ -213,16 +192,16 @@ class SimulatedOperator:
         Operation Enabled are braked, the operator sets off once every drive is enabled,
         and both plants advance under the torques the drives applied at the SYNC."""
         arms, plants = self.arms, self.plants
-        for arm in arms.values():
-            arm.brake()
-        if self.started is None and all(arm.enabled for arm in arms.values()):
+        for side, arm in arms.items():
+            plants[side].brake_disabled(arm.drives)
+        if self.started is None and not any(p.braked.any() for p in plants.values()):
             k = plants["right"].k
             for p in plants.values():
                 p.intent_start = k - self._first  # the path's first beat is now
             self.set_off_period = k
             self.started = time.time()  # last: what the other threads read is set
         for side, arm in arms.items():
-            plants[side].advance(arm.applied.copy())
+            plants[side].advance(arm.applied)  # used at once, not kept: no copy
 
     # --- results --------------------------------------------------------------
     def ready_line(self) -> str:

@@ -36,7 +36,7 @@ import pinocchio as pin
 from exo_bringup.cycle import TARE_SAMPLES, ControlCycle
 from exo_core.names import N_JOINTS, SENSORS
 from exo_core.params import table_values
-from exo_drivers.cia402 import FeedbackDecoder, joint_scalings
+from exo_drivers.cia402 import FeedbackDecoder, State, joint_scalings
 from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
 from exo_drivers.stages import DriveCommandStage
 from exo_fusion.kinematics import ArmKinematics
@@ -255,6 +255,12 @@ class Plant:
         """The exoskeleton cuff frame's twist [m/s, rad/s] in that frame (for eq. 27)."""
         return pin.getFrameVelocity(self.exo, self.exo_data, self.sensor_frames[sensor],
                                     pin.LOCAL).vector
+
+    def brake_disabled(self, drives: Sequence[Any]) -> None:
+        """Each joint whose drive (joint order; None: not wired) is not in Operation
+        Enabled is held by its brake (after a SYNC: the state it left the drives in)."""
+        enabled = State.OPERATION_ENABLED
+        self.braked[:] = [d is None or d.state != enabled for d in drives]
 
     def intent_index(self) -> int:
         """The period of the operator's path that is its intent at step k (k in a trial)."""

@@ -51,6 +51,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 EXIT_INVALID = 2
@@ -285,9 +286,9 @@ def _sim(args: argparse.Namespace) -> int:
 def _sim_robot(args: argparse.Namespace) -> int:
     """``exo sim --robot FILE [--task carry|mirror]``: one bimanual trial, each arm on its
     parameter file, through both arms' stacks lock-step (or the fast path)."""
-    from exo_bringup.robot import load_robot
     from exo_fusion.sensors import FusionError
-    from exo_sim.bimanual import ARMS, BimanualError, BimanualModels, run_bimanual_trial
+    from exo_sim.bimanual import (ARMS, BimanualError, BimanualModels, one_sample_period,
+                                  robot_arms, run_bimanual_trial)
     from exo_sim.task import TaskError
 
     task = args.task or "carry"
@@ -306,22 +307,14 @@ def _sim_robot(args: argparse.Namespace) -> int:
             raise ValueError(f"{', '.join(given)}: one arm's (not with --robot)")
         if not 1 <= args.segments <= 16:
             raise TaskError(f"--segments must be 1-16, not {args.segments}")
-        robot = load_robot(args.robot)
-        sides = sorted(arm.side for arm in robot.arms)
-        if sides != sorted(ARMS):
-            raise ValueError(f"{robot.path}: the bimanual trial needs one right and one left "
-                             f"arm, not the sides {', '.join(sides)}")
-        arms = {arm.side: arm for arm in robot.arms}
+        arms = robot_arms(args.robot, "the bimanual trial")
         configs = {side: _config(args, arm.params) for side, arm in arms.items()}
         if not args.fast:
             from exo_sim.graph import arm_consumer_time
 
             for arm in arms.values():
                 arm_consumer_time(arm.params)  # what the graph reads of joint_can
-        periods = {side: c.sample_period for side, c in configs.items()}
-        if len(set(periods.values())) != 1:  # one clock for both arms
-            raise BimanualError(f"the arms' sample_period differ ({periods}): one clock "
-                                "steps both")
+        one_sample_period(configs)  # one clock for both arms
     except (FusionError, TaskError, BimanualError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
@@ -346,7 +339,8 @@ def _sim_robot(args: argparse.Namespace) -> int:
         return ran
     result, wall = ran
     duration = result.arms["right"].duration
-    print(f"exo sim: {robot.path}: {task}, seed {args.seed}, {duration:.1f} s simulated "
+    print(f"exo sim: {Path(args.robot).resolve()}: {task}, seed {args.seed}, "
+          f"{duration:.1f} s simulated "
           f"{'(fast path)' if args.fast else '(node graph, a stack per arm)'} in {wall:.1f} s "
           f"({duration / wall:.2f}× real time)")
     for side in ARMS:
@@ -717,6 +711,7 @@ def build_parser() -> argparse.ArgumentParser:
     from exo_bringup.twin import add_arguments as twin_arguments
 
     twin_arguments(twin)  # python -m exo_bringup.twin takes the same
+    from exo_sim.operator_twin import TASKS
     from exo_sim.operator_twin import add_arguments as operator_arguments
 
     operator_arguments(twin)  # python -m exo_sim.operator_twin takes the same
@@ -727,7 +722,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--robot", default=None, metavar="FILE",
                      help="both arms of a robot file (config/robot_bimanual.yaml), each on "
                           "its parameter file: one bimanual trial, a stack per arm")
-    sim.add_argument("--task", choices=("carry", "mirror"), default=None,
+    sim.add_argument("--task", choices=TASKS, default=None,
                      help="with --robot: carry an object (default) or a mirrored reach")
     sim.add_argument("--no-compensate", action="store_true",
                      help="the uncompensated filter (full-set R, missing rows removed)")
