@@ -130,6 +130,37 @@ def test_bad_arguments_are_refused_with_a_reason(tmp_path):
 def test_the_default_parameter_file_is_the_shipped_config_a():
     path = default_params()
     assert path.is_file() and path.name == "config_a.yaml"
+    assert path.read_text() == (CONFIG / "config_a.yaml").read_text()
+
+
+def _ament_prefix(root: Path, package: str, files: dict[str, str]) -> Path:
+    """An install prefix as colcon lays it: the ament index's marker and share files."""
+    marker = root / "share" / "ament_index" / "resource_index" / "packages" / package
+    marker.parent.mkdir(parents=True)
+    marker.write_text("")
+    for relative, text in files.items():
+        path = root / "share" / package / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return root
+
+
+def test_shipped_files_come_from_the_ament_index_else_the_source_tree(tmp_path, monkeypatch):
+    from exo_core.files import shipped_file
+
+    pytest.importorskip("ament_index_python", reason="the ROS 2 wheels' ament index")
+    with_file = _ament_prefix(tmp_path / "a", "exo_bringup", {"config/config_a.yaml": "x: 1\n"})
+    without = _ament_prefix(tmp_path / "b", "exo_bringup", {})
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(with_file))
+    assert default_params() == with_file / "share/exo_bringup/config/config_a.yaml"
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(without))  # installed without its data
+    assert default_params() == (CONFIG / "config_a.yaml").resolve()
+    with pytest.raises(FileNotFoundError, match=r"exo_bringup's config/none\.yaml was not "
+                       r"found: .*share/exo_bringup/config/none\.yaml is not a file; nor is"):
+        shipped_file("exo_bringup", "config/none.yaml", tmp_path / "none.yaml")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "b"))
+    with pytest.raises(FileNotFoundError, match="the ament index has no exo_tools"):
+        shipped_file("exo_tools", "x.yaml", tmp_path / "x.yaml")
 
 
 def test_the_launch_files_are_installed_and_use_the_plan():
