@@ -67,9 +67,9 @@ def test_emulate_points_the_drivers_at_the_twin():
     assert by_name["pd_bridge"]["gravity_compensation"] is False  # the twin is weightless
     assert plan.twin is not None
     assert plan.twin[1:] == ("-m", "exo_bringup.twin", plan.params, "--namespace", "right",
-                             "--port-base", "30000")
+                             "--port-base", "30000", "--linger", "4")
     default = arm_plan(CONFIG / "config_b.yaml", "left", emulate=True)
-    assert default.twin[-1] == "27200"  # the namespace's own base, spelt out for both sides
+    assert default.twin[-3] == "27200"  # the namespace's own base, spelt out for both sides
 
 
 def test_composed_is_one_process_with_keyed_overrides(tmp_path):
@@ -267,7 +267,7 @@ def test_arm_launch_with_emulate_starts_the_twin_then_the_nodes():
     (twin,) = v.processes
     cmd = [v.launch.utilities.perform_substitutions(v.context, part) for part in twin.cmd]
     assert cmd[1:] == ["-m", "exo_bringup.twin", str((CONFIG / "config_b.yaml").resolve()),
-                       "--namespace", "right", "--port-base", "30000"]
+                       "--namespace", "right", "--port-base", "30000", "--linger", "4"]
     assert not v.nodes  # the drivers wait for the twin's ready line
     v.twin_ready()
     rows = {name: parameters for _, _, name, parameters in v.table()}
@@ -299,7 +299,7 @@ def test_bimanual_launch_of_a_robot_file_starts_one_twin_then_both_arms():
     v = Visit(LAUNCH_DIR / "bimanual.launch.py", robot=str(robot), emulate="true")
     (twin,) = v.processes
     cmd = [v.launch.utilities.perform_substitutions(v.context, part) for part in twin.cmd]
-    assert cmd[1:] == ["-m", "exo_bringup.twin", "--robot", str(robot.resolve())]
+    assert cmd[1:] == ["-m", "exo_bringup.twin", "--robot", str(robot.resolve()), "--linger", "4"]
     assert not v.nodes  # the drivers wait for the twin's ready line
     v.twin_ready()
     rows = {name: parameters for _, _, name, parameters in v.table()}

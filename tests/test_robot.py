@@ -229,7 +229,8 @@ def test_the_robot_launch_plan_is_each_arm_on_its_ports_and_one_twin():
 
     plan = robot_plan(ROBOT, emulate=True, composed=True, python="python3")
     assert plan.robot == str(ROBOT.resolve())
-    assert plan.twin == ("python3", "-m", "exo_bringup.twin", "--robot", str(ROBOT.resolve()))
+    assert plan.twin == ("python3", "-m", "exo_bringup.twin", "--robot", str(ROBOT.resolve()),
+                         "--linger", "4")
     assert [a.namespace for a in plan.arms] == ["right", "left"]
     for arm, base in zip(plan.arms, (27100, 27200)):
         assert arm.twin is None and arm.composed and arm.port_base == base  # the robot's twin

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import threading
 import sys
 import time
 from pathlib import Path
@@ -30,7 +31,8 @@ from exo_bringup.launch_plan import arm_plan
 from exo_bringup.twin import TwinProcess
 from exo_core.shutdown import StopOnSignals
 from exo_drivers.netft_emulator import NetFTEmulator
-from ros_processes import Probe, Process, assert_clean_exit, console_script
+from ros_processes import (UNCLEAN, Probe, Process, assert_clean_exit, child_pids,
+                           console_script, pid_alive)
 
 SIGNALS = [pytest.param(signal.SIGINT, id="SIGINT"), pytest.param(signal.SIGTERM, id="SIGTERM")]
 PARAMS = CONFIG / "config_b.yaml"  # lower and wrist: two F/T nodes, the lightest full arm
@@ -327,3 +329,49 @@ def test_stop_on_signals_raises_until_armed_then_only_sets_the_flag():
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, previous)
+
+
+def test_ctrl_c_of_exo_bringup_emulate_ends_the_stack_then_its_twin_and_logs_no_warning():
+    """A terminal's Ctrl-C: SIGINT to the foreground process group. The bringup's own
+    twin (``TwinProcess``: a group of its own) is not in it, so the stack walks its
+    drives down against a running robot and then stops the twin: no ERROR ("confirmed
+    the torque off neither by PDO nor by SDO") or WARN line, at the start or the stop."""
+    import os
+    import subprocess
+
+    exo = console_script("exo_tools", "exo")
+    proc = subprocess.Popen(exo + ["bringup", str(PARAMS), "--emulate", "--namespace", "ctrlc",
+                                   "--port-base", str(free_port_base())],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, process_group=0,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    out: list[str] = []
+    reader = threading.Thread(target=lambda: out.extend(proc.stdout), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + START_TIMEOUT
+        while "/ctrlc running" not in "".join(out) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.1)
+        assert "/ctrlc running" in "".join(out)
+        twins = [pid for pid in child_pids(proc.pid) if "exo_bringup.twin" in _cmdline(pid)]
+        assert len(twins) == 1 and os.getpgid(twins[0]) != os.getpgid(proc.pid)
+        time.sleep(2.0)  # the drives enabled, the cycle running
+        os.killpg(proc.pid, signal.SIGINT)
+        code = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    reader.join(timeout=5)
+    err = proc.stderr.read()
+    assert code == 0, err
+    said = "".join(out) + err
+    assert "torque off at every drive" in said, said
+    for bad in ("ERROR", "WARN", "Transfer aborted", *UNCLEAN):
+        assert bad not in said, said
+    assert not any(pid_alive(pid) for pid in twins)  # stopped by its parent, after the stack
+
+
+def _cmdline(pid: int) -> str:
+    return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()

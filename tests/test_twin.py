@@ -3,6 +3,7 @@ F/T clients talking to it over exo_udp and RDT on 127.0.0.1."""
 
 from __future__ import annotations
 
+import json
 import signal
 import socket
 import time
@@ -171,11 +172,57 @@ def test_the_host_runs_against_the_twin():
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_ends_it_cleanly(sig):
     with TwinProcess(PARAMS, "left", port_base=free_port_base()) as twin:
+        status = twin.status()
         summary = twin.stop(sig)
         assert twin.returncode == 0
         assert_clean(twin.stderr)
+        # --json: stdout is JSON lines only (``exo twin --json | jq``): ready, status, summary
+        lines = [json.loads(line) for line in twin.stdout.splitlines()]
+    assert [next(iter(o)) for o in lines[:2]] == ["ready", "status"] and lines[2] == summary
+    assert len(lines) == 3 and lines[1]["status"] == status
+    assert lines[0]["ready"]["namespace"] == "left" and set(lines[0]["ready"]["ft"]) == {
+        "upper", "lower", "wrist"}
     assert summary["cycles"]["syncs"] > 0
     assert summary["drives"]["7"]["state"] == "switch on disabled"  # no host came
+
+
+def test_with_linger_a_sigint_waits_for_the_hosts_walk_down_and_a_sigterm_does_not():
+    """``--linger`` (the launch files' twin): SIGINT reaches the twin with the hosts; it
+    runs on while a drive is in Operation Enabled, so that the host's close finds the
+    drives there and confirms the torque off; once none is, it ends. SIGTERM: at once."""
+    with TwinProcess(PARAMS, "right", port_base=free_port_base(), args=["--linger", "20"],
+                     ) as twin:
+        master = master_for(twin.addresses,
+                            cycle_timeout=dict(TWIN_OVERRIDES["joint_can"])["cycle_timeout"])
+        try:
+            master.open()
+            wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
+                     timeout=20, what="every drive in operation enabled")
+            twin.proc.send_signal(signal.SIGINT)
+            time.sleep(1.0)
+            assert twin.returncode is None  # lingers: the drives are enabled
+        finally:
+            master.close()  # the walk-down: Shutdown, confirmed by PDO or SDO
+        summary = twin.stop(signal.SIGINT, timeout=10)  # the first SIGINT ends it now
+    assert all(d["state"] != "operation enabled" for d in summary["drives"].values())
+    assert all("operation enabled" in [s for _, s in d["events"]]
+               for d in summary["drives"].values())
+    with TwinProcess(PARAMS, "right", port_base=free_port_base(), args=["--linger", "20"],
+                     ) as twin:
+        master = master_for(twin.addresses,
+                            cycle_timeout=dict(TWIN_OVERRIDES["joint_can"])["cycle_timeout"])
+        try:
+            master.open()
+            wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
+                     timeout=20, what="every drive in operation enabled")
+            twin.proc.send_signal(signal.SIGINT)
+            time.sleep(0.2)
+            stopped = time.monotonic()
+            summary = twin.stop(signal.SIGTERM, timeout=10)
+            assert time.monotonic() - stopped < 5.0  # not the 20 s of --linger
+        finally:
+            master.close()
+    assert summary["drives"]["1"]["state"] == "operation enabled"  # cut off, no walk-down
 
 
 def test_eof_on_stdin_is_no_stop_but_a_stop_command_is():

@@ -52,6 +52,10 @@ PROCESS_TWIN_OVERRIDES: dict[str, dict[str, Any]] = {
     "admittance": {},
     "pd_bridge": {"input_timeout": 0.05},
 }
+#: The launched twin's ``--linger``: a Ctrl-C of ``ros2 launch`` reaches the twin with
+#: the nodes, and the robot must outlive joint_can's walk-down (torque off confirmed by
+#: the drives); under launch's SIGTERM timeout (5 s), which stops it at once.
+TWIN_LINGER: tuple[str, ...] = ("--linger", "4")
 _TRUE = ("true", "1", "yes", "on")
 _FALSE = ("false", "0", "no", "off", "")
 
@@ -220,7 +224,7 @@ def arm_plan(params: str | Path, namespace: str = "right", *, emulate: bool = Fa
     twin = None
     if emulate and own_twin:
         twin = (python or sys.executable, "-m", "exo_bringup.twin", path,
-                "--namespace", ns, "--port-base", str(base))
+                "--namespace", ns, "--port-base", str(base), *TWIN_LINGER)
     return ArmPlan(params=path, namespace=ns, sensors=sensors, emulate=emulate,
                    composed=composed, port_base=base, nodes=nodes, node_overrides=overrides,
                    twin=twin)
@@ -262,8 +266,8 @@ def robot_plan(robot: str | Path, *, emulate: bool = False, composed: bool = Fal
                           port_base=a.port_base, python=python, own_twin=False,
                           side=a.side)
                  for a in loaded)
-    command = ((python or sys.executable, "-m", "exo_bringup.twin", "--robot", str(loaded.path))
-               if emulate else None)
+    command = ((python or sys.executable, "-m", "exo_bringup.twin", "--robot", str(loaded.path),
+                *TWIN_LINGER) if emulate else None)
     return RobotPlan(robot=str(loaded.path), arms=arms, twin=command)
 
 

@@ -552,12 +552,41 @@ class Twin:
                       "velocity": self.plant.velocity.tolist()},
         }
 
+    def ready(self) -> dict[str, Any]:
+        """Where the arm listens: ``{"namespace", "ft": {sensor: "host:port"}, "can":
+        [bus specs]}`` (``exo twin --json``'s ``{"ready": ...}`` line)."""
+        return {"namespace": self.namespace,
+                "ft": {s: f"{self.addresses.ft[s][0]}:{self.addresses.ft[s][1]}"
+                       for s in self.sensors},
+                "can": list(self.addresses.bus_specs)}
+
     def ready_line(self) -> str:
         """The one line ``exo twin`` prints when it listens."""
-        ft = " ".join(f"{s}={self.addresses.ft[s][0]}:{self.addresses.ft[s][1]}"
-                      for s in self.sensors)
-        can_ = " ".join(self.addresses.bus_specs)
-        return f"exo twin: /{self.namespace} ready ft {ft} can {can_}"
+        return ready_text(self.ready())
+
+
+def ready_text(ready: Mapping[str, Any]) -> str:
+    """:meth:`Twin.ready` as the line ``exo twin`` prints without ``--json``."""
+    ft = " ".join(f"{s}={where}" for s, where in ready["ft"].items())
+    return f"exo twin: /{ready['namespace']} ready ft {ft} can {' '.join(ready['can'])}"
+
+
+#: The keys of the lines ``exo twin --json`` prints besides its summary (each line one
+#: JSON object): an arm's ``{"ready": Twin.ready()}``, ``{"status": ...}`` answering
+#: ``{"status": true}``, and ``{"news": "..."}`` of the simulated operator.
+JSON_EVENTS = frozenset({"ready", "status", "news"})
+
+
+def json_event(line: str) -> tuple[str, Any] | None:
+    """``(key, value)`` of an ``exo twin --json`` event line (:data:`JSON_EVENTS`),
+    None for any other line (the summary, or not JSON)."""
+    try:
+        obj = json.loads(line)
+    except json.JSONDecodeError:
+        return None
+    if isinstance(obj, dict) and len(obj) == 1 and set(obj) <= JSON_EVENTS:
+        return next(iter(obj.items()))
+    return None
 
 
 class RobotTwin:
@@ -739,28 +768,54 @@ def run(params: str | None, namespace: str = "right", port_base: int | None = No
         json_out: bool = False, seconds: float | None = None, *, robot: str | None = None,
         stdin: IO[str] | None = None, stdout: IO[str] | None = None,
         stderr: IO[str] | None = None,
-        make_twin: Callable[[], RobotTwin] | None = None) -> int:
+        make_twin: Callable[[], RobotTwin] | None = None, linger: float = 0.0,
+        stop_with_parent: bool = False) -> int:
     """``exo twin``: run the twin until SIGINT/SIGTERM, ``{"stop": true}`` on stdin
-    or ``seconds``; print the ready line, and with ``json_out`` one JSON object at
-    the end. With ``robot`` (a robot file, instead of ``params``, ``namespace`` and
+    or ``seconds``; print the ready line, and at the end with ``json_out`` one JSON
+    object (with ``json_out`` stdout has JSON lines only: :data:`JSON_EVENTS`). With ``robot`` (a robot file, instead of ``params``, ``namespace`` and
     ``port_base``) every arm of the file: one ready line per arm, the JSON
     ``{"arms": {namespace: ...}}``. ``make_twin`` builds the robot's twin instead (a
     robot file's with the simulated operator, ``exo twin --operator``; its
     ``ValueError`` is a refusal too). Returns the exit status (2: a refused robot or
-    parameter file, or a port taken)."""
+    parameter file, or a port taken).
+
+    :param linger: after SIGINT, go on for up to this long [s] while a drive is still in
+        Operation Enabled: a launch's Ctrl-C reaches the twin and the hosts at once, and
+        the robot must outlive their walk-down (torque off, confirmed by the drives).
+        SIGTERM ends it at once.
+    :param stop_with_parent: stop when the parent process is gone (a bringup's own
+        twin, in a process group of its own: nothing else would stop it).
+    """
     stop = threading.Event()
     # A signal only sets ``stop`` (also one the exo command's handler took before).
-    with StopOnSignals(stop, armed=True):
+    with StopOnSignals(stop, armed=True) as signals:
         return _run(params, namespace, port_base, robot, json_out, seconds, stop,
                     sys.stdin if stdin is None else stdin,
                     sys.stdout if stdout is None else stdout,
-                    sys.stderr if stderr is None else stderr, make_twin)
+                    sys.stderr if stderr is None else stderr, make_twin,
+                    linger=linger, signals=signals,
+                    parent=os.getppid() if stop_with_parent else None)
+
+
+def _linger(twin: RobotTwin, stop: threading.Event, signals: StopOnSignals,
+            seconds: float) -> None:
+    """After SIGINT: run on while any drive is in Operation Enabled, until SIGTERM or
+    ``seconds`` (see :func:`run`'s ``linger``)."""
+    from exo_drivers.cia402 import State
+
+    deadline = time.monotonic() + seconds
+    while (twin.running and signals.last != signal.SIGTERM
+           and time.monotonic() < deadline
+           and any(d.state is State.OPERATION_ENABLED
+                   for arm in twin.twins.values() for d in arm.drives.values())):
+        time.sleep(0.01)
 
 
 def _run(params: str | None, namespace: str, port_base: int | None, robot: str | None,
          json_out: bool, seconds: float | None, stop: threading.Event, stdin: IO[str],
          stdout: IO[str], stderr: IO[str],
-         make_twin: Callable[[], RobotTwin] | None = None) -> int:
+         make_twin: Callable[[], RobotTwin] | None = None, *, linger: float = 0.0,
+         signals: StopOnSignals | None = None, parent: int | None = None) -> int:
     import can
     from exo_drivers.errors import DriverError
     from exo_fusion.sensors import FusionError
@@ -789,11 +844,14 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
             stdout.write(line + "\n")
             stdout.flush()
 
+    def news(line: str) -> None:  # the operator's lines; with --json, JSON only
+        say(json.dumps({"news": line.removeprefix("exo twin: ")}) if json_out else line)
+
     try:
         for arm in twin.twins.values():
-            say(arm.ready_line())
+            say(json.dumps({"ready": arm.ready()}) if json_out else arm.ready_line())
         if twin.operator is not None:
-            say(twin.operator.ready_line())
+            news(twin.operator.ready_line())
 
         def commands() -> None:
             for line in _lines(stdin):  # EOF ends the commands, not the twin
@@ -807,7 +865,8 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
                 if action == "stop":
                     stop.set()
                 elif action == "status":
-                    say("exo twin: status " + json.dumps(twin.status()))
+                    say(json.dumps({"status": twin.status()}) if json_out
+                        else "exo twin: status " + json.dumps(twin.status()))
 
         threading.Thread(target=commands, name="twin stdin", daemon=True).start()
         deadline = None if seconds is None else time.monotonic() + seconds
@@ -818,7 +877,13 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
             stop.wait(wait)
             if twin.operator is not None:  # the operator's news (set off, done)
                 for line in twin.operator.news():
-                    say(line)
+                    news(line)
+            if parent is not None and os.getppid() != parent:
+                print("exo twin: its parent process is gone: stopping", file=stderr,
+                      flush=True)
+                break
+        if linger > 0 and signals is not None and signals.signum == signal.SIGINT:
+            _linger(twin, stop, signals, linger)
     finally:
         status = 0
         try:
@@ -828,7 +893,7 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
             status = 1
     if twin.operator is not None:  # what happened in the last half second
         for line in twin.operator.news():
-            say(line)
+            news(line)
     if json_out:
         summary = twin.summary() if robot is not None else twin.summary()["arms"][
             next(iter(twin.twins))]  # one arm: its summary as it always was
@@ -919,13 +984,16 @@ class TwinProcess:
         else:
             cmd = [sys.executable, "-m", self.module, str(self.params),
                    "--namespace", self.namespace, "--json"]
-        cmd += self.args
+        cmd += [*self.args, "--stop-with-parent"]
         if self.port_base is not None and self.robot is None:
             cmd += ["--port-base", str(self.port_base)]
         if self.seconds is not None:
             cmd += ["--seconds", str(self.seconds)]
+        # A process group of its own: a terminal's Ctrl-C reaches the caller only, which
+        # walks its drives down and then stops the twin (the robot outlives the host).
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, env=self.env)
+                                     stderr=subprocess.PIPE, text=True, env=self.env,
+                                     process_group=0)
         self._readers = [threading.Thread(target=self._read_out, daemon=True),
                          threading.Thread(target=self._read_err, daemon=True)]
         for t in self._readers:
@@ -939,8 +1007,9 @@ class TwinProcess:
                 what = f"no ready line within {self.ready_timeout:g} s"
             else:
                 what = "exited before it was ready"
-            if line is not None and " ready" in line:
-                self.ready_lines.append(line.strip())
+            event = None if line is None else json_event(line)
+            if event is not None and event[0] == "ready":
+                self.ready_lines.append(ready_text(event[1]))
                 if len(self.ready_lines) == len(self.arms):
                     self.ready_line = self.ready_lines[0]
                     return self.ready_line
@@ -985,7 +1054,6 @@ class TwinProcess:
         """
         self.send({"status": True})
         deadline = time.monotonic() + timeout
-        prefix = "exo twin: status "
         while True:
             try:
                 line = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
@@ -994,8 +1062,9 @@ class TwinProcess:
             if line is None:
                 raise TwinError(f"exo twin gave no status within {timeout:g} s; stderr: "
                                 f"{self.stderr.strip() or '(empty)'}")
-            if line.startswith(prefix):
-                return json.loads(line[len(prefix):])
+            event = json_event(line)
+            if event is not None and event[0] == "status":
+                return event[1]
 
     def set_wrench(self, sensor: str, wrench: Sequence[float],
                    namespace: str | None = None) -> None:
@@ -1030,8 +1099,8 @@ class TwinProcess:
         if code != 0:
             raise TwinError(f"exo twin exited with status {code}; stderr: "
                             f"{self.stderr.strip() or '(empty)'}")
-        for line in reversed(self._stdout):
-            if line.startswith("{"):
+        for line in reversed(self._stdout):  # the last line that is no event
+            if line.startswith("{") and json_event(line) is None:
                 return json.loads(line)
         raise TwinError("exo twin printed no JSON summary")
 
@@ -1069,8 +1138,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port-base", type=int, default=None,
                         help="first port (default: fixed per namespace, right 27100)")
     parser.add_argument("--json", action="store_true",
-                        help="print one JSON object (drive states, cycles) at the end")
+                        help="stdout carries JSON only, one object a line: each arm's "
+                             '{"ready": ...}, {"status": ...} answers, the operator\'s '
+                             '{"news": ...}, and at the end the summary (drive states, '
+                             "cycles)")
     parser.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    parser.add_argument("--linger", type=float, default=0.0, metavar="S",
+                        help="after SIGINT, run on for up to S seconds while a drive is in "
+                             "Operation Enabled (the launch files: 4, so that the hosts' "
+                             "walk-down finds the robot there); SIGTERM stops at once")
+    parser.add_argument("--stop-with-parent", action="store_true",
+                        help="stop when the parent process is gone (TwinProcess: the "
+                             "twin runs in a process group of its own)")
 
 
 def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -1088,6 +1167,8 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             parser.error("--namespace and --port-base are the robot file's with --robot")
     elif args.params is None:
         parser.error("give a parameter file (PARAMS) or a robot file (--robot FILE)")
+    if not (math.isfinite(args.linger) and 0.0 <= args.linger <= 60.0):
+        parser.error(f"--linger must be in [0, 60] s, not {args.linger}")
     if args.namespace is None:
         args.namespace = "right"
 
@@ -1095,7 +1176,7 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
 def run_arguments(args: argparse.Namespace) -> int:
     """:func:`run` of a command line checked by :func:`check_arguments`."""
     return run(args.params, args.namespace, args.port_base, args.json, args.seconds,
-               robot=args.robot)
+               robot=args.robot, linger=args.linger, stop_with_parent=args.stop_with_parent)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

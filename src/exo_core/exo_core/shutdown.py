@@ -65,6 +65,7 @@ class StopOnSignals:
         self.armed = armed
         self.ignore_after = ignore_after
         self.signum: int | None = None  #: the first signal received
+        self.last: int | None = None  #: the latest signal received
         self._previous: dict[int, Any] = {}
         self._setting = False  # within the handler's set of the event
         self._auto_armed = False  # armed by the handler's own KeyboardInterrupt
@@ -81,6 +82,7 @@ class StopOnSignals:
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is None:
             self.signum = signum
+        self.last = signum
         if not self._setting:  # a nested signal: the outer handler sets the event
             self._setting = True
             try:

@@ -300,7 +300,8 @@ def run_arguments(args: argparse.Namespace) -> int:
             raise ValueError(f"--operator needs the simulation's modules: {exc}") from exc
 
     return twin_cli.run(None, json_out=args.json, seconds=args.seconds, robot=args.robot,
-                        make_twin=make_twin)
+                        make_twin=make_twin, linger=args.linger,
+                        stop_with_parent=args.stop_with_parent)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
