@@ -251,7 +251,7 @@ class Visit:
                                              ("config_a", ("upper", "lower", "wrist"))])
 def test_arm_launch_starts_the_files_sensors(config, sensors):
     params = str(CONFIG / f"{config}.yaml")
-    v = Visit(LAUNCH_DIR / "arm.launch.py", params=params)
+    v = Visit(LAUNCH_DIR / "arm.launch.py", params=params, composed="false")
     assert not v.processes and not v.handlers
     rows = v.table()
     assert [(p, e, n) for p, e, n, _ in rows] == [
@@ -263,7 +263,7 @@ def test_arm_launch_starts_the_files_sensors(config, sensors):
 
 def test_arm_launch_with_emulate_starts_the_twin_then_the_nodes():
     v = Visit(LAUNCH_DIR / "arm.launch.py", params=str(CONFIG / "config_b.yaml"),
-              emulate="true", port_base="30000")
+              emulate="true", port_base="30000", composed="false")
     (twin,) = v.processes
     cmd = [v.launch.utilities.perform_substitutions(v.context, part) for part in twin.cmd]
     assert cmd[1:] == ["-m", "exo_bringup.twin", str((CONFIG / "config_b.yaml").resolve()),
@@ -278,6 +278,16 @@ def test_arm_launch_with_emulate_starts_the_twin_then_the_nodes():
     assert len(v.nodes) == 6
 
 
+def test_the_launch_files_default_is_one_composed_process_per_arm():
+    """composed:= defaults to true: the design that connected every time (a process per
+    node latched the safe state in 1 of 17 starts here: docs/bringup.md)."""
+    arm = Visit(LAUNCH_DIR / "arm.launch.py", params=str(CONFIG / "config_a.yaml"))
+    assert [(p, e) for p, e, _, _ in arm.table()] == [("exo_bringup", "composed_arm")]
+    both = Visit(LAUNCH_DIR / "bimanual.launch.py", right_params=str(CONFIG / "config_b.yaml"),
+                 left_params=str(CONFIG / "config_c.yaml"))
+    assert [(p, e) for p, e, _, _ in both.table()] == [("exo_bringup", "composed_arm")] * 2
+
+
 def test_arm_launch_composed_and_namespace():
     v = Visit(LAUNCH_DIR / "arm.launch.py", params=str(CONFIG / "config_a.yaml"),
               composed="true", namespace="left")
@@ -288,7 +298,7 @@ def test_arm_launch_composed_and_namespace():
 
 def test_bimanual_launch_starts_two_arms():
     v = Visit(LAUNCH_DIR / "bimanual.launch.py", right_params=str(CONFIG / "config_b.yaml"),
-              left_params=str(CONFIG / "config_c.yaml"))
+              left_params=str(CONFIG / "config_c.yaml"), composed="false")
     names = [name for _, _, name, _ in v.table()]
     assert names == [f"/right/{n}" for _, _, n in _ft("lower", "wrist") + CONTROL] + [
         f"/left/{n}" for _, _, n in _ft("upper", "wrist") + CONTROL]
@@ -296,7 +306,8 @@ def test_bimanual_launch_starts_two_arms():
 
 def test_bimanual_launch_of_a_robot_file_starts_one_twin_then_both_arms():
     robot = CONFIG / "robot_bimanual.yaml"
-    v = Visit(LAUNCH_DIR / "bimanual.launch.py", robot=str(robot), emulate="true")
+    v = Visit(LAUNCH_DIR / "bimanual.launch.py", robot=str(robot), emulate="true",
+              composed="false")
     (twin,) = v.processes
     cmd = [v.launch.utilities.perform_substitutions(v.context, part) for part in twin.cmd]
     assert cmd[1:] == ["-m", "exo_bringup.twin", "--robot", str(robot.resolve()), "--linger", "4"]
@@ -313,7 +324,8 @@ def test_bimanual_launch_against_a_running_twin_starts_both_arms_and_no_twin():
     ``--operator`` the simulated person): both arms' nodes at once, on its ports, and no
     twin of the launch's own."""
     robot = CONFIG / "robot_bimanual.yaml"
-    v = Visit(LAUNCH_DIR / "bimanual.launch.py", robot=str(robot), twin="true")
+    v = Visit(LAUNCH_DIR / "bimanual.launch.py", robot=str(robot), twin="true",
+              composed="false")
     assert not v.processes  # no twin process
     rows = {name: parameters for _, _, name, parameters in v.table()}
     assert list(rows) == [f"/{ns}/{n}" for ns in ("right", "left")

@@ -2,7 +2,7 @@
 
     ros2 launch exo_bringup arm.launch.py params:=/path/to/config_b.yaml namespace:=right
     ros2 launch exo_bringup arm.launch.py params:=config_b.yaml emulate:=true
-    ros2 launch exo_bringup arm.launch.py composed:=true
+    ros2 launch exo_bringup arm.launch.py composed:=false   # a process per node
 
 Arguments:
 
@@ -14,7 +14,11 @@ Arguments:
   start once it is ready, and the launch ends if it ends.
 * ``port_base``: the twin's first port (default: the namespace's own).
 * ``composed``: the one ``composed_arm`` process (the control path run per
-  SYNC) instead of a process per node.
+  SYNC; the default) or, ``false``, a process per node. The default is the design
+  that held in measurement (docs/bringup.md, "Launch files"): with a process per
+  node on 2 cores, an F/T process was held up for 333-349 ms at times, past the
+  fusion's sensor timeout, and 1 start in 17 latched the safe state (wrist lost);
+  composed, the cycle reads the sensors just before the fusion.
 
 What starts is :func:`exo_bringup.launch_plan.arm_plan` of these; a second
 arm is one more include with its own namespace and parameter file
@@ -116,7 +120,7 @@ def generate_launch_description() -> LaunchDescription:
                                           'against it'),
         DeclareLaunchArgument('port_base', default_value='',
                               description="the twin's first port (default: the namespace's)"),
-        DeclareLaunchArgument('composed', default_value='false',
-                              description='one composed_arm process instead of one per node'),
+        DeclareLaunchArgument('composed', default_value='true',
+                              description='one composed_arm process (true) or one per node'),
         OpaqueFunction(function=arm_actions),
     ])

@@ -96,8 +96,9 @@ def generate_launch_description() -> LaunchDescription:
                                           'bases) instead of right_params/left_params'),
         DeclareLaunchArgument('emulate', default_value='false',
                               description='start each arm\'s emulated robot and run against it'),
-        DeclareLaunchArgument('composed', default_value='false',
-                              description='one composed_arm process per arm'),
+        DeclareLaunchArgument('composed', default_value='true',
+                              description='one composed_arm process per arm (true) or a '
+                                          'process per node'),
         DeclareLaunchArgument('twin', default_value='false',
                               description='with robot: run against a robot twin already '
                                           'running (exo twin --robot FILE [--operator carry])'),
