@@ -10,7 +10,9 @@ faults inside a running trial through the node graph under ``trial_faults``,
 the 1 kHz cycle against ``exo twin`` (a bare floor and the composed stack,
 ``--cycle-seconds`` each, 60 s by default) under ``cycle``, two arms at 1 kHz
 against one robot twin (one arm alone, both in one process, one process per
-arm; ``--bimanual-seconds`` each, 60 s by default) under ``bimanual``.
+arm; ``--bimanual-seconds`` each, 60 s by default) under ``bimanual``, the
+robot's watchdog margins against the twin (an idle arm, ``--margins-seconds``,
+and SIGKILLs of the control process) under ``margins``.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import bench_drivers  # noqa: E402
 import bench_faults  # noqa: E402
 import bench_fusion  # noqa: E402
 import bench_graph_procs  # noqa: E402
+import bench_margins  # noqa: E402
 import bench_sim  # noqa: E402
 import bench_trial_faults  # noqa: E402
 
@@ -41,6 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="steady-state window of each run of bench_cycle [s]")
     parser.add_argument("--bimanual-seconds", type=float, default=60.0,
                         help="steady-state window of each run of bench_bimanual [s]")
+    parser.add_argument("--margins-seconds", type=float, default=60.0,
+                        help="idle window of bench_margins (the robot's watchdogs) [s]")
     args = parser.parse_args(argv)
     drivers = bench_drivers.run([])
     graph_procs = bench_graph_procs.run(args.graph_seconds)
@@ -49,6 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sim = bench_sim.run()
     faults = bench_faults.run()
     trial_faults = bench_trial_faults.run()
+    margins = bench_margins.run(args.margins_seconds, kills=3)  # the robot's watchdogs
     figures = bench_fusion.run([])
     figures["drivers"] = drivers
     figures["graph_procs"] = graph_procs
@@ -57,6 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     figures["sim"] = sim
     figures["faults"] = faults
     figures["trial_faults"] = trial_faults
+    figures["margins"] = margins
     print(json.dumps(figures))
     return 0
 

@@ -117,10 +117,20 @@ def test_sensor_set_switch_through_the_parameter_service_has_no_jump(graph):
     assert np.max(steps[:, :3]) < 0.5 * total
 
 
+#: Two composed arms in one process (this one, with pytest) miss most cycles on 2 cores
+#: (bench_bimanual: 74 % for both arms in one process): with the robot's margins
+#: (cycle_timeout 0.1 s) they stopped on "no complete cycle for 0.130 s". This test is
+#: about the arms' isolation, not their timing: it widens the margins itself.
+ONE_PROCESS_MARGINS = {"joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0),
+                                     ("consumer_heartbeat_time", 0.5)]}
+
+
 def test_two_arms_side_by_side_do_not_talk_to_each_other():
     # Two composed arms in one process, each against its own twin.
-    right = ArmGraph(CONFIG / "config_a.yaml", namespace="right", port_base=free_port_base())
-    left = ArmGraph(CONFIG / "config_b.yaml", namespace="left", port_base=free_port_base())
+    right = ArmGraph(CONFIG / "config_a.yaml", namespace="right", port_base=free_port_base(),
+                     overrides=ONE_PROCESS_MARGINS)
+    left = ArmGraph(CONFIG / "config_b.yaml", namespace="left", port_base=free_port_base(),
+                    overrides=ONE_PROCESS_MARGINS)
     try:
         def spin(seconds: float) -> None:
             deadline = time.monotonic() + seconds

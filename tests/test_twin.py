@@ -75,11 +75,11 @@ def test_host_overrides():
 def test_the_host_runs_against_the_twin():
     with TwinProcess(PARAMS, "right", port_base=free_port_base()) as twin:
         assert twin.ready_line.startswith("exo twin: /right ready")
-        # cycle_timeout as the host's against the twin (its clock may stall): the master's
-        # heartbeat stops after it without a complete cycle. The drives' consumer time
-        # stays the default (0.15 s).
-        master = master_for(twin.addresses,
-                            cycle_timeout=dict(TWIN_OVERRIDES["joint_can"])["cycle_timeout"])
+        # joint_can's margins, the robot's (TWIN_OVERRIDES widens none): cycle_timeout
+        # 0.1 s, the drives' consumer time 0.15 s.
+        assert not {"cycle_timeout", "heartbeat_timeout", "consumer_heartbeat_time"} & {
+            k for k, _ in TWIN_OVERRIDES["joint_can"]}
+        master = master_for(twin.addresses)
         clients = {s: NetFTClient(*twin.addresses.ft[s]) for s in ("upper", "lower", "wrist")}
         listeners: list[can.BusABC] = []
         try:
@@ -192,8 +192,7 @@ def test_with_linger_a_sigint_waits_for_the_hosts_walk_down_and_a_sigterm_does_n
     drives there and confirms the torque off; once none is, it ends. SIGTERM: at once."""
     with TwinProcess(PARAMS, "right", port_base=free_port_base(), args=["--linger", "20"],
                      ) as twin:
-        master = master_for(twin.addresses,
-                            cycle_timeout=dict(TWIN_OVERRIDES["joint_can"])["cycle_timeout"])
+        master = master_for(twin.addresses)  # joint_can's margins: the robot's
         try:
             master.open()
             wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
@@ -209,8 +208,7 @@ def test_with_linger_a_sigint_waits_for_the_hosts_walk_down_and_a_sigterm_does_n
                for d in summary["drives"].values())
     with TwinProcess(PARAMS, "right", port_base=free_port_base(), args=["--linger", "20"],
                      ) as twin:
-        master = master_for(twin.addresses,
-                            cycle_timeout=dict(TWIN_OVERRIDES["joint_can"])["cycle_timeout"])
+        master = master_for(twin.addresses)  # joint_can's margins: the robot's
         try:
             master.open()
             wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),

@@ -35,7 +35,7 @@ from rclpy.node import Node
 from exo_fusion.params import load_config
 
 from .composed import ComposedArm
-from .realtime import apply_realtime
+from .realtime import apply_realtime, quiet_start
 from .robot import Robot, check_own_devices, load_robot, per_arm_commands, side_of
 from .twin import TWIN_OVERRIDES, TwinProcess, twin_overrides  # noqa: F401 (re-exported)
 
@@ -76,6 +76,8 @@ class ArmGraph:
     :param realtime: apply the ``realtime.*`` parameters to this process.
     :param wait_tared: with ``tare_on_start``, return only once every sensor is tared
         (:meth:`wait_until_tared`; ``exo bringup`` waits itself, with its stop flag).
+    :param overrides: more parameter overrides per node (``{"joint_can": [(name,
+        value)]}``), after the twin's: a caller's own margins.
     :raises FusionError: for a refused parameter file.
     :raises DriverInitializationError: when the sensors do not tare within
         :data:`TARE_WAIT`.
@@ -85,7 +87,8 @@ class ArmGraph:
     def __init__(self, params: str | Path, *, namespace: str = "right", emulate: bool = True,
                  twin: bool = False, port_base: int | None = None,
                  context: rclpy.Context | None = None, realtime: bool = True,
-                 wait_tared: bool = True, side: str | None = None) -> None:
+                 wait_tared: bool = True, side: str | None = None,
+                 overrides: Mapping[str, Sequence[tuple[str, Any]]] | None = None) -> None:
         self.config = load_config(params)  # refuse a bad file before anything starts
         side = side_of(namespace, side)
         self.namespace = namespace
@@ -97,15 +100,19 @@ class ArmGraph:
             if emulate:
                 self.twin = TwinProcess(params, namespace, port_base=port_base)
                 self.twin.start()
+            extra = overrides or {}
             overrides = dict(twin_overrides(namespace, port_base)) if emulate or twin else {}
             if side is not None:  # read-only: given at the node's creation
                 overrides["fusion"] = [*overrides.get("fusion", ()), ("side", side)]
+            for node, values in extra.items():
+                overrides[node] = [*overrides.get(node, ()), *values]
             if not self.context.ok():
                 rclpy.init(context=self.context,
                            args=["--ros-args", "--params-file", str(params)])
-            self.arm = ComposedArm(self.context, namespace, overrides)
-            # The realtime.* parameters of joint_can: what was done, one line each.
-            self.realtime = apply_realtime(self.arm.realtime) if realtime else []
+            with quiet_start():  # no GIL-holding collection once the master's watchdogs run
+                self.arm = ComposedArm(self.context, namespace, overrides)
+                # The realtime.* parameters of joint_can: what was done, one line each.
+                self.realtime = apply_realtime(self.arm.realtime) if realtime else []
             self.executor = EventsExecutor(context=self.context)
             for node in self.arm.nodes:
                 self.executor.add_node(node)
@@ -208,14 +215,15 @@ class RobotGraph:
             if emulate:
                 self.twin = TwinProcess(robot=self.robot.path)
                 self.twin.start()
-            for i, arm in enumerate(self.robot):
-                self.arms[arm.namespace] = ArmGraph(
-                    arm.params, namespace=arm.namespace, emulate=False, twin=emulate or twin,
-                    port_base=arm.port_base, realtime=False, wait_tared=False,
-                    side=arm.side)
-            if realtime and self.arms:  # once every arm's objects exist (gc.freeze, threads)
-                first = next(iter(self.arms.values()))
-                self.realtime = apply_realtime(first.arm.realtime)
+            with quiet_start():  # one collection, before the first arm's master opens
+                for i, arm in enumerate(self.robot):
+                    self.arms[arm.namespace] = ArmGraph(
+                        arm.params, namespace=arm.namespace, emulate=False,
+                        twin=emulate or twin, port_base=arm.port_base, realtime=False,
+                        wait_tared=False, side=arm.side)
+                if realtime and self.arms:  # once every arm's objects exist (gc.freeze)
+                    first = next(iter(self.arms.values()))
+                    self.realtime = apply_realtime(first.arm.realtime)
             if wait_tared:
                 self.wait_until_tared()
         except BaseException:

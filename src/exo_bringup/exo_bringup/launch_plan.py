@@ -47,7 +47,11 @@ COMPOSED = ("exo_bringup", "composed_arm")
 #: on a shared machine pass a cycle through four DDS hops, which takes more than a
 #: robot's 5-10 ms at times (a robot keeps the defaults).
 PROCESS_TWIN_OVERRIDES: dict[str, dict[str, Any]] = {
-    "joint_can": {"command_timeout": 0.05},
+    # And the watchdog margins the composed arm no longer needs against the twin
+    # (TWIN_OVERRIDES keeps the robot's): seven processes starting at once held
+    # joint_can's cycle up past 0.1 s (tests/test_signals.py: the drives never enabled).
+    "joint_can": {"command_timeout": 0.05, "cycle_timeout": 0.5, "heartbeat_timeout": 1.0,
+                  "consumer_heartbeat_time": 0.5},
     "fusion": {"sensor_timeout": 0.2},
     "admittance": {},
     "pd_bridge": {"input_timeout": 0.05},

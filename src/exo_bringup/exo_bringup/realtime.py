@@ -6,7 +6,11 @@
   Python waits up to that long. 0.5 ms bounds the wait at half a cycle.
 * ``realtime.gc_freeze``: ``gc.freeze()`` once the nodes are up, so the
   collector's older generations do not walk the start-up objects (numpy,
-  pinocchio, rclpy) in the middle of a cycle.
+  pinocchio, rclpy) in the middle of a cycle. The full collection goes first,
+  before the CAN master opens (:func:`quiet_start`): it holds the GIL for
+  about 100 ms (99 ms measured with config A's nodes, twice that with the
+  machine's two cores busy), long enough, once the drives watch the master's
+  heartbeat, for incomplete cycles to withhold it past the drives' 150 ms.
 * ``realtime.sched_fifo_priority`` (0: off): SCHED_FIFO at this priority for
   every thread of the process (the CAN receive threads run the cycle).
 * ``realtime.lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``, no page
@@ -20,13 +24,14 @@ reported with the reason and what to do, and the rest still applies.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -82,6 +87,30 @@ def _threads() -> list[int]:
     return [t.native_id for t in threading.enumerate() if t.native_id is not None]
 
 
+_quiet_depth = 0  # quiet_start() blocks entered and not left
+
+
+@contextlib.contextmanager
+def quiet_start() -> Iterator[None]:
+    """Around building the nodes: one full collection first, then no automatic one
+    until the end of the block (by which :func:`apply_realtime` has frozen the
+    start-up objects). A collection of the start-up objects holds the GIL for
+    ~100 ms; after the CAN master opens, that starves its receive and heartbeat
+    threads, and the drives' consumer heartbeat (150 ms) stops them."""
+    global _quiet_depth
+    if _quiet_depth == 0:  # nested (a robot's arms, each an ArmGraph): the outer one's
+        gc.collect()
+    _quiet_depth += 1
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        _quiet_depth -= 1
+        if was:
+            gc.enable()
+
+
 def apply_realtime(settings: RealtimeSettings) -> list[str]:
     """Apply what ``settings`` asks for, each step on its own.
 
@@ -95,8 +124,7 @@ def apply_realtime(settings: RealtimeSettings) -> list[str]:
         sys.setswitchinterval(settings.switch_interval)
         out.append(f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms")
     if settings.gc_freeze:
-        gc.collect()
-        gc.freeze()
+        gc.freeze()  # no collection here: the master's watchdogs are armed (quiet_start)
         out.append(f"gc: {gc.get_freeze_count()} start-up objects frozen")
     if settings.sched_fifo_priority:
         out.append(_fifo(settings.sched_fifo_priority))

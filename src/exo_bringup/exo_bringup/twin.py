@@ -169,21 +169,26 @@ def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]
     return out
 
 
-#: Overrides of an arm against the twin, besides the devices' addresses: the twin's
-#: plant is weightless (no gravity feed-forward) and its boxes stream exact constants
-#: (not a frozen sensor). The twin is a Python process on a shared machine, not a
-#: real-time robot: a stall of its clock delays the SYNC and the F/T datagrams alike,
-#: and the first cycle after it may be complete before a box's datagram is in, so the
-#: watchdogs get the margin of such stalls (a robot keeps the defaults: 5 ms, 0.1 s,
-#: 150 ms).
+#: Overrides of an arm against the twin, besides the devices' addresses. joint_can keeps
+#: the robot's margins (cycle_timeout 0.1 s, heartbeat_timeout 0.35 s, the drives'
+#: consumer heartbeat 150 ms): the start-up's full collection no longer runs once the
+#: master's watchdogs are armed (``realtime.quiet_start``), and bench/bench_margins.py
+#: measured no watchdog stop and the drives in Quick Stop 139-147 ms after a SIGKILL
+#: (docs/benchmarks.md, "The robot's margins"). What stays, and why:
+#:
+#: * pd_bridge ``gravity_compensation`` off: the twin's plant is weightless;
+#: * fusion ``freeze_samples`` 0: the twin's boxes stream exact constants, which a live
+#:   Mini40's noise never repeats (it would be "frozen" after 50 samples);
+#: * fusion ``sensor_timeout`` 50 ms, not 5: with the machine's two cores busy (two busy
+#:   loops beside it) the composed arm against the twin lost all three sensors at once
+#:   at 5 ms, in 2 of 2 runs of 25 s, and none at 50 ms in 60 s under the same load
+#:   (a stall's backlog of cycles, run one after the other, finds the boxes' datagrams
+#:   drained by the first of them: likely, not shown);
+#: * joint_can ``tare_on_start``: the cuffs of the twin are unloaded at the start.
 TWIN_OVERRIDES: dict[str, list[tuple[str, Any]]] = {
     "pd_bridge": [("gravity_compensation", False)],
     "fusion": [("freeze_samples", 0), ("sensor_timeout", 0.05)],
-    # The drives' consumer heartbeat too: the master is a Python thread that a GIL-holding
-    # call or the scheduler can hold up for more than 150 ms on a loaded machine (the
-    # composed arm's drives tripped at start-up in the signal tests' load).
-    "joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0),
-                  ("consumer_heartbeat_time", 0.5), ("tare_on_start", True)],
+    "joint_can": [("tare_on_start", True)],
 }
 
 
@@ -534,7 +539,8 @@ class Twin:
                                            "limit": e.limit, "tick": e.tick,
                                            "old": e.old.value, "new": e.new.value}
                                           for e in list(d.watchdog_events)],
-                             "master_heartbeats": d.master_heartbeats}
+                             "master_heartbeats": d.master_heartbeats,
+                             "master_heartbeat_max_gap": d.master_heartbeat_max_gap}
                   for nid, d in sorted(self.drives.items())}
         return {
             "namespace": self.namespace,
@@ -673,9 +679,14 @@ class RobotTwin:
 
     def status(self) -> dict[str, Any]:
         """The clock's counters now (``exo twin``'s ``{"status": true}``): ``time.time()``
-        [s] and per arm the SYNCs sent, cycles complete and missed so far."""
+        [s] and per arm the SYNCs sent, cycles complete and missed so far, and its drives
+        in Operation Enabled now."""
+        from exo_drivers.cia402 import State
+
         return {"time": time.time(),
-                "arms": {ns: {"syncs": t.syncs, "complete": t.complete, "missed": t.missed}
+                "arms": {ns: {"syncs": t.syncs, "complete": t.complete, "missed": t.missed,
+                              "enabled": sum(d.state is State.OPERATION_ENABLED
+                                             for d in t.drives.values())}
                          for ns, t in self.twins.items()}}
 
     def summary(self) -> dict[str, Any]:

@@ -179,6 +179,9 @@ class EmulatedDrive:
         self._hb_armed = False
         self.master_heartbeat_at = 0.0
         self.master_heartbeats = 0
+        #: The longest time between two master heartbeats received [s]: the jitter the
+        #: consumer heartbeat time must cover.
+        self.master_heartbeat_max_gap = 0.0
         # RPDO1 deadline (0x1400 sub 5), armed by the first RPDO1.
         self._rpdo_armed = False
         self.rpdo_at = 0.0
@@ -273,7 +276,11 @@ class EmulatedDrive:
         self._hb_time = float(seconds)
 
     def _on_producer_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        self.master_heartbeat_at = time.monotonic()
+        now = time.monotonic()
+        if self.master_heartbeats:
+            self.master_heartbeat_max_gap = max(self.master_heartbeat_max_gap,
+                                                now - self.master_heartbeat_at)
+        self.master_heartbeat_at = now
         self.master_heartbeats += 1
         self._hb_armed = True  # also again after a heartbeat event
 
