@@ -127,3 +127,16 @@ def test_stop_at_limits_zeroes_only_the_velocity_past_a_limit():
     np.testing.assert_array_equal(velocity, [0.0, 0.0, -0.2])
     velocity = np.array([0.3, -0.4, 0.2])  # away from the limits: kept
     np.testing.assert_array_equal(stop_at_limits(velocity, position, lower, upper), [0.3, -0.4, 0.2])
+
+
+def test_the_stage_refuses_a_bad_rest_posture_and_changes_nothing():
+    """``AdmittanceStage.set_parameters``: a rest posture of the wrong size or not finite
+    is an AdmittanceError (it was a NameError: the class was not imported there)."""
+    from exo_admittance.stages import AdmittanceStage
+
+    stage = AdmittanceStage([0.1] * 3, [0.5] * 3, 1e-3, [1.0] * 3, np.full(3, -2.0),
+                            np.full(3, 2.0), rest_posture=[0.1, 0.2, 0.3])
+    for bad in ([0.0, 0.0], [0.0, np.nan, 0.0]):
+        with pytest.raises(AdmittanceError, match="rest_posture must be 3 finite values"):
+            stage.set_parameters(gain=[9.0] * 3, rest_posture=bad)
+    np.testing.assert_array_equal(stage.model.gain, [0.5] * 3)  # nothing changed

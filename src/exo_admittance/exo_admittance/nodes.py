@@ -352,6 +352,11 @@ class PdBridgeNode(Node):
         out.effort = torque.tolist()
         self._pub.publish(out)
 
+    def publish_filled(self, msg: JointState) -> None:
+        """``joint_commands`` of a message the caller filled and stamped (the composed
+        cycle's, in place)."""
+        self._pub.publish(msg)
+
 
 def admittance_main(args: Sequence[str] | None = None) -> None:
     """Entry point of ``ros2 run exo_admittance admittance_node``."""

@@ -29,7 +29,7 @@ from exo_core.params import Param, Rule, Table
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.params import PARAMETERS as CONTRACT
 
-from .admittance import FirstOrderAdmittance, limit_reference, stop_at_limits
+from .admittance import AdmittanceError, FirstOrderAdmittance, limit_reference, stop_at_limits
 from .pd import DEFAULT_DAMPING, DEFAULT_HOLD_TORQUE_LIMIT, DEFAULT_STIFFNESS, PDController
 
 

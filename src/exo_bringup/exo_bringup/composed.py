@@ -9,9 +9,19 @@ cycle (every drive's TPDO of SYNC k, in its receive thread) runs
 
 1. each F/T node drains its socket (the newest sample, tared);
 2. fusion, admittance, PD bridge, joint_can's limit (Procedure 1);
-3. the RPDOs go out (the drives apply them at SYNC k+1);
-4. then every node publishes its topics of the cycle (joint states, wrenches,
-   Γ̂ and Γ_s, the reference, the command, events, ``safety/stop``).
+3. the RPDOs go out (the drives apply them at SYNC k+1), before any publish;
+4. then every node publishes its topics of the cycle: ``fusion/joint_torques``
+   (Γ̂), ``joint_commands``, ``joint_states``, events and ``safety/stop`` every
+   cycle; the observation topics (``ft/<sensor>/wrench``,
+   ``fusion/sensor_torques/<sensor>``, ``admittance/reference``) every
+   ``observation_decimation``-th cycle (10 by default: 100 Hz at a 1 ms SYNC;
+   with ``use_sim_time`` every cycle, as the lock-step simulation reads each
+   period's). ``joint_commands`` is the last of a cycle's messages before
+   ``joint_states``.
+
+The cycle's messages are built once and filled in place (one stamp object for
+the cycle, numpy views on the messages' arrays): no message or list is built
+per cycle on the 1 kHz path.
 
 Until every F/T node is tared (its ``~/tare``; with ``tare_on_start``, by
 itself once its tare buffer is full) the cycle only holds the arm where it is
@@ -38,16 +48,19 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 
 from exo_admittance.admittance import AdmittanceError
 from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
 from exo_core.executor import EXECUTOR_SHUTDOWN, spin_until_shutdown, watched_end
-from exo_core.names import ft_node
+from exo_core.names import N_JOINTS, ft_node
 from exo_core.params import Param, Table
 from exo_core.ros import declare_table
 from exo_core.shutdown import StopOnSignals
@@ -75,7 +88,23 @@ PARAMETERS: Table = {
                             "simulation sends each period's /clock before its SYNC. 0: no "
                             "wait (a bag's or a free-running simulator's clock).",
                             read_only=True, bounds=(0.0, 60.0)),
+    "observation_decimation": Param(10, "Publish the observation topics (ft/<sensor>/wrench, "
+                                    "fusion/sensor_torques/<sensor>, admittance/reference) "
+                                    "every this many control cycles (1: every cycle; a wrench "
+                                    "goes out when its box's sample came in that cycle). "
+                                    "joint_states, fusion/joint_torques and joint_commands go "
+                                    "out every cycle. With use_sim_time every cycle publishes "
+                                    "them all (the lock-step simulation reads each period's). "
+                                    "Record with 1 to replay a bag's wrenches at the full rate.",
+                                    read_only=True, bounds=(1, 1000)),
 }
+
+
+def _filled(msg: Any, field: str, size: int) -> np.ndarray:
+    """A numpy view on ``msg.<field>`` (float64 sequence), set to ``size`` zeros: the
+    message is then filled in place (no list, no array per cycle)."""
+    setattr(msg, field, [0.0] * size)
+    return np.frombuffer(getattr(msg, field), dtype=float)
 
 
 class ComposedArm:
@@ -124,6 +153,18 @@ class ComposedArm:
             sim_time = bool(self.can.get_parameter("use_sim_time").value)
             #: [s] wall: how long a cycle waits for /clock to move on (0: never).
             self.clock_wait = float(own["sim_clock_wait"]) if sim_time else 0.0
+            #: Cycles per publication of the observation topics (1 with use_sim_time).
+            self.observation_decimation = 1 if sim_time else int(own["observation_decimation"])
+            self._until_observed = 1  # the first cycle publishes everything
+            # The cycle's messages, filled in place: one stamp for all of a cycle's,
+            # Γ̂ and the command on the nodes' publishers.
+            self._stamp_msg = TimeMsg()
+            self._gamma_msg = JointState(name=list(self.fusion.arm.joint_names))
+            self._gamma_msg.header.stamp = self._stamp_msg
+            self._gamma_view = _filled(self._gamma_msg, "effort", N_JOINTS)
+            self._command_msg = JointState(name=list(self.pd.arm.joint_names))
+            self._command_msg.header.stamp = self._stamp_msg
+            self._command_view = _filled(self._command_msg, "effort", N_JOINTS)
             self._clock_late = False
             #: What the process asks of the interpreter and the OS (``realtime.*``).
             self.realtime = declare_realtime(self.can)
@@ -145,32 +186,36 @@ class ComposedArm:
         """
         with self._lock:  # buses without a socket keep a thread each: one cycle at a time
             try:
-                return self._cycle(fb)
+                stamp = self._cycle(fb)
+                # A copy for joint_states, published after the lock: the next cycle of
+                # another bus's thread may refill the cycle's own stamp meanwhile.
+                return TimeMsg(sec=stamp.sec, nanosec=stamp.nanosec)
             except Exception as exc:  # noqa: BLE001 - never kill the receive thread
                 self.errors += 1  # a bug: the arm's torque goes off (latched until ~/reset)
                 self.can.master.torque_off(f"control cycle failed: {exc!r}")
                 return None
 
-    def _now(self) -> Any:
-        now = self._clock.now()
-        if self.clock_wait > 0 and now.nanoseconds <= self._last_stamp:
+    def _now(self) -> int:
+        """The cycle's stamp [ns] on joint_can's clock."""
+        now = self._clock.now().nanoseconds
+        if self.clock_wait > 0 and now <= self._last_stamp:
             # Lock-step: this period's /clock is on its way (it left before the SYNC).
             deadline = time.monotonic() + self.clock_wait
-            while now.nanoseconds <= self._last_stamp and time.monotonic() < deadline:
+            while now <= self._last_stamp and time.monotonic() < deadline:
                 time.sleep(20e-6)
-                now = self._clock.now()
-            if now.nanoseconds <= self._last_stamp and not self._clock_late:
+                now = self._clock.now().nanoseconds
+            if now <= self._last_stamp and not self._clock_late:
                 self._clock_late = True  # once: the simulation says which period hung
                 self.can.get_logger().warning(
                     f"/clock did not move past {self._last_stamp} ns within "
                     f"{self.clock_wait} s: this cycle repeats the stamp")
-        self._last_stamp = now.nanoseconds
+        self._last_stamp = now
         return now
 
     def _cycle(self, fb: JointFeedback) -> Any:
-        now = self._now()
-        stamp = now.nanoseconds
-        stamp_msg = now.to_msg()
+        stamp = self._now()
+        stamp_msg = self._stamp_msg  # every message of the cycle refers to it
+        stamp_msg.sec, stamp_msg.nanosec = divmod(stamp, 1_000_000_000)
         cycle, fresh = self.cycle, self._fresh
         if self.tare_on_start and not cycle.ready:  # on the samples of the cycles before
             for s, stage in cycle.ft.items():
@@ -186,14 +231,26 @@ class ComposedArm:
         torque = cycle.step(stamp, fb.position, fb.velocity)  # 2. Procedure 1
         self.can.master.command(torque)  # 3. the RPDOs, for SYNC k+1
         self.cycles += 1
-        for s, node in self.ft.items():  # 4. what a person or a bag looks at
-            if fresh[s]:
-                node.publish_wrench(stamp_msg)
+        # 4. what a person or a bag looks at; the observation topics decimated
+        self._until_observed -= 1
+        observed = self._until_observed <= 0
+        if observed:
+            self._until_observed = self.observation_decimation
+            for s, node in self.ft.items():
+                if fresh[s]:
+                    node.publish_wrench(stamp_msg)
+        fusion = self.fusion
         if cycle.ready:  # before the tare there is nothing to tell
-            self.fusion.publish_cycle(stamp_msg)
-        if cycle.reference is not None:
+            gamma = fusion.stage.gamma
+            if observed or gamma is None:  # Γ̂ and Γ_s; or the events and the start-up note
+                fusion.publish_cycle(stamp_msg)
+            else:  # Γ̂ alone (filled in place), the events and safety/stop
+                self._gamma_view[:] = gamma
+                fusion.publish_estimate(self._gamma_msg)
+        if observed and cycle.reference is not None:
             self.admittance.publish_reference(stamp_msg, cycle.reference)
-        self.pd.publish_command(stamp_msg, torque)
+        self._command_view[:] = torque  # the last of the cycle's messages (the lock-step
+        self.pd.publish_filled(self._command_msg)  # simulation waits for it)
         return stamp_msg
 
     def close(self) -> None:

@@ -45,6 +45,9 @@ from .errors import DecodeError, DriverInitializationError, DriverOperationError
 from .missed_cycles import MissedCycles
 
 logger = logging.getLogger(__name__)
+#: canopen's own logger: a subscriber's exception is logged there, as canopen's
+#: dispatch (``Network.notify`` under its ``MessageListener``) does.
+_canopen_logger = logging.getLogger("canopen.network")
 
 MAX_BUS_LOAD = 0.9
 #: Time a drive has to leave Fault after :meth:`CiA402Master.reset` [s].
@@ -405,6 +408,12 @@ class CiA402Master:
                                            data=bytearray(self._rpdo1.size), is_extended_id=False)
                           for nid in node_ids}
         self._command = np.zeros(n, dtype=int)  # [‰]
+        self._permille_out = np.zeros(n)  # [‰] the command's targets, computed in place
+        # (lock, network, frame) of each joint's RPDO1 while open (see open()).
+        self._rpdo_out: list[tuple[threading.Lock, canopen.Network, can.Message]] = []
+        # Statusword -> state, filled as the drives report (the 1 kHz path decodes each
+        # word once, not once per frame).
+        self._state_of_word: dict[int, State] = {}
         self._command_time = -np.inf
         self.enabled = False
         self.fault: str | None = None
@@ -501,6 +510,8 @@ class CiA402Master:
                 net.subscribe(cia402.tpdo_cob(2, nid), self._on_tpdo2)  # unmapped: strays
                 net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
                 net.subscribe(cia402.heartbeat_cob(nid), self._on_heartbeat)
+            self._rpdo_out = [(self._network_of[nid].send_lock, self._network_of[nid],
+                               self._rpdo_msg[nid]) for nid in self.node_ids]
             self._start_cycle_counts()
             self._start_io_thread()
             self._nmt_state = cia402.NMT_STATE_OPERATIONAL
@@ -777,8 +788,17 @@ class CiA402Master:
         self._io_thread.start()
 
     def _io_loop(self, nets: dict[int, canopen.Network]) -> None:
+        """Read every bus; a data frame with an 11-bit id that has subscribers (the
+        TPDOs, SYNC, EMCY, heartbeats, SDO answers) goes straight to them, as
+        canopen's ``Network.notify`` would call them (a subscriber's exception logged
+        by canopen's logger, the rest of that frame's subscribers skipped), without the
+        two listener layers per frame; every other frame goes through the network's
+        listener (:class:`_CanopenFrames`: error frames and 29-bit frames counted,
+        remote frames ignored). (canopen's node scanner, which the master does not
+        use, sees only the latter.)"""
         listeners = {fd: net.listeners[0] for fd, net in nets.items()}
         buses = {fd: net.bus for fd, net in nets.items()}
+        subscribers = {fd: net.subscribers for fd, net in nets.items()}
         fds = list(nets)
         while not self._io_stop.is_set():
             try:
@@ -786,7 +806,7 @@ class CiA402Master:
             except (OSError, ValueError):  # a bus closed under us: closing
                 return
             for fd in ready:
-                bus, listener = buses[fd], listeners[fd]
+                bus, listener, subscribed = buses[fd], listeners[fd], subscribers[fd]
                 while True:
                     try:
                         msg = bus.recv(0)
@@ -798,7 +818,17 @@ class CiA402Master:
                     if msg is None:
                         break
                     try:
-                        listener.on_message_received(msg)
+                        callbacks = None if msg.is_error_frame or msg.is_extended_id or \
+                            msg.is_remote_frame else subscribed.get(msg.arbitration_id)
+                        if callbacks is None:
+                            listener.on_message_received(msg)
+                            continue
+                        can_id, data, timestamp = msg.arbitration_id, msg.data, msg.timestamp
+                        try:
+                            for callback in callbacks:
+                                callback(can_id, data, timestamp)
+                        except Exception as exc:  # noqa: BLE001 - as canopen's listener
+                            _canopen_logger.error(str(exc))
                     except Exception:  # noqa: BLE001 - a callback's bug must not stop the bus
                         logger.exception("CAN frame handler failed")
                         self._count("rejected_frames")
@@ -864,6 +894,7 @@ class CiA402Master:
             net.disconnect()
         self._networks.clear()
         self._network_of.clear()
+        self._rpdo_out = []
 
     def _enabled_ids(self) -> list[int]:
         """The drives (node ids) whose last TPDO1 reported Operation Enabled."""
@@ -920,17 +951,21 @@ class CiA402Master:
         """
         if not np.all(np.isfinite(torque)):
             raise DriverOperationError("torque command is not finite")
-        permille = cia402.permille_of(torque, self._nm_per_permille)
+        permille = cia402.permille_of(torque, self._nm_per_permille, out=self._permille_out)
         states = self.feedback.states
         with self._tx_lock:
             if not (self.enabled and self.fault is None):
                 return False
-            if not all(s == State.OPERATION_ENABLED for s in states) or any(self._disabling):
+            if states.count(State.OPERATION_ENABLED) != len(states) or any(self._disabling):
                 self._zero_enabled()
                 return False
             self._command_time = time.monotonic()
-            for j, nid in enumerate(self.node_ids):
-                self._send(nid, cia402.CW_ENABLE_OPERATION, int(permille[j]))
+            pack, word = self._rpdo1.pack_into, cia402.CW_ENABLE_OPERATION
+            # Each drive's frame filled in place and sent (as _send, without its look-ups).
+            for (lock, net, msg), target in zip(self._rpdo_out, permille.tolist()):
+                pack(msg.data, 0, word, int(target))
+                with lock:  # canopen's: SDO and NMT share the bus
+                    net.bus.send(msg)
         return True
 
     def _zero_enabled(self) -> None:
@@ -1052,7 +1087,9 @@ class CiA402Master:
         j = self._joint_of[nid]
         try:
             word, counts, permille = self._tpdo1.decode(data)
-            state = cia402.state_from_statusword(word)
+            state = self._state_of_word.get(word)
+            if state is None:
+                state = self._state_of_word[word] = cia402.state_from_statusword(word)
         except DecodeError:
             self._count("rejected_frames")
             return

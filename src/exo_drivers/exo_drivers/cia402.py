@@ -440,12 +440,20 @@ class JointScaling:
         return max(-32768, min(32767, int(value)))
 
 
-def permille_of(torque: np.ndarray, nm_per_permille: np.ndarray) -> np.ndarray:
+def permille_of(torque: np.ndarray, nm_per_permille: np.ndarray,
+                out: np.ndarray | None = None) -> np.ndarray:
     """Joint torques [N·m] as the drives' target torque [‰ of rated torque]: rounded,
     clipped to int16 (the RPDO's type). The one conversion of the master, and of the
     simulations that must give what it sends.
+
+    :param out: a float array of the torque's shape to compute into (the master's 1 kHz
+        path: no array per cycle); returned.
     """
-    return np.clip(np.rint(torque / nm_per_permille), -32768, 32767)
+    if out is None:
+        return np.clip(np.rint(torque / nm_per_permille), -32768, 32767)
+    np.divide(torque, nm_per_permille, out=out)
+    np.rint(out, out=out)
+    return np.clip(out, -32768, 32767, out=out)
 
 
 def watchdog_problem(values: Mapping[str, object]) -> str | None:

@@ -91,10 +91,13 @@ class JointCanNode(Node):
         if not self.master.watchdogs.rpdo_timeout:
             # Then nothing on the drives catches a hung CAN receive thread but the
             # master's heartbeat stopping with the cycles (consumer_heartbeat_time).
+            # rpdo_timeout 0 is a choice against the default: a warning. Without
+            # sync_producer the deadline is never written (the bus's SYNC producer, the
+            # robot's clock or the twin's, may pause): the configuration's rule, said once.
             why = "rpdo_timeout is 0" if p["sync_producer"] else \
                 "sync_producer is false (another node's SYNC may pause)"
-            self.get_logger().warning(
-                f"the drives' RPDO deadline (0x1400 sub 5) is off: {why}; a hung CAN "
+            log = self.get_logger().warning if p["sync_producer"] else self.get_logger().info
+            log(f"the drives' RPDO deadline (0x1400 sub 5) is off: {why}; a hung CAN "
                 "receive thread is caught on the drives only by the master's heartbeat "
                 f"stopping ({p['consumer_heartbeat_time']:g} s after cycle_timeout)")
         for channel, load in self.master.bus_loads.items():
@@ -113,8 +116,12 @@ class JointCanNode(Node):
             self.create_subscription(JointState, topics.JOINT_COMMANDS, self._on_command,
                                      qos(topics.COMMAND))
         self.create_service(Trigger, "~/reset", self._on_reset)
+        # joint_states, built once and filled in place (numpy views on its arrays).
         self._msg = JointState()
         self._msg.name = list(self.joint_names)
+        self._msg.position = self._msg.velocity = self._msg.effort = [0.0] * N_JOINTS
+        self._views = tuple(np.frombuffer(a, dtype=float) for a in
+                            (self._msg.position, self._msg.velocity, self._msg.effort))
         self._publish_lock = threading.Lock()
         self.rejected_commands = 0
         try:
@@ -163,9 +170,10 @@ class JointCanNode(Node):
         with self._publish_lock:  # several buses: several receive threads
             msg = self._msg
             msg.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
-            msg.position = fb.position.tolist()
-            msg.velocity = fb.velocity.tolist()
-            msg.effort = fb.effort.tolist()
+            position, velocity, effort = self._views
+            position[:] = fb.position
+            velocity[:] = fb.velocity
+            effort[:] = fb.effort
             self._state_pub.publish(msg)
 
     def _on_command(self, msg: JointState) -> None:

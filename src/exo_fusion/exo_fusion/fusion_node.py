@@ -296,6 +296,14 @@ class FusionNode(Node):
             self._sensor_pubs[sensor].publish(m)
         self.cycles += 1
 
+    def publish_estimate(self, msg: JointState) -> None:
+        """Γ̂ alone in ``msg``, filled and stamped by the caller (the composed cycle's, in
+        place), with the events and safety/stop: :meth:`publish_cycle` without Γ_s, on
+        the cycles that do not publish the observation topics."""
+        self._publish_events()
+        self._out_pub.publish(msg)
+        self.cycles += 1
+
     def _publish_events(self) -> None:
         with self._events_lock:  # the cycle's thread and the executor's (services)
             self._publish_events_locked()
