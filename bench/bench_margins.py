@@ -22,6 +22,7 @@ constant wrenches), nothing widened.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -30,6 +31,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -53,17 +55,23 @@ def _free_base() -> int:
     return free_port_base(random.randrange(34000, 40000, 20) for _ in range(200))
 
 
-def _start(namespace: str) -> tuple[Any, subprocess.Popen[str], int]:
+@contextlib.contextmanager
+def _running(namespace: str) -> Iterator[tuple[Any, subprocess.Popen[str]]]:
+    """``exo twin`` and ``exo bringup --twin`` on it; both reaped on exit."""
     from exo_bringup.twin import TwinProcess
 
     base = _free_base()
-    twin = TwinProcess(PARAMS, namespace, port_base=base)
-    twin.start()
-    stack = subprocess.Popen(_exo() + ["bringup", str(PARAMS), "--twin", "--namespace",
-                                       namespace, "--port-base", str(base)],
-                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
-    return twin, stack, base
+    with TwinProcess(PARAMS, namespace, port_base=base) as twin:
+        stack = subprocess.Popen(_exo() + ["bringup", str(PARAMS), "--twin", "--namespace",
+                                           namespace, "--port-base", str(base)],
+                                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        try:
+            yield twin, stack
+        finally:
+            if stack.poll() is None:
+                stack.kill()
+            stack.communicate(timeout=30)
 
 
 def _wait_enabled(twin: Any, namespace: str, stack: subprocess.Popen[str],
@@ -82,8 +90,7 @@ def _wait_enabled(twin: Any, namespace: str, stack: subprocess.Popen[str],
 def idle(seconds: float) -> dict[str, Any]:
     """An idle emulated arm for ``seconds`` with the robot's margins."""
     ns = "margins_idle"
-    twin, stack, _ = _start(ns)
-    try:
+    with _running(ns) as (twin, stack):
         enabled_after = _wait_enabled(twin, ns, stack)
         time.sleep(seconds)
         alive = stack.poll() is None
@@ -91,11 +98,6 @@ def idle(seconds: float) -> dict[str, Any]:
         stack.send_signal(signal.SIGINT)
         _, err = stack.communicate(timeout=60)
         summary = twin.stop()
-    finally:
-        if stack.poll() is None:
-            stack.kill()
-            stack.wait()
-        twin.close()
     run_log = err.split("shutdown:")[0]  # before the walk-down
     trouble = [line for line in run_log.splitlines() if TROUBLE.search(line)]
     drives = summary["drives"]
@@ -113,8 +115,7 @@ def kill_once(i: int) -> dict[str, Any]:
     """The control process SIGKILLed with every drive enabled: per drive [ms] from the
     kill to its heartbeat reaction."""
     ns = f"margins_kill{i}"
-    twin, stack, _ = _start(ns)
-    try:
+    with _running(ns) as (twin, stack):
         _wait_enabled(twin, ns, stack)
         time.sleep(2.0)  # running at rest
         killed = time.time()
@@ -122,11 +123,6 @@ def kill_once(i: int) -> dict[str, Any]:
         stack.wait(timeout=10)
         time.sleep(1.5)
         summary = twin.stop()
-    finally:
-        if stack.poll() is None:
-            stack.kill()
-            stack.wait()
-        twin.close()
     delays = {}
     for nid, d in summary["drives"].items():
         after = [e for e in d["watchdog"] if e["time"] >= killed - 0.5]

@@ -3,10 +3,12 @@ F/T clients talking to it over exo_udp and RDT on 127.0.0.1."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import socket
 import time
+from collections.abc import Iterator
 
 import can
 import numpy as np
@@ -186,40 +188,41 @@ def test_a_signal_ends_it_cleanly(sig):
     assert summary["drives"]["7"]["state"] == "switch on disabled"  # no host came
 
 
+@contextlib.contextmanager
+def _lingering_twin_signalled() -> Iterator[tuple[TwinProcess, CiA402Master]]:
+    """A twin with ``--linger 20`` and a host's master (joint_can's margins) with every
+    drive enabled; then SIGINT to the twin. The master is closed on exit (the caller may
+    close it before: the walk-down)."""
+    with TwinProcess(PARAMS, "right", port_base=free_port_base(),
+                     args=["--linger", "20"]) as twin:
+        master = master_for(twin.addresses)
+        try:
+            master.open()
+            wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
+                     timeout=20, what="every drive in operation enabled")
+            twin.proc.send_signal(signal.SIGINT)
+            yield twin, master
+        finally:
+            master.close()
+
+
 def test_with_linger_a_sigint_waits_for_the_hosts_walk_down_and_a_sigterm_does_not():
     """``--linger`` (the launch files' twin): SIGINT reaches the twin with the hosts; it
     runs on while a drive is in Operation Enabled, so that the host's close finds the
     drives there and confirms the torque off; once none is, it ends. SIGTERM: at once."""
-    with TwinProcess(PARAMS, "right", port_base=free_port_base(), args=["--linger", "20"],
-                     ) as twin:
-        master = master_for(twin.addresses)  # joint_can's margins: the robot's
-        try:
-            master.open()
-            wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
-                     timeout=20, what="every drive in operation enabled")
-            twin.proc.send_signal(signal.SIGINT)
-            time.sleep(1.0)
-            assert twin.returncode is None  # lingers: the drives are enabled
-        finally:
-            master.close()  # the walk-down: Shutdown, confirmed by PDO or SDO
+    with _lingering_twin_signalled() as (twin, master):
+        time.sleep(1.0)
+        assert twin.returncode is None  # lingers: the drives are enabled
+        master.close()  # the walk-down: Shutdown, confirmed by PDO or SDO
         summary = twin.stop(signal.SIGINT, timeout=10)  # the first SIGINT ends it now
     assert all(d["state"] != "operation enabled" for d in summary["drives"].values())
     assert all("operation enabled" in [s for _, s in d["events"]]
                for d in summary["drives"].values())
-    with TwinProcess(PARAMS, "right", port_base=free_port_base(), args=["--linger", "20"],
-                     ) as twin:
-        master = master_for(twin.addresses)  # joint_can's margins: the robot's
-        try:
-            master.open()
-            wait_for(lambda: all(s == State.OPERATION_ENABLED for s in master.feedback.states),
-                     timeout=20, what="every drive in operation enabled")
-            twin.proc.send_signal(signal.SIGINT)
-            time.sleep(0.2)
-            stopped = time.monotonic()
-            summary = twin.stop(signal.SIGTERM, timeout=10)
-            assert time.monotonic() - stopped < 5.0  # not the 20 s of --linger
-        finally:
-            master.close()
+    with _lingering_twin_signalled() as (twin, master):
+        time.sleep(0.2)
+        stopped = time.monotonic()
+        summary = twin.stop(signal.SIGTERM, timeout=10)
+        assert time.monotonic() - stopped < 5.0  # not the 20 s of --linger
     assert summary["drives"]["1"]["state"] == "operation enabled"  # cut off, no walk-down
 
 
