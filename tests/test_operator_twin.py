@@ -20,6 +20,20 @@ GAP_MOVING_MM = 50.0
 SETTLE_PERIODS = 500
 
 
+def slow_twin_params(tmp_path):
+    """config_b.yaml with joint_can's margins widened (cycle_timeout 0.5 s, heartbeat
+    timeout 1 s, the drives' consumer heartbeat 0.5 s). The person's twin is slower than
+    real time next to both stacks on 2 cores (288 SYNCs/s, docs/benchmarks.md): a gap of
+    its clock past the robot's 0.1 s stopped an arm in CI (42 of 142 mm followed), as a
+    robot whose SYNC stalls must. This test is about following the person, so it widens
+    the margins itself; the twin's own (TWIN_OVERRIDES) are the robot's."""
+    path = tmp_path / "config_b_slow_twin.yaml"
+    path.write_text((CONFIG / "config_b.yaml").read_text() + "\n/**/joint_can:\n"
+                    "  ros__parameters:\n    cycle_timeout: 0.5\n    heartbeat_timeout: 1.0\n"
+                    "    consumer_heartbeat_time: 0.5\n", encoding="utf-8")
+    return path
+
+
 def test_the_operator_waits_at_the_start_and_the_boxes_stream_its_cuffs(tmp_path):
     """No host: no drive is enabled, so every joint is braked and the operator stays at
     the start posture; each box streams the Mini40 reading of its cuff (bias and noise
@@ -104,7 +118,7 @@ def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
     from exo_bringup.twin import TwinProcess
     from ros_processes import Process, child_pids, console_script, pid_alive
 
-    robot = free_robot(tmp_path, "config_b.yaml")
+    robot = free_robot(tmp_path, str(slow_twin_params(tmp_path)))
     exo = console_script("exo_tools", "exo")
     with TwinProcess(robot=robot, module="exo_sim.operator_twin",
                      args=["--operator", "carry", "--segments", "1"]) as twin:
