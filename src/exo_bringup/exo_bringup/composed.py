@@ -60,7 +60,7 @@ from sensor_msgs.msg import JointState
 from exo_admittance.admittance import AdmittanceError
 from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
 from exo_core.executor import EXECUTOR_SHUTDOWN, spin_until_shutdown, watched_end
-from exo_core.names import N_JOINTS, ft_node
+from exo_core.names import ft_node
 from exo_core.params import Param, Table
 from exo_core.ros import declare_table
 from exo_core.shutdown import StopOnSignals
@@ -161,10 +161,11 @@ class ComposedArm:
             self._stamp_msg = TimeMsg()
             self._gamma_msg = JointState(name=list(self.fusion.arm.joint_names))
             self._gamma_msg.header.stamp = self._stamp_msg
-            self._gamma_view = _filled(self._gamma_msg, "effort", N_JOINTS)
+            self._gamma_view = _filled(self._gamma_msg, "effort", len(self._gamma_msg.name))
             self._command_msg = JointState(name=list(self.pd.arm.joint_names))
             self._command_msg.header.stamp = self._stamp_msg
-            self._command_view = _filled(self._command_msg, "effort", N_JOINTS)
+            self._command_view = _filled(self._command_msg, "effort",
+                                         len(self._command_msg.name))
             self._clock_late = False
             #: What the process asks of the interpreter and the OS (``realtime.*``).
             self.realtime = declare_realtime(self.can)

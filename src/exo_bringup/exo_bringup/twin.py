@@ -173,7 +173,7 @@ def host_overrides(addresses: TwinAddresses) -> dict[str, list[tuple[str, Any]]]
 #: the robot's margins (cycle_timeout 0.1 s, heartbeat_timeout 0.35 s, the drives'
 #: consumer heartbeat 150 ms): the start-up's full collection no longer runs once the
 #: master's watchdogs are armed (``realtime.quiet_start``), and bench/bench_margins.py
-#: measured no watchdog stop and the drives in Quick Stop 139-147 ms after a SIGKILL
+#: measured no watchdog stop and the drives in Quick Stop 133-153 ms after a SIGKILL
 #: (docs/benchmarks.md, "The robot's margins"). What stays, and why:
 #:
 #: * pd_bridge ``gravity_compensation`` off: the twin's plant is weightless;
@@ -783,9 +783,10 @@ def run(params: str | None, namespace: str = "right", port_base: int | None = No
         stop_with_parent: bool = False) -> int:
     """``exo twin``: run the twin until SIGINT/SIGTERM, ``{"stop": true}`` on stdin
     or ``seconds``; print the ready line, and at the end with ``json_out`` one JSON
-    object (with ``json_out`` stdout has JSON lines only: :data:`JSON_EVENTS`). With ``robot`` (a robot file, instead of ``params``, ``namespace`` and
-    ``port_base``) every arm of the file: one ready line per arm, the JSON
-    ``{"arms": {namespace: ...}}``. ``make_twin`` builds the robot's twin instead (a
+    object (with ``json_out`` stdout has JSON lines only: :data:`JSON_EVENTS`). With
+    ``robot`` (a robot file, instead of ``params``, ``namespace`` and ``port_base``)
+    every arm of the file: one ready line per arm, the JSON ``{"arms": {namespace:
+    ...}}``. ``make_twin`` builds the robot's twin instead (a
     robot file's with the simulated operator, ``exo twin --operator``; its
     ``ValueError`` is a refusal too). Returns the exit status (2: a refused robot or
     parameter file, or a port taken).
@@ -808,8 +809,7 @@ def run(params: str | None, namespace: str = "right", port_base: int | None = No
                     parent=os.getppid() if stop_with_parent else None)
 
 
-def _linger(twin: RobotTwin, stop: threading.Event, signals: StopOnSignals,
-            seconds: float) -> None:
+def _linger(twin: RobotTwin, signals: StopOnSignals, seconds: float) -> None:
     """After SIGINT: run on while any drive is in Operation Enabled, until SIGTERM or
     ``seconds`` (see :func:`run`'s ``linger``)."""
     from exo_drivers.cia402 import State
@@ -894,7 +894,7 @@ def _run(params: str | None, namespace: str, port_base: int | None, robot: str |
                       flush=True)
                 break
         if linger > 0 and signals is not None and signals.signum == signal.SIGINT:
-            _linger(twin, stop, signals, linger)
+            _linger(twin, signals, linger)
     finally:
         status = 0
         try:

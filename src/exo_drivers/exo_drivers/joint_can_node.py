@@ -119,7 +119,8 @@ class JointCanNode(Node):
         # joint_states, built once and filled in place (numpy views on its arrays).
         self._msg = JointState()
         self._msg.name = list(self.joint_names)
-        self._msg.position = self._msg.velocity = self._msg.effort = [0.0] * N_JOINTS
+        self._msg.position = self._msg.velocity = self._msg.effort = [0.0] * len(
+            self.joint_names)
         self._views = tuple(np.frombuffer(a, dtype=float) for a in
                             (self._msg.position, self._msg.velocity, self._msg.effort))
         self._publish_lock = threading.Lock()
