@@ -73,7 +73,7 @@ from exo_fusion.fusion_node import FusionNode
 from exo_fusion.sensors import FusionError
 
 from .cycle import ControlCycle
-from .realtime import apply_realtime, declare_realtime
+from .realtime import apply_realtime, declare_realtime, quiet_start
 
 #: Node parameter overrides: node key (``ft_upper``, ``joint_can``, ``fusion`` ...) -> values.
 Overrides = Mapping[str, Sequence[tuple[str, Any]]]
@@ -280,9 +280,10 @@ def main(args: Sequence[str] | None = None) -> None:
     with StopOnSignals(ignore_after=True) as stop:  # the process ends with this call
         try:
             rclpy.init(args=args, context=context)  # a context of its own: no rclpy handlers
-            arm = ComposedArm(context)
-            for message in apply_realtime(arm.realtime):
-                arm.can.get_logger().info(message)
+            with quiet_start():  # no GIL-holding collection once the master's watchdogs run
+                arm = ComposedArm(context)
+                for message in apply_realtime(arm.realtime):
+                    arm.can.get_logger().info(message)
             executor = EventsExecutor(context=context)
             for node in arm.nodes:
                 executor.add_node(node)
