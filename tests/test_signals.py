@@ -375,3 +375,30 @@ def test_ctrl_c_of_exo_bringup_emulate_ends_the_stack_then_its_twin_and_logs_no_
 
 def _cmdline(pid: int) -> str:
     return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+
+
+def test_an_interrupt_caught_after_it_left_pyrun_code_ends_the_process_with_status_0():
+    """A SIGINT that lands in code run through ``PyRun_*`` (boost::python::exec, as
+    pinocchio's bindings run it) and is caught by StopOnSignals' caller: CPython had
+    set its "unhandled KeyboardInterrupt" flag and killed the process with SIGINT at
+    exit (status -2, no traceback: test_a_signal_at_any_moment's fusion node in 2 of 4
+    fresh-clone runs). StopOnSignals clears it once the stop is handled."""
+    import subprocess
+
+    code = (
+        "import ctypes, os, signal, threading\n"
+        "from exo_core.shutdown import StopOnSignals\n"
+        "run = ctypes.pythonapi.PyRun_String\n"
+        "run.restype = ctypes.py_object\n"
+        "run.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.py_object, ctypes.py_object]\n"
+        "with StopOnSignals() as stop:\n"
+        "    threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT)).start()\n"
+        "    try:\n"
+        "        run(b'import time\\nfor _ in range(100): time.sleep(0.05)', 257, {}, {})\n"
+        "    except KeyboardInterrupt:\n"
+        "        print('stopped', stop.is_set(), flush=True)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, preexec_fn=lambda: signal.signal(signal.SIGINT,
+                                                                      signal.SIG_DFL))
+    assert proc.stdout == "stopped True\n", (proc.returncode, proc.stdout, proc.stderr)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)

@@ -4,6 +4,7 @@ recorder use it too)."""
 from __future__ import annotations
 
 import _thread
+import ctypes
 import signal
 import sys
 import threading
@@ -115,6 +116,8 @@ class StopOnSignals:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        if self.signum is not None:  # a stop was asked for, and this block's caller ends
+            forget_handled_interrupt()
         for sig, handler in self._previous.items():
             if self.ignore_after:
                 handler = signal.SIG_IGN
@@ -124,6 +127,20 @@ class StopOnSignals:
             if sys.unraisablehook == self._on_unraisable:
                 sys.unraisablehook = self._previous_hook
             self._previous_hook = None
+
+
+def forget_handled_interrupt() -> None:
+    """Clear CPython's "unhandled KeyboardInterrupt" flag. CPython sets it when a
+    KeyboardInterrupt leaves code run through ``PyRun_*`` (``boost::python::exec``,
+    which pinocchio's bindings use, is such a call) and at exit then kills the process
+    with SIGINT: status -2 and no traceback, though the caller caught the interrupt
+    and ended cleanly (a fusion node signalled while it loaded its models, 2 of 4
+    fresh-clone runs). An interrupt that really leaves the program sets it again at
+    the top. Elsewhere than CPython 3.11's ABI: nothing."""
+    try:
+        ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
+    except (AttributeError, OSError, ValueError):
+        pass
 
 
 def _set_without_blocking(event: threading.Event) -> None:
