@@ -131,11 +131,11 @@ class StopOnSignals:
 
 def forget_handled_interrupt() -> None:
     """Clear CPython's "unhandled KeyboardInterrupt" flag. CPython sets it when a
-    KeyboardInterrupt leaves code run through ``PyRun_*`` (``boost::python::exec``,
-    which pinocchio's bindings use, is such a call) and at exit then kills the process
-    with SIGINT: status -2 and no traceback, though the caller caught the interrupt
-    and ended cleanly (a fusion node signalled while it loaded its models, 2 of 4
-    fresh-clone runs). An interrupt that really leaves the program sets it again at
+    KeyboardInterrupt leaves code run through ``PyRun_*`` (``boost::python::exec`` is
+    such a call; which library of the fusion node's start-up ran one is not found: it
+    loads pinocchio, a boost.python library) and at exit then kills the process with
+    SIGINT: status -2 and no traceback, though the caller caught the interrupt and
+    ended cleanly (a fusion node signalled while it started, 2 of 4 fresh-clone runs). An interrupt that really leaves the program sets it again at
     the top. Elsewhere than CPython 3.11's ABI: nothing."""
     try:
         ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
