@@ -122,7 +122,10 @@ def test_sensor_set_switch_through_the_parameter_service_has_no_jump(graph):
 #: (cycle_timeout 0.1 s) they stopped on "no complete cycle for 0.130 s". This test is
 #: about the arms' isolation, not their timing: it widens the margins itself.
 ONE_PROCESS_MARGINS = {"joint_can": [("cycle_timeout", 0.5), ("heartbeat_timeout", 1.0),
-                                     ("consumer_heartbeat_time", 0.5)]}
+                                     ("consumer_heartbeat_time", 0.5)],
+                       # and the fusion's: a stall's backlog of cycles may find the boxes'
+                       # datagrams drained (a fresh-clone run: the left arm never at rest)
+                       "fusion": [("sensor_timeout", 0.5)]}
 
 
 def test_two_arms_side_by_side_do_not_talk_to_each_other():
