@@ -48,7 +48,6 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.exceptions import ParameterException
@@ -60,6 +59,7 @@ from sensor_msgs.msg import JointState
 from exo_admittance.admittance import AdmittanceError
 from exo_admittance.nodes import AdmittanceNode, PdBridgeNode
 from exo_core.executor import EXECUTOR_SHUTDOWN, spin_until_shutdown, watched_end
+from exo_core.messages import filled_view
 from exo_core.names import ft_node
 from exo_core.params import Param, Table
 from exo_core.ros import declare_table
@@ -98,13 +98,6 @@ PARAMETERS: Table = {
                                     "Record with 1 to replay a bag's wrenches at the full rate.",
                                     read_only=True, bounds=(1, 1000)),
 }
-
-
-def _filled(msg: Any, field: str, size: int) -> np.ndarray:
-    """A numpy view on ``msg.<field>`` (float64 sequence), set to ``size`` zeros: the
-    message is then filled in place (no list, no array per cycle)."""
-    setattr(msg, field, [0.0] * size)
-    return np.frombuffer(getattr(msg, field), dtype=float)
 
 
 class ComposedArm:
@@ -161,10 +154,11 @@ class ComposedArm:
             self._stamp_msg = TimeMsg()
             self._gamma_msg = JointState(name=list(self.fusion.arm.joint_names))
             self._gamma_msg.header.stamp = self._stamp_msg
-            self._gamma_view = _filled(self._gamma_msg, "effort", len(self._gamma_msg.name))
+            self._gamma_view = filled_view(self._gamma_msg, "effort",
+                                           len(self._gamma_msg.name))
             self._command_msg = JointState(name=list(self.pd.arm.joint_names))
             self._command_msg.header.stamp = self._stamp_msg
-            self._command_view = _filled(self._command_msg, "effort",
+            self._command_view = filled_view(self._command_msg, "effort",
                                          len(self._command_msg.name))
             self._clock_late = False
             #: What the process asks of the interpreter and the OS (``realtime.*``).

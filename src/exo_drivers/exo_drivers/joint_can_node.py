@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 
 from exo_core import topics
 from exo_core.executor import run_node
+from exo_core.messages import filled_view
 from exo_core.names import N_JOINTS
 from exo_core.ros import declare_table, parameter_result, qos
 
@@ -119,10 +120,8 @@ class JointCanNode(Node):
         # joint_states, built once and filled in place (numpy views on its arrays).
         self._msg = JointState()
         self._msg.name = list(self.joint_names)
-        self._msg.position = self._msg.velocity = self._msg.effort = [0.0] * len(
-            self.joint_names)
-        self._views = tuple(np.frombuffer(a, dtype=float) for a in
-                            (self._msg.position, self._msg.velocity, self._msg.effort))
+        self._views = tuple(filled_view(self._msg, f, len(self.joint_names))
+                            for f in ("position", "velocity", "effort"))
         self._publish_lock = threading.Lock()
         self.rejected_commands = 0
         try:
