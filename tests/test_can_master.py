@@ -231,9 +231,11 @@ def test_runs_at_the_default_one_millisecond_cycle():
         # The emulated drives share this process: at 1 ms they fall behind their SYNCs
         # on a loaded machine, which the missed-cycle budget counts and the drives'
         # consumer heartbeat (150 ms) may see, as a real drive that cannot keep the
-        # cycle. Not what this test is about: both relaxed.
+        # cycle, and so may their RPDO deadline (by default 0.2 s: the master answers
+        # a drive's TPDOs only once the cycle is complete; EMCY 0x8250 in 2 fresh-clone
+        # runs). Not what this test is about: all relaxed.
         with CiA402Master(NODE_IDS, [SCALING] * 7, parse_buses(specs), interface="virtual",
-                          consumer_heartbeat_time=1.0, missed_cycle_budget=999,
+                          consumer_heartbeat_time=1.0, rpdo_timeout=1.0, missed_cycle_budget=999,
                           missed_cycle_window=1000) as master:
             assert wait_for(lambda: master.cycles > 200)
             assert all(s == State.OPERATION_ENABLED for s in master.feedback.states), \

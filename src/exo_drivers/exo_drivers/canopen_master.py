@@ -404,9 +404,10 @@ class CiA402Master:
         self._networks: dict[str, canopen.Network] = {}
         self._network_of: dict[int, canopen.Network] = {}
         # One RPDO1 frame per drive, filled in place (no can.Message per send at 1 kHz).
-        self._rpdo_msg = {nid: can.Message(arbitration_id=cia402.rpdo_cob(1, nid),
-                                           data=bytearray(self._rpdo1.size), is_extended_id=False)
-                          for nid in node_ids}
+        self._rpdo_msg = [can.Message(arbitration_id=cia402.rpdo_cob(1, nid),
+                                      data=bytearray(self._rpdo1.size), is_extended_id=False)
+                          for nid in node_ids]
+        self._joint_of = {nid: j for j, nid in enumerate(node_ids)}
         self._command = np.zeros(n, dtype=int)  # [‰]
         self._permille_out = np.zeros(n)  # [‰] the command's targets, computed in place
         # (lock, network, frame) of each joint's RPDO1 while open (see open()).
@@ -511,7 +512,7 @@ class CiA402Master:
                 net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
                 net.subscribe(cia402.heartbeat_cob(nid), self._on_heartbeat)
             self._rpdo_out = [(self._network_of[nid].send_lock, self._network_of[nid],
-                               self._rpdo_msg[nid]) for nid in self.node_ids]
+                               self._rpdo_msg[j]) for j, nid in enumerate(self.node_ids)]
             self._start_cycle_counts()
             self._start_io_thread()
             self._nmt_state = cia402.NMT_STATE_OPERATIONAL
@@ -960,12 +961,9 @@ class CiA402Master:
                 self._zero_enabled()
                 return False
             self._command_time = time.monotonic()
-            pack, word = self._rpdo1.pack_into, cia402.CW_ENABLE_OPERATION
-            # Each drive's frame filled in place and sent (as _send, without its look-ups).
-            for (lock, net, msg), target in zip(self._rpdo_out, permille.tolist()):
-                pack(msg.data, 0, word, int(target))
-                with lock:  # canopen's: SDO and NMT share the bus
-                    net.bus.send(msg)
+            put, word = self._put, cia402.CW_ENABLE_OPERATION
+            for out, target in zip(self._rpdo_out, permille.tolist()):
+                put(out, word, int(target))
         return True
 
     def _zero_enabled(self) -> None:
@@ -976,13 +974,19 @@ class CiA402Master:
                 self._send(nid, cia402.CW_ENABLE_OPERATION, 0)
 
     def _send(self, nid: int, controlword: int, permille: int) -> None:
-        """One RPDO1 (hold the transmit lock: the drive's frame is filled in place)."""
+        """One RPDO1 to drive ``nid`` once its bus is open (hold the transmit lock)."""
         net = self._network_of.get(nid)
         if net is not None:
-            msg = self._rpdo_msg[nid]
-            self._rpdo1.pack_into(msg.data, 0, controlword, permille)
-            with net.send_lock:  # canopen's: SDO and NMT share the bus
-                net.bus.send(msg)
+            self._put((net.send_lock, net, self._rpdo_msg[self._joint_of[nid]]),
+                      controlword, permille)
+
+    def _put(self, out: tuple[threading.Lock, canopen.Network, can.Message],
+             controlword: int, permille: int) -> None:
+        """One RPDO1: ``out``'s frame filled in place and sent (hold the transmit lock)."""
+        lock, net, msg = out
+        self._rpdo1.pack_into(msg.data, 0, controlword, permille)
+        with lock:  # canopen's: SDO and NMT share the bus
+            net.bus.send(msg)
 
     def torque_off(self, reason: str, quick_stop: bool = False) -> None:
         """Take the torque off the arm (latched until :meth:`reset`).
