@@ -127,10 +127,15 @@ def limit_reference(position: np.ndarray, previous: np.ndarray, lower: np.ndarra
 
     :returns: True when anything was clamped.
     """
-    before = position.copy()
-    np.clip(position, previous - max_step, previous + max_step, out=position)
-    np.clip(position, lower, upper, out=position)
-    return bool(np.any(position != before))
+    # np.clip's arithmetic (max, then min) in ufuncs: np.clip's wrapper costs ~2 µs a call.
+    before = position.tolist()  # lists: numpy's != and any cost ~1 µs more
+    bound = previous - max_step
+    np.maximum(position, bound, out=position)
+    np.add(previous, max_step, out=bound)
+    np.minimum(position, bound, out=position)
+    np.maximum(position, lower, out=position)
+    np.minimum(position, upper, out=position)
+    return position.tolist() != before
 
 
 def stop_at_limits(velocity: np.ndarray, position: np.ndarray, lower: np.ndarray,
@@ -140,5 +145,7 @@ def stop_at_limits(velocity: np.ndarray, position: np.ndarray, lower: np.ndarray
 
     :returns: ``velocity``.
     """
-    velocity[((position <= lower) & (velocity < 0)) | ((position >= upper) & (velocity > 0))] = 0.0
+    at_lower, at_upper = position <= lower, position >= upper
+    if any((at_lower | at_upper).tolist()):  # rare: the masks only then (a list: ~1 µs less)
+        velocity[(at_lower & (velocity < 0)) | (at_upper & (velocity > 0))] = 0.0
     return velocity

@@ -47,7 +47,15 @@ class PDController:
         np.subtract(velocity_ref, velocity, out=e)
         e *= self.damping
         u += e
-        return np.clip(u, -self.torque_limit, self.torque_limit, out=u)
+        return self.saturate(u)
+
+    def saturate(self, torque: np.ndarray) -> np.ndarray:
+        """``torque`` [N·m] clipped in place to ± :attr:`torque_limit`; returned.
+
+        np.clip's arithmetic (max, then min) in two ufuncs: its wrapper costs ~2 µs a call.
+        """
+        np.maximum(torque, -self.torque_limit, out=torque)
+        return np.minimum(torque, self.torque_limit, out=torque)
 
 
 __all__ = ["AdmittanceError", "DEFAULT_DAMPING", "DEFAULT_HOLD_TORQUE_LIMIT", "DEFAULT_STIFFNESS",

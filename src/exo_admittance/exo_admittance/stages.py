@@ -233,8 +233,8 @@ class PdStage:
 
     def _out(self, torque: np.ndarray, q: np.ndarray) -> np.ndarray:
         if self.gravity_compensation:  # the weight on top, within the drive's limit
-            limit = self.pd.torque_limit
-            return np.clip(torque + self.arm.gravity(q), -limit, limit, out=torque)
+            torque += self.arm.gravity(q)
+            return self.pd.saturate(torque)
         return torque
 
 

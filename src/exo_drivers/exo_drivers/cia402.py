@@ -449,11 +449,11 @@ def permille_of(torque: np.ndarray, nm_per_permille: np.ndarray,
     :param out: a float array of the torque's shape to compute into (the master's 1 kHz
         path: no array per cycle); returned.
     """
-    if out is None:
-        return np.clip(np.rint(torque / nm_per_permille), -32768, 32767)
-    np.divide(torque, nm_per_permille, out=out)
+    out = np.divide(torque, nm_per_permille, out=out)
     np.rint(out, out=out)
-    return np.clip(out, -32768, 32767, out=out)
+    # np.clip's arithmetic in two ufuncs (np.clip's Python wrapper costs ~2 µs).
+    np.maximum(out, -32768.0, out=out)
+    return np.minimum(out, 32767.0, out=out)
 
 
 def watchdog_problem(values: Mapping[str, object]) -> str | None:

@@ -317,9 +317,13 @@ class TareBuffer:
 
     def push(self, wrench: np.ndarray) -> None:
         """Store a copy of ``wrench`` (six values), overwriting the oldest."""
-        self._ring[self._next] = wrench
-        self._next = (self._next + 1) % self._ring.shape[0]
-        self._count = min(self._count + 1, self._ring.shape[0])
+        ring = self._ring
+        ring[self._next] = wrench
+        self._next += 1
+        if self._next == len(ring):
+            self._next = 0
+        if self._count < len(ring):
+            self._count += 1
 
     def clear(self) -> None:
         self._next = self._count = 0

@@ -70,20 +70,22 @@ class DriveCommandStage:
     """
 
     def __init__(self, torque_limit: Sequence[float], scalings: Sequence[JointScaling]) -> None:
-        self.torque_limit = np.array(torque_limit, dtype=float)
+        self.set_torque_limit(torque_limit)
         self.nm_per_permille = np.array([s.nm_per_permille for s in scalings])
         self.torque = np.zeros(self.torque_limit.size)  # the newest clipped command [N·m]
 
     def set_torque_limit(self, torque_limit: Sequence[float]) -> None:
         self.torque_limit = np.array(torque_limit, dtype=float)
+        self._lower = -self.torque_limit
 
     def limit(self, torque: np.ndarray) -> np.ndarray:
         """Clip a command [N·m] to ± :attr:`torque_limit`.
 
         :returns: :attr:`torque` (overwritten by the next call).
         """
-        np.clip(torque, -self.torque_limit, self.torque_limit, out=self.torque)
-        return self.torque
+        # np.clip's arithmetic in two ufuncs (np.clip's Python wrapper costs ~2 µs).
+        np.maximum(torque, self._lower, out=self.torque)
+        return np.minimum(self.torque, self.torque_limit, out=self.torque)
 
     def permille(self, torque: np.ndarray) -> np.ndarray:
         """The drives' target torque [‰, integers] for a clipped command [N·m]."""

@@ -18,6 +18,7 @@ the admittance dynamics stay those of the full set.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from itertools import combinations
@@ -98,7 +99,7 @@ class SensorMonitor:
         self.reason = ""  # why it is (or last was) faulty
         self.timed_out = False  # that reason was the timeout (no fresh sample)
         self._good_since: int | None = None  # first good sample since the last bad one
-        self._last_value = np.full(6, np.nan)  # never equal to a first sample
+        self._last_value: list[float] = []  # the last good value; never equal to a sample
         self._repeats = 0
         self._bad = ""  # a problem of the newest sample, not yet taken in
 
@@ -107,23 +108,26 @@ class SensorMonitor:
         self.limits = limits
         self._timeout = int(limits.timeout * 1e9)
         self._recovery = int(limits.recovery_time * 1e9)
-        self._range = np.asarray(limits.sensor_range, dtype=float)
+        self._range_list = [float(v) for v in limits.sensor_range]
 
     def sample(self, stamp: int, wrench: np.ndarray) -> bool:
         """Take one sample [N, N·m] stamped ``stamp`` [ns].
 
         :returns: whether it is good (to be used).
         """
-        if not np.all(np.isfinite(wrench)):
-            self._bad = "a sample is not finite"
-        elif np.any(np.abs(wrench) >= self._range):
-            self._bad = "a sample is at the sensor's range (saturated)"
+        # Six values as Python floats: these checks in numpy cost ~5 µs a sample.
+        values = wrench.tolist() if isinstance(wrench, np.ndarray) else [float(v) for v in wrench]
+        if not all(map(float.__gt__, self._range_list, map(abs, values))):  # NaN fails too
+            if not all(map(math.isfinite, values)):
+                self._bad = "a sample is not finite"
+            else:
+                self._bad = "a sample is at the sensor's range (saturated)"
         else:
-            if np.array_equal(wrench, self._last_value):
+            if values == self._last_value:  # finite values: == is array_equal's
                 self._repeats += 1
             else:
                 self._repeats = 0
-                self._last_value[:] = wrench
+                self._last_value = values
             n = self.limits.freeze_samples
             if n and self._repeats + 1 >= n:
                 self._bad = f"the same value {n} times in a row (frozen)"
@@ -416,7 +420,7 @@ class FaultTolerantFusion:
         # (ufuncs and methods: np.clip and np.array_equal cost ~4.5 µs a cycle more.)
         np.minimum(gamma, self._high, out=self._clamped)
         np.maximum(self._clamped, self._low, out=self._clamped)
-        if (self._clamped == gamma).all():
+        if self._clamped.tolist() == gamma.tolist():  # lists: ~1 µs less than numpy's ==, all
             self._clamped_since = None
             return gamma, padded
         self.clamped += 1
