@@ -101,6 +101,24 @@ def test_the_hub_forwards_between_clients_and_never_echoes(hub):
     wait_for(lambda: hub.recv(0.01) is None and not hub.clients, what="the clients' goodbye")
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_TIMESTAMPNS is Linux's")
+def test_a_frame_is_stamped_when_it_arrived_not_when_it_was_read(hub):
+    import time
+
+    a = client(hub)
+    try:
+        sent = time.time()
+        hub.send(can.Message(arbitration_id=0x181, data=b"\x27\x06", is_extended_id=False))
+        time.sleep(0.3)  # a reader busy elsewhere
+        read_from = time.time()
+        msg = a.recv(5)
+        assert msg is not None and msg.arbitration_id == 0x181
+        # The kernel's arrival stamp: after the send, long before the read.
+        assert sent - 0.01 <= msg.timestamp < read_from - 0.2, (sent, msg.timestamp, read_from)
+    finally:
+        a.shutdown()
+
+
 def test_receive_own_messages_echoes_locally(hub):
     own = can.Bus(interface="exo_udp", channel=channel_of(hub), receive_own_messages=True)
     try:

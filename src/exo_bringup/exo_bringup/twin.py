@@ -12,7 +12,10 @@ box send one datagram, sends the SYNC on every bus and runs every drive's
 SYNC handling itself (the twin is the networks' SYNC producer; the host's
 master runs with ``sync_producer: false``): the torque of the previous RPDO
 is applied to the plant, the plant advances one period and the TPDOs go out.
-It measures, per cycle, the time from the SYNC to each drive's RPDO. A robot
+Between SYNCs the same thread reads every bus (the drives' SDO, NMT, RPDO and
+heartbeat handling) and runs the drives' heartbeats and watchdogs: one thread,
+so no GIL passes between threads at 1 kHz. It measures, per cycle, the time
+from the SYNC to each drive's RPDO (the frames' kernel arrival stamps). A robot
 twin may have hooks around each period (:class:`RobotTwin`'s ``operator``:
 the simulated person of :mod:`exo_sim.operator_twin`, whose plants advance
 after every arm's SYNC, not in it).
@@ -35,6 +38,7 @@ import json
 import math
 import os
 import queue
+import select
 import signal
 import socket
 import subprocess
@@ -63,11 +67,16 @@ PORT_BASES = {"right": 27100, "left": 27200}
 HASHED_PORT_BASES = (27300, 32000)  # other namespaces: a stable hash, steps of 100
 FT_PORT_OFFSET = 0  # + 0, 1, 2: upper, lower, wrist
 CAN_PORT_OFFSET = 10  # + 0, 1, 2: the buses
-#: The clock sleeps to this long before a deadline, then spins [s]: sleep
-#: overshoots by ~0.1 ms on a loaded machine, the spin does not.
-SPIN = 200e-6
-#: sys.setswitchinterval of the ``exo twin`` process [s].
+#: The clock waits for frames (``select``) to this long before a deadline, then
+#: spins [s]: its wake-up is late by some 10-100 µs on a loaded machine (timer slack
+#: 1 ns), the spin is not.
+SPIN = 50e-6
+#: sys.setswitchinterval of the ``exo twin`` process [s] (the F/T boxes' request
+#: threads and stdin's get the GIL within it).
 SWITCH_INTERVAL = 100e-6
+#: Linux's PR_SET_TIMERSLACK (prctl(2)): the clock thread's timer slack [ns], so a
+#: wait ends when asked (the default slack is 50 µs).
+_PR_SET_TIMERSLACK = 29
 #: Latency histograms: 1 µs bins up to 100 ms (constant memory for any run length).
 _HIST_BINS = 100_000
 
@@ -236,12 +245,23 @@ class _Histogram:
                 "max": self.max * 1e3 if self.n else None}
 
 
-class _Clock:
-    """One clock thread that ticks one or more arms' twins every period (a robot's
-    arms in one process share one: a second spinning thread would take the GIL from
-    the receive threads for nothing). The arms' SYNCs go out one after the other.
+def _tight_timer_slack() -> None:
+    """This thread's timer slack to 1 ns (Linux; elsewhere nothing happens)."""
+    try:
+        import ctypes
 
-    :param twins: the arms, ticked in this order.
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+class _Clock:
+    """One clock thread that ticks one or more arms' twins every period and, between
+    ticks, reads every arm's buses and runs its drives' monitoring (a robot's arms in
+    one process share one thread: no GIL hand-overs between threads at 1 kHz). The
+    arms' SYNCs go out one after the other.
+
+    :param twins: the arms, ticked in this order (started: their buses open).
     :param period: [s].
     :param hooks: what the robot does around every period's ticks (a simulated
         operator): ``before_tick(cycle)`` before the first arm's, ``after_tick(cycle)``
@@ -252,6 +272,8 @@ class _Clock:
         self.twins = list(twins)
         self.period = period
         self.hooks = hooks
+        #: How late each SYNC went out [s] (the first arm's; the clock's jitter).
+        self.lateness = _Histogram()
         self._stop = threading.Event()
         self._failure: BaseException | None = None
         names = ", ".join(t.namespace for t in self.twins)
@@ -276,28 +298,52 @@ class _Clock:
 
     def _run(self) -> None:
         try:
+            _tight_timer_slack()
             self._loop()
         except BaseException as exc:  # noqa: BLE001 - surfaced by stop()
             self._failure = exc
 
     def _loop(self) -> None:
+        from exo_drivers.cia402_emulator import MONITOR_TICK
+
         period = self.period
-        perf = time.perf_counter
+        perf, monotonic, wait = time.perf_counter, time.monotonic, select.select
         twins = self.twins
+        buses = [bus for twin in twins for bus in twin.buses]
+        poll_of = {bus.fileno: bus.poll for bus in buses}
+        fds = list(poll_of)
+        monitors = [bus.monitor for bus in buses]
+        add_lateness = self.lateness.add
         before = after = None
         if self.hooks is not None:
             before, after = self.hooks.before_tick, self.hooks.after_tick
+        next_monitor = monotonic() + MONITOR_TICK
         t0 = perf() + period
         k = 0  # slot of the clock grid t0 + k·period (never drifts)
         cycle = 0
-        while not self._stop.is_set():
+        stop = self._stop
+        while not stop.is_set():
             deadline = t0 + k * period
-            remaining = deadline - perf()
-            if remaining > SPIN:
-                time.sleep(remaining - SPIN)
+            # Until SPIN before the deadline: the frames as they come, the drives'
+            # monitoring when due; then spin (the GIL is this thread's: nothing to hand).
+            while True:
+                remaining = deadline - perf() - SPIN
+                if remaining > 0:
+                    for fd in wait(fds, (), (), remaining)[0]:
+                        poll_of[fd]()
+                now = monotonic()
+                if now >= next_monitor:
+                    for monitor in monitors:
+                        monitor(now)
+                    next_monitor += MONITOR_TICK
+                    if next_monitor <= now:  # a stall: no burst of ticks
+                        next_monitor = now + MONITOR_TICK
+                if remaining <= 0:
+                    break
             while perf() < deadline:
-                time.sleep(0)  # lets the receive threads run (the GIL) while spinning
+                pass
             lateness = perf() - deadline
+            add_lateness(lateness)
             skipped = int(lateness / period) if lateness >= period else 0
             k += skipped  # skip the missed slots, no burst
             if before is not None:
@@ -404,6 +450,7 @@ class Twin:
             self.started = time.time()
             for hub, (_, ids) in zip(self.addresses.hub_channels, self.addresses.buses):
                 bus = EmulatedDriveBus(hub, list(ids), interface="exo_udp", listen_sync=False,
+                                       threads=False,  # the clock's thread reads them
                                        rated_torque=int(round(
                                            self.defaults["rated_torque"][self._joint[ids[0]]]
                                            * 1000)))  # [N·m] -> [mN·m]
@@ -553,6 +600,9 @@ class Twin:
                 "latency_ms": self.latency.summary(),
                 "drive_latency_ms": {str(nid): h.summary()
                                      for nid, h in self.drive_latency.items()},
+                # How late the clock sent its SYNCs (shared by a robot's arms).
+                "sync_lateness_ms": (self._clock.lateness.summary()
+                                     if self._clock is not None else None),
             },
             "plant": {"position": self.plant.position.tolist(),
                       "velocity": self.plant.velocity.tolist()},

@@ -38,16 +38,13 @@ import canopen
 import numpy as np
 from canopen.sdo.exceptions import SdoError
 
-from . import cia402
+from . import canopen_io, cia402
 from .cia402 import JointScaling, PdoLayout, State
 from .eds import default_eds_path
 from .errors import DecodeError, DriverInitializationError, DriverOperationError
 from .missed_cycles import MissedCycles
 
 logger = logging.getLogger(__name__)
-#: canopen's own logger: a subscriber's exception is logged there, as canopen's
-#: dispatch (``Network.notify`` under its ``MessageListener``) does.
-_canopen_logger = logging.getLogger("canopen.network")
 
 MAX_BUS_LOAD = 0.9
 #: Time a drive has to leave Fault after :meth:`CiA402Master.reset` [s].
@@ -781,7 +778,7 @@ class CiA402Master:
         except (NotImplementedError, AttributeError, OSError):
             return  # e.g. python-can's virtual bus: keep canopen's notifier threads
         for net in nets:
-            net.notifier.stop()
+            canopen_io.take_over(net)
         self._io_stop.clear()
         self._io_thread = threading.Thread(
             target=self._io_loop, args=(dict(zip(fds, nets)),), daemon=True,
@@ -789,17 +786,10 @@ class CiA402Master:
         self._io_thread.start()
 
     def _io_loop(self, nets: dict[int, canopen.Network]) -> None:
-        """Read every bus; a data frame with an 11-bit id that has subscribers (the
-        TPDOs, SYNC, EMCY, heartbeats, SDO answers) goes straight to them, as
-        canopen's ``Network.notify`` would call them (a subscriber's exception logged
-        by canopen's logger, the rest of that frame's subscribers skipped), without the
-        two listener layers per frame; every other frame goes through the network's
-        listener (:class:`_CanopenFrames`: error frames and 29-bit frames counted,
-        remote frames ignored). (canopen's node scanner, which the master does not
-        use, sees only the latter.)"""
-        listeners = {fd: net.listeners[0] for fd, net in nets.items()}
-        buses = {fd: net.bus for fd, net in nets.items()}
-        subscribers = {fd: net.subscribers for fd, net in nets.items()}
+        """Read every bus (:func:`canopen_io.drain`: the network's listener,
+        :class:`_CanopenFrames`, counts error frames and 29-bit frames and ignores
+        remote frames). (canopen's node scanner, which the master does not use, sees
+        only the frames nobody subscribed to.)"""
         fds = list(nets)
         while not self._io_stop.is_set():
             try:
@@ -807,32 +797,19 @@ class CiA402Master:
             except (OSError, ValueError):  # a bus closed under us: closing
                 return
             for fd in ready:
-                bus, listener, subscribed = buses[fd], listeners[fd], subscribers[fd]
-                while True:
-                    try:
-                        msg = bus.recv(0)
-                    except can.CanError as exc:
-                        if not self._io_stop.is_set():
-                            self.io_error = exc
-                            logger.error("CAN receive failed: %s", exc)
-                        return
-                    if msg is None:
-                        break
-                    try:
-                        callbacks = None if msg.is_error_frame or msg.is_extended_id or \
-                            msg.is_remote_frame else subscribed.get(msg.arbitration_id)
-                        if callbacks is None:
-                            listener.on_message_received(msg)
-                            continue
-                        can_id, data, timestamp = msg.arbitration_id, msg.data, msg.timestamp
-                        try:
-                            for callback in callbacks:
-                                callback(can_id, data, timestamp)
-                        except Exception as exc:  # noqa: BLE001 - as canopen's listener
-                            _canopen_logger.error(str(exc))
-                    except Exception:  # noqa: BLE001 - a callback's bug must not stop the bus
-                        logger.exception("CAN frame handler failed")
-                        self._count("rejected_frames")
+                try:
+                    canopen_io.drain(nets[fd], self._frame_failed)
+                except can.CanError as exc:
+                    if not self._io_stop.is_set():
+                        self.io_error = exc
+                        logger.error("CAN receive failed: %s", exc)
+                    return
+
+    def _frame_failed(self) -> None:
+        """A frame handler's bug (in an ``except`` block): logged, counted; the bus
+        goes on."""
+        logger.exception("CAN frame handler failed")
+        self._count("rejected_frames")
 
     def close(self) -> None:
         """Torque off, stop SYNC, put the nodes to pre-operational, stop the heartbeat,

@@ -18,6 +18,7 @@ torque goes to one. The cyclic path packs and unpacks with precompiled
 
 from __future__ import annotations
 
+import operator
 import select
 import struct
 import threading
@@ -25,11 +26,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import canopen
 
-from . import cia402
+from . import canopen_io, cia402
 from .cia402 import PdoEntry, PdoLayout, State
 from .eds import default_eds_path
 
@@ -56,6 +58,18 @@ MONITOR_STALL = 0.05
 #: Most monitoring ticks in a row whose checks are skipped (a stall, frames queued
 #: for the receive thread): a flooded bus must not hold the watchdogs off for ever.
 MAX_SKIPPED_TICKS = 2
+#: The objects a TPDO may carry, in the order of the fields _on_sync fills them from.
+_TPDO_FIELDS = {cia402.STATUSWORD: 0, cia402.POSITION_ACTUAL: 1, cia402.VELOCITY_ACTUAL: 2,
+                cia402.TORQUE_ACTUAL: 3, cia402.MODES_OF_OPERATION_DISPLAY: 4}
+
+
+def _picker(indices: list[int]) -> Callable[[tuple[int, ...]], tuple[int, ...]]:
+    """``fields -> tuple(fields[i] for i in indices)``, at C speed (itemgetter gives a
+    bare value for one index: wrapped)."""
+    if len(indices) == 1:
+        i = indices[0]
+        return lambda fields: (fields[i],)
+    return operator.itemgetter(*indices)
 
 
 @dataclass(frozen=True)
@@ -156,6 +170,9 @@ class EmulatedDrive:
         self.velocity = 0
         self._pending: tuple[int, int] | None = None
         self._tpdos: list[tuple[int, PdoLayout]] = []
+        # Each TPDO as sent at a SYNC: (its frame, filled in place; the layout's
+        # pack_into; which of _on_sync's fields go in, in order).
+        self._tpdo_out: list[tuple[can.Message, Any, Callable[[tuple[int, ...]], Any]]] = []
         self._rpdo: tuple[int, PdoLayout] | None = None
         self._rpdo_cob = 0
         self.syncs = 0
@@ -233,6 +250,11 @@ class EmulatedDrive:
                 continue
             tpdos.append((cob & 0x7FF, PdoLayout(self._entries(0x1A00 + n, count))))
         self._tpdos = tpdos
+        self._tpdo_out = [(can.Message(arbitration_id=cob, data=bytearray(layout.size),
+                                       is_extended_id=False), layout.pack_into,
+                           _picker([_TPDO_FIELDS.get(e.index, len(_TPDO_FIELDS))
+                                    for e in layout.entries]))
+                          for cob, layout in tpdos]
         rpdo_cob = self._value(0x1400, 1)
         count = self._value(0x1600, 0)
         if self._rpdo_cob:
@@ -447,13 +469,14 @@ class EmulatedDrive:
         if self.tpdo_loss_every and self.syncs % self.tpdo_loss_every == 0:
             self.tpdos_lost += 1
             return
-        status = cia402.statusword_of(self.state)
-        values = {cia402.STATUSWORD: status, cia402.POSITION_ACTUAL: self.position,
-                  cia402.VELOCITY_ACTUAL: self.velocity, cia402.TORQUE_ACTUAL: applied,
-                  cia402.MODES_OF_OPERATION_DISPLAY: self.mode}
-        for cob, layout in self._tpdos:
-            payload = layout.pack(*(values.get(e.index, 0) for e in layout.entries))
-            self.network.send_message(cob, payload)
+        # In _TPDO_FIELDS' order; an object mapped that is none of them reads 0.
+        fields = (cia402.statusword_of(self.state), self.position, self.velocity, applied,
+                  self.mode, 0)
+        network = self.network
+        for msg, pack_into, pick in self._tpdo_out:
+            pack_into(msg.data, 0, *pick(fields))
+            with network.send_lock:  # canopen's: SDO answers share the bus
+                network.bus.send(msg)
 
 
 class EmulatedDriveBus:
@@ -464,18 +487,37 @@ class EmulatedDriveBus:
         ``exo_udp`` between processes).
     :param listen_sync: the drives act on SYNC frames from the bus; False:
         the owner produces the SYNC with :meth:`sync`.
+    :param threads: the bus's own threads read it (canopen's notifier) and run the
+        drives' heartbeats and watchdogs (every :data:`MONITOR_TICK`); False: the
+        owner does both from a thread of its own, :meth:`poll` whenever
+        :attr:`fileno` is readable and :meth:`monitor` every :data:`MONITOR_TICK`
+        (one thread for every bus: ``exo twin``).
+    :raises NotImplementedError: with ``threads=False`` on a bus that cannot be
+        waited on (python-can's ``virtual``).
     """
 
     def __init__(self, channel: str, node_ids: list[int], *, interface: str = "virtual",
                  bitrate: int = 1_000_000, eds: str | Path | None = None,
-                 rated_torque: int = 1000, listen_sync: bool = True,
+                 rated_torque: int = 1000, listen_sync: bool = True, threads: bool = True,
                  **bus_kwargs: object) -> None:
         self.network = canopen.Network()
         self.network.connect(interface=interface, channel=channel, bitrate=bitrate, **bus_kwargs)
         self.drives = {nid: EmulatedDrive(self.network, nid, eds=eds, rated_torque=rated_torque,
                                           listen_sync=listen_sync)
                        for nid in node_ids}
+        self._drive_list = tuple(self.drives.values())
+        self._sync = can.Message(arbitration_id=cia402.SYNC_COB, data=b"", is_extended_id=False)
         self._stop = threading.Event()
+        #: The bus's file descriptor to wait on (``threads=False``), else None.
+        self.fileno: int | None = None
+        self._heartbeats: threading.Thread | None = None
+        if not threads:
+            try:
+                self.fileno = canopen_io.take_over(self.network)
+            except NotImplementedError:
+                self.network.disconnect()
+                raise
+            return
         self._heartbeats = threading.Thread(target=self._heartbeat_loop, daemon=True,
                                             name=f"heartbeats {channel}")
         self._heartbeats.start()
@@ -483,9 +525,20 @@ class EmulatedDriveBus:
     def sync(self) -> None:
         """Be the SYNC producer: send a SYNC (COB 0x080, no data) on the bus,
         then run every drive's SYNC handling here (the bus does not echo it)."""
-        self.network.send_message(cia402.SYNC_COB, b"")
-        for drive in self.drives.values():
+        network = self.network
+        with network.send_lock:
+            network.bus.send(self._sync)
+        for drive in self._drive_list:
             drive.sync()
+
+    def poll(self) -> int:
+        """Take every frame waiting on the bus now (``threads=False``): the drives'
+        SDO, NMT, RPDO and heartbeat handling runs here.
+
+        :returns: the number of frames taken.
+        :raises can.CanError: when the bus fails or is shut down.
+        """
+        return canopen_io.drain(self.network)
 
     def _backlogged(self) -> bool:
         """Frames wait in this bus's receive queue: the emulator's receive thread is
@@ -499,19 +552,27 @@ class EmulatedDriveBus:
         except (OSError, ValueError, NotImplementedError, AttributeError):
             return False
 
+    def monitor(self, now: float | None = None) -> None:
+        """One monitoring tick: the drives' heartbeats out, their watchdogs checked
+        (while frames wait to be read, their checks are skipped, at most
+        :data:`MAX_SKIPPED_TICKS` ticks in a row: see
+        :meth:`EmulatedDrive.check_watchdogs`).
+
+        :param now: ``time.monotonic()`` [s].
+        """
+        now = time.monotonic() if now is None else now
+        backlogged = self._backlogged()
+        for drive in self._drive_list:
+            try:
+                drive.heartbeat_due(now)
+            except (can.CanError, OSError):
+                pass  # the bus is gone (a cut cable): the drive lives on
+            drive.check_watchdogs(now, backlogged)
+
     def _heartbeat_loop(self) -> None:
-        """Every :data:`MONITOR_TICK`: the drives' heartbeats out, their watchdogs checked
-        (while the receive thread is behind its queue is taken first, for at most
-        :data:`MAX_SKIPPED_TICKS` ticks in a row)."""
+        """:meth:`monitor` every :data:`MONITOR_TICK`."""
         while not self._stop.wait(MONITOR_TICK):
-            now = time.monotonic()
-            backlogged = self._backlogged()
-            for drive in self.drives.values():
-                try:
-                    drive.heartbeat_due(now)
-                except (can.CanError, OSError):
-                    pass  # the bus is gone (a cut cable): the drive lives on
-                drive.check_watchdogs(now, backlogged)
+            self.monitor()
 
     def __enter__(self) -> EmulatedDriveBus:
         return self
@@ -521,5 +582,6 @@ class EmulatedDriveBus:
 
     def close(self) -> None:
         self._stop.set()
-        self._heartbeats.join(timeout=2)
+        if self._heartbeats is not None:
+            self._heartbeats.join(timeout=2)
         self.network.disconnect()

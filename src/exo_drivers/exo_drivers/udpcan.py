@@ -17,7 +17,9 @@ its sender: the hub sends its own frames to every client and forwards a
 client's frames to the other clients. The hub forwards while it is read
 (in :meth:`UdpCanBus.recv`; a python-can ``Notifier``, as canopen runs,
 reads all the time). ``receive_own_messages=True`` echoes a bus's own
-frames to itself, locally.
+frames to itself, locally. A frame's ``timestamp`` (``time.time()`` scale) is the
+kernel's arrival stamp of its datagram (``SO_TIMESTAMPNS``, as socketcan stamps
+frames), not the moment a reader took it.
 
 Datagram (network byte order): a frame is ``0xE5, flags, arbitration id
 (u32), dlc (u8)`` and the data (none for a remote frame); flags bit 0
@@ -63,6 +65,13 @@ KEEPALIVE_PERIOD = 1.0
 CLIENT_EXPIRY = 10.0
 #: SO_RCVBUF / SO_SNDBUF asked for [bytes]: a few hundred frames of slack.
 SOCKET_BUFFER = 1 << 18
+#: Linux's SO_TIMESTAMPNS (asm-generic/socket.h; the socket module has no name for
+#: it): the kernel stamps each datagram on arrival (CLOCK_REALTIME, struct timespec),
+#: as socketcan stamps CAN frames, so a frame's timestamp does not depend on when a
+#: busy reader got to it.
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+_ANCILLARY_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
 
 _SCHEMES = {"udp": False, "udp-hub": True}
 
@@ -196,12 +205,18 @@ class UdpCanBus(can.BusABC):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER)
             sock.bind((host, port) if hub else (host, 0))
             sock.setblocking(False)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                stamped = True
+            except OSError:  # not Linux: stamped when read
+                stamped = False
         except OSError as exc:
             sock.close()
             raise can.CanInitializationError(
                 f"exo_udp: cannot bind {'the hub to ' if hub else 'a client on '}"
                 f"{host}:{port if hub else 0}: {exc}") from exc
         self._sock = sock
+        self._stamped = stamped
         self.address: tuple[str, int] = sock.getsockname()
         """Local (host, port); for a hub the bus's address."""
         self._hub = self.address if hub else (host, port)
@@ -282,9 +297,13 @@ class UdpCanBus(can.BusABC):
             return self._own.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
         sock = self._sock
+        stamped, space, timespec = self._stamped, _ANCILLARY_SPACE, _TIMESPEC
         while True:
             try:
-                datagram, sender = sock.recvfrom(64)
+                if stamped:
+                    datagram, ancillary, _, sender = sock.recvmsg(64, space)
+                else:
+                    datagram, sender = sock.recvfrom(64)
             except (BlockingIOError, InterruptedError):
                 now = time.monotonic()
                 if not self.is_hub and now >= self._next_hello:
@@ -311,7 +330,11 @@ class UdpCanBus(can.BusABC):
                     raise can.CanOperationError("exo_udp: the bus is shut down") from exc
                 # e.g. ECONNREFUSED queued from an ICMP error: not a frame, go on
                 continue
-            now = time.time()
+            if stamped and ancillary and ancillary[0][1] == SO_TIMESTAMPNS:
+                sec, nsec = timespec.unpack(ancillary[0][2])
+                now = sec + nsec * 1e-9
+            else:
+                now = time.time()
             if datagram[:1] == b"\xe6" or datagram[:1] == b"\xe7":
                 if self.is_hub and len(datagram) == 2 and datagram[1] == VERSION:
                     if datagram[0] == MAGIC_HELLO:

@@ -1,0 +1,81 @@
+"""Reading canopen networks from one thread of one's own, instead of canopen's
+notifier thread per bus.
+
+With a receive thread per bus, every send of one thread hands the GIL to another
+bus's thread and waits for it back: at 1 kHz with three buses that costs more than
+the work. The CiA 402 master (:class:`~exo_drivers.canopen_master.CiA402Master`) and
+the twin's drives (:class:`~exo_drivers.cia402_emulator.EmulatedDriveBus` with
+``threads=False``) read every bus in one place with :func:`drain`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import can
+import canopen
+
+# canopen's own logger: a subscriber's exception is logged where canopen would log it.
+_canopen_logger = logging.getLogger("canopen.network")
+
+
+def take_over(network: canopen.Network) -> int:
+    """Stop ``network``'s notifier thread (after its SDO start-up, say) and return the
+    file descriptor to wait on with ``select`` before :func:`drain`.
+
+    :raises NotImplementedError: when the bus cannot be waited on (python-can's
+        ``virtual`` bus has no ``fileno``); the notifier then keeps running.
+    """
+    try:
+        fd = network.bus.fileno()
+    except (AttributeError, OSError) as exc:
+        raise NotImplementedError(f"{network.bus!r} has no file descriptor: {exc}") from exc
+    if fd < 0:
+        raise NotImplementedError(f"{network.bus!r} has no file descriptor")
+    if network.notifier is not None:
+        network.notifier.stop()
+    return fd
+
+
+def drain(network: canopen.Network, on_failure: Callable[[], None] | None = None) -> int:
+    """Take every frame waiting on ``network``'s bus, now, without blocking.
+
+    A data frame with an 11-bit id that has subscribers (PDOs, SYNC, EMCY,
+    heartbeats, SDO) goes straight to them, as canopen's ``Network.notify`` would call
+    them (a subscriber's exception is logged by canopen's logger and the rest of that
+    frame's subscribers are skipped), without canopen's two listener layers per frame.
+    Every other frame goes to the network's first listener (a remote frame, an error
+    frame, a 29-bit frame, an id nobody subscribed to: the listener counts or ignores
+    it). ``on_failure`` is called inside an ``except`` block when a listener raises
+    (a bug there must not stop the bus); without it the exception propagates.
+
+    :returns: the number of frames taken.
+    :raises can.CanError: when the bus fails (or is shut down under us).
+    """
+    bus, listener, subscribers = network.bus, network.listeners[0], network.subscribers
+    taken = 0
+    while True:
+        msg = bus.recv(0)
+        if msg is None:
+            return taken
+        taken += 1
+        try:
+            callbacks = None if msg.is_error_frame or msg.is_extended_id or \
+                msg.is_remote_frame else subscribers.get(msg.arbitration_id)
+            if callbacks is None:
+                listener.on_message_received(msg)
+                continue
+            can_id, data, timestamp = msg.arbitration_id, msg.data, msg.timestamp
+            try:
+                for callback in callbacks:
+                    callback(can_id, data, timestamp)
+            except Exception as exc:  # noqa: BLE001 - as canopen's listener
+                _canopen_logger.error(str(exc))
+        except Exception:  # noqa: BLE001 - reported through on_failure
+            if on_failure is None:
+                raise
+            on_failure()
+
+
+__all__ = ["drain", "take_over"]
