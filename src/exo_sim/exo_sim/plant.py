@@ -87,6 +87,7 @@ CUFFS = {
 #: Mini40 (SI-40-2): resolution [N, N·m] per axis, range [N, N·m] per axis.
 MINI40_RESOLUTION = np.array([0.01, 0.01, 0.02, 0.00025, 0.00025, 0.00025])
 MINI40_RANGE = np.array([40.0, 40.0, 120.0, 2.0, 2.0, 2.0])
+_LOW = -MINI40_RANGE
 
 
 def exo_model(arm: ArmKinematics) -> pin.Model:
@@ -139,6 +140,12 @@ class Cuff:
         self.human_placement = human.frames[self.human_frame].placement
         self.stiffness, self.damping = parameters.matrices()
         self.attached = True
+        #: The exoskeleton cuff frame's twist [m/s, rad/s] in that frame, of the last
+        #: :meth:`exchange`.
+        self.exo_twist = np.zeros(6)
+        # −wrench as a pinocchio Force, filled in place (pin.Force(array) costs ~1 µs).
+        self._force = pin.Force.Zero()
+        self._force_vector = self._force.vector  # a view of its storage
 
     def wrench(self, exo_data: pin.Data, human_data: pin.Data, exo: pin.Model,
                human: pin.Model) -> np.ndarray:
@@ -147,21 +154,40 @@ class Cuff:
         Needs both models' frame placements and joint velocities (forwardKinematics
         with v, updateFramePlacements).
         """
+        return self.exchange(exo_data, human_data, exo, human)[0]
+
+    def exchange(self, exo_data: pin.Data, human_data: pin.Data, exo: pin.Model,
+                 human: pin.Model) -> tuple[np.ndarray, pin.Force | None]:
+        """:meth:`wrench` and :meth:`human_force` of it in one pass (the relative pose
+        once), and :attr:`exo_twist`, the exoskeleton cuff frame's twist [m/s, rad/s] in
+        that frame (eq. 27 pairs it with the wrench).
+
+        :returns: (the wrench on the exoskeleton [N, N·m], the reaction on the operator in
+            its parent joint's frame; None when detached).
+        """
+        v_exo = pin.getFrameVelocity(exo, exo_data, self.exo_frame, pin.LOCAL).vector
+        self.exo_twist = v_exo
         if not self.attached:
-            return np.zeros(6)
+            return np.zeros(6), None
         relative = exo_data.oMf[self.exo_frame].actInv(human_data.oMf[self.human_frame])
         displacement = pin.log6(relative).vector  # operator's cuff in the exo's cuff frame
-        v_exo = pin.getFrameVelocity(exo, exo_data, self.exo_frame, pin.LOCAL).vector
         v_human = relative.act(pin.getFrameVelocity(human, human_data, self.human_frame,
                                                     pin.LOCAL)).vector
-        return self.stiffness * displacement + self.damping * (v_human - v_exo)
+        v_human -= v_exo  # the relative twist (a fresh array of pinocchio's)
+        v_human *= self.damping
+        wrench = self.stiffness * displacement
+        wrench += v_human
+        return wrench, self._reaction(relative, wrench)
 
     def human_force(self, exo_data: pin.Data, human_data: pin.Data,
                     wrench_on_exo: np.ndarray) -> pin.Force:
         """The reaction on the operator, in the frame of the operator's parent joint (for ABA)."""
         relative = exo_data.oMf[self.exo_frame].actInv(human_data.oMf[self.human_frame])
-        local = relative.actInv(pin.Force(-wrench_on_exo))
-        return self.human_placement.act(local)
+        return self._reaction(relative, wrench_on_exo)
+
+    def _reaction(self, relative: pin.SE3, wrench_on_exo: np.ndarray) -> pin.Force:
+        np.negative(wrench_on_exo, out=self._force_vector)
+        return self.human_placement.act(relative.actInv(self._force))
 
 
 class ForceSensor:
@@ -178,10 +204,18 @@ class ForceSensor:
         self.bias = np.asarray(bias, dtype=float)
 
     def read(self, wrench: np.ndarray) -> np.ndarray:
-        """What the sensor reports [N, N·m] (before the tare)."""
-        raw = wrench + self.bias + self.rng.normal(0.0, 1.0, 6) * self.sd
-        raw = np.clip(raw, -MINI40_RANGE, MINI40_RANGE)
-        return np.round(raw / MINI40_RESOLUTION) * MINI40_RESOLUTION
+        """What the sensor reports [N, N·m] (before the tare): a new array."""
+        raw = wrench + self.bias
+        noise = self.rng.normal(0.0, 1.0, 6)
+        noise *= self.sd
+        raw += noise
+        # In place, as np.clip and np.round compute it (~2.5 µs less a sample).
+        np.maximum(raw, _LOW, out=raw)
+        np.minimum(raw, MINI40_RANGE, out=raw)
+        raw /= MINI40_RESOLUTION
+        np.rint(raw, out=raw)
+        raw *= MINI40_RESOLUTION
+        return raw
 
 
 def friction(velocity: np.ndarray) -> np.ndarray:
@@ -210,14 +244,30 @@ class Operator:
         self.integral_gain = self.stiffness / integral_time
         self.integral = np.zeros(self.stiffness.size)  # ∫ (q_d − q) dt [rad·s]
         self.saturated = False  # a joint at its Table I limit in the last period
+        n = self.stiffness.size
+        self._error, self._tau, self._scratch = np.empty(n), np.empty(n), np.empty(n)
+        self._limited, self._at_limit = np.empty(n), np.empty(n, dtype=bool)
 
     def torque(self, q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray,
                gravity: np.ndarray) -> np.ndarray:
-        """The operator's joint torques [N·m] for one period."""
-        error = q_d - q
-        tau = (self.stiffness * error + self.damping * (dq_d - dq)
-               + self.integral_gain * self.integral + gravity)
-        limited = np.clip(tau, -self.negative_limits, self.positive_limits)
-        self.saturated = bool(np.any(limited != tau))
-        self.integral += np.where(limited == tau, error * self.dt, 0.0)  # anti-windup
+        """The operator's joint torques [N·m] for one period (the operator's buffer:
+        overwritten by the next call)."""
+        # In place, in the formula's order (the same sums to the bit as the expression).
+        error, tau, scratch, limited = self._error, self._tau, self._scratch, self._limited
+        np.subtract(q_d, q, out=error)
+        np.multiply(self.stiffness, error, out=tau)
+        np.subtract(dq_d, dq, out=scratch)
+        scratch *= self.damping
+        tau += scratch
+        np.multiply(self.integral_gain, self.integral, out=scratch)
+        tau += scratch
+        tau += gravity
+        np.maximum(tau, -self.negative_limits, out=limited)  # np.clip's arithmetic, ~2 µs less
+        np.minimum(limited, self.positive_limits, out=limited)
+        at_limit = np.not_equal(limited, tau, out=self._at_limit)
+        self.saturated = any(at_limit.tolist())  # (ndarray.any costs 0.7 µs more)
+        np.multiply(error, self.dt, out=error)
+        if self.saturated:  # anti-windup: a joint at its limit stops integrating
+            error[at_limit] = 0.0
+        self.integral += error
         return limited

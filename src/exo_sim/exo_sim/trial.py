@@ -177,6 +177,7 @@ class Plant:
         self._fext = pin.StdVec_Force()
         for _ in range(human.njoints):
             self._fext.append(pin.Force.Zero())
+        self._fext_used: set[int] = set()  # the joints with a force this period
         self._q_d, self._dq_d = self.path(np.arange(self.steps + 1) * self.dt)
         self.pointer_exo = exo.getFrameId("pointer_tip")
         self.pointer_human = human.getFrameId("pointer_tip")
@@ -186,24 +187,29 @@ class Plant:
     def measure(self) -> None:
         """Kinematics of both arms at step k, the cuff wrenches and what the Mini40s read."""
         exo, human = self.exo, self.human
-        pin.forwardKinematics(exo, self.exo_data, self.q_e, self.v_e)
-        pin.updateFramePlacements(exo, self.exo_data)
-        pin.forwardKinematics(human, self.human_data, self.q_h, self.v_h)
-        pin.updateFramePlacements(human, self.human_data)
+        exo_data, human_data = self.exo_data, self.human_data
+        pin.forwardKinematics(exo, exo_data, self.q_e, self.v_e)
+        pin.updateFramePlacements(exo, exo_data)
+        pin.forwardKinematics(human, human_data, self.q_h, self.v_h)
+        pin.updateFramePlacements(human, human_data)
         fext = self._fext
-        for j in range(human.njoints):
+        for j in self._fext_used:  # each period's external forces start afresh
             fext[j] = pin.Force.Zero()
+        self._fext_used.clear()
         t = self.k * self.dt
+        faults = self.faults
         for s, cuff in self.cuffs.items():
             cuff.attached = not (self.detach and self._active(s, ("unplug",), t))
-            w = cuff.wrench(self.exo_data, self.human_data, exo, human)
+            w, reaction = cuff.exchange(exo_data, human_data, exo, human)
             self.true_wrench[s] = w
-            fext[cuff.human_joint] = fext[cuff.human_joint] + cuff.human_force(
-                self.exo_data, self.human_data, w)
+            if reaction is not None:
+                j = cuff.human_joint
+                fext[j] = fext[j] + reaction
+                self._fext_used.add(j)
             reading = self.ft[s].read(w)
-            if self._frozen(s, t):  # the box repeats the sample it had when it froze
+            if faults and self._frozen(s, t):  # the box repeats the sample it had when it froze
                 reading = self._frozen_at.setdefault(s, reading)
-            else:
+            elif faults:
                 self._frozen_at.pop(s, None)
             self.readings[s] = reading
 
@@ -222,6 +228,7 @@ class Plant:
         tip = self.human_data.oMf[self.pointer_human].translation
         about_origin = pin.Force(np.asarray(force, dtype=float), np.cross(tip, force))
         self._fext[j] = self._fext[j] + self.human_data.oMi[j].actInv(about_origin)
+        self._fext_used.add(j)
 
     def _active(self, sensor: str, kinds: Sequence[str], t: float) -> bool:
         return any(f.sensor == sensor and f.kind in kinds and f.active(t) for f in self.faults)
@@ -240,6 +247,8 @@ class Plant:
 
     def delivered(self) -> dict[str, np.ndarray]:
         """This period's readings that reach the stack as samples."""
+        if not self.faults:
+            return dict(self.readings)
         t = self.k * self.dt
         return {s: r for s, r in self.readings.items() if not self._active(s, NO_SAMPLE, t)}
 
@@ -252,9 +261,9 @@ class Plant:
         return np.rint(self.q_e / RAD_PER_COUNT)
 
     def sensor_twist(self, sensor: str) -> np.ndarray:
-        """The exoskeleton cuff frame's twist [m/s, rad/s] in that frame (for eq. 27)."""
-        return pin.getFrameVelocity(self.exo, self.exo_data, self.sensor_frames[sensor],
-                                    pin.LOCAL).vector
+        """The exoskeleton cuff frame's twist [m/s, rad/s] in that frame (for eq. 27;
+        after :meth:`measure`, which computed it with the cuff's wrench)."""
+        return self.cuffs[sensor].exo_twist
 
     def brake_disabled(self, drives: Sequence[Any]) -> None:
         """Each joint whose drive (joint order; None: not wired) is not in Operation
@@ -271,24 +280,32 @@ class Plant:
 
     def advance(self, torque: np.ndarray) -> None:
         """One period under the drives' applied torques [N·m] (ignored while braked)."""
-        dt, k = self.dt, self.k
+        dt = self.dt
         if self.released:
             q_before = self.q_e
             a_e = pin.aba(self.exo, self.exo_data, self.q_e, self.v_e,
                           torque - plant.friction(self.v_e))
-            self.v_e = self.v_e + dt * a_e
-            q = self.q_e + dt * self.v_e
-            self.q_e = np.clip(q, self.arm.lower_limits, self.arm.upper_limits)
-            self.v_e = np.where(q == self.q_e, self.v_e, 0.0)  # a hard stop stops the joint
-            if self.braked.any():  # a drive out of Operation Enabled: its brake holds
+            a_e *= dt  # pinocchio's fresh array: v += dt·a (semi-implicit Euler)
+            v = self.v_e + a_e
+            q = v * dt
+            q += self.q_e
+            q_e = np.maximum(q, self.arm.lower_limits)  # np.clip's arithmetic, ~2 µs less
+            np.minimum(q_e, self.arm.upper_limits, out=q_e)
+            self.q_e = q_e
+            # A hard stop stops the joint (lists: numpy's == and any cost ~1 µs more).
+            self.v_e = v if q_e.tolist() == q.tolist() else np.where(q == q_e, v, 0.0)
+            if any(self.braked.tolist()):  # a drive out of Operation Enabled: its brake holds
                 self.q_e = np.where(self.braked, q_before, self.q_e)
                 self.v_e = np.where(self.braked, 0.0, self.v_e)
         g_h = pin.computeGeneralizedGravity(self.human, self._human_gravity, self.q_h)
         i = self.intent_index()
         tau_h = self.operator.torque(self.q_h, self.v_h, self._q_d[i], self._dq_d[i], g_h)
         a_h = pin.aba(self.human, self.human_data, self.q_h, self.v_h, tau_h, self._fext)
-        self.v_h = self.v_h + dt * a_h
-        self.q_h = self.q_h + dt * self.v_h
+        a_h *= dt
+        self.v_h = self.v_h + a_h
+        q_h = self.v_h * dt
+        q_h += self.q_h
+        self.q_h = q_h
         self.k += 1
 
 
@@ -301,8 +318,11 @@ class Metrics:
         self.k1 = int(math.floor((hand.starts[-1] + hand.durations[-1]) / p.dt))
         n = self.k1 - self.k0
         self.power = np.zeros((len(p.sensors), n))
-        self.stress = np.zeros(7)
-        self.path_error, self.saturated = 0.0, 0
+        #: Γ̂ [N·m] of each period of the window (eq. 28 over them at the end).
+        self.gamma = np.zeros((n, 7))
+        self.saturated = 0
+        #: The operator's pointer [m] minus the intended one, each period of the window.
+        self.miss = np.zeros((n, 3))
         self.intended = hand.position((self.k0 + np.arange(n)) * p.dt)
         self.record = record
         self.trace: dict[str, list[np.ndarray]] = {
@@ -318,12 +338,13 @@ class Metrics:
         k = p.k
         if self.k0 <= k < self.k1:
             i = k - self.k0
+            power = self.power
             for j, s in enumerate(p.sensors):  # eq. 27 integrand: pairing in the sensor frame
                 w = wrenches[s] if s in wrenches else p.true_wrench[s]
-                self.power[j, i] = float(w @ p.sensor_twist(s))
-            self.stress += actuation_stress(gamma)  # eq. 28
-            self.path_error += float(np.linalg.norm(
-                p.human_data.oMf[p.pointer_human].translation - self.intended[i]))
+                power[j, i] = w.dot(p.cuffs[s].exo_twist)
+            self.gamma[i] = gamma
+            np.subtract(p.human_data.oMf[p.pointer_human].translation, self.intended[i],
+                        out=self.miss[i])
             self.saturated += p.operator.saturated
         if self.record:
             tr = self.trace
@@ -334,6 +355,22 @@ class Metrics:
             tr["gamma_sensors"].append(np.array(padded, dtype=float))
             tr["pointer_exo"].append(p.exo_data.oMf[p.pointer_exo].translation.copy())
             tr["pointer_human"].append(p.human_data.oMf[p.pointer_human].translation.copy())
+
+    @property
+    def stress(self) -> np.ndarray:
+        """Eq. 28 summed over the window's periods so far [%] per joint (in their order,
+        as a running sum adds them)."""
+        if not len(self.gamma):
+            return np.zeros(7)
+        return np.add.accumulate(actuation_stress(self.gamma), axis=0)[-1]
+
+    @property
+    def path_error(self) -> float:
+        """The pointer's distance from the intended path summed over the window [m]."""
+        total = 0.0
+        for d in self.miss:  # in order, each as np.linalg.norm computes it
+            total += math.sqrt(d.dot(d))
+        return total
 
     def result(self, p: Plant, config: FusionConfig, seed: int,
                events: Sequence[tuple[int, str]] = ()) -> TrialResult:
