@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from conftest import CONFIG, REPO
 from exo_bag import BagWriter, MissingTopicsError, TypeMismatchError
 from exo_fusion.params import load_config
-from exo_sim.graph import run_graph_trial
+from exo_sim.graph import LockstepGraph, run_graph_trial
 from exo_sim.trial import Fault, Models, run_trial
 from exo_tools.replay import bag_metrics, replay
 
@@ -181,3 +181,43 @@ def test_the_safe_state_through_the_graph_equals_the_fast_path():
     assert t == pytest.approx(2.005) and event.startswith("safe state")
     for key in ("gamma_hat", "pointer_exo", "torque"):
         np.testing.assert_allclose(graph.trace[key], fast.trace[key], rtol=0, atol=1e-9)
+
+
+def test_without_a_bag_or_time_series_the_stack_publishes_only_what_the_metrics_need():
+    """``observation_topics``: a trial that records neither a bag nor its time series asks
+    the stack for the wrenches alone (eq. 27 needs them, Γ̂ goes out anyway): no Γ_s and
+    no reference are published, and the metrics equal the fast path's."""
+    from rclpy.qos import qos_profile_sensor_data
+
+    from exo_core import topics
+
+    models = Models()
+    params = CONFIG / "config_a.yaml"
+    config = load_config(params)
+    steps = 2000  # the tare at 0.5 s, then 1.5 s of the task
+    graph = LockstepGraph(models, params, config, seed=6, segments=1, steps=steps, wait=False)
+    seen = {"sensor_torques": 0, "reference": 0, "gamma": 0}
+
+    def count(key: str):
+        return lambda _: seen.__setitem__(key, seen[key] + 1)
+
+    try:
+        assert graph.observations == ("wrench",)
+        for s in config.sensors:  # best effort: matches a writer of either reliability
+            graph.sim.create_subscription(JointState, topics.sensor_torques(s),
+                                          count("sensor_torques"), qos_profile_sensor_data)
+        graph.sim.create_subscription(JointState, topics.REFERENCE, count("reference"),
+                                      qos_profile_sensor_data)
+        graph.sim.create_subscription(JointState, topics.FUSED_TORQUES, count("gamma"),
+                                      qos_profile_sensor_data)
+        graph.wait_for_stack()
+        result = graph.run()
+    finally:
+        graph.close()
+    fast = run_trial(models, config, seed=6, segments=1, steps=steps)
+    assert seen["gamma"] >= 1000  # these readers were matched: Γ̂ came every period
+    assert seen["sensor_torques"] == seen["reference"] == 0
+    for sensor, power in fast.power_exchange.items():
+        assert abs(result.power_exchange[sensor] - power) <= 1e-9 * abs(power)
+    np.testing.assert_allclose(result.actuation_stress, fast.actuation_stress, rtol=1e-9)
+    assert result.path_error == pytest.approx(fast.path_error, rel=1e-9)

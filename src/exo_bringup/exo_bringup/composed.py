@@ -16,7 +16,8 @@ cycle (every drive's TPDO of SYNC k, in its receive thread) runs
    ``fusion/sensor_torques/<sensor>``, ``admittance/reference``) every
    ``observation_decimation``-th cycle (10 by default: 100 Hz at a 1 ms SYNC;
    with ``use_sim_time`` every cycle, as the lock-step simulation reads each
-   period's). ``joint_commands`` is the last of a cycle's messages before
+   period's), those of ``observation_topics`` (default all three).
+   ``joint_commands`` is the last of a cycle's messages before
    ``joint_states``.
 
 The cycle's messages are built once and filled in place (one stamp object for
@@ -75,6 +76,8 @@ from exo_fusion.sensors import FusionError
 from .cycle import ControlCycle
 from .realtime import apply_realtime, declare_realtime, quiet_start
 
+#: The observation topics' kinds (``observation_topics``).
+OBSERVATIONS = ("wrench", "sensor_torques", "reference")
 #: Node parameter overrides: node key (``ft_upper``, ``joint_can``, ``fusion`` ...) -> values.
 Overrides = Mapping[str, Sequence[tuple[str, Any]]]
 #: The composed arm's own parameters (declared on ``joint_can``).
@@ -97,6 +100,14 @@ PARAMETERS: Table = {
                                     "them all (the lock-step simulation reads each period's). "
                                     "Record with 1 to replay a bag's wrenches at the full rate.",
                                     read_only=True, bounds=(1, 1000)),
+    "observation_topics": Param(list(OBSERVATIONS), "Which observation topics go out (on "
+                                "the cycles of observation_decimation): wrench "
+                                "(ft/<sensor>/wrench), sensor_torques "
+                                "(fusion/sensor_torques/<sensor>), reference "
+                                "(admittance/reference). The lock-step simulation asks for "
+                                "the wrenches alone when it records no bag or time series "
+                                "(each publish costs the 1 kHz cycle ~20-70 us).",
+                                read_only=True, choices=OBSERVATIONS),
 }
 
 
@@ -148,6 +159,11 @@ class ComposedArm:
             self.clock_wait = float(own["sim_clock_wait"]) if sim_time else 0.0
             #: Cycles per publication of the observation topics (1 with use_sim_time).
             self.observation_decimation = 1 if sim_time else int(own["observation_decimation"])
+            observe = set(own["observation_topics"])
+            #: Which observation topics go out (``observation_topics``).
+            self.observe_wrench = "wrench" in observe
+            self.observe_sensor_torques = "sensor_torques" in observe
+            self.observe_reference = "reference" in observe
             self._until_observed = 1  # the first cycle publishes everything
             # The cycle's messages, filled in place: one stamp for all of a cycle's,
             # Γ̂ and the command on the nodes' publishers.
@@ -231,18 +247,19 @@ class ComposedArm:
         observed = self._until_observed <= 0
         if observed:
             self._until_observed = self.observation_decimation
-            for s, node in self.ft.items():
-                if fresh[s]:
-                    node.publish_wrench(stamp_msg)
+            if self.observe_wrench:
+                for s, node in self.ft.items():
+                    if fresh[s]:
+                        node.publish_wrench(stamp_msg)
         fusion = self.fusion
         if cycle.ready:  # before the tare there is nothing to tell
             gamma = fusion.stage.gamma
-            if observed or gamma is None:  # Γ̂ and Γ_s; or the events and the start-up note
-                fusion.publish_cycle(stamp_msg)
+            if (observed and self.observe_sensor_torques) or gamma is None:
+                fusion.publish_cycle(stamp_msg)  # Γ̂ and Γ_s; or the events, start-up note
             else:  # Γ̂ alone (filled in place), the events and safety/stop
                 self._gamma_view[:] = gamma
                 fusion.publish_estimate(self._gamma_msg)
-        if observed and cycle.reference is not None:
+        if observed and self.observe_reference and cycle.reference is not None:
             self.admittance.publish_reference(stamp_msg, cycle.reference)
         self._command_view[:] = torque  # the last of the cycle's messages (the lock-step
         self.pd.publish_filled(self._command_msg)  # simulation waits for it)

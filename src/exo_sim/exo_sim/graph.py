@@ -61,6 +61,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
+from exo_bringup.composed import OBSERVATIONS
 from exo_bringup.twin import BUS_LAYOUT, LOCALHOST
 from exo_core import topics
 from exo_core.messages import stamp_ns, wrench_vector
@@ -95,13 +96,16 @@ class LockstepError(RuntimeError):
 
 def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[str, int]],
                      buses: Sequence[tuple[int, Sequence[int]]], fault_compensation: bool,
-                     side: str | None = None) -> dict[str, Any]:
+                     side: str | None = None,
+                     observations: Sequence[str] = OBSERVATIONS) -> dict[str, Any]:
     """The stack's parameter overrides for a simulated robot (a ROS 2 parameter file's
     content, loaded after the arm's own file).
 
     :param ft: sensor -> (host, port) of its F/T box.
     :param buses: (hub port, node ids) of each CAN bus.
     :param side: the fusion's URDF (``right``, ``left``; None: the arm's file's).
+    :param observations: the observation topics the stack publishes each period
+        (``observation_topics``; :data:`~exo_bringup.composed.OBSERVATIONS`: all).
     """
     ns = "/" + namespace.strip("/")
     out: dict[str, Any] = {"/**": {"ros__parameters": {"use_sim_time": True}}}
@@ -125,7 +129,8 @@ def stack_parameters(namespace: str, config: FusionConfig, ft: dict[str, tuple[s
         # The drives' RPDO deadline is wall time too, and this process paces the SYNCs.
         # The drives' consumer heartbeat counts wall time in this process, whose
         # receive threads share the GIL with the plant: at 150 ms it tripped under load.
-        "rpdo_timeout": 0.0, "consumer_heartbeat_time": 2.0}}
+        "rpdo_timeout": 0.0, "consumer_heartbeat_time": 2.0,
+        "observation_topics": list(observations)}}
     out[f"{ns}/fusion"] = {"ros__parameters": {
         "compensate": config.compensate, "uncompensated": config.uncompensated,
         "fault_compensation": fault_compensation}}
@@ -311,6 +316,13 @@ class LockstepGraph:
         self.kill = next((f for f in faults if isinstance(f, ControlFault)), None)
         self.killed: tuple[float, float] | None = None
         self._arm_consumer_time = arm_consumer_time(params)
+        #: The stack's observation topics each period: the wrenches (eq. 27) always; Γ_s
+        #: for the time series, and everything for a bag. Each topic left out saves the
+        #: stack's cycle a publish and this process a message (~0.1 ms a period for the
+        #: three Γ_s and the reference, docs/benchmarks.md#simulation).
+        self.observations: tuple[str, ...] = (
+            OBSERVATIONS if bag is not None else
+            ("wrench", "sensor_torques") if record else ("wrench",))
         try:
             if bag is not None:
                 from exo_bag import BagWriter  # only when a bag is recorded
@@ -323,7 +335,7 @@ class LockstepGraph:
             self.stack = StackProcess(params, stack_parameters(
                 self.namespace, config, {s: b.address for s, b in self.boxes.items()},
                 [(bus.network.bus.address[1], ids) for bus, ids in zip(self.buses, BUS_LAYOUT)],
-                fault_compensation, side), self.namespace)
+                fault_compensation, side, self.observations), self.namespace)
             if wait:
                 self.wait_for_stack()
         except BaseException:
@@ -369,14 +381,20 @@ class LockstepGraph:
             "gamma": node.create_subscription(JointState, topics.FUSED_TORQUES,
                                               lambda m: self.last.__setitem__("gamma", m),
                                               RELIABLE),
-            "js": node.create_subscription(JointState, topics.JOINT_STATES,
-                                           lambda m: self.last.__setitem__("js", m), qos(STREAM)),
             "command": node.create_subscription(JointState, topics.JOINT_COMMANDS,
                                                 lambda m: self.last.__setitem__("command", m),
                                                 RELIABLE)}
-        for s in self.config.sensors:
-            node.create_subscription(JointState, topics.sensor_torques(s),
-                                     lambda m, s=s: self.sensor_rows.__setitem__(s, m), RELIABLE)
+        # joint_states only for a bag (its drain waits for the last one): a reader the
+        # stack's writer matches costs both processes a message each period.
+        if self.writer is not None:
+            self._subs["js"] = node.create_subscription(
+                JointState, topics.JOINT_STATES, lambda m: self.last.__setitem__("js", m),
+                qos(STREAM))
+        if "sensor_torques" in self.observations:  # Γ_s: for the time series
+            for s in self.config.sensors:
+                node.create_subscription(JointState, topics.sensor_torques(s),
+                                         lambda m, s=s: self.sensor_rows.__setitem__(s, m),
+                                         RELIABLE)
         self.stopped = False
         node.create_subscription(Bool, topics.SAFETY_STOP, self._on_safety, qos(topics.SAFETY))
         node.create_subscription(String, topics.FUSION_EVENTS, self._on_event, RELIABLE)
@@ -598,10 +616,11 @@ class LockstepGraph:
             fresh = not self.stopped and self._fresh("gamma", now)
             gamma = np.array(self.last["gamma"].effort) if fresh else np.zeros(N_JOINTS)
             padded = np.zeros((len(self.config.sensors), N_JOINTS))
-            for i, s in enumerate(self.config.sensors):
-                row = self.sensor_rows[s]
-                if row is not None and stamp_ns(row) == now:
-                    padded[i, :len(row.effort)] = row.effort
+            if self.metrics.record:  # Γ_s: only the time series has them
+                for i, s in enumerate(self.config.sensors):
+                    row = self.sensor_rows[s]
+                    if row is not None and stamp_ns(row) == now:
+                        padded[i, :len(row.effort)] = row.effort
             self.metrics.add(p, wrenches, gamma, padded, self._applied)
         # 3. the plant advances
         p.advance(self._applied.copy())
@@ -674,12 +693,13 @@ class LockstepGraph:
     def _drain(self, now: int) -> None:
         """After the last period (stamp ``now`` [ns]): its joint state, what else is in
         flight (the bag's subscriptions), and the F/T nodes' counters."""
-        self.wait(lambda: self._fresh("js", now), "joint state of the last period")
+        if "js" in self._subs:  # (without a bag, the last period's command was the last)
+            self.wait(lambda: self._fresh("js", now), "joint state of the last period")
         # Until the bag's subscriptions have had nothing new for DRAIN_QUIET (a loaded
-        # machine delivers the last samples late), at most WAIT.
+        # machine delivers the last samples late), at most WAIT; without a bag, nothing.
         end, quiet = time.monotonic() + WAIT, time.monotonic() + DRAIN_QUIET
         count = self.recorded
-        while time.monotonic() < min(end, quiet):
+        while self.writer is not None and time.monotonic() < min(end, quiet):
             self.executor.spin_once(timeout_sec=0.01)
             if self.recorded != count:
                 count, quiet = self.recorded, time.monotonic() + DRAIN_QUIET
