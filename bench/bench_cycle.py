@@ -14,7 +14,7 @@ own; this process only orchestrates and sleeps):
   walked to Operation Enabled from their TPDO statuswords
   (``cia402.next_controlword``). Steady state, one thread (the main one), per
   SYNC of the first bus: drain the three RDT sockets
-  (:meth:`NetFTClient.poll`), send the seven RPDOs (controlword 0x0F, torque 0,
+  (:meth:`NetFTClient.poll`), send the seven RPDOs (one burst a bus, as the master; controlword 0x0F, torque 0,
   prebuilt frames), then publish seven messages (``joint_states`` and the
   torques, reference and command as ``sensor_msgs/JointState``, three
   ``geometry_msgs/WrenchStamped`` with the polled wrenches), stamped with the
@@ -203,6 +203,9 @@ def floor_child(port_base: int, profile: bool = False) -> int:
         frames = [(bus, nid, can.Message(arbitration_id=cia402.rpdo_cob(1, nid),
                                          data=rpdo.pack(0, 0), is_extended_id=False))
                   for bus, ids in zip(buses, ids_of) for nid in ids]
+        # Each bus's frames, sent back to back as one burst (exo_udp: one datagram), as
+        # the stack's master sends them.
+        bursts = [(bus, [f for b, _, f in frames if b is bus]) for bus in buses]
         state = {nid: State.NOT_READY_TO_SWITCH_ON for _, nid, _ in frames}
         word = {nid: 0 for _, nid, _ in frames}
         enable_frame = rpdo.pack(cia402.CW_ENABLE_OPERATION, 0)
@@ -234,8 +237,8 @@ def floor_child(port_base: int, profile: bool = False) -> int:
                     f = sample.wrench
                     w.wrench.force.x, w.wrench.force.y, w.wrench.force.z = f[0], f[1], f[2]
                     w.wrench.torque.x, w.wrench.torque.y, w.wrench.torque.z = f[3], f[4], f[5]
-            for bus, _, frame in frames:  # 2. the seven RPDOs
-                bus.send(frame)
+            for bus, burst in bursts:  # 2. the seven RPDOs, a burst a bus
+                bus.send_burst(burst)
             stamp = clock.now().to_msg()  # 3. then the seven messages
             for pub, msg in out:
                 msg.header.stamp = stamp
@@ -252,7 +255,7 @@ def floor_child(port_base: int, profile: bool = False) -> int:
             for client in clients:
                 client.poll = timer.wrap("NetFTClient.poll", client.poll)
             for bus in buses:
-                bus.send = timer.wrap("bus.send (1 RPDO)", bus.send)
+                bus.send_burst = timer.wrap("bus.send_burst (a bus's RPDOs)", bus.send_burst)
             for pub, _ in out:
                 pub.publish = timer.wrap("publish JointState", pub.publish)
             for pub in wrench_pubs:

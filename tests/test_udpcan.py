@@ -13,7 +13,14 @@ import pytest
 
 from conftest import wait_for
 from exo_drivers.eds import default_eds_path
-from exo_drivers.udpcan import UdpCanBus, decode_frame, encode_frame, parse_channel
+from exo_drivers.udpcan import (
+    MAX_BURST,
+    UdpCanBus,
+    decode_frame,
+    decode_frames,
+    encode_frame,
+    parse_channel,
+)
 
 
 @pytest.fixture
@@ -198,6 +205,52 @@ def test_a_malformed_datagram_is_dropped_and_counted(hub):
         msg = hub.recv(5)
         assert msg is not None and msg.arbitration_id == 0x181
         assert hub.malformed == len(bad)
+    finally:
+        raw.close()
+
+
+def test_a_burst_arrives_as_its_frames_in_order_and_is_forwarded_whole(hub):
+    a, b = client(hub), client(hub)
+    try:
+        wait_for(lambda: {a.address, b.address} <= set(hub.clients), what="both clients")
+        burst = [can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)] + [
+            can.Message(arbitration_id=0x180 + n, data=bytes([n, 0x27, 0x06]),
+                        is_extended_id=False) for n in range(1, 4)]
+        hub.send_burst(burst)
+        got = [a.recv(5) for _ in burst]
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == \
+            [(m.arbitration_id, bytes(m.data)) for m in burst]
+        assert len({m.timestamp for m in got}) == 1  # one datagram, one arrival stamp
+        assert a.recv(0.1) is None
+        # A client's burst: the hub reads every frame of it and forwards it to the other.
+        a.send_burst(burst[1:])
+        assert [hub.recv(5).arbitration_id for _ in burst[1:]] == [0x181, 0x182, 0x183]
+        assert [b.recv(5).arbitration_id for _ in range(4)] == [0x080, 0x181, 0x182, 0x183]
+        assert [b.recv(5).arbitration_id for _ in burst[1:]] == [0x181, 0x182, 0x183]
+        # More than MAX_BURST frames go as several datagrams, still in order.
+        many = [can.Message(arbitration_id=0x100 + k, data=bytes([k]), is_extended_id=False)
+                for k in range(MAX_BURST + 5)]
+        hub.send_burst(many)
+        assert [a.recv(5).arbitration_id for _ in many] == [m.arbitration_id for m in many]
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_burst_with_one_bad_frame_is_dropped_whole(hub):
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.bind(("127.0.0.1", 0))
+    try:
+        good = encode_frame(can.Message(arbitration_id=0x181, data=b"\x27\x00",
+                                        is_extended_id=False))
+        raw.sendto(good + b"\xe5\x00\x00\x00\x01\x82\x09" + bytes(9), hub.address)  # dlc 9
+        raw.sendto(good * (MAX_BURST + 1), hub.address)  # longer than a burst may be
+        raw.sendto(good + good, hub.address)
+        assert [hub.recv(5).arbitration_id for _ in range(2)] == [0x181, 0x181]
+        assert hub.recv(0.1) is None
+        assert hub.malformed == 2
+        assert decode_frame(good + good) is None  # not one frame
+        assert len(decode_frames(good + good)) == 2
     finally:
         raw.close()
 

@@ -70,7 +70,7 @@ CAN_PORT_OFFSET = 10  # + 0, 1, 2: the buses
 #: The clock waits for frames (``select``) to this long before a deadline, then
 #: spins [s]: its wake-up is late by some 10-100 µs on a loaded machine (timer slack
 #: 1 ns), the spin is not.
-SPIN = 50e-6
+SPIN = 0.0
 #: sys.setswitchinterval of the ``exo twin`` process [s] (the F/T boxes' request
 #: threads and stdin's get the GIL within it).
 SWITCH_INTERVAL = 100e-6
@@ -223,7 +223,8 @@ class _Histogram:
     """Latencies in 1 µs bins (exact max, percentiles to the bin)."""
 
     def __init__(self) -> None:
-        self.counts = np.zeros(_HIST_BINS + 1, dtype=np.int64)
+        # A list: one += a call at 1 kHz per drive costs less than numpy's item access.
+        self.counts = [0] * (_HIST_BINS + 1)
         self.max = 0.0
         self.n = 0
 
@@ -312,6 +313,7 @@ class _Clock:
         buses = [bus for twin in twins for bus in twin.buses]
         poll_of = {bus.fileno: bus.poll for bus in buses}
         fds = list(poll_of)
+        fds_of = [[bus.fileno for bus in twin.buses] for twin in twins]
         monitors = [bus.monitor for bus in buses]
         add_lateness = self.lateness.add
         before = after = None
@@ -348,10 +350,14 @@ class _Clock:
             k += skipped  # skip the missed slots, no burst
             if before is not None:
                 before(cycle)
-            for twin in twins:
+            for twin, arm_fds in zip(twins, fds_of):
                 if lateness > period / 2:
                     twin.late_syncs += 1
                 twin.skipped_slots += skipped
+                # The frames that came while this thread was busy (the hooks, the arm
+                # before): an RPDO in time for this SYNC is applied at it, as by a drive.
+                for fd in wait(arm_fds, (), (), 0)[0]:
+                    poll_of[fd]()
                 twin._tick(cycle)
             if after is not None:
                 after(cycle)

@@ -32,6 +32,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import can
 import canopen
@@ -407,8 +408,10 @@ class CiA402Master:
         self._joint_of = {nid: j for j, nid in enumerate(node_ids)}
         self._command = np.zeros(n, dtype=int)  # [‰]
         self._permille_out = np.zeros(n)  # [‰] the command's targets, computed in place
-        # (lock, network, frame) of each joint's RPDO1 while open (see open()).
-        self._rpdo_out: list[tuple[threading.Lock, canopen.Network, can.Message]] = []
+        # Per bus while open: (lock, network, the bus's send_burst or None, its drives'
+        # RPDO1 frames, their joints): command()'s frames go out as one burst a bus.
+        self._rpdo_bursts: list[tuple[threading.Lock, canopen.Network, Any,
+                                      list[can.Message], list[int]]] = []
         # Statusword -> state, filled as the drives report (the 1 kHz path decodes each
         # word once, not once per frame).
         self._state_of_word: dict[int, State] = {}
@@ -508,8 +511,13 @@ class CiA402Master:
                 net.subscribe(cia402.tpdo_cob(2, nid), self._on_tpdo2)  # unmapped: strays
                 net.subscribe(cia402.emcy_cob(nid), self._on_emcy)
                 net.subscribe(cia402.heartbeat_cob(nid), self._on_heartbeat)
-            self._rpdo_out = [(self._network_of[nid].send_lock, self._network_of[nid],
-                               self._rpdo_msg[j]) for j, nid in enumerate(self.node_ids)]
+            self._rpdo_bursts = []
+            for net in self._networks.values():
+                joints = [j for j, nid in enumerate(self.node_ids)
+                          if self._network_of[nid] is net]
+                self._rpdo_bursts.append(
+                    (net.send_lock, net, getattr(net.bus, "send_burst", None),
+                     [self._rpdo_msg[j] for j in joints], joints))
             self._start_cycle_counts()
             self._start_io_thread()
             self._nmt_state = cia402.NMT_STATE_OPERATIONAL
@@ -872,7 +880,7 @@ class CiA402Master:
             net.disconnect()
         self._networks.clear()
         self._network_of.clear()
-        self._rpdo_out = []
+        self._rpdo_bursts = []
 
     def _enabled_ids(self) -> list[int]:
         """The drives (node ids) whose last TPDO1 reported Operation Enabled."""
@@ -938,9 +946,19 @@ class CiA402Master:
                 self._zero_enabled()
                 return False
             self._command_time = time.monotonic()
-            put, word = self._put, cia402.CW_ENABLE_OPERATION
-            for out, target in zip(self._rpdo_out, permille.tolist()):
-                put(out, word, int(target))
+            pack, word = self._rpdo1.pack_into, cia402.CW_ENABLE_OPERATION
+            targets = permille.tolist()
+            # Each bus's frames filled in place, then sent back to back (one datagram
+            # on exo_udp; frame by frame on a bus without send_burst).
+            for lock, net, send_burst, msgs, joints in self._rpdo_bursts:
+                for msg, j in zip(msgs, joints):
+                    pack(msg.data, 0, word, int(targets[j]))
+                with lock:  # canopen's: SDO and NMT share the bus
+                    if send_burst is not None:
+                        send_burst(msgs)
+                    else:
+                        for msg in msgs:
+                            net.bus.send(msg)
         return True
 
     def _zero_enabled(self) -> None:

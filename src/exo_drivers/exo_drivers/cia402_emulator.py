@@ -58,7 +58,7 @@ MONITOR_STALL = 0.05
 #: Most monitoring ticks in a row whose checks are skipped (a stall, frames queued
 #: for the receive thread): a flooded bus must not hold the watchdogs off for ever.
 MAX_SKIPPED_TICKS = 2
-#: The objects a TPDO may carry, in the order of the fields _on_sync fills them from.
+#: The objects a TPDO may carry, in the order of the fields step() fills them from.
 _TPDO_FIELDS = {cia402.STATUSWORD: 0, cia402.POSITION_ACTUAL: 1, cia402.VELOCITY_ACTUAL: 2,
                 cia402.TORQUE_ACTUAL: 3, cia402.MODES_OF_OPERATION_DISPLAY: 4}
 
@@ -171,7 +171,7 @@ class EmulatedDrive:
         self._pending: tuple[int, int] | None = None
         self._tpdos: list[tuple[int, PdoLayout]] = []
         # Each TPDO as sent at a SYNC: (its frame, filled in place; the layout's
-        # pack_into; which of _on_sync's fields go in, in order).
+        # pack_into; which of step()'s fields go in, in order).
         self._tpdo_out: list[tuple[can.Message, Any, Callable[[tuple[int, ...]], Any]]] = []
         self._rpdo: tuple[int, PdoLayout] | None = None
         self._rpdo_cob = 0
@@ -237,7 +237,14 @@ class EmulatedDrive:
             self._layout_dirty = True
 
     def _value(self, index: int, subindex: int) -> int:
-        data = self.node.get_data(index, subindex)
+        """An object's value as the master wrote it (or the EDS's default): the data
+        store first, as canopen's ``LocalNode.get_data`` would find it once its read
+        callbacks (ours: the live values only) pass, without them (the watchdogs read
+        two values every tick)."""
+        stored = self.node.data_store.get(index)
+        data = stored.get(subindex) if stored is not None else None
+        if data is None:
+            data = self.node.get_data(index, subindex)
         return int.from_bytes(data, "little")
 
     def _compile(self) -> None:
@@ -444,6 +451,17 @@ class EmulatedDrive:
         self._on_sync(cia402.SYNC_COB, bytearray(), time.time())
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        frames: list[can.Message] = []
+        self.step(frames)
+        network = self.network
+        for msg in frames:
+            with network.send_lock:  # canopen's: SDO answers share the bus
+                network.bus.send(msg)
+
+    def step(self, out: list[can.Message]) -> None:
+        """A SYNC's handling without the sends: apply the pending RPDO, read the
+        state source, feed the torque sink, append the TPDOs due to ``out`` (their
+        frames are the drive's own, filled in place: send them before the next step)."""
         if self.node.nmt.state != "OPERATIONAL":
             return
         if self._layout_dirty:
@@ -472,11 +490,9 @@ class EmulatedDrive:
         # In _TPDO_FIELDS' order; an object mapped that is none of them reads 0.
         fields = (cia402.statusword_of(self.state), self.position, self.velocity, applied,
                   self.mode, 0)
-        network = self.network
         for msg, pack_into, pick in self._tpdo_out:
             pack_into(msg.data, 0, *pick(fields))
-            with network.send_lock:  # canopen's: SDO answers share the bus
-                network.bus.send(msg)
+            out.append(msg)
 
 
 class EmulatedDriveBus:
@@ -523,13 +539,22 @@ class EmulatedDriveBus:
         self._heartbeats.start()
 
     def sync(self) -> None:
-        """Be the SYNC producer: send a SYNC (COB 0x080, no data) on the bus,
-        then run every drive's SYNC handling here (the bus does not echo it)."""
-        network = self.network
-        with network.send_lock:
-            network.bus.send(self._sync)
+        """Be the SYNC producer: run every drive's SYNC handling here (the bus does not
+        echo a SYNC to its sender), then put the SYNC and the drives' TPDOs on the bus
+        back to back, as one burst where the bus can (``exo_udp``'s ``send_burst``: one
+        datagram), else frame by frame."""
+        burst = [self._sync]
         for drive in self._drive_list:
-            drive.sync()
+            drive.step(burst)
+        network = self.network
+        bus = network.bus
+        send_burst = getattr(bus, "send_burst", None)
+        with network.send_lock:
+            if send_burst is not None:
+                send_burst(burst)
+            else:
+                for msg in burst:
+                    bus.send(msg)
 
     def poll(self) -> int:
         """Take every frame waiting on the bus now (``threads=False``): the drives'

@@ -35,6 +35,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from .errors import DecodeError, DriverInitializationError, DriverOperationError, DriverTimeoutError
 from .rdt import (
@@ -114,6 +115,9 @@ class NetFTEmulator:
         self._limits = limits
         self._source = wrench_source
         self._wrench = _checked_wrench(wrench)
+        # (status, wrench, bias) of the last record and its counts (_send_packet).
+        self._last_key: tuple[Any, ...] | None = None
+        self._last_counts: list[int] = []
         self._bias = (0.0,) * 6
         self._status = 0
 
@@ -392,9 +396,15 @@ class NetFTEmulator:
         for j in range(n):
             index = first + j
             status, raw = self._measure(since_start + index / self._rate)
+            # The same reading as the last record's (a constant wrench): the same counts.
+            key = (status, raw, bias)
+            if key == self._last_key:
+                counts = self._last_counts
+            else:
+                counts = [clip_counts((raw[i] - bias[i]) * scale[i]) for i in range(6)]
+                self._last_key, self._last_counts = key, counts
             pack_into(packet, j * RECORD_SIZE, self._rdt_sequence,
-                      (self._ft_offset + index) & _U32_MASK, status,
-                      *[clip_counts((raw[i] - bias[i]) * scale[i]) for i in range(6)])
+                      (self._ft_offset + index) & _U32_MASK, status, *counts)
         data = self._packet_view[:n * RECORD_SIZE]
         if reorder:
             if held is not None:

@@ -23,10 +23,14 @@ frames), not the moment a reader took it.
 
 Datagram (network byte order): a frame is ``0xE5, flags, arbitration id
 (u32), dlc (u8)`` and the data (none for a remote frame); flags bit 0
-extended id, bit 1 remote, bit 2 error frame. ``0xE6 0x01`` registers a
-client, ``0xE7 0x01`` unregisters it. Anything else, or a frame that does
-not add up (dlc > 8, length, an id too wide for its format), is dropped and
-counted (:attr:`UdpCanBus.malformed`). Only loopback addresses are
+extended id, bit 1 remote, bit 2 error frame. A datagram carries one frame
+(:meth:`UdpCanBus.send`) or up to :data:`MAX_BURST` frames back to back
+(:meth:`UdpCanBus.send_burst`: what a node puts on the bus at once, e.g. the
+SYNC and every drive's TPDOs; one system call instead of one a frame, and the
+receiver takes them in order, with one stamp). ``0xE6 0x01`` registers a
+client, ``0xE7 0x01`` unregisters it. Anything else, or a datagram with a
+frame that does not add up (dlc > 8, length, an id too wide for its format),
+is dropped whole and counted (:attr:`UdpCanBus.malformed`). Only loopback addresses are
 accepted: the frames are unauthenticated, and the bus is no multicast.
 """
 
@@ -39,6 +43,7 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -55,7 +60,10 @@ _KNOWN_FLAGS = FLAG_EXTENDED | FLAG_REMOTE | FLAG_ERROR
 
 _HEADER = struct.Struct("!BBIB")
 HEADER_SIZE = _HEADER.size  # 7 bytes
-MAX_DATAGRAM = HEADER_SIZE + 8
+MAX_FRAME = HEADER_SIZE + 8
+#: Most frames one datagram carries (:meth:`UdpCanBus.send_burst`).
+MAX_BURST = 32
+MAX_DATAGRAM = MAX_BURST * MAX_FRAME
 _HELLO = bytes((MAGIC_HELLO, VERSION))
 _BYE = bytes((MAGIC_BYE, VERSION))
 
@@ -101,22 +109,40 @@ def encode_frame(msg: can.Message) -> bytes:
 
 def decode_frame(datagram: bytes, channel: str | None = None,
                  timestamp: float = 0.0) -> can.Message | None:
-    """The frame in a datagram, or None when it is not a well-formed frame."""
-    if len(datagram) < HEADER_SIZE or datagram[0] != MAGIC_FRAME:
-        return None
-    _, flags, can_id, dlc = _HEADER.unpack_from(datagram)
-    if flags & ~_KNOWN_FLAGS or dlc > 8:
-        return None
-    extended = bool(flags & FLAG_EXTENDED)
-    remote = bool(flags & FLAG_REMOTE)
-    if can_id > (0x1FFFFFFF if extended else 0x7FF):
-        return None
-    if len(datagram) != HEADER_SIZE + (0 if remote else dlc):
-        return None
-    return can.Message(timestamp=timestamp, arbitration_id=can_id, is_extended_id=extended,
-                       is_remote_frame=remote, is_error_frame=bool(flags & FLAG_ERROR),
-                       dlc=dlc, data=None if remote else datagram[HEADER_SIZE:],
-                       channel=channel, check=False)
+    """The frame in a datagram of one frame, or None when it is not one well-formed
+    frame."""
+    frames = decode_frames(datagram, channel, timestamp)
+    return frames[0] if frames is not None and len(frames) == 1 else None
+
+
+def decode_frames(datagram: bytes, channel: str | None = None,
+                  timestamp: float = 0.0) -> list[can.Message] | None:
+    """The frames in a datagram (one, or a burst), in order; None when any of them is
+    not well-formed (the datagram is dropped whole) or there is none."""
+    size = len(datagram)
+    frames: list[can.Message] = []
+    offset = 0
+    while offset < size:
+        if size - offset < HEADER_SIZE or datagram[offset] != MAGIC_FRAME \
+                or len(frames) == MAX_BURST:
+            return None
+        _, flags, can_id, dlc = _HEADER.unpack_from(datagram, offset)
+        if flags & ~_KNOWN_FLAGS or dlc > 8:
+            return None
+        extended = bool(flags & FLAG_EXTENDED)
+        remote = bool(flags & FLAG_REMOTE)
+        if can_id > (0x1FFFFFFF if extended else 0x7FF):
+            return None
+        start = offset + HEADER_SIZE
+        offset = start + (0 if remote else dlc)
+        if offset > size:
+            return None
+        frames.append(can.Message(timestamp=timestamp, arbitration_id=can_id,
+                                  is_extended_id=extended, is_remote_frame=remote,
+                                  is_error_frame=bool(flags & FLAG_ERROR), dlc=dlc,
+                                  data=None if remote else datagram[start:offset],
+                                  channel=channel, check=False))
+    return frames or None
 
 
 def parse_channel(channel: Any, server: bool | None = None) -> tuple[str, int, bool]:
@@ -192,6 +218,10 @@ class UdpCanBus(can.BusABC):
         self.foreign = 0
         self.forward_errors = 0
         self._own: deque[can.Message] = deque()
+        # The rest of a burst datagram's frames, handed out by the next reads (a reader
+        # that waits on fileno() must read until recv(0) gives None, as with any
+        # python-can bus that queues).
+        self._queued: deque[can.Message] = deque()
         self._clients: dict[tuple[str, int], float] = {}  # address -> last heard [s]
         self._targets: tuple[tuple[str, int], ...] = ()  # the hub's clients, for sending
         self._lock = threading.Lock()
@@ -264,7 +294,27 @@ class UdpCanBus(can.BusABC):
         :raises can.CanOperationError: for a frame exo_udp cannot carry, a
             closed bus, or a socket error (a client's send to its hub).
         """
-        data = encode_frame(msg)
+        self._send_datagram(encode_frame(msg))
+        if self.receive_own_messages:
+            self._echo(msg)
+
+    def send_burst(self, msgs: Sequence[can.Message]) -> None:
+        """Send frames at once, in order: one datagram for up to :data:`MAX_BURST`
+        of them (what a node puts on the bus back to back). The other parties read
+        them one by one, in this order, with one arrival stamp.
+
+        :raises can.CanOperationError: as :meth:`send`; nothing is sent when a frame
+            cannot be carried.
+        """
+        datagrams = [b"".join(encode_frame(m) for m in msgs[i:i + MAX_BURST])
+                     for i in range(0, len(msgs), MAX_BURST)]
+        for data in datagrams:
+            self._send_datagram(data)
+        if self.receive_own_messages:
+            for msg in msgs:
+                self._echo(msg)
+
+    def _send_datagram(self, data: bytes) -> None:
         if self._closed:
             raise can.CanOperationError("exo_udp: the bus is shut down")
         sock = self._sock
@@ -280,19 +330,23 @@ class UdpCanBus(can.BusABC):
             except OSError as exc:
                 raise can.CanOperationError(f"exo_udp: send to {self.channel} failed: {exc}",
                                             exc.errno) from exc
-        if self.receive_own_messages:
-            own = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
-                              is_extended_id=msg.is_extended_id,
-                              is_remote_frame=msg.is_remote_frame,
-                              is_error_frame=msg.is_error_frame, dlc=msg.dlc,
-                              data=msg.data, channel=self.channel, is_rx=False, check=False)
-            self._own.append(own)
+
+    def _echo(self, msg: can.Message) -> None:
+        """A sent frame back to this bus's own reader (``receive_own_messages``)."""
+        self._own.append(can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
+                                     is_extended_id=msg.is_extended_id,
+                                     is_remote_frame=msg.is_remote_frame,
+                                     is_error_frame=msg.is_error_frame, dlc=msg.dlc,
+                                     data=bytes(msg.data), channel=self.channel, is_rx=False,
+                                     check=False))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         """One frame within ``timeout`` [s] (None: wait for ever).
 
         :raises can.CanOperationError: when the bus is shut down or the socket fails.
         """
+        if self._queued:
+            return self._queued.popleft(), False
         if self._own:
             return self._own.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -301,9 +355,9 @@ class UdpCanBus(can.BusABC):
         while True:
             try:
                 if stamped:
-                    datagram, ancillary, _, sender = sock.recvmsg(64, space)
+                    datagram, ancillary, _, sender = sock.recvmsg(MAX_DATAGRAM + 1, space)
                 else:
-                    datagram, sender = sock.recvfrom(64)
+                    datagram, sender = sock.recvfrom(MAX_DATAGRAM + 1)
             except (BlockingIOError, InterruptedError):
                 now = time.monotonic()
                 if not self.is_hub and now >= self._next_hello:
@@ -346,8 +400,8 @@ class UdpCanBus(can.BusABC):
                 else:
                     self.malformed += 1
                 continue
-            msg = decode_frame(datagram, self.channel, now)
-            if msg is None:
+            frames = decode_frames(datagram, self.channel, now)
+            if frames is None:
                 self.malformed += 1
                 continue
             if self.is_hub:
@@ -361,7 +415,9 @@ class UdpCanBus(can.BusABC):
             elif sender != self._hub:
                 self.foreign += 1
                 continue
-            return msg, False
+            if len(frames) > 1:
+                self._queued.extend(frames[1:])
+            return frames[0], False
 
     def fileno(self) -> int:
         return self._sock.fileno()
