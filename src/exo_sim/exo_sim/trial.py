@@ -225,8 +225,12 @@ class Plant:
         """A force [N] on the operator's pointer tip for this period, in the arm's base
         axes (after :meth:`measure`, which starts each period's external forces afresh)."""
         j = self._hand_joint
-        tip = self.human_data.oMf[self.pointer_human].translation
-        about_origin = pin.Force(np.asarray(force, dtype=float), np.cross(tip, force))
+        t0, t1, t2 = self.human_data.oMf[self.pointer_human].translation
+        f = np.asarray(force, dtype=float)
+        f0, f1, f2 = f
+        # tip × force, as np.cross computes it (np.cross itself costs ~50 µs a call).
+        moment = np.array((t1 * f2 - t2 * f1, t2 * f0 - t0 * f2, t0 * f1 - t1 * f0))
+        about_origin = pin.Force(f, moment)
         self._fext[j] = self._fext[j] + self.human_data.oMi[j].actInv(about_origin)
         self._fext_used.add(j)
 
