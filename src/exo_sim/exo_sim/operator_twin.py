@@ -176,6 +176,12 @@ class SimulatedOperator:
             self._boxes = tuple((box, p, sensor) for side, p in self.plants.items()
                                 for sensor, box in self.twin.twins[self.namespaces[side]]
                                 .boxes.items())
+            # Each box streams its cuff's reading of the period (measured below, sent in
+            # the tick after): read when the datagram is built, no copy and check a
+            # period (a value out of range or not finite is what the box makes of it:
+            # the saturation bits).
+            for box, p, sensor in self._boxes:
+                box.wrench_source = lambda t, readings=p.readings, s=sensor: readings[s]
         right, left = self.plants["right"], self.plants["left"]
         right.measure()
         left.measure()
@@ -183,8 +189,6 @@ class SimulatedOperator:
         started = self.started is not None
         for arm in self.arms.values():
             arm.track(started)
-        for box, p, sensor in self._boxes:
-            box.set_wrench(p.readings[sensor])
 
     def after_tick(self, cycle: int) -> None:
         """After every arm's SYNC, as the lock-step graph does (:meth:`LockstepGraph.collect
