@@ -35,6 +35,7 @@ class PDController:
         n = self.stiffness.size
         self.damping = _positive_vector("damping", damping, n, allow_zero=True)
         self.torque_limit = _positive_vector("torque_limit", torque_limit, n)
+        self._lower = -self.torque_limit  # (a new controller for new limits: set_parameters)
         self._torque = np.empty(n)
         self._scratch = np.empty(n)
 
@@ -54,7 +55,7 @@ class PDController:
 
         np.clip's arithmetic (max, then min) in two ufuncs: its wrapper costs ~2 µs a call.
         """
-        np.maximum(torque, -self.torque_limit, out=torque)
+        np.maximum(torque, self._lower, out=torque)
         return np.minimum(torque, self.torque_limit, out=torque)
 
 

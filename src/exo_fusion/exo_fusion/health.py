@@ -374,7 +374,8 @@ class FaultTolerantFusion:
             if not all(self.monitors[s].fresh(stamp) for s in sensors):
                 return "wait"
             self._started = True
-        healthy = tuple(s for s in sensors if self.monitors[s].check(stamp))
+        monitors = self.monitors
+        healthy = tuple([s for s in sensors if monitors[s].check(stamp)])
         if healthy == self.active:
             return "run"
         lost = [s for s in self.active if s not in healthy]

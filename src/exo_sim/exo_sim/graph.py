@@ -236,10 +236,11 @@ class SimClock:
 
     def __init__(self, node: Node) -> None:
         self._pub = node.create_publisher(Clock, topics.CLOCK, RELIABLE)
+        self._msg = Clock()  # filled in place each period (rclpy copies it as it publishes)
         self.now = 0  # [ns] the time last published
 
     def publish(self, ns: int) -> None:
-        msg = Clock()
+        msg = self._msg
         msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
         self._pub.publish(msg)
         self.now = ns

@@ -490,7 +490,8 @@ class ArmRun:
             p.released = True
         applied = drives.applied()
         stamp = p.stamp()
-        wrenches = {s: cycle.sample(s, stamp, r).copy() for s, r in readings.items()}
+        # The F/T stages' buffers, read by the metrics below before the next sample.
+        wrenches = {s: cycle.sample(s, stamp, r) for s, r in readings.items()}
         q, dq = drives.feedback(p.encoder_counts())
         drives.command(cycle.step(stamp, q, dq))
         if p.released:
