@@ -63,6 +63,21 @@ _TPDO_FIELDS = {cia402.STATUSWORD: 0, cia402.POSITION_ACTUAL: 1, cia402.VELOCITY
                 cia402.TORQUE_ACTUAL: 3, cia402.MODES_OF_OPERATION_DISPLAY: 4}
 
 
+def _arrival(timestamp: float) -> float:
+    """When a frame arrived, on ``time.monotonic()``'s scale [s], from its bus's stamp
+    (``time.time()``'s scale: exo_udp's kernel arrival stamp, the virtual bus's send
+    time), not when this reader got to it: a drive's watchdog runs from the frame's
+    arrival (its CAN controller's), and a reader held up (the emulator's own process
+    busy) must not extend it. Now, for a frame without a stamp or with one that is not
+    of the last 10 s (another clock's)."""
+    now = time.monotonic()
+    if timestamp:
+        age = time.time() - timestamp
+        if 0.0 < age < 10.0:
+            now -= age
+    return now
+
+
 def _picker(indices: list[int]) -> Callable[[tuple[int, ...]], tuple[int, ...]]:
     """``fields -> tuple(fields[i] for i in indices)``, at C speed (itemgetter gives a
     bare value for one index: wrapped)."""
@@ -305,7 +320,7 @@ class EmulatedDrive:
         self._hb_time = float(seconds)
 
     def _on_producer_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        now = time.monotonic()
+        now = _arrival(timestamp)
         if self.master_heartbeats:
             self.master_heartbeat_max_gap = max(self.master_heartbeat_max_gap,
                                                 now - self.master_heartbeat_at)
@@ -440,7 +455,7 @@ class EmulatedDrive:
             return  # a real drive ignores (or EMCYs) a PDO of the wrong length
         values = rpdo[1].unpack(data)
         self.rpdos += 1
-        self.rpdo_at = time.monotonic()
+        self.rpdo_at = _arrival(timestamp)
         self._rpdo_armed = True  # deadline monitoring starts with the first RPDO
         # Synchronous RPDO: takes effect at the next SYNC.
         self._pending = (values[0], values[1]) if len(values) > 1 else (values[0], 0)
