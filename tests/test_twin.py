@@ -226,6 +226,23 @@ def test_with_linger_a_sigint_waits_for_the_hosts_walk_down_and_a_sigterm_does_n
     assert summary["drives"]["1"]["state"] == "operation enabled"  # cut off, no walk-down
 
 
+def test_with_linger_the_twin_waits_for_the_hosts_close_not_only_the_torque_off():
+    """The drives out of Operation Enabled is not the end of a host's close: it may still
+    confirm the torque off by SDO (a cycle it missed), and its close ends with NMT
+    Pre-operational. The lingering twin runs on until then (it ended at the torque off
+    before: the host's SDOs found nobody, an ERROR in 3 of 30 stops of the launch)."""
+    with _lingering_twin_signalled() as (twin, master):
+        master.torque_off("test: the walk-down's first half")
+        wait_for(lambda: all(s != State.OPERATION_ENABLED for s in master.feedback.states),
+                 timeout=10, what="every drive out of operation enabled")
+        time.sleep(1.0)
+        assert twin.returncode is None  # NMT Operational still: the host is not done
+        master.close()  # SDO confirmation where needed, then NMT Pre-operational
+        assert master.unconfirmed_torque_off == []
+        summary = twin.stop(signal.SIGINT, timeout=10)
+    assert all(d["state"] != "operation enabled" for d in summary["drives"].values())
+
+
 def test_eof_on_stdin_is_no_stop_but_a_stop_command_is():
     with TwinProcess(CONFIG / "config_c.yaml", "arm_3", port_base=free_port_base()) as twin:
         assert "lower=" not in twin.ready_line  # config C has no lower sensor

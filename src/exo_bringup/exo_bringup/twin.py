@@ -848,9 +848,10 @@ def run(params: str | None, namespace: str = "right", port_base: int | None = No
     parameter file, or a port taken).
 
     :param linger: after SIGINT, go on for up to this long [s] while a drive is still in
-        Operation Enabled: a launch's Ctrl-C reaches the twin and the hosts at once, and
-        the robot must outlive their walk-down (torque off, confirmed by the drives).
-        SIGTERM ends it at once.
+        Operation Enabled or NMT Operational: a launch's Ctrl-C reaches the twin and the
+        hosts at once, and the robot must outlive their walk-down (torque off, confirmed
+        by the drives, by PDO or else by SDO, then NMT Pre-operational: the end of a
+        master's close). SIGTERM ends it at once.
     :param stop_with_parent: stop when the parent process is gone (a bringup's own
         twin, in a process group of its own: nothing else would stop it).
     """
@@ -866,14 +867,16 @@ def run(params: str | None, namespace: str = "right", port_base: int | None = No
 
 
 def _linger(twin: RobotTwin, signals: StopOnSignals, seconds: float) -> None:
-    """After SIGINT: run on while any drive is in Operation Enabled, until SIGTERM or
-    ``seconds`` (see :func:`run`'s ``linger``)."""
+    """After SIGINT: run on while any drive is in Operation Enabled or NMT Operational
+    (its host's close not done: the torque off may still be confirmed by SDO, which
+    needs the drive there), until SIGTERM or ``seconds`` (see :func:`run`'s
+    ``linger``)."""
     from exo_drivers.cia402 import State
 
     deadline = time.monotonic() + seconds
     while (twin.running and signals.last != signal.SIGTERM
            and time.monotonic() < deadline
-           and any(d.state is State.OPERATION_ENABLED
+           and any(d.state is State.OPERATION_ENABLED or d.node.nmt.state == "OPERATIONAL"
                    for arm in twin.twins.values() for d in arm.drives.values())):
         time.sleep(0.01)
 
@@ -1212,8 +1215,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=None, help="stop after this long")
     parser.add_argument("--linger", type=float, default=0.0, metavar="S",
                         help="after SIGINT, run on for up to S seconds while a drive is in "
-                             "Operation Enabled (the launch files: 4, so that the hosts' "
-                             "walk-down finds the robot there); SIGTERM stops at once")
+                             "Operation Enabled or NMT Operational (the launch files: 4, so "
+                             "that the hosts' walk-down and close find the robot there); "
+                             "SIGTERM stops at once")
     parser.add_argument("--stop-with-parent", action="store_true",
                         help="stop when the parent process is gone (TwinProcess: the "
                              "twin runs in a process group of its own)")
