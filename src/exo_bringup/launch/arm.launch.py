@@ -17,8 +17,10 @@ Arguments:
   SYNC; the default) or, ``false``, a process per node. The default is the design
   that held in measurement (docs/bringup.md, "Launch files"): with a process per
   node on 2 cores, an F/T process was held up for 333-349 ms at times, past the
-  fusion's sensor timeout, and 1 start in 17 latched the safe state (wrist lost);
-  composed, the cycle reads the sensors just before the fusion.
+  fusion's sensor timeout: a sensor lost for 0.5-0.9 s in 3 of 20 starts, the safe
+  state latched (wrist lost) in 1 of 12 and 1 of 17 more, fused torques at 28-257
+  Hz; composed, the cycle reads the sensors just before the fusion: fused torques
+  in 20 of 20 starts, at 269-812 Hz.
 
 What starts is :func:`exo_bringup.launch_plan.arm_plan` of these; a second
 arm is one more include with its own namespace and parameter file
