@@ -1,8 +1,13 @@
 """Simulated seconds per wall second of one trial: the fast path and the lock-step graph.
 
 Both run the same short trial (configuration A, seed 1, the first 2 moves:
-7 s simulated) one after the other; the graph's figure includes its start-up
-(nodes, emulators, CAN configuration over SDO). The last line printed is JSON.
+7 s simulated) one after the other. ``graph_realtime_factor`` and
+``graph_step_ms`` include the graph's start-up (nodes, emulators, CAN
+configuration over SDO, DDS discovery) and its close (the stack's torque-off,
+the buses' receive threads); ``graph_steps_*`` are its periods alone (with the
+trial's end: the last diagnostics, ~0.2 s), ``graph_startup_s`` and
+``graph_close_s`` the rest. The fast path's figure has no start-up to speak of
+(~13 ms: the fusion's subset bank). The last line printed is JSON.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from pathlib import Path
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 from exo_fusion.params import load_config  # noqa: E402
-from exo_sim.graph import run_graph_trial  # noqa: E402
+from exo_sim.graph import LockstepGraph  # noqa: E402
 from exo_sim.trial import Models, run_trial  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "config_a.yaml"
@@ -28,17 +33,29 @@ def run(segments: int = 2) -> dict[str, float]:
     t0 = time.perf_counter()
     fast = run_trial(models, config, 1, segments=segments)
     fast_wall = time.perf_counter() - t0
+    # run_graph_trial's steps, timed apart: start-up, the periods, close.
     t0 = time.perf_counter()
-    graph = run_graph_trial(models, CONFIG, config, 1, segments=segments)
-    graph_wall = time.perf_counter() - t0
+    graph = LockstepGraph(models, CONFIG, config, 1, segments=segments)
+    t1 = time.perf_counter()
+    try:
+        result = graph.run()
+        t2 = time.perf_counter()
+    finally:
+        graph.close()
+    t3 = time.perf_counter()
+    steps = fast.duration / config.sample_period
     out = {"simulated_s": fast.duration,
            "fast_path_realtime_factor": fast.duration / fast_wall,
-           "graph_realtime_factor": graph.duration / graph_wall,
-           "fast_path_step_us": fast_wall / (fast.duration / config.sample_period) * 1e6,
-           "graph_step_ms": graph_wall / (graph.duration / config.sample_period) * 1e3,
+           "graph_realtime_factor": result.duration / (t3 - t0),
+           "fast_path_step_us": fast_wall / steps * 1e6,
+           "graph_step_ms": (t3 - t0) / steps * 1e3,
+           "graph_steps_realtime_factor": result.duration / (t2 - t1),
+           "graph_steps_step_ms": (t2 - t1) / steps * 1e3,
+           "graph_startup_s": t1 - t0,
+           "graph_close_s": t3 - t2,
            # The lock-step graph equals the fast path to round-off (tests/test_sim_graph.py).
            "power_exchange_max_rel_diff": max(
-               abs(graph.power_exchange[s] - p) / abs(p) for s, p in fast.power_exchange.items())}
+               abs(result.power_exchange[s] - p) / abs(p) for s, p in fast.power_exchange.items())}
     print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                     for k, v in out.items()))
     return out
