@@ -68,8 +68,10 @@ HASHED_PORT_BASES = (27300, 32000)  # other namespaces: a stable hash, steps of 
 FT_PORT_OFFSET = 0  # + 0, 1, 2: upper, lower, wrist
 CAN_PORT_OFFSET = 10  # + 0, 1, 2: the buses
 #: The clock waits for frames (``select``) to this long before a deadline, then
-#: spins [s]: its wake-up is late by some 10-100 µs on a loaded machine (timer slack
-#: 1 ns), the spin is not.
+#: spins [s]. 0: no spin. A 50 µs spin cost about 0.05 cores; without it the SYNCs go
+#: out a median 50-70 µs late on a loaded machine (timer slack 1 ns; the summary's
+#: ``sync_lateness_ms``), which no host's deadline feels (missed: the RPDOs after the
+#: next SYNC, which is as late).
 SPIN = 0.0
 #: sys.setswitchinterval of the ``exo twin`` process [s] (the F/T boxes' request
 #: threads and stdin's get the GIL within it).
