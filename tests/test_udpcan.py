@@ -187,26 +187,32 @@ def test_channel_forms():
     assert parse_channel("localhost:5000", server=True) == ("127.0.0.1", 5000, True)
 
 
-def test_a_malformed_datagram_is_dropped_and_counted(hub):
-    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    raw.bind(("127.0.0.1", 0))
-    try:
-        good = encode_frame(can.Message(arbitration_id=0x181, data=b"\x27\x00",
-                                        is_extended_id=False))
-        bad = [b"", b"\x00garbage", good[:-1],  # short
-               good + b"\x00",  # long
-               b"\xe5\x00\x00\x00\x01\x81\x09" + bytes(9),  # dlc 9
-               b"\xe5\x00\x00\x00\x08\x00\x00",  # 11-bit id 0x800
-               b"\xe5\x80\x00\x00\x01\x81\x00",  # unknown flag
-               b"\xe6\x99"]  # a registration of another version
-        for datagram in bad:
-            raw.sendto(datagram, hub.address)
-        raw.sendto(good, hub.address)
-        msg = hub.recv(5)
-        assert msg is not None and msg.arbitration_id == 0x181
-        assert hub.malformed == len(bad)
-    finally:
-        raw.close()
+@pytest.fixture
+def raw():
+    """A plain UDP socket on loopback: datagrams exo_udp did not make."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    yield sock
+    sock.close()
+
+
+#: A well-formed datagram: drive 1's TPDO1.
+GOOD = encode_frame(can.Message(arbitration_id=0x181, data=b"\x27\x00", is_extended_id=False))
+
+
+def test_a_malformed_datagram_is_dropped_and_counted(hub, raw):
+    bad = [b"", b"\x00garbage", GOOD[:-1],  # short
+           GOOD + b"\x00",  # long
+           b"\xe5\x00\x00\x00\x01\x81\x09" + bytes(9),  # dlc 9
+           b"\xe5\x00\x00\x00\x08\x00\x00",  # 11-bit id 0x800
+           b"\xe5\x80\x00\x00\x01\x81\x00",  # unknown flag
+           b"\xe6\x99"]  # a registration of another version
+    for datagram in bad:
+        raw.sendto(datagram, hub.address)
+    raw.sendto(GOOD, hub.address)
+    msg = hub.recv(5)
+    assert msg is not None and msg.arbitration_id == 0x181
+    assert hub.malformed == len(bad)
 
 
 def test_a_burst_arrives_as_its_frames_in_order_and_is_forwarded_whole(hub):
@@ -237,22 +243,15 @@ def test_a_burst_arrives_as_its_frames_in_order_and_is_forwarded_whole(hub):
         b.shutdown()
 
 
-def test_a_burst_with_one_bad_frame_is_dropped_whole(hub):
-    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    raw.bind(("127.0.0.1", 0))
-    try:
-        good = encode_frame(can.Message(arbitration_id=0x181, data=b"\x27\x00",
-                                        is_extended_id=False))
-        raw.sendto(good + b"\xe5\x00\x00\x00\x01\x82\x09" + bytes(9), hub.address)  # dlc 9
-        raw.sendto(good * (MAX_BURST + 1), hub.address)  # longer than a burst may be
-        raw.sendto(good + good, hub.address)
-        assert [hub.recv(5).arbitration_id for _ in range(2)] == [0x181, 0x181]
-        assert hub.recv(0.1) is None
-        assert hub.malformed == 2
-        assert decode_frame(good + good) is None  # not one frame
-        assert len(decode_frames(good + good)) == 2
-    finally:
-        raw.close()
+def test_a_burst_with_one_bad_frame_is_dropped_whole(hub, raw):
+    raw.sendto(GOOD + b"\xe5\x00\x00\x00\x01\x82\x09" + bytes(9), hub.address)  # dlc 9
+    raw.sendto(GOOD * (MAX_BURST + 1), hub.address)  # longer than a burst may be
+    raw.sendto(GOOD + GOOD, hub.address)
+    assert [hub.recv(5).arbitration_id for _ in range(2)] == [0x181, 0x181]
+    assert hub.recv(0.1) is None
+    assert hub.malformed == 2
+    assert decode_frame(GOOD + GOOD) is None  # not one frame
+    assert len(decode_frames(GOOD + GOOD)) == 2
 
 
 def test_a_client_drops_frames_from_anyone_but_its_hub(hub):
