@@ -189,3 +189,23 @@ def test_the_parameter_page_is_the_tables_rendering():
     result = subprocess.run([sys.executable, str(REPO / "tools" / "parameter_docs.py"),
                              "--check"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
+
+
+def test_clip_gives_np_clips_values_to_the_bit():
+    """exo_core.numeric.clip against numpy's own np.clip (the reference), in place and
+    not, on random vectors, bounds as arrays and scalars, values beyond both bounds."""
+    import numpy as np
+
+    from exo_core.numeric import clip
+
+    rng = np.random.default_rng(22)
+    for _ in range(500):
+        values = rng.normal(0.0, 3.0, 7)
+        low = -np.abs(rng.normal(0.0, 2.0, 7))
+        high = np.abs(rng.normal(0.0, 2.0, 7))
+        expected = np.clip(values, low, high)
+        assert clip(values, low, high).tobytes() == expected.tobytes()
+        out = values.copy()
+        assert clip(out, low, high, out=out) is out and out.tobytes() == expected.tobytes()
+        assert clip(values, -1.5, 2.0).tobytes() == np.clip(values, -1.5, 2.0).tobytes()
+    assert np.isnan(clip(np.array([np.nan]), -1.0, 1.0)[0])  # as np.clip: NaN stays

@@ -15,6 +15,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from exo_core.numeric import clip
+
 
 class AdmittanceError(ValueError):
     """Invalid admittance or PD parameters."""
@@ -127,14 +129,9 @@ def limit_reference(position: np.ndarray, previous: np.ndarray, lower: np.ndarra
 
     :returns: True when anything was clamped.
     """
-    # np.clip's arithmetic (max, then min) in ufuncs: np.clip's wrapper costs ~2 µs a call.
     before = position.tolist()  # lists: numpy's != and any cost ~1 µs more
-    bound = previous - max_step
-    np.maximum(position, bound, out=position)
-    np.add(previous, max_step, out=bound)
-    np.minimum(position, bound, out=position)
-    np.maximum(position, lower, out=position)
-    np.minimum(position, upper, out=position)
+    clip(position, previous - max_step, previous + max_step, out=position)
+    clip(position, lower, upper, out=position)
     return position.tolist() != before
 
 

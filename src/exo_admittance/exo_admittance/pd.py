@@ -9,6 +9,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from exo_core.numeric import clip
+
 from .admittance import AdmittanceError, _positive_vector
 
 
@@ -51,12 +53,8 @@ class PDController:
         return self.saturate(u)
 
     def saturate(self, torque: np.ndarray) -> np.ndarray:
-        """``torque`` [N·m] clipped in place to ± :attr:`torque_limit`; returned.
-
-        np.clip's arithmetic (max, then min) in two ufuncs: its wrapper costs ~2 µs a call.
-        """
-        np.maximum(torque, self._lower, out=torque)
-        return np.minimum(torque, self.torque_limit, out=torque)
+        """``torque`` [N·m] clipped in place to ± :attr:`torque_limit`; returned."""
+        return clip(torque, self._lower, self.torque_limit, out=torque)
 
 
 __all__ = ["AdmittanceError", "DEFAULT_DAMPING", "DEFAULT_HOLD_TORQUE_LIMIT", "DEFAULT_STIFFNESS",

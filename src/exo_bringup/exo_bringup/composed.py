@@ -175,7 +175,7 @@ class ComposedArm:
             self._command_msg = JointState(name=list(self.pd.arm.joint_names))
             self._command_msg.header.stamp = self._stamp_msg
             self._command_view = filled_view(self._command_msg, "effort",
-                                         len(self._command_msg.name))
+                                             len(self._command_msg.name))
             self._clock_late = False
             #: What the process asks of the interpreter and the OS (``realtime.*``).
             self.realtime = declare_realtime(self.can)

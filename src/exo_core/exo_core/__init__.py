@@ -8,6 +8,7 @@ Pure (no ROS; importable by the simulation's fast path and the tools):
   validation and its Markdown docs;
 * :mod:`.contract`: the nodes, their topics and services as data (the README's tables);
 * :mod:`.messages`: a message's stamp [ns] and wrench as numbers;
+* :mod:`.numeric`: ``clip`` for the 1 kHz path (np.clip's values, not its wrapper);
 * :mod:`.files`: files a package ships (its ROS share directory, else the source tree);
 * :mod:`.shutdown`: SIGINT and SIGTERM as a stop request.
 

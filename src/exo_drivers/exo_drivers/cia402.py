@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from exo_core.numeric import clip
+
 from .errors import DecodeError, DriverInitializationError
 
 # Object dictionary indices.
@@ -451,9 +453,7 @@ def permille_of(torque: np.ndarray, nm_per_permille: np.ndarray,
     """
     out = np.divide(torque, nm_per_permille, out=out)
     np.rint(out, out=out)
-    # np.clip's arithmetic in two ufuncs (np.clip's Python wrapper costs ~2 µs).
-    np.maximum(out, -32768.0, out=out)
-    return np.minimum(out, 32767.0, out=out)
+    return clip(out, -32768.0, 32767.0, out=out)
 
 
 def watchdog_problem(values: Mapping[str, object]) -> str | None:

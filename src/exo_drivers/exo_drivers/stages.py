@@ -18,6 +18,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from exo_core.numeric import clip
+
 from .cia402 import JointScaling, permille_of
 from .netft import TareBuffer
 
@@ -83,9 +85,7 @@ class DriveCommandStage:
 
         :returns: :attr:`torque` (overwritten by the next call).
         """
-        # np.clip's arithmetic in two ufuncs (np.clip's Python wrapper costs ~2 µs).
-        np.maximum(torque, self._lower, out=self.torque)
-        return np.minimum(self.torque, self.torque_limit, out=self.torque)
+        return clip(torque, self._lower, self.torque_limit, out=self.torque)
 
     def permille(self, torque: np.ndarray) -> np.ndarray:
         """The drives' target torque [‰, integers] for a clipped command [N·m]."""

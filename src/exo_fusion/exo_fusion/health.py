@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from exo_core.names import SENSORS
+from exo_core.numeric import clip
 
 from .compensation import build_model
 from .kalman import FilterModel, KalmanFusion, SteadyState, steady_state
@@ -418,9 +419,8 @@ class FaultTolerantFusion:
         except FusionError as exc:  # numerically lost: stop safely rather than fuse garbage
             return self.stop(f"the filter failed: {exc}"), padded
         # Eq. 28's limit: the admittance never gets more than stress_limit % of Table I.
-        # (ufuncs and methods: np.clip and np.array_equal cost ~4.5 µs a cycle more.)
-        np.minimum(gamma, self._high, out=self._clamped)
-        np.maximum(self._clamped, self._low, out=self._clamped)
+        # (clip and list compares: np.clip and np.array_equal cost ~4.5 µs a cycle more.)
+        clip(gamma, self._low, self._high, out=self._clamped)
         if self._clamped.tolist() == gamma.tolist():  # lists: ~1 µs less than numpy's ==, all
             self._clamped_since = None
             return gamma, padded

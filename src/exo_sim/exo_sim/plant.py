@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from exo_core.numeric import clip
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import NEGATIVE_LIMITS, POSITIVE_LIMITS
 
@@ -210,8 +211,7 @@ class ForceSensor:
         noise *= self.sd
         raw += noise
         # In place, as np.clip and np.round compute it (~2.5 µs less a sample).
-        np.maximum(raw, _LOW, out=raw)
-        np.minimum(raw, MINI40_RANGE, out=raw)
+        clip(raw, _LOW, MINI40_RANGE, out=raw)
         raw /= MINI40_RESOLUTION
         np.rint(raw, out=raw)
         raw *= MINI40_RESOLUTION
@@ -262,8 +262,7 @@ class Operator:
         np.multiply(self.integral_gain, self.integral, out=scratch)
         tau += scratch
         tau += gravity
-        np.maximum(tau, -self.negative_limits, out=limited)  # np.clip's arithmetic, ~2 µs less
-        np.minimum(limited, self.positive_limits, out=limited)
+        clip(tau, -self.negative_limits, self.positive_limits, out=limited)
         at_limit = np.not_equal(limited, tau, out=self._at_limit)
         self.saturated = any(at_limit.tolist())  # (ndarray.any costs 0.7 µs more)
         np.multiply(error, self.dt, out=error)

@@ -35,6 +35,7 @@ import pinocchio as pin
 
 from exo_bringup.cycle import TARE_SAMPLES, ControlCycle
 from exo_core.names import N_JOINTS, SENSORS
+from exo_core.numeric import clip
 from exo_core.params import table_values
 from exo_drivers.cia402 import FeedbackDecoder, State, joint_scalings
 from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
@@ -293,9 +294,7 @@ class Plant:
             v = self.v_e + a_e
             q = v * dt
             q += self.q_e
-            q_e = np.maximum(q, self.arm.lower_limits)  # np.clip's arithmetic, ~2 µs less
-            np.minimum(q_e, self.arm.upper_limits, out=q_e)
-            self.q_e = q_e
+            self.q_e = q_e = clip(q, self.arm.lower_limits, self.arm.upper_limits)
             # A hard stop stops the joint (lists: numpy's == and any cost ~1 µs more).
             self.v_e = v if q_e.tolist() == q.tolist() else np.where(q == q_e, v, 0.0)
             if any(self.braked.tolist()):  # a drive out of Operation Enabled: its brake holds
