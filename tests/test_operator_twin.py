@@ -16,8 +16,12 @@ from conftest import CONFIG, free_robot, wait_for
 #: braked exoskeleton would not let the person travel the move at all.
 GAP_AT_REST_MM = 5.0
 GAP_MOVING_MM = 50.0
-#: Periods (1 ms each) at the last marker after the move, for the exoskeleton to settle.
-SETTLE_PERIODS = 500
+#: Periods (1 ms each) at the last marker after the move, for the exoskeleton to settle:
+#: at least the first, at most the second. A host stall late in the move lurches the
+#: exoskeleton when the stack resumes (the cuffs' force built up meanwhile): a stack
+#: stopped for 150 ms took the operator's hand 27 mm past the marker, a CI run ended
+#: the usual 500 periods with a 9 mm gap. It settles then, as a person's arm would.
+SETTLE_PERIODS = (500, 4000)
 
 
 def slow_twin_params(tmp_path):
@@ -131,8 +135,15 @@ def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
                      timeout=240, what="the operator done with the move", period=0.2)
             assert bringup.running(), bringup.stderr
             done = twin.status()["arms"]["right"]["syncs"]  # then a rest at the marker
-            wait_for(lambda: twin.status()["arms"]["right"]["syncs"] >= done + SETTLE_PERIODS,
-                     timeout=60, what="the rest after the move", period=0.2)
+
+            def at_rest() -> bool:
+                status = twin.status()
+                rested = status["arms"]["right"]["syncs"] - done
+                gaps = status["operator"]["pointer_gap_mm"].values()
+                return rested >= SETTLE_PERIODS[1] or (
+                    rested >= SETTLE_PERIODS[0] and max(gaps) < GAP_AT_REST_MM)
+
+            wait_for(at_rest, timeout=60, what="the rest after the move", period=0.2)
             # Each arm's fusion on its own URDF (the per-arm processes got --side).
             assert "/right running exo_ul8_right.urdf" in bringup.stdout, bringup.stdout
             assert "/left running exo_ul8_left.urdf" in bringup.stdout, bringup.stdout
@@ -146,10 +157,13 @@ def test_both_arms_stacks_follow_the_operator_carrying_the_object(tmp_path):
     operator = summary["operator"]
     assert operator["progress"] == 1.0 and operator["task"] == "carry"
     for ns, arm in operator["arms"].items():
+        gaps = {k: arm[k] for k in ("pointer_gap_mm", "max_pointer_gap_mm",
+                                    "operator_travel_mm", "task_travel_mm")}
+        why = (ns, gaps, summary["arms"][ns]["cycles"], bringup.stderr[-3000:])
         # The hand got to the marker (the object's move: 141.8 mm), the exoskeleton with it.
-        assert arm["operator_travel_mm"] > 0.9 * arm["task_travel_mm"] > 100, (ns, arm)
-        assert arm["pointer_gap_mm"] < GAP_AT_REST_MM, (ns, arm)
-        assert arm["max_pointer_gap_mm"] < GAP_MOVING_MM, (ns, arm)
+        assert arm["operator_travel_mm"] > 0.9 * arm["task_travel_mm"] > 100, why
+        assert arm["pointer_gap_mm"] < GAP_AT_REST_MM, why
+        assert arm["max_pointer_gap_mm"] < GAP_MOVING_MM, why
     for ns, arm in summary["arms"].items():
         for nid, drive in arm["drives"].items():
             states = [s for _, s in drive["events"]]

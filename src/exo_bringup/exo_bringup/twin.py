@@ -738,14 +738,19 @@ class RobotTwin:
     def status(self) -> dict[str, Any]:
         """The clock's counters now (``exo twin``'s ``{"status": true}``): ``time.time()``
         [s] and per arm the SYNCs sent, cycles complete and missed so far, and its drives
-        in Operation Enabled now."""
+        in Operation Enabled now; with a simulated operator, ``"operator"``: its
+        :meth:`~exo_sim.operator_twin.SimulatedOperator.status`."""
         from exo_drivers.cia402 import State
 
-        return {"time": time.time(),
-                "arms": {ns: {"syncs": t.syncs, "complete": t.complete, "missed": t.missed,
-                              "enabled": sum(d.state is State.OPERATION_ENABLED
-                                             for d in t.drives.values())}
-                         for ns, t in self.twins.items()}}
+        out: dict[str, Any] = {
+            "time": time.time(),
+            "arms": {ns: {"syncs": t.syncs, "complete": t.complete, "missed": t.missed,
+                          "enabled": sum(d.state is State.OPERATION_ENABLED
+                                         for d in t.drives.values())}
+                     for ns, t in self.twins.items()}}
+        if self.operator is not None:
+            out["operator"] = self.operator.status()
+        return out
 
     def summary(self) -> dict[str, Any]:
         """``{"arms": {namespace: Twin.summary()}}``, and ``"operator"`` (its summary)

@@ -237,6 +237,13 @@ class SimulatedOperator:
         done = right.k - start - self._first
         return min(max(done / (self._last - self._first), 0.0), 1.0)
 
+    def status(self) -> dict[str, Any]:
+        """Its progress now, and per arm (by namespace) the gap between the exoskeleton's
+        pointer and the operator's now [mm] (``exo twin``'s ``{"status": true}``)."""
+        return {"progress": self.progress(),
+                "pointer_gap_mm": {self.namespaces[side]: arm.gap * 1e3
+                                   for side, arm in self.arms.items()}}
+
     def summary(self) -> dict[str, Any]:
         """The operator as JSON-able data: the task, when it set off (``time.time()`` [s],
         None: never), the periods stepped and the moves' periods, its progress, and per
