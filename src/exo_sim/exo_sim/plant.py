@@ -147,6 +147,10 @@ class Cuff:
         # −wrench as a pinocchio Force, filled in place (pin.Force(array) costs ~1 µs).
         self._force = pin.Force.Zero()
         self._force_vector = self._force.vector  # a view of its storage
+        # The two cuff frames' poses: references into the Data objects' oMf, which
+        # updateFramePlacements overwrites in place (data.oMf[i] costs ~0.6 µs a look-up).
+        self._datas: tuple[pin.Data, pin.Data] | None = None
+        self._exo_pose = self._human_pose = pin.SE3.Identity()
 
     def wrench(self, exo_data: pin.Data, human_data: pin.Data, exo: pin.Model,
                human: pin.Model) -> np.ndarray:
@@ -170,7 +174,7 @@ class Cuff:
         self.exo_twist = v_exo
         if not self.attached:
             return np.zeros(6), None
-        relative = exo_data.oMf[self.exo_frame].actInv(human_data.oMf[self.human_frame])
+        relative = self._poses(exo_data, human_data)
         displacement = pin.log6(relative).vector  # operator's cuff in the exo's cuff frame
         v_human = relative.act(pin.getFrameVelocity(human, human_data, self.human_frame,
                                                     pin.LOCAL)).vector
@@ -183,8 +187,16 @@ class Cuff:
     def human_force(self, exo_data: pin.Data, human_data: pin.Data,
                     wrench_on_exo: np.ndarray) -> pin.Force:
         """The reaction on the operator, in the frame of the operator's parent joint (for ABA)."""
-        relative = exo_data.oMf[self.exo_frame].actInv(human_data.oMf[self.human_frame])
-        return self._reaction(relative, wrench_on_exo)
+        return self._reaction(self._poses(exo_data, human_data), wrench_on_exo)
+
+    def _poses(self, exo_data: pin.Data, human_data: pin.Data) -> pin.SE3:
+        """The operator's cuff frame in the exoskeleton's (after updateFramePlacements)."""
+        datas = self._datas
+        if datas is None or datas[0] is not exo_data or datas[1] is not human_data:
+            self._datas = (exo_data, human_data)  # held: the references point into them
+            self._exo_pose = exo_data.oMf[self.exo_frame]
+            self._human_pose = human_data.oMf[self.human_frame]
+        return self._exo_pose.actInv(self._human_pose)
 
     def _reaction(self, relative: pin.SE3, wrench_on_exo: np.ndarray) -> pin.Force:
         np.negative(wrench_on_exo, out=self._force_vector)
