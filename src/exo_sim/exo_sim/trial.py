@@ -178,6 +178,9 @@ class Plant:
         self._fext = pin.StdVec_Force()
         for _ in range(human.njoints):
             self._fext.append(pin.Force.Zero())
+        # References into its storage, zeroed and added to in place (setZero, +=: ~1 µs
+        # less a force than fext[j] = fext[j] + force, the same sums).
+        self._fext_refs = [self._fext[j] for j in range(human.njoints)]
         self._fext_used: set[int] = set()  # the joints with a force this period
         self._q_d, self._dq_d = self.path(np.arange(self.steps + 1) * self.dt)
         self.pointer_exo = exo.getFrameId("pointer_tip")
@@ -193,9 +196,9 @@ class Plant:
         pin.updateFramePlacements(exo, exo_data)
         pin.forwardKinematics(human, human_data, self.q_h, self.v_h)
         pin.updateFramePlacements(human, human_data)
-        fext = self._fext
+        fext = self._fext_refs
         for j in self._fext_used:  # each period's external forces start afresh
-            fext[j] = pin.Force.Zero()
+            fext[j].setZero()
         self._fext_used.clear()
         t = self.k * self.dt
         faults = self.faults
@@ -205,7 +208,7 @@ class Plant:
             self.true_wrench[s] = w
             if reaction is not None:
                 j = cuff.human_joint
-                fext[j] = fext[j] + reaction
+                fext[j] += reaction
                 self._fext_used.add(j)
             reading = self.ft[s].read(w)
             if faults and self._frozen(s, t):  # the box repeats the sample it had when it froze
@@ -232,7 +235,7 @@ class Plant:
         # tip × force, as np.cross computes it (np.cross itself costs ~50 µs a call).
         moment = np.array((t1 * f2 - t2 * f1, t2 * f0 - t0 * f2, t0 * f1 - t1 * f0))
         about_origin = pin.Force(f, moment)
-        self._fext[j] = self._fext[j] + self.human_data.oMi[j].actInv(about_origin)
+        self._fext_refs[j] += self.human_data.oMi[j].actInv(about_origin)
         self._fext_used.add(j)
 
     def _active(self, sensor: str, kinds: Sequence[str], t: float) -> bool:
@@ -327,6 +330,9 @@ class Metrics:
         #: The operator's pointer [m] minus the intended one, each period of the window.
         self.miss = np.zeros((n, 3))
         self.intended = hand.position((self.k0 + np.arange(n)) * p.dt)
+        # The operator's pointer [m]: a view of the human Data's oMf, which the plant's
+        # kinematics overwrite in place (data.oMf[i].translation costs ~1 µs a period).
+        self._pointer = p.human_data.oMf[p.pointer_human].translation
         self.record = record
         self.trace: dict[str, list[np.ndarray]] = {
             "t": [], "gamma_hat": [], "gamma_sensors": [], "pointer_exo": [],
@@ -346,8 +352,7 @@ class Metrics:
                 w = wrenches[s] if s in wrenches else p.true_wrench[s]
                 power[j, i] = w.dot(p.cuffs[s].exo_twist)
             self.gamma[i] = gamma
-            np.subtract(p.human_data.oMf[p.pointer_human].translation, self.intended[i],
-                        out=self.miss[i])
+            np.subtract(self._pointer, self.intended[i], out=self.miss[i])
             self.saturated += p.operator.saturated
         if self.record:
             tr = self.trace
