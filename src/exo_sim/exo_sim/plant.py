@@ -89,6 +89,9 @@ CUFFS = {
 MINI40_RESOLUTION = np.array([0.01, 0.01, 0.02, 0.00025, 0.00025, 0.00025])
 MINI40_RANGE = np.array([40.0, 40.0, 120.0, 2.0, 2.0, 2.0])
 _LOW = -MINI40_RANGE
+#: Samples of noise a Mini40 draws at once: a Generator's normal draws are the same in
+#: one (n, 6) call as in n calls of 6 (~1 µs a sample less).
+NOISE_BLOCK = 1024
 
 
 def exo_model(arm: ArmKinematics) -> pin.Model:
@@ -215,13 +218,19 @@ class ForceSensor:
         self.rng = rng
         self.sd = noise_factor * MINI40_RESOLUTION
         self.bias = np.asarray(bias, dtype=float)
+        self._noise = np.empty((0, 6))  # the next samples' noise [N, N·m], one row each
+        self._next = 0
 
     def read(self, wrench: np.ndarray) -> np.ndarray:
         """What the sensor reports [N, N·m] (before the tare): a new array."""
         raw = wrench + self.bias
-        noise = self.rng.normal(0.0, 1.0, 6)
-        noise *= self.sd
-        raw += noise
+        i = self._next
+        if i == len(self._noise):  # the next block: white noise of sd per axis
+            self._noise = self.rng.normal(0.0, 1.0, (NOISE_BLOCK, 6))
+            self._noise *= self.sd
+            i = 0
+        self._next = i + 1
+        raw += self._noise[i]
         # In place, as np.clip and np.round compute it (~2.5 µs less a sample).
         clip(raw, _LOW, MINI40_RANGE, out=raw)
         raw /= MINI40_RESOLUTION
