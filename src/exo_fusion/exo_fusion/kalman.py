@@ -345,7 +345,7 @@ class KalmanFusion:
             stacked = self._stacked
             stacked[:N_JOINTS] = self._estimate
             stacked[N_JOINTS:] = z
-            np.dot(self._lti, stacked, out=self._estimate)  # eq. 14
+            self._lti.dot(stacked, out=self._estimate)  # eq. 14
             return self._estimate
         if self._pd is not None:
             return self._decoupled_step(z, self._w_compact)
@@ -364,7 +364,8 @@ class KalmanFusion:
             stacked = self._stacked_pad
             stacked[:N_JOINTS] = self._estimate
             stacked[N_JOINTS:] = z_padded
-            np.dot(self._lti_pad, stacked, out=self._estimate)  # eq. 14
+            # ndarray.dot: np.dot's product without its dispatch (~0.5 µs a call less).
+            self._lti_pad.dot(stacked, out=self._estimate)  # eq. 14
             return self._estimate
         if self._pd is not None:
             return self._decoupled_step(z_padded, self._w_padded)
@@ -394,11 +395,11 @@ class KalmanFusion:
         if info != 0:
             raise FusionError(f"innovation covariance is not positive definite (LAPACK info {info})")
         np.subtract(z, self._estimate.take(idx, out=self._innovation), out=self._innovation)
-        self._estimate += np.dot(self._innovation, gain_t, out=self._step)  # eq. 12
+        self._estimate += self._innovation.dot(gain_t, out=self._step)  # eq. 12
         # Eq. 13 as P⁻ − P⁻Hᵀ S⁻¹ H P⁻ (the gain is this step's optimal one, so this equals
         # the Joseph form in exact arithmetic), made symmetric again: the product leaves
         # ~1e-13 of asymmetry, which the next steps would otherwise carry along.
-        np.subtract(prior, np.dot(pht, gain_t, out=self._change), out=self._covariance)
+        np.subtract(prior, pht.dot(gain_t, out=self._change), out=self._covariance)
         flat = self._covariance.reshape(-1)  # the upper triangle mirrored onto the lower
         flat.put(_LOWER, flat.take(_UPPER))
         self._gain_t = gain_t
@@ -410,7 +411,7 @@ class KalmanFusion:
         pd, prior, scaled, data = self._pd, self._pd_prior, self._scaled, self._data_info
         np.add(pd, self._qd_diag, out=prior)  # eq. 10: P⁻
         np.divide(self._x_ones, prior, out=scaled)  # [Γ̂/P⁻; 1/P⁻]
-        np.dot(z, weights, out=data[0])  # Σ_r∈j z_r/R_r
+        z.dot(weights, out=data[0])  # Σ_r∈j z_r/R_r
         scaled += data  # [Γ̂/P⁻ + Σ z_r/R_r; 1/P⁻ + Σ 1/R_r = 1/P⁺]
         self._stepped = True
         if self._freeze_threshold is None:

@@ -143,7 +143,8 @@ class ArmKinematics:
         :returns: z [N·m], shape (m,).
         """
         padded = np.zeros((len(sensors), N_JOINTS))
-        self.sensor_torques_padded(q, sensors, wrenches, padded)
+        self.sensor_torques_padded(q, sensors, [np.asarray(w, dtype=float) for w in wrenches],
+                                   padded)
         return np.concatenate([padded[i, :self.sensor_dofs[s]] for i, s in enumerate(sensors)])
 
     def sensor_torques_padded(self, q: np.ndarray, sensors: Sequence[str],
@@ -155,6 +156,7 @@ class ArmKinematics:
         eqs. 1-2 with the adjoint folded into the Jacobian. The entries of the
         joints after the sensor's link are zero by structure.
 
+        :param wrenches: one body wrench [N, N·m] per sensor, each a float array (6,).
         :param out: buffer of shape (len(sensors), 7), C-contiguous, written in place.
         :param jacobians: if given, a buffer of shape (len(sensors), 6, 7) that receives
             the body Jacobians J_s^b (the state-dependent noise model needs them).
@@ -164,7 +166,8 @@ class ArmKinematics:
         pin.computeJointJacobians(model, data, q)
         for i, sensor in enumerate(sensors):
             jac = pin.getFrameJacobian(model, data, self.frame_ids[sensor], pin.LOCAL)
-            np.dot(wrenches[i], jac, out=out[i])
+            # ndarray.dot is np.dot's product without its dispatch (~0.3 µs a call less).
+            wrenches[i].dot(jac, out=out[i])
             if jacobians is not None:
                 jacobians[i] = jac
         return out
