@@ -45,6 +45,8 @@ ARMATURE = np.array([0.25, 0.25, 0.12, 0.12, 0.02, 0.015, 0.015])
 VISCOUS = np.array([2.0, 2.0, 1.2, 1.0, 0.2, 0.15, 0.15])
 COULOMB = np.array([0.5, 0.5, 0.3, 0.3, 0.08, 0.05, 0.05])
 COULOMB_VELOCITY = 0.01  # [rad/s] smoothing of the Coulomb term (tanh)
+# Per joint: a ufunc costs ~0.2 µs less with an array operand than with a Python float.
+_COULOMB_VELOCITY = np.full(ARMATURE.size, COULOMB_VELOCITY)
 
 BODY_MASS = 75.0  # [kg] a mean adult male (the paper's subject: healthy male, 25)
 #: de Leva (1996), male: mass fraction, CoM from the proximal joint (fraction of
@@ -241,7 +243,7 @@ class ForceSensor:
 
 def friction(velocity: np.ndarray) -> np.ndarray:
     """Joint friction torque [N·m] opposing the motion."""
-    return VISCOUS * velocity + COULOMB * np.tanh(velocity / COULOMB_VELOCITY)
+    return VISCOUS * velocity + COULOMB * np.tanh(velocity / _COULOMB_VELOCITY)
 
 
 class Operator:
@@ -258,6 +260,7 @@ class Operator:
         if not strength > 0:
             raise ValueError(f"strength must be > 0, not {strength}")
         self.dt = dt
+        self._dt = np.full(np.size(stiffness), dt)  # Δt [s] per joint (an array operand: faster)
         # Table I's limits, scaled (strength 1: the paper's typical arm).
         self.positive_limits, self.negative_limits = POSITIVE_LIMITS * strength, \
             NEGATIVE_LIMITS * strength
@@ -286,7 +289,7 @@ class Operator:
         clip(tau, -self.negative_limits, self.positive_limits, out=limited)
         at_limit = np.not_equal(limited, tau, out=self._at_limit)
         self.saturated = any(at_limit.tolist())  # (ndarray.any costs 0.7 µs more)
-        np.multiply(error, self.dt, out=error)
+        np.multiply(error, self._dt, out=error)
         if self.saturated:  # anti-windup: a joint at its limit stops integrating
             error[at_limit] = 0.0
         self.integral += error
