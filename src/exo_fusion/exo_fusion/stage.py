@@ -40,6 +40,7 @@ class FusionStage:
         self.state = "wait"
         self.stamp = 0  # of the last cycle's joint state [ns]
         self._rows_of: tuple[str, ...] = ()
+        self._all_rows = False  # the active sensors are the configured ones, in order
         #: (sensor, row of :attr:`sensor_torques`) of each active sensor, in the filter's order.
         self.active_rows: list[tuple[str, int]] = []
 
@@ -87,20 +88,26 @@ class FusionStage:
             self._pending_limits = None
         self.stamp = stamp
         self.state = self.fusion.cycle(stamp)
-        self.sensor_torques[:] = 0.0
         self.gamma = None
         if self.state != "run":
+            self.sensor_torques[:] = 0.0
             return None
         gamma, padded = self.fusion.update(self.arm, q)
         if gamma is None:  # the filter failed: the safe state is latched
             self.state = "safe"
+            self.sensor_torques[:] = 0.0
             return None
         active = self.fusion.active
         if active is not self._rows_of:  # a switch or a new set: their rows, once
             configured = self.fusion.config.sensors
             self.active_rows = [(s, configured.index(s)) for s in active]
             self._rows_of = active
-        for i, (_, row) in enumerate(self.active_rows):
-            self.sensor_torques[row] = padded[i]
+            self._all_rows = active == configured  # padded is Γ_s row for row
+        if self._all_rows:  # every configured sensor active: one copy (~0.8 µs less)
+            self.sensor_torques[:] = padded
+        else:  # zero rows for the dropped ones
+            self.sensor_torques[:] = 0.0
+            for i, (_, row) in enumerate(self.active_rows):
+                self.sensor_torques[row] = padded[i]
         self.gamma = gamma
         return gamma
