@@ -489,12 +489,11 @@ class Twin:
             except Exception:  # noqa: BLE001 - closing: the others still close
                 pass
         self.boxes, self._box_list = {}, ()
-        # In parallel: each network's receive thread may wait out its 1 s read.
-        closers = [threading.Thread(target=bus.close, daemon=True) for bus in self.buses]
-        for t in closers:
-            t.start()
-        for t in closers:
-            t.join(timeout=5)
+        for bus in self.buses:  # no receive thread (threads=False): each closes at once
+            try:
+                bus.close()
+            except Exception:  # noqa: BLE001 - closing: the others still close
+                pass
         self.buses = []
         if failure is not None:
             raise RuntimeError(f"the twin's clock failed: {failure!r}") from failure

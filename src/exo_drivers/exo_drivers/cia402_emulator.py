@@ -531,8 +531,13 @@ class EmulatedDriveBus:
                  bitrate: int = 1_000_000, eds: str | Path | None = None,
                  rated_torque: int = 1000, listen_sync: bool = True, threads: bool = True,
                  **bus_kwargs: object) -> None:
-        self.network = canopen.Network()
-        self.network.connect(interface=interface, channel=channel, bitrate=bitrate, **bus_kwargs)
+        if threads:
+            self.network = canopen.Network()
+            self.network.connect(interface=interface, channel=channel, bitrate=bitrate,
+                                 **bus_kwargs)
+        else:  # no notifier to start and stop (its stop waits out a 1 s read)
+            self.network = canopen.Network(can.Bus(interface=interface, channel=channel,
+                                                   bitrate=bitrate, **bus_kwargs))
         self.drives = {nid: EmulatedDrive(self.network, nid, eds=eds, rated_torque=rated_torque,
                                           listen_sync=listen_sync)
                        for nid in node_ids}

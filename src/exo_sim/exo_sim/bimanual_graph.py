@@ -23,6 +23,7 @@ to round-off (tests/test_bimanual.py).
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -115,17 +116,20 @@ class BimanualGraph:
         :returns: each arm's stack process's exit status (None: killed).
         """
         codes: dict[str, int | None] = {}
+        robot = getattr(self, "robot", None)
         try:
-            for arm in self.arms.values():
-                if arm.stack is not None:
-                    arm.stack.interrupt()
-            arms, self.arms = self.arms, {}
-            failure: BaseException | None = None
-            for side, arm in arms.items():
-                try:
-                    codes[side] = arm.close()
-                except BaseException as exc:  # noqa: BLE001 - the others close, then raise
-                    failure = failure or exc
+            # Every arm's drives answer both stacks' walk-downs until the last is closed.
+            with robot.pump.background() if robot is not None else contextlib.nullcontext():
+                for arm in self.arms.values():
+                    if arm.stack is not None:
+                        arm.stack.interrupt()
+                arms, self.arms = self.arms, {}
+                failure: BaseException | None = None
+                for side, arm in arms.items():
+                    try:
+                        codes[side] = arm.close()
+                    except BaseException as exc:  # noqa: BLE001 - the others close, then raise
+                        failure = failure or exc
             if failure is not None:
                 raise failure
         finally:

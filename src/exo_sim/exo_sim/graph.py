@@ -34,6 +34,7 @@ to round-off (tests/test_sim_graph.py).
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -42,11 +43,13 @@ import tempfile
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import can
 import numpy as np
 import rclpy
 import yaml
@@ -67,7 +70,7 @@ from exo_core import topics
 from exo_core.messages import stamp_ns, wrench_vector
 from exo_core.names import N_JOINTS, ft_node
 from exo_core.ros import qos
-from exo_drivers.cia402_emulator import EmulatedDriveBus
+from exo_drivers.cia402_emulator import MONITOR_TICK, EmulatedDriveBus
 from exo_drivers.joint_can_params import PARAMETERS as JOINT_CAN_PARAMETERS
 from exo_drivers.netft_emulator import NetFTEmulator
 from exo_drivers.rdt import RECORD_STRUCT, STATUS_ERROR_SUMMARY
@@ -246,15 +249,106 @@ class SimClock:
         self.now = ns
 
 
+class BusPump:
+    """The robot's emulated drive buses, read by whoever waits (``threads=False``): no
+    receive or heartbeat thread per bus takes the GIL from the plant at 1 kHz. Each
+    wait of the graph calls :meth:`pump`; while the stacks walk their drives down at
+    the end, :meth:`background` reads them from a thread of its own."""
+
+    def __init__(self) -> None:
+        self.buses: list[EmulatedDriveBus] = []
+        self._by_fd: dict[int, EmulatedDriveBus] = {}
+        self._fds: list[int] = []
+        self._next_monitor = 0.0  # time.monotonic() [s] of the drives' next monitoring
+        self._lock = threading.Lock()  # the background thread and a wait, one at a time
+        self._depth = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def add(self, bus: EmulatedDriveBus) -> None:
+        """Read ``bus`` from now on (one made with ``threads=False``)."""
+        with self._lock:
+            self.buses.append(bus)
+            self._by_fd[bus.fileno] = bus
+            self._fds = list(self._by_fd)
+
+    def remove(self, bus: EmulatedDriveBus) -> None:
+        """Stop reading ``bus`` (before it is closed)."""
+        with self._lock:
+            if bus in self.buses:
+                self.buses.remove(bus)
+                self._by_fd.pop(bus.fileno, None)
+                self._fds = list(self._by_fd)
+
+    def pump(self, timeout: float = 0.0) -> bool:
+        """Wait up to ``timeout`` [s] for a frame on any bus, take every frame waiting
+        (the drives' SDO, NMT, RPDO and heartbeat handling), and run the drives'
+        heartbeats and watchdogs when their :data:`MONITOR_TICK` is due.
+
+        :returns: whether a bus had frames.
+        """
+        fds = self._fds
+        if not fds:
+            if timeout > 0:
+                time.sleep(timeout)
+            return False
+        ready = select.select(fds, [], [], timeout)[0]
+        with self._lock:
+            for fd in ready:
+                bus = self._by_fd.get(fd)
+                if bus is not None:
+                    bus.poll()
+            now = time.monotonic()
+            if now >= self._next_monitor:
+                self._next_monitor = now + MONITOR_TICK
+                for bus in self.buses:
+                    bus.monitor(now)
+        return bool(ready)
+
+    @contextmanager
+    def background(self) -> Iterator[None]:
+        """Read the buses from a thread of this process's own until the block ends
+        (nested blocks share it): a stack closing walks its drives down by PDO and
+        SDO, and the drives must answer."""
+        with self._lock:
+            self._depth += 1
+            if self._thread is None:
+                self._stop.clear()
+                self._thread = threading.Thread(target=self._run, name="bus-pump",
+                                                daemon=True)
+                self._thread.start()
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._depth -= 1
+                thread = self._thread if self._depth == 0 else None
+                if thread is not None:
+                    self._stop.set()
+                    self._thread = None
+            if thread is not None:
+                thread.join(timeout=5)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.pump(0.002)
+            except (OSError, ValueError, can.CanError):  # a bus closed under us: the end
+                if not self._stop.wait(0.002):
+                    continue
+
+
 @dataclass
 class SimRobot:
     """What the arms of one simulated robot share (:mod:`exo_sim.bimanual_graph`): the
-    ROS context and executor of this process, and the one clock. Its owner shuts them
-    down; an arm's graph only adds and removes its own node."""
+    ROS context and executor of this process, the one clock, and the reader of every
+    arm's buses. Its owner shuts them down; an arm's graph only adds and removes its
+    own node and buses."""
 
     context: Any
     executor: Any
     clock: SimClock
+    pump: BusPump = field(default_factory=BusPump)
 
 
 class LockstepGraph:
@@ -297,6 +391,7 @@ class LockstepGraph:
         else:
             self.context, self.executor = robot.context, robot.executor
         self.clock: SimClock | None = None if robot is None else robot.clock
+        self.pump = BusPump() if robot is None else robot.pump
         self.boxes: dict[str, NetFTEmulator] = {}
         self.buses: list[EmulatedDriveBus] = []
         self.drives: list[Any] = []
@@ -351,8 +446,9 @@ class LockstepGraph:
         joint = {}
         for ids in BUS_LAYOUT:
             bus = EmulatedDriveBus(f"udp-hub://{LOCALHOST}:0", list(ids), interface="exo_udp",
-                                   listen_sync=False)
+                                   listen_sync=False, threads=False)
             self.buses.append(bus)
+            self.pump.add(bus)
             for nid in ids:
                 joint[nid] = bus.drives[nid]
         for j, nid in enumerate(sorted(joint)):
@@ -489,20 +585,30 @@ class LockstepGraph:
             if time.monotonic() > deadline:
                 raise LockstepError(f"the stack's process was not up within {START_WAIT} s:\n"
                                     + "\n".join(list(self.stack.lines)[-15:]))
-            self.executor.spin_once(timeout_sec=0.01)
+            self._serve()
         # A reader's match is seen here first; its writer in the stack matches it from the
         # same discovery data, a moment later: give it that moment (wall time).
         settle = time.monotonic() + MATCH_SETTLE
         while time.monotonic() < settle:
-            self.executor.spin_once(timeout_sec=0.01)
+            self._serve()
+
+    def _serve(self, seconds: float = 0.01) -> None:
+        """A slice of waiting at start-up [s]: the buses (the stack's SDOs, answered at
+        once) and DDS in turn."""
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self.pump.pump(min(left, 0.002))
+            self.executor.spin_once(timeout_sec=0)
 
     # --- running ------------------------------------------------------------
     def poll_stop(self) -> None:
         """Called in every wait, start-up included: a subclass raises here to end the
         trial (``exo sim`` on a signal); the graph closes as after a whole trial."""
 
-    def wait(self, condition: Callable[[], Any], what: str) -> None:
-        """Spin until ``condition`` holds.
+    def wait(self, condition: Callable[[], Any], what: str, *, dds: bool = True) -> None:
+        """Until ``condition`` holds: spin DDS and read the buses in turn; with ``dds``
+        False, wait on the buses alone (what they bring is what is waited for; DDS
+        keeps its messages until the next wait that spins).
 
         :raises LockstepError: after :data:`WAIT` s of wall time, or when the
             stack's process has exited.
@@ -511,7 +617,7 @@ class LockstepGraph:
             return
         start = time.monotonic()
         deadline, check = start + WAIT, start + 0.1
-        spin = self.executor.spin_once
+        spin, pump = self.executor.spin_once, self.pump.pump
         while not condition():
             self.poll_stop()
             now = time.monotonic()
@@ -525,7 +631,11 @@ class LockstepGraph:
                 seen = {k: None if m is None else stamp_ns(m) for k, m in self.last.items()}
                 raise LockstepError(f"step {self.plant.k}: no {what} within {WAIT} s "
                                     f"(last stamps {seen}); the stack's last lines:\n{tail}")
-            spin(timeout_sec=0.001)
+            if dds:
+                spin(timeout_sec=0.001)
+                pump(0.0)
+            else:
+                pump(0.001)
 
     def _publish_clock(self, ns: int) -> None:
         self.clock.publish(ns)
@@ -600,7 +710,7 @@ class LockstepGraph:
         """Wait for every drive's RPDO and the cycle's ``joint_commands``."""
         p, now, rpdos = self.plant, self._period, self._rpdos
         self.wait(lambda: all(d.rpdos > n for d, n in zip(self.drives, rpdos)),
-                  "command at every drive after the SYNC")
+                  "command at every drive after the SYNC", dds=False)
         if p.released:  # a drive out of Operation Enabled brakes its joint
             p.brake_disabled(self.drives)
         # The cycle's topics: joint_commands is the last of its cycle (reliable;
@@ -652,9 +762,10 @@ class LockstepGraph:
         the drives get SYNCs, no RPDO, no master heartbeat, and apply their last torque
         until their consumer heartbeat time has passed (then Quick Stop: their brakes)."""
         p, (t0, wall0) = self.plant, self.killed
-        ahead = wall0 + (t - t0) - time.monotonic()
-        if ahead > 0:
-            time.sleep(ahead)
+        due = wall0 + (t - t0)
+        while (ahead := due - time.monotonic()) > 0:  # the drives' watchdogs run meanwhile
+            self.pump.pump(min(ahead, MONITOR_TICK))
+        self.pump.pump(0.0)
         p.measure()
         self._counts = p.encoder_counts()
         for bus in self.buses:
@@ -702,6 +813,7 @@ class LockstepGraph:
         count = self.recorded
         while self.writer is not None and time.monotonic() < min(end, quiet):
             self.executor.spin_once(timeout_sec=0.01)
+            self.pump.pump(0.0)
             if self.recorded != count:
                 count, quiet = self.recorded, time.monotonic() + DRAIN_QUIET
         # Two reports of every node from now on (the first may have been taken before
@@ -761,7 +873,8 @@ class LockstepGraph:
         """
         code = None
         if self.stack is not None:
-            code = self.stack.close()
+            with self.pump.background():  # the drives answer the stack's walk-down
+                code = self.stack.close()
             self.stack = None
         if self.sim is not None:
             self.executor.remove_node(self.sim)
@@ -769,12 +882,9 @@ class LockstepGraph:
             self.sim = None
         if self._owned:  # a robot's arm: the robot shuts them down
             self.executor.shutdown()
-        # In parallel: each network's receive thread may wait out its 1 s read.
-        closers = [threading.Thread(target=bus.close, daemon=True) for bus in self.buses]
-        for t in closers:
-            t.start()
-        for t in closers:
-            t.join(timeout=5)
+        for bus in self.buses:  # no receive thread: each closes at once
+            self.pump.remove(bus)
+            bus.close()
         self.buses.clear()
         for box in self.boxes.values():
             box.__exit__(None, None, None)
