@@ -177,6 +177,19 @@ def test_mini40_readings_are_quantised_noisy_and_clipped():
     assert big[0] == pytest.approx(40.0) and big[2] == pytest.approx(-120.0)
 
 
+def test_mini40s_read_together_as_each_alone():
+    """ForceSensors gives each box's ForceSensor.read to the bit, across noise blocks,
+    with the range clipping (the fast path reads its three boxes in one pass)."""
+    def boxes():
+        return [plant.ForceSensor(np.random.default_rng([9, i]), 1.2 + 0.4 * i,
+                                  np.arange(6.0) * 0.01 * (i + 1)) for i in range(3)]
+    alone, together = boxes(), plant.ForceSensors(boxes())
+    wrenches = np.random.default_rng(4).normal(0.0, 30.0, (plant.NOISE_BLOCK + 50, 3, 6))
+    for w in wrenches:
+        expected = np.array([box.read(w[i]) for i, box in enumerate(alone)])
+        assert np.array_equal(together.read(w), expected)
+
+
 def test_operator_torques_stay_within_table_one():
     op = plant.Operator(0.001)
     q = np.zeros(7)

@@ -29,6 +29,7 @@ trial (removed by the tare at rest before the task); the range clips.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -167,25 +168,30 @@ class Cuff:
         return self.exchange(exo_data, human_data, exo, human)[0]
 
     def exchange(self, exo_data: pin.Data, human_data: pin.Data, exo: pin.Model,
-                 human: pin.Model) -> tuple[np.ndarray, pin.Force | None]:
+                 human: pin.Model, out: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, pin.Force | None]:
         """:meth:`wrench` and :meth:`human_force` of it in one pass (the relative pose
         once), and :attr:`exo_twist`, the exoskeleton cuff frame's twist [m/s, rad/s] in
         that frame (eq. 27 pairs it with the wrench).
 
+        :param out: an array (6,) to write the wrench into (default: a new one).
         :returns: (the wrench on the exoskeleton [N, N·m], the reaction on the operator in
             its parent joint's frame; None when detached).
         """
         v_exo = pin.getFrameVelocity(exo, exo_data, self.exo_frame, pin.LOCAL).vector
         self.exo_twist = v_exo
         if not self.attached:
-            return np.zeros(6), None
+            if out is None:
+                return np.zeros(6), None
+            out[:] = 0.0
+            return out, None
         relative = self._poses(exo_data, human_data)
         displacement = pin.log6(relative).vector  # operator's cuff in the exo's cuff frame
         v_human = relative.act(pin.getFrameVelocity(human, human_data, self.human_frame,
                                                     pin.LOCAL)).vector
         v_human -= v_exo  # the relative twist (a fresh array of pinocchio's)
         v_human *= self.damping
-        wrench = self.stiffness * displacement
+        wrench = np.multiply(self.stiffness, displacement, out=out)
         wrench += v_human
         return wrench, self._reaction(relative, wrench)
 
@@ -223,22 +229,67 @@ class ForceSensor:
         self._noise = np.empty((0, 6))  # the next samples' noise [N, N·m], one row each
         self._next = 0
 
+    def noise_block(self) -> np.ndarray:
+        """The next :data:`NOISE_BLOCK` samples' noise [N, N·m], one row each: white, of
+        :attr:`sd` per axis (a box is read by :meth:`read` or by :class:`ForceSensors`,
+        not both: each takes its noise from here)."""
+        noise = self.rng.normal(0.0, 1.0, (NOISE_BLOCK, 6))
+        noise *= self.sd
+        return noise
+
     def read(self, wrench: np.ndarray) -> np.ndarray:
         """What the sensor reports [N, N·m] (before the tare): a new array."""
         raw = wrench + self.bias
         i = self._next
-        if i == len(self._noise):  # the next block: white noise of sd per axis
-            self._noise = self.rng.normal(0.0, 1.0, (NOISE_BLOCK, 6))
-            self._noise *= self.sd
+        if i == len(self._noise):
+            self._noise = self.noise_block()
             i = 0
         self._next = i + 1
         raw += self._noise[i]
-        # In place, as np.clip and np.round compute it (~2.5 µs less a sample).
-        clip(raw, _LOW, MINI40_RANGE, out=raw)
-        raw /= MINI40_RESOLUTION
-        np.rint(raw, out=raw)
-        raw *= MINI40_RESOLUTION
-        return raw
+        return _quantise(raw)
+
+
+class ForceSensors:
+    """Several Mini40s read in one pass, each as :meth:`ForceSensor.read` (the same
+    values: numpy's arithmetic per element; ~7 µs a period less for three boxes than
+    three reads).
+
+    :param sensors: the boxes, in the order of the rows of the wrenches they read.
+    """
+
+    def __init__(self, sensors: Sequence[ForceSensor]) -> None:
+        self.sensors = tuple(sensors)
+        n = len(self.sensors)
+        self.bias = np.array([s.bias for s in self.sensors]).reshape(n, 6)
+        # The Mini40's range and resolution a row per box: numpy's broadcast of a (6,)
+        # operand over (n, 6) costs ~0.3 µs a ufunc more than same-shaped operands.
+        self._low, self._high, self._resolution = (
+            np.tile(v, (n, 1)) for v in (_LOW, MINI40_RANGE, MINI40_RESOLUTION))
+        self._noise = np.empty((0, n, 6))  # per sample, per box
+        self._next = 0
+
+    def read(self, wrenches: np.ndarray) -> np.ndarray:
+        """What the boxes report [N, N·m] (before the tare) for their true wrenches
+        (one row each): a new array, one row per box."""
+        raw = wrenches + self.bias
+        i = self._next
+        if i == len(self._noise):
+            self._noise = np.stack([s.noise_block() for s in self.sensors], axis=1)
+            i = 0
+        self._next = i + 1
+        raw += self._noise[i]
+        return _quantise(raw, self._low, self._high, self._resolution)
+
+
+def _quantise(raw: np.ndarray, low: np.ndarray = _LOW, high: np.ndarray = MINI40_RANGE,
+              resolution: np.ndarray = MINI40_RESOLUTION) -> np.ndarray:
+    """A Mini40's range [low, high] and resolution on raw values [N, N·m], in place."""
+    # In place, as np.clip and np.round compute it (~2.5 µs less a sample).
+    clip(raw, low, high, out=raw)
+    raw /= resolution
+    np.rint(raw, out=raw)
+    raw *= resolution
+    return raw
 
 
 def friction(velocity: np.ndarray) -> np.ndarray:

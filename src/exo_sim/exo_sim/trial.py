@@ -161,6 +161,8 @@ class Plant:
                 [0.5, 0.5, 1.0, 0.02, 0.02, 0.02])
             if s in self.sensors:
                 self.ft[s] = plant.ForceSensor(rng, level, bias)
+        # The boxes read in one pass, in the order of the cuffs (rows of the wrenches).
+        self._boxes = plant.ForceSensors([self.ft[s] for s in self.cuffs])
         self.operator = plant.Operator(
             self.dt, plant.HUMAN_STIFFNESS * models.operator_stiffness,
             plant.HUMAN_DAMPING * models.operator_stiffness, strength=models.operator_strength)
@@ -204,15 +206,19 @@ class Plant:
         self._fext_used.clear()
         t = self.k * self.dt
         faults = self.faults
-        for s, cuff in self.cuffs.items():
+        # This period's true wrenches, a row per cuff (a new array: a row may be kept).
+        true = np.empty((len(self.cuffs), 6))
+        for i, (s, cuff) in enumerate(self.cuffs.items()):
             cuff.attached = not (self.detach and self._active(s, ("unplug",), t))
-            w, reaction = cuff.exchange(exo_data, human_data, exo, human)
-            self.true_wrench[s] = w
+            self.true_wrench[s], reaction = cuff.exchange(exo_data, human_data, exo, human,
+                                                          true[i])
             if reaction is not None:
                 j = cuff.human_joint
                 fext[j] += reaction
                 self._fext_used.add(j)
-            reading = self.ft[s].read(w)
+        readings = self._boxes.read(true)
+        for i, s in enumerate(self.cuffs):
+            reading = readings[i]
             if faults and self._frozen(s, t):  # the box repeats the sample it had when it froze
                 reading = self._frozen_at.setdefault(s, reading)
             elif faults:
