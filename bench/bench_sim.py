@@ -8,12 +8,18 @@ the buses' receive threads); ``graph_steps_*`` are its periods alone (with the
 trial's end: the last diagnostics, ~0.2 s), ``graph_startup_s`` and
 ``graph_close_s`` the rest. The fast path's figure has no start-up to speak of
 (~13 ms: the fusion's subset bank). The last line printed is JSON.
+
+``--fast-only --trials N``: the fast path alone, N trials in this process
+(``fast_path_step_us`` their median, ``fast_path_step_us_min`` the least; no
+graph, so no ROS start-up beside it on a shared machine).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import statistics
 import time
 from pathlib import Path
 
@@ -61,5 +67,28 @@ def run(segments: int = 2) -> dict[str, float]:
     return out
 
 
+def run_fast(trials: int, segments: int = 2) -> dict[str, float]:
+    """The fast path alone: ``trials`` trials of the same 7 s, per-period wall time [µs]."""
+    models = Models()
+    config = load_config(CONFIG)
+    models.path(1, segments)
+    steps_us = []
+    for _ in range(trials):
+        t0 = time.perf_counter()
+        fast = run_trial(models, config, 1, segments=segments)
+        steps_us.append((time.perf_counter() - t0) / (fast.duration / config.sample_period) * 1e6)
+    step = statistics.median(steps_us)
+    out = {"simulated_s": fast.duration, "trials": trials, "fast_path_step_us": step,
+           "fast_path_step_us_min": min(steps_us),
+           "fast_path_realtime_factor": config.sample_period * 1e6 / step}
+    print(", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                    for k, v in out.items()))
+    return out
+
+
 if __name__ == "__main__":
-    print(json.dumps(run()))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fast-only", action="store_true", help="the fast path alone")
+    parser.add_argument("--trials", type=int, default=5, help="with --fast-only (default 5)")
+    args = parser.parse_args()
+    print(json.dumps(run_fast(max(1, args.trials)) if args.fast_only else run()))
