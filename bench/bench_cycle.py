@@ -217,18 +217,18 @@ def floor_child(port_base: int, profile: bool = False) -> int:
         ready_deadline = time.monotonic() + 30.0
 
         def drain(bus: Any) -> int:
-            """Read every pending frame of a bus; the SYNCs among them."""
+            """Read every pending frame of a bus; the SYNCs among them. Without
+            python-can objects, as the stack's master reads exo_udp
+            (``canopen_io.drain``: ``UdpCanBus.recv_frames``)."""
             syncs = 0
-            while True:
-                msg = bus.recv(0)
-                if msg is None:
-                    return syncs
-                can_id = msg.arbitration_id
-                if can_id == sync_cob:
-                    syncs += 1
-                elif not up and can_id in tpdo_ids:
-                    state[tpdo_ids[can_id]] = cia402.state_from_statusword(
-                        tpdo.decode(msg.data)[0])
+            while (read := bus.recv_frames()) is not None:
+                for _, can_id, _, data in read[0]:
+                    if can_id == sync_cob:
+                        syncs += 1
+                    elif not up and can_id in tpdo_ids:
+                        state[tpdo_ids[can_id]] = cia402.state_from_statusword(
+                            tpdo.decode(data)[0])
+            return syncs
 
         def cycle() -> None:
             for client, w in zip(clients, wrenches):  # 1. the F/T boxes

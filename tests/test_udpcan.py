@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import subprocess
 import sys
@@ -284,3 +285,60 @@ def test_send_after_shutdown_raises():
     bus.shutdown()
     with pytest.raises(can.CanOperationError):
         bus.send(can.Message(arbitration_id=0x080, is_extended_id=False))
+
+
+def test_canopen_io_drain_takes_raw_frames_as_python_can_would(hub):
+    """canopen_io.drain's path without python-can objects (UdpCanBus.recv_frames): a
+    subscriber gets every standard frame with the same id, data and arrival stamp as
+    through python-can's recv (the same bus read with a match-all software filter,
+    which takes that path); any other frame, or one nobody subscribed to, reaches the
+    network's listener as a message. A burst's rest left by recv() comes first."""
+    from exo_drivers import canopen_io
+
+    sender = client(hub)
+    burst = [can.Message(arbitration_id=0x080, data=b"", is_extended_id=False),
+             can.Message(arbitration_id=0x181, data=bytes([1, 2, 3]), is_extended_id=False),
+             can.Message(arbitration_id=0x1ABCDE, data=bytes([9]), is_extended_id=True),
+             can.Message(arbitration_id=0x182, is_remote_frame=True, dlc=2,
+                         is_extended_id=False),
+             can.Message(arbitration_id=0x300, data=bytes([7]), is_extended_id=False)]
+
+    class Listener(can.Listener):
+        def __init__(self) -> None:
+            self.got: list[can.Message] = []
+
+        def on_message_received(self, msg: can.Message) -> None:
+            self.got.append(msg)
+
+    def read(filtered: bool) -> tuple[list, list]:
+        net = canopen.Network(hub)
+        net.listeners = [Listener()]
+        calls: list = []
+        for cob in (0x080, 0x181, 0x182):
+            net.subscribe(cob, lambda i, d, t: calls.append((i, bytes(d), t)))
+        hub.set_filters([{"can_id": 0, "can_mask": 0}] if filtered else None)
+        sender.send_burst(burst)
+        wait_for(lambda: bool(select.select([hub.fileno()], [], [], 0)[0]), what="the burst")
+        assert canopen_io.drain(net) == len(burst)
+        return calls, [(m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.dlc,
+                        bytes(m.data), m.channel) for m in net.listeners[0].got]
+
+    try:
+        raw_calls, raw_heard = read(False)
+        can_calls, can_heard = read(True)
+        assert [c[:2] for c in raw_calls] == [c[:2] for c in can_calls] == \
+            [(0x080, b""), (0x181, bytes([1, 2, 3]))]
+        assert raw_calls[0][2] == raw_calls[1][2] > 0  # one datagram, its arrival stamp
+        assert raw_heard == can_heard == [
+            (0x1ABCDE, True, False, 1, bytes([9]), hub.channel),
+            (0x182, False, True, 2, b"", hub.channel),
+            (0x300, False, False, 1, bytes([7]), hub.channel)]
+        # recv() took the burst's first frame: its rest comes first through recv_frames.
+        hub.set_filters(None)
+        sender.send_burst(burst[:2])
+        assert hub.recv(5).arbitration_id == 0x080
+        frames, _ = hub.recv_frames()
+        assert [(f[0], f[1], bytes(f[3])) for f in frames] == [(0, 0x181, bytes([1, 2, 3]))]
+        assert hub.recv_frames() is None
+    finally:
+        sender.shutdown()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from typing import Any
 
 import can
 import canopen
@@ -54,6 +55,9 @@ def drain(network: canopen.Network, on_failure: Callable[[], None] | None = None
     :raises can.CanError: when the bus fails (or is shut down under us).
     """
     bus, listener, subscribers = network.bus, network.listeners[0], network.subscribers
+    raw = getattr(bus, "recv_frames", None)
+    if raw is not None and not getattr(bus, "filters", None):
+        return _drain_raw(bus, raw, listener, subscribers, on_failure)
     taken = 0
     while True:
         msg = bus.recv(0)
@@ -76,6 +80,40 @@ def drain(network: canopen.Network, on_failure: Callable[[], None] | None = None
             if on_failure is None:
                 raise
             on_failure()
+
+
+def _drain_raw(bus: can.BusABC, raw: Callable[[], Any], listener: can.Listener,
+               subscribers: dict[int, list[Callable[..., None]]],
+               on_failure: Callable[[], None] | None) -> int:
+    """:func:`drain` of a bus that hands out its frames without python-can objects
+    (:meth:`exo_drivers.udpcan.UdpCanBus.recv_frames`): a standard data frame goes
+    to its subscribers as it came; any other frame, and one nobody subscribed to,
+    becomes a message for the listener, as in :func:`drain`."""
+    from .udpcan import frame_message  # the one bus with this path
+
+    taken = 0
+    while True:
+        read = raw()
+        if read is None:
+            return taken
+        frames, stamp = read
+        for frame in frames:
+            taken += 1
+            try:
+                flags, can_id, _, data = frame
+                callbacks = None if flags else subscribers.get(can_id)
+                if callbacks is None:
+                    listener.on_message_received(frame_message(frame, bus.channel, stamp))
+                    continue
+                try:
+                    for callback in callbacks:
+                        callback(can_id, data, stamp)
+                except Exception as exc:  # noqa: BLE001 - as canopen's listener
+                    _canopen_logger.error(str(exc))
+            except Exception:  # noqa: BLE001 - reported through on_failure
+                if on_failure is None:
+                    raise
+                on_failure()
 
 
 __all__ = ["drain", "take_over"]

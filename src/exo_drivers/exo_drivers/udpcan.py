@@ -115,34 +115,57 @@ def decode_frame(datagram: bytes, channel: str | None = None,
     return frames[0] if frames is not None and len(frames) == 1 else None
 
 
-def decode_frames(datagram: bytes, channel: str | None = None,
-                  timestamp: float = 0.0) -> list[can.Message] | None:
-    """The frames in a datagram (one, or a burst), in order; None when any of them is
-    not well-formed (the datagram is dropped whole) or there is none."""
+#: One frame without a python-can object: (flags, arbitration id, dlc, data).
+#: ``flags`` 0 is a standard data frame (:data:`FLAG_EXTENDED`, :data:`FLAG_REMOTE`,
+#: :data:`FLAG_ERROR` otherwise); a remote frame's data is empty.
+RawFrame = tuple[int, int, int, bytearray]
+
+
+def decode_raw(datagram: bytes) -> list[RawFrame] | None:
+    """The frames in a datagram (one, or a burst), in order, as :data:`RawFrame`\\ s;
+    None when any of them is not well-formed (the datagram is dropped whole) or
+    there is none."""
     size = len(datagram)
-    frames: list[can.Message] = []
+    frames: list[RawFrame] = []
     offset = 0
+    unpack = _HEADER.unpack_from
     while offset < size:
         if size - offset < HEADER_SIZE or datagram[offset] != MAGIC_FRAME \
                 or len(frames) == MAX_BURST:
             return None
-        _, flags, can_id, dlc = _HEADER.unpack_from(datagram, offset)
-        if flags & ~_KNOWN_FLAGS or dlc > 8:
-            return None
-        extended = bool(flags & FLAG_EXTENDED)
-        remote = bool(flags & FLAG_REMOTE)
-        if can_id > (0x1FFFFFFF if extended else 0x7FF):
+        _, flags, can_id, dlc = unpack(datagram, offset)
+        if flags & ~_KNOWN_FLAGS or dlc > 8 or \
+                can_id > (0x1FFFFFFF if flags & FLAG_EXTENDED else 0x7FF):
             return None
         start = offset + HEADER_SIZE
-        offset = start + (0 if remote else dlc)
+        if flags & FLAG_REMOTE:
+            offset = start
+            frames.append((flags, can_id, dlc, bytearray()))
+            continue
+        offset = start + dlc
         if offset > size:
             return None
-        frames.append(can.Message(timestamp=timestamp, arbitration_id=can_id,
-                                  is_extended_id=extended, is_remote_frame=remote,
-                                  is_error_frame=bool(flags & FLAG_ERROR), dlc=dlc,
-                                  data=None if remote else datagram[start:offset],
-                                  channel=channel, check=False))
+        frames.append((flags, can_id, dlc, bytearray(datagram[start:offset])))
     return frames or None
+
+
+def frame_message(frame: RawFrame, channel: str | None = None,
+                  timestamp: float = 0.0) -> can.Message:
+    """A :data:`RawFrame` as python-can's message."""
+    flags, can_id, dlc, data = frame
+    remote = bool(flags & FLAG_REMOTE)
+    return can.Message(timestamp=timestamp, arbitration_id=can_id,
+                       is_extended_id=bool(flags & FLAG_EXTENDED), is_remote_frame=remote,
+                       is_error_frame=bool(flags & FLAG_ERROR), dlc=dlc,
+                       data=None if remote else data, channel=channel, check=False)
+
+
+def decode_frames(datagram: bytes, channel: str | None = None,
+                  timestamp: float = 0.0) -> list[can.Message] | None:
+    """The frames in a datagram (one, or a burst), in order; None when any of them is
+    not well-formed (the datagram is dropped whole) or there is none."""
+    frames = decode_raw(datagram)
+    return None if frames is None else [frame_message(f, channel, timestamp) for f in frames]
 
 
 def parse_channel(channel: Any, server: bool | None = None) -> tuple[str, int, bool]:
@@ -350,45 +373,82 @@ class UdpCanBus(can.BusABC):
         if self._own:
             return self._own.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            read = self._read()
+            if read is not None:
+                frames, stamp = read
+                channel = self.channel
+                if len(frames) > 1:
+                    self._queued.extend(frame_message(f, channel, stamp) for f in frames[1:])
+                return frame_message(frames[0], channel, stamp), False
+            wait = None if deadline is None else deadline - time.monotonic()
+            if wait is not None and wait <= 0:
+                return None, False
+            if self._closed:
+                raise can.CanOperationError("exo_udp: the bus is shut down")
+            try:
+                select.select((self._sock,), (), (), min(wait, KEEPALIVE_PERIOD)
+                              if wait is not None else KEEPALIVE_PERIOD)
+            except (OSError, ValueError) as exc:
+                if self._closed:
+                    raise can.CanOperationError("exo_udp: the bus is shut down") from exc
+                raise can.CanOperationError(f"exo_udp: select failed: {exc}") from exc
+            if self._own:
+                return self._own.popleft(), False
+
+    def recv_frames(self) -> tuple[list[RawFrame], float] | None:
+        """The frames of the next waiting datagram and their arrival stamp
+        (``time.time()`` [s]), without python-can objects; None when nothing waits
+        now (never blocks). For a reader that takes everything (``canopen_io.drain``):
+        frames already made into messages (a burst's rest after :meth:`recv`, this
+        bus's own with ``receive_own_messages``) come first. No software filter
+        applies here: a bus with ``can_filters`` is read with :meth:`recv`.
+
+        :raises can.CanOperationError: when the bus is shut down or the socket fails.
+        """
+        for pending in (self._queued, self._own):
+            if pending:
+                msg = pending.popleft()
+                flags = (FLAG_EXTENDED if msg.is_extended_id else 0) | \
+                    (FLAG_REMOTE if msg.is_remote_frame else 0) | \
+                    (FLAG_ERROR if msg.is_error_frame else 0)
+                return [(flags, msg.arbitration_id, msg.dlc, msg.data)], msg.timestamp
+        if self._closed:
+            raise can.CanOperationError("exo_udp: the bus is shut down")
+        return self._read()
+
+    def _read(self) -> tuple[list[RawFrame], float] | None:
+        """The next datagram of frames waiting on the socket and its arrival stamp,
+        None when none waits. On the way: a hub registers its clients and forwards
+        each datagram to the others, a client drops what does not come from its hub,
+        a malformed datagram is counted and dropped; an empty socket does the
+        keepalive (a client's hello, a hub's expiry of silent clients)."""
         sock = self._sock
-        stamped, space, timespec = self._stamped, _ANCILLARY_SPACE, _TIMESPEC
         while True:
             try:
-                if stamped:
-                    datagram, ancillary, _, sender = sock.recvmsg(MAX_DATAGRAM + 1, space)
+                if self._stamped:
+                    datagram, ancillary, _, sender = sock.recvmsg(MAX_DATAGRAM + 1,
+                                                                  _ANCILLARY_SPACE)
                 else:
                     datagram, sender = sock.recvfrom(MAX_DATAGRAM + 1)
+                    ancillary = None
             except (BlockingIOError, InterruptedError):
                 now = time.monotonic()
                 if not self.is_hub and now >= self._next_hello:
                     self._hello()
                 elif self.is_hub and self._clients:
                     self._expire(now)
-                wait = None if deadline is None else deadline - now
-                if wait is not None and wait <= 0:
-                    return None, False
-                if self._closed:
-                    raise can.CanOperationError("exo_udp: the bus is shut down")
-                try:
-                    ready = select.select((sock,), (), (), min(wait, KEEPALIVE_PERIOD)
-                                          if wait is not None else KEEPALIVE_PERIOD)[0]
-                except (OSError, ValueError) as exc:
-                    if self._closed:
-                        raise can.CanOperationError("exo_udp: the bus is shut down") from exc
-                    raise can.CanOperationError(f"exo_udp: select failed: {exc}") from exc
-                if self._own:
-                    return self._own.popleft(), False
-                continue
+                return None
             except OSError as exc:
                 if self._closed:
                     raise can.CanOperationError("exo_udp: the bus is shut down") from exc
                 # e.g. ECONNREFUSED queued from an ICMP error: not a frame, go on
                 continue
-            if stamped and ancillary and ancillary[0][1] == SO_TIMESTAMPNS:
-                sec, nsec = timespec.unpack(ancillary[0][2])
-                now = sec + nsec * 1e-9
+            if ancillary and ancillary[0][1] == SO_TIMESTAMPNS:
+                sec, nsec = _TIMESPEC.unpack(ancillary[0][2])
+                stamp = sec + nsec * 1e-9
             else:
-                now = time.time()
+                stamp = time.time()
             if datagram[:1] == b"\xe6" or datagram[:1] == b"\xe7":
                 if self.is_hub and len(datagram) == 2 and datagram[1] == VERSION:
                     if datagram[0] == MAGIC_HELLO:
@@ -400,7 +460,7 @@ class UdpCanBus(can.BusABC):
                 else:
                     self.malformed += 1
                 continue
-            frames = decode_frames(datagram, self.channel, now)
+            frames = decode_raw(datagram)
             if frames is None:
                 self.malformed += 1
                 continue
@@ -415,9 +475,7 @@ class UdpCanBus(can.BusABC):
             elif sender != self._hub:
                 self.foreign += 1
                 continue
-            if len(frames) > 1:
-                self._queued.extend(frames[1:])
-            return frames[0], False
+            return frames, stamp
 
     def fileno(self) -> int:
         return self._sock.fileno()
