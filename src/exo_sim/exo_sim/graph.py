@@ -334,8 +334,7 @@ class BusPump:
             try:
                 self.pump(0.002)
             except (OSError, ValueError, can.CanError):  # a bus closed under us: the end
-                if not self._stop.wait(0.002):
-                    continue
+                self._stop.wait(0.002)
 
 
 @dataclass
