@@ -26,9 +26,9 @@ from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from conftest import CONFIG, free_port_base
+from conftest import CONFIG, free_port_base, wait_for
 from exo_bringup.launch_plan import arm_plan
-from exo_bringup.twin import TwinProcess
+from exo_bringup.twin import TwinProcess, drive_defaults
 from exo_core.shutdown import StopOnSignals
 from exo_drivers.netft_emulator import NetFTEmulator
 from ros_processes import (UNCLEAN, Probe, Process, assert_clean_exit, child_pids,
@@ -108,8 +108,9 @@ def _assert_torque_off(summary: dict, log: str) -> None:
     (``log``: the master's process's stderr, for a failure's message)."""
     for nid, drive in summary["drives"].items():
         states = [s for _, s in drive["events"]]
-        assert "operation enabled" in states, (nid, states, log)
-        assert drive["state"] != "operation enabled", (nid, states, log)
+        why = f"drive {nid}: {states}, watchdog {drive.get('watchdog')}\n{log}"
+        assert "operation enabled" in states, why
+        assert drive["state"] != "operation enabled", why
 
 
 def _bag_complete(bag: Path) -> int:
@@ -153,8 +154,9 @@ def test_the_separate_nodes_of_an_arm(sig, tmp_path):
 
 @pytest.mark.parametrize("sig", [pytest.param(signal.SIGINT, id="SIGINT")])
 def test_composed_arm_exo_bringup_record_and_sim(sig, tmp_path):
-    """At once: composed_arm against a twin, ``exo bringup --emulate`` (its own twin),
-    ``exo record`` of a topic and ``exo sim --bag`` in its lock-step loop.
+    """At once: composed_arm against a twin (its drives enabled first), ``exo bringup
+    --emulate`` (its own twin), ``exo record`` of a topic and ``exo sim --bag`` in its
+    lock-step loop.
 
     Ctrl-C's SIGINT only: SIGTERM takes the same handler in these processes
     (``exo_core.shutdown.STOP_SIGNALS``), and the separate nodes' test above runs both;
@@ -179,6 +181,14 @@ def test_composed_arm_exo_bringup_record_and_sim(sig, tmp_path):
         publisher = probe.node.create_publisher(JointState, topic, 10)
         composed = stack.enter_context(Process(
             console_script(spec.package, spec.executable) + plan.ros_arguments(spec, overrides)))
+        # Its drives enabled before the other three start: five Python processes starting
+        # at once on 2 cores starved its start-up in 2 fresh-clone runs (a drive never
+        # got past Ready to Switch On). This test is about the signals to all four.
+        drives = len(drive_defaults()["node_ids"])
+        wait_for(lambda: twin.status()["arms"][composed_ns]["enabled"] == drives
+                 or not composed.running(), timeout=60, period=0.2,
+                 what="the composed arm's drives enabled")
+        assert composed.running(), composed.stderr
         bringup = stack.enter_context(Process(exo + [
             "bringup", str(PARAMS), "--emulate", "--namespace", bringup_ns,
             "--port-base", str(free_port_base())]))
