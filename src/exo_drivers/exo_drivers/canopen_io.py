@@ -64,10 +64,17 @@ def drain(network: canopen.Network, on_failure: Callable[[], None] | None = None
         if msg is None:
             return taken
         taken += 1
-        callbacks = None if msg.is_error_frame or msg.is_extended_id or \
-            msg.is_remote_frame else subscribers.get(msg.arbitration_id)
-        _take(listener, callbacks, msg.arbitration_id, msg.data, msg.timestamp,
-              lambda m=msg: m, on_failure)
+        try:
+            callbacks = None if msg.is_error_frame or msg.is_extended_id or \
+                msg.is_remote_frame else subscribers.get(msg.arbitration_id)
+            if callbacks is None:
+                listener.on_message_received(msg)
+            else:
+                _deliver(callbacks, msg.arbitration_id, msg.data, msg.timestamp)
+        except Exception:  # noqa: BLE001 - reported through on_failure
+            if on_failure is None:
+                raise
+            on_failure()
 
 
 def _drain_raw(bus: can.BusABC, raw: Callable[[], Any], listener: can.Listener,
@@ -87,30 +94,28 @@ def _drain_raw(bus: can.BusABC, raw: Callable[[], Any], listener: can.Listener,
         frames, stamp = read
         for frame in frames:
             taken += 1
-            flags, can_id, _, data = frame
-            _take(listener, None if flags else subscribers.get(can_id), can_id, data, stamp,
-                  lambda f=frame: frame_message(f, bus.channel, stamp), on_failure)
+            try:
+                flags, can_id, _, data = frame
+                callbacks = None if flags else subscribers.get(can_id)
+                if callbacks is None:
+                    listener.on_message_received(frame_message(frame, bus.channel, stamp))
+                else:
+                    _deliver(callbacks, can_id, data, stamp)
+            except Exception:  # noqa: BLE001 - reported through on_failure
+                if on_failure is None:
+                    raise
+                on_failure()
 
 
-def _take(listener: can.Listener, callbacks: list[Callable[..., None]] | None, can_id: int,
-          data: bytearray, timestamp: float, message: Callable[[], can.Message],
-          on_failure: Callable[[], None] | None) -> None:
-    """One frame: to its subscribers (``callbacks``), else ``message()`` to the
-    listener. A subscriber's exception is logged by canopen's logger and ends that
-    frame's subscribers; the listener's goes to ``on_failure`` (raised without)."""
+def _deliver(callbacks: list[Callable[..., None]], can_id: int, data: bytearray,
+             timestamp: float) -> None:
+    """One frame to its subscribers, as canopen's ``Network.notify``: a subscriber's
+    exception is logged by canopen's logger and ends that frame's subscribers."""
     try:
-        if callbacks is None:
-            listener.on_message_received(message())
-            return
-        try:
-            for callback in callbacks:
-                callback(can_id, data, timestamp)
-        except Exception as exc:  # noqa: BLE001 - as canopen's listener
-            _canopen_logger.error(str(exc))
-    except Exception:  # noqa: BLE001 - reported through on_failure
-        if on_failure is None:
-            raise
-        on_failure()
+        for callback in callbacks:
+            callback(can_id, data, timestamp)
+    except Exception as exc:  # noqa: BLE001 - as canopen's listener
+        _canopen_logger.error(str(exc))
 
 
 __all__ = ["drain", "take_over"]
