@@ -4,7 +4,7 @@ Both run the same short trial (configuration A, seed 1, the first 2 moves:
 7 s simulated) one after the other. ``graph_realtime_factor`` and
 ``graph_step_ms`` include the graph's start-up (nodes, emulators, CAN
 configuration over SDO, DDS discovery) and its close (the stack's torque-off,
-the buses' receive threads); ``graph_steps_*`` are its periods alone (with the
+the buses' close); ``graph_steps_*`` are its periods alone (with the
 trial's end: the last diagnostics, ~0.2 s), ``graph_startup_s`` and
 ``graph_close_s`` the rest. The fast path's figure has no start-up to speak of
 (~13 ms: the fusion's subset bank). The last line printed is JSON.
