@@ -367,6 +367,9 @@ def test_the_fusion_node_of_the_four_joint_arm(four, rng):
     node, out = _run_node(four, publish, lambda out: len(out) >= 20)
     assert list(out[-1].name) == list(FOUR_JOINTS) and len(out[-1].effort) == 4
     assert node.arm.n_joints == 4 and node.wrench_sensors == ("mid", "tip")
+    # The filter runs on the given noise of this arm's sensors, not the defaults
+    # (noise.mid/noise.tip are in no table but this arm's).
+    assert node.stage.config.noise == {s: tuple(four[f"noise.{s}"]) for s in ("mid", "tip")}
 
 
 def test_the_fusion_node_reads_the_pandas_joint_torque_sensors_from_joint_states(rng):
@@ -398,6 +401,10 @@ def test_the_fusion_node_reads_the_pandas_joint_torque_sensors_from_joint_states
 
     node, out = _run_node(values, publish, settled, timeout=30.0)
     assert node.wrench_sensors == ("ft",) and list(out[-1].name) == list(arm.joint_names)
+    # The file's noise of t1-t7 and its observer gain, which only the Panda's table has.
+    assert node.stage.config.noise == {s: tuple(values[f"noise.{s}"]) for s in
+                                       load_config(PANDA).arm.sensor_names}
+    assert node.stage.observer.gain == values["observer_gain"] == 2500.0
 
 
 # --- the one cycle (Procedure 1) of another arm -----------------------------------------

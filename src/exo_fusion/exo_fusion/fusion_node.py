@@ -55,7 +55,8 @@ from exo_core.ros import declare_table, parameter_result, qos
 from .health import HEALTH_PARAMETERS, FaultTolerantFusion, HealthLimits
 from .inputs import InputWatch
 from .kinematics import ArmKinematics
-from .params import DESCRIPTION_PARAMETERS, NODE_PARAMETERS, PARAMETERS, FusionConfig, validate
+from .params import (DESCRIPTION_PARAMETERS, NODE_PARAMETERS, PARAMETERS, FusionConfig,
+                     describe_arm, parameters, validate)
 from .ros_arm import contract_table, declare_arm
 from .sensors import FusionError
 from .stage import FusionStage
@@ -72,9 +73,13 @@ def check_update(current: dict[str, Any], changes: dict[str, Any], arm: Any = No
     :param arm: the arm's description (default: EXO-UL8's, or what ``current`` names).
     :returns: (the new config, "") or (None, the reason it is refused).
     """
-    merged = {**current, **{k: v for k, v in changes.items()
-                            if k in current or k in PARAMETERS}}
     try:
+        # The arm's own table: another arm's sensors (noise.<its sensors>) and
+        # parameters (observer_gain) are not EXO-UL8's.
+        arm = describe_arm({**current, **changes}) if arm is None else arm
+        known = parameters(arm)
+        merged = {**current, **{k: v for k, v in changes.items()
+                                if k in current or k in known}}
         config = validate(merged, arm)
         config.build()  # an infeasible compensation is refused here, not mid-cycle
     except FusionError as exc:
