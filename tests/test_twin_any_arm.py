@@ -109,20 +109,25 @@ def test_the_pandas_twin_is_its_urdfs_dynamics_so_the_observer_reads_no_one(tmp_
     data = kin.model.createData()
     observer = MomentumObserver(kin.model, 1e-3, config.observer_gain)
     worst, gravity_only = 0.0, 0.0
+    readings = np.empty(7)
     for k in range(500):
-        observer.update(plant.position, plant.velocity,
-                        np.array([plant.torque_reading(j) for j in range(7)]))
-        if k > 20:
-            worst = max(worst, float(np.abs(observer.residual).max()))
-            gravity_only = max(gravity_only, float(np.abs(
-                np.array(kin.gravity(plant.position)) - plant.link_torque).max()))
         # A torque of the drives' own, small enough on the light wrist to stay off the stops.
         torque = np.array(kin.gravity(plant.position)) + np.array(
             [2.0, 2.0, 2.0, 2.0, 0.2, 0.2, 0.05]) * np.sin(0.02 * k + np.arange(7))
         q, v = plant.position.copy(), plant.velocity.copy()
+        ended = plant.link_torque.copy()  # τ_J of the period that ends at this SYNC
         expected = v + 1e-3 * pin.aba(kin.model, data, q, v, torque - plant.friction * v)
-        for j in range(7):  # the drives hand in their torques one by one
-            plant.take(j, float(torque[j]))
+        for j in range(7):  # the drives hand in their torques one by one, each then
+            plant.take(j, float(torque[j]))  # reading its sensor (the TPDO's torque actual)
+            readings[j] = plant.torque_reading(j)
+        # Every sensor of the SYNC reads the period that ended at it, also the last
+        # drive's, whose torque moved the arm on (it must not read the period to come).
+        np.testing.assert_array_equal(readings, ended)
+        observer.update(q, v, readings)  # the SYNC's joint state: θ, θ̇ and τ_J at it
+        if k > 20:
+            worst = max(worst, float(np.abs(observer.residual).max()))
+            gravity_only = max(gravity_only, float(np.abs(
+                np.array(kin.gravity(q)) - ended).max()))
         assert np.all((kin.lower_limits < plant.position) & (plant.position < kin.upper_limits))
         np.testing.assert_allclose(plant.velocity, expected, atol=1e-12)
     assert worst < 0.1 < 1.0 < gravity_only, (worst, gravity_only)
