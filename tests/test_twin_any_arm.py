@@ -222,7 +222,9 @@ def test_the_panda_twin_has_one_box_and_reports_each_joints_torque_sensor(tmp_pa
 def test_exo_bringup_of_the_panda_fuses_its_torques_and_ends_on_sigint(tmp_path):
     """``exo bringup panda.yaml --emulate`` as a process: an F/T node for ft only, the
     drives' torque actual in joint_states' effort, fused torques at hundreds a second;
-    a SIGINT ends it with the torque off and status 0."""
+    nobody touching it, the arm holds still (the file's noise and observer gain reach the
+    filter: on the defaults J2 and J4 swung 0.3 rad); a SIGINT ends it with the torque
+    off and status 0."""
     import sys
 
     from rclpy.qos import qos_profile_sensor_data
@@ -240,9 +242,14 @@ def test_exo_bringup_of_the_panda_fuses_its_torques_and_ends_on_sigint(tmp_path)
         probe.spin_until(lambda: len(fused) > 300 or not bringup.running(), 90,
                          "300 fused torques")
         assert bringup.running(), bringup.stderr
-        start, t0 = len(fused), time.monotonic()
-        probe.spin_until(lambda: time.monotonic() - t0 > 1.0, 5)
+        start, first_state, t0 = len(fused), len(states), time.monotonic()
+        probe.spin_until(lambda: time.monotonic() - t0 > 2.0, 6)
         rate = (len(fused) - start) / (time.monotonic() - t0)
+        # Still: within a few mrad (measured 0.1-1.4) and |Γ̂| the model's error (measured
+        # < 0.07 N·m), where the swing was 0.3 rad and 6 N·m.
+        swing = np.ptp([m.position for m in states[first_state:]], axis=0)
+        gamma = np.abs([m.effort for m in fused[start:]]).max(axis=0)
+        assert swing.max() < 0.01 and gamma.max() < 1.0, (swing, gamma)
         assert list(fused[-1].name) == joints and len(fused[-1].effort) == 7
         assert np.all(np.isfinite(fused[-1].effort))
         effort = np.array(states[-1].effort)
