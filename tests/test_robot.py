@@ -91,6 +91,36 @@ def test_a_bad_robot_file_is_refused_naming_the_problem(tmp_path, text, message)
     assert str(path) in str(info.value)  # the message names the file
 
 
+def test_the_twin_ports_are_each_arms_own_boxes_and_buses(tmp_path):
+    """Another arm's twin binds a box per F/T sensor of its description and a bus per
+    joint_can bus (the Panda with 5 buses: base+0 and base+10..14), read off its file:
+    an overlap beyond EXO-UL8's 3 boxes and 3 buses is refused too."""
+    panda = (CONFIG / "panda.yaml").read_text(encoding="utf-8")
+    five = panda.replace('buses: ["can0=1,2,3", "can1=4,5,6", "can2=7"]',
+                         'buses: ["can0=1,2", "can1=3,4", "can2=5", "can3=6", "can4=7"]')
+    assert five != panda
+    (tmp_path / "panda5.yaml").write_text(five, encoding="utf-8")
+    robot = load_robot(write(tmp_path / "robot.yaml", """\
+        arms:
+          - {namespace: right, params: panda5.yaml, port_base: 30000}
+        """))
+    assert robot.arms[0].ports == [30000, 30010, 30011, 30012, 30013, 30014]
+    # EXO-UL8's arm at base 30004 binds 30004-30006 and 30014-30016: its first bus is
+    # the Panda's fifth (EXO-UL8's own count, 30010-30012, would not see it).
+    with pytest.raises(ValueError, match="overlap those of /right \\(port 30014"):
+        load_robot(write(tmp_path / "robot2.yaml", f"""\
+            arms:
+              - {{namespace: right, params: panda5.yaml, port_base: 30000}}
+              - {{namespace: left, params: {A}, port_base: 30004}}
+            """))
+    (tmp_path / "bad.yaml").write_text(panda.replace("panda_joint7]", "no_such_joint]"),
+                                       encoding="utf-8")
+    with pytest.raises(ValueError, match="arms\\[0\\]: parameter file 'bad.yaml': .*no_such_joint"):
+        load_robot(write(tmp_path / "robot3.yaml", """\
+            arms: [{namespace: right, params: bad.yaml}]
+            """))
+
+
 def test_a_missing_robot_file_is_refused(tmp_path):
     with pytest.raises(ValueError, match="missing.yaml: cannot be read"):
         load_robot(tmp_path / "missing.yaml")

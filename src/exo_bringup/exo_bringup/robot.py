@@ -28,7 +28,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .twin import TwinAddresses, arm_addresses, port_base_of, twin_addresses, twin_ports
+from exo_fusion.sensors import FusionError
+
+from .twin import (CAN_PORT_OFFSET, FT_PORT_OFFSET, TwinAddresses, arm_addresses, port_base_of,
+                   twin_addresses)
 
 #: The keys of the file and of each arm.
 TOP_KEYS = frozenset({"arms"})
@@ -81,9 +84,12 @@ class ArmSpec:
 
     @property
     def ports(self) -> list[int]:
-        """Every UDP port this arm's twin may bind (EXO-UL8's: up to 3 F/T boxes and 3
-        buses; read without the parameter file)."""
-        return twin_ports(self.port_base)
+        """Every UDP port this arm's twin binds: a box per F/T sensor of its description
+        and a bus per ``joint_can`` bus, from its parameter file (EXO-UL8's: 3 and 3).
+
+        :raises exo_fusion.sensors.FusionError, ValueError: for a refused parameter file.
+        """
+        return list(self.addresses.ports)
 
 
 @dataclass(frozen=True)
@@ -125,16 +131,16 @@ def _where(source: str, index: int | None) -> str:
 
 def parse_arms(data: Any, base_dir: str | Path, source: str = "robot file"
                ) -> tuple[ArmSpec, ...]:
-    """The arms of a robot file's YAML data (pure apart from checking that each
-    parameter file exists).
+    """The arms of a robot file's YAML data (pure apart from reading each arm's
+    parameter file: its F/T sensors and buses give its twin's ports).
 
     :param data: what ``yaml.safe_load`` gave.
     :param base_dir: the directory the ``params`` paths are relative to.
     :param source: how to name the file in messages.
     :raises ValueError: naming the problem: not a mapping, an unknown or missing
         key, a value of the wrong type, a bad or duplicate namespace, a parameter
-        file that does not exist, a port base out of range, or two arms whose twin
-        ports overlap.
+        file that does not exist or is refused, a port base out of range, or two arms
+        whose twin ports overlap.
     """
     base = Path(base_dir)
     if not isinstance(data, Mapping):
@@ -194,11 +200,17 @@ def parse_arms(data: Any, base_dir: str | Path, source: str = "robot file"
                              "left (the URDF its fusion loads; only the namespaces right and "
                              "left give it)")
         arm = ArmSpec(name, path, int(port_base), side)
-        for port in arm.ports:
+        try:  # the arm's own boxes and buses (its file's description and joint_can)
+            ports = arm.ports
+        except (FusionError, ValueError) as exc:
+            raise ValueError(f"{where}: parameter file {params!r}: "
+                             f"{' '.join(str(exc).split())}") from None
+        for port in ports:
             if port in owner:
                 raise ValueError(f"{where}: the twin ports of /{name} (port_base {port_base}) "
                                  f"overlap those of /{owner[port]} (port {port}; a twin binds "
-                                 "base+0..2 and base+10..12)")
+                                 f"base+{FT_PORT_OFFSET}.. for its F/T boxes and "
+                                 f"base+{CAN_PORT_OFFSET}.. for its CAN buses)")
             owner[port] = name
         arms.append(arm)
     return tuple(arms)
