@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import CONFIG
 
@@ -47,3 +48,25 @@ def test_exo_experiment_params_refuses_the_exo_only_options():
     run = subprocess.run([sys.executable, "-m", "exo_tools.cli", "experiment", "--params",
                           str(PANDA), "--bimanual"], capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "--params takes" in run.stderr
+
+
+def test_a_set_that_cannot_be_predicted_is_refused_alone():
+    """A reduced set whose filter cannot be built (here a process noise of zero, which
+    the model refuses) goes to ``refused`` with the reason, all its readings with it;
+    the other sets are predicted and stay (before, the first failure ended the run)."""
+    import dataclasses
+
+    from exo_fusion.sensors import FusionError
+    from exo_sim.handle_experiment import cases, predicted_cases
+
+    configs, refused = cases(PANDA)
+    bad = "joint_torques_only/zero_reading"
+    configs[bad] = dataclasses.replace(configs[bad], process_noise=(0.0,) * 7)
+    predicted = predicted_cases(configs, refused)
+    assert "process noise" in refused["joint_torques_only"] and bad in refused["joint_torques_only"]
+    assert not any(c.startswith("joint_torques_only/") for c in list(configs) + list(predicted))
+    assert set(predicted) == set(configs) == {"full"} | {
+        f"ft_and_j1_j4_torques/{r}" for r in ("compensated", "zero_reading", "rows_removed")}
+    configs["full"] = dataclasses.replace(configs["full"], process_noise=(0.0,) * 7)
+    with pytest.raises(FusionError, match="process noise"):  # nothing to compare with
+        predicted_cases(configs, refused)

@@ -34,6 +34,7 @@ from scipy import stats
 
 from exo_fusion.params import FusionConfig, load_config, read_parameter_file, validate
 from exo_fusion.predict import predict
+from exo_fusion.sensors import FusionError
 from exo_fusion.tune import TUNE_NODE, estimate_noise, named_sets
 
 #: The readings of a reduced set (compensated and the two uncompensated ones).
@@ -43,7 +44,8 @@ CONFIDENCE = 0.95
 
 def cases(params: str | Path) -> tuple[dict[str, FusionConfig], dict[str, str]]:
     """The experiment's cases of a parameter file: ``full`` and ``<set>/<reading>`` for
-    each feasible set of its ``exo_tune`` entry; and the refused sets with the reason.
+    each feasible set of its ``exo_tune`` entry; and the refused sets with the reason
+    (one refused set leaves the others to run).
 
     :raises FusionError: for a refused file.
     """
@@ -58,12 +60,44 @@ def cases(params: str | Path) -> tuple[dict[str, FusionConfig], dict[str, str]]:
         if why is not None:
             refused[name] = why
             continue
-        for reading in READINGS:
-            case = {**values, "sensors": list(sensors), "compensate": reading == "compensated"}
-            if reading != "compensated":
-                case["uncompensated"] = reading
-            out[f"{name}/{reading}"] = validate(case, config.arm)
+        try:  # all of a set's readings or none (the paired tests need them all)
+            readings = {}
+            for reading in READINGS:
+                case = {**values, "sensors": list(sensors),
+                        "compensate": reading == "compensated"}
+                if reading != "compensated":
+                    case["uncompensated"] = reading
+                readings[f"{name}/{reading}"] = validate(case, config.arm)
+        except FusionError as exc:
+            refused[name] = " ".join(str(exc).split())
+            continue
+        out.update(readings)
     return out, refused
+
+
+def predicted_cases(configs: dict[str, FusionConfig], refused: dict[str, str]
+                    ) -> dict[str, dict[str, list[float]]]:
+    """:func:`predictions` of every case; a reduced set none of whose readings can be
+    predicted (e.g. a filter without a steady state) leaves ``configs`` and goes to
+    ``refused`` with the reason, all its readings with it (both updated in place).
+
+    :raises FusionError: when the full set's prediction fails (nothing to compare with).
+    """
+    out: dict[str, dict[str, list[float]]] = {}
+    for name in list(configs):
+        if name not in configs:  # a reading of a set refused meanwhile
+            continue
+        try:
+            out.update(predictions({name: configs[name]}))
+        except FusionError as exc:
+            if name == "full":
+                raise
+            group = name.split("/")[0]
+            refused[group] = f"no prediction ({name}): {' '.join(str(exc).split())}"
+            for other in [c for c in configs if c.split("/")[0] == group]:
+                del configs[other]
+                out.pop(other, None)
+    return out
 
 
 def predictions(configs: dict[str, FusionConfig]) -> dict[str, dict[str, list[float]]]:
@@ -110,7 +144,7 @@ def run(params: str | Path, out: str | Path, trials: int = 3, seed: int = 1,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     configs, refused = cases(params)
-    predicted = predictions(configs)
+    predicted = predicted_cases(configs, refused)
     (out / "predictions.json").write_text(json.dumps(
         {"written": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "written_s": time.time(),
          "params": str(params), "cases": predicted, "refused": refused}, indent=1) + "\n",
@@ -189,4 +223,4 @@ def report(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["READINGS", "cases", "predictions", "report", "run"]
+__all__ = ["READINGS", "cases", "predicted_cases", "predictions", "report", "run"]
