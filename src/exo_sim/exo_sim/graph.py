@@ -353,6 +353,13 @@ class SimRobot:
 class LockstepGraph:
     """The simulated robot of one trial, and the stack's process against it.
 
+    EXO-UL8's trial (:class:`~exo_sim.trial.Plant`, :class:`~exo_sim.trial.Metrics`) by
+    default; another arm's is a subclass that gives its plant and sets what differs: the
+    boxes (:meth:`box_sensors`), the buses and the drives' wiring (:attr:`bus_layout`,
+    :attr:`node_ids`, :meth:`rated_torque`, :meth:`wire_drive`), the metrics
+    (:meth:`new_metrics`), the release (:meth:`release_step`) and the period's steps
+    (:meth:`send`, :meth:`collect`, :meth:`finish`): :mod:`exo_sim.handle_graph`.
+
     :param params: the ROS 2 parameter file the stack loads (as ``--params-file``).
     :param config: the fusion config it gives (with ``compensate`` as wanted).
     :param plant: the arm's plant, made by the caller (a bimanual trial's arm, with its
@@ -366,6 +373,11 @@ class LockstepGraph:
     :param steps: see :func:`exo_sim.trial.run_trial`.
     """
 
+    #: The node ids on each CAN bus (EXO-UL8's three buses; another arm's from its file).
+    bus_layout: tuple[tuple[int, ...], ...] = BUS_LAYOUT
+    #: The joints [count] of the arm (the drives' torque and position arrays).
+    n_joints: int = N_JOINTS
+
     def __init__(self, models: Models, params: str | Path, config: FusionConfig, seed: int,
                  segments: int = 16, record: bool = False, namespace: str = "sim",
                  bag: str | Path | None = None,
@@ -378,7 +390,7 @@ class LockstepGraph:
         self.models, self.config, self.seed = models, config, seed
         self.plant = plant if plant is not None else Plant(models, config, seed, segments,
                                                            faults, detach)
-        self.metrics = Metrics(self.plant, record)
+        self.metrics = self.new_metrics(record)
         self.steps = run_steps(self.plant, steps)  # the periods :meth:`run` runs
         self.dt_ns = int(round(config.sample_period * 1e9))
         self.namespace = namespace.strip("/")
@@ -396,13 +408,13 @@ class LockstepGraph:
         self.drives: list[Any] = []
         self.stack: StackProcess | None = None
         self.sim: Node | None = None
-        self._counts = np.zeros(N_JOINTS)  # the plant's joint positions [counts]
-        self._applied = np.zeros(N_JOINTS)  # the torque the drives apply this period [N·m]
+        self._counts = np.zeros(self.n_joints)  # the plant's joint positions [counts]
+        self._applied = np.zeros(self.n_joints)  # the torque the drives apply this period [N·m]
         self.writer: Any = None  # exo_bag.BagWriter with a bag
         self.recorded = 0  # messages into the bag
         self.events: list[tuple[float, str]] = []
         self._faulted: list[DriveFault] = []
-        self._rest = tare_steps(self.plant.dt)  # the period of the tare
+        self._rest = self.release_step()  # the period of the tare
         self._period = 0  # [ns] the current period's stamp (its /clock)
         self._sending: list[str] = []  # the boxes that sent this period's sample
         self._rpdos: list[int] = []  # every drive's RPDO count before this period's SYNC
@@ -427,34 +439,71 @@ class LockstepGraph:
             self._start_devices()
             self._start_sim_node()
             self._publish_clock(0)
-            self.stack = StackProcess(params, stack_parameters(
-                self.namespace, config, {s: b.address for s, b in self.boxes.items()},
-                [(bus.network.bus.address[1], ids) for bus, ids in zip(self.buses, BUS_LAYOUT)],
-                fault_compensation, side, self.observations), self.namespace)
+            self.stack = StackProcess(params, self.stack_overrides(
+                {s: b.address for s, b in self.boxes.items()},
+                [(bus.network.bus.address[1], ids)
+                 for bus, ids in zip(self.buses, self.bus_layout)],
+                fault_compensation, side), self.namespace)
             if wait:
                 self.wait_for_stack()
         except BaseException:
             self.close()
             raise
 
+    # --- what differs between arms (EXO-UL8's here) ----------------------------
+    def new_metrics(self, record: bool) -> Any:
+        """The trial's metrics over :attr:`plant` (EXO-UL8's eqs. 27-28)."""
+        return Metrics(self.plant, record)
+
+    def release_step(self) -> int:
+        """The period of the tare, at which the brakes release."""
+        return tare_steps(self.plant.dt)
+
+    def box_sensors(self) -> Sequence[str]:
+        """The sensors with a Net F/T box (EXO-UL8: every sensor of the set)."""
+        return self.config.sensors
+
+    @property
+    def node_ids(self) -> list[int]:
+        """Each joint's drive (CANopen node id), in joint order."""
+        return sorted(n for ids in self.bus_layout for n in ids)
+
+    def rated_torque(self) -> int | dict[int, int]:
+        """The drives' rated torque [mN·m] (0x6076), one for all or per node id."""
+        return 1000
+
+    def wire_drive(self, drive: Any, j: int) -> None:
+        """Joint j's drive emulator: it reports the plant's position (:attr:`_counts`) and
+        puts the torque it applies into :attr:`_applied` [N·m]."""
+        drive.state_source = lambda j=j: (int(self._counts[j]), 0)  # velocity: not mapped
+        drive.torque_sink = lambda permille, j=j: self._applied.__setitem__(
+            j, SCALINGS[j].torque(permille))
+
+    def stack_overrides(self, ft: dict[str, tuple[str, int]],
+                        buses: Sequence[tuple[int, Sequence[int]]], fault_compensation: bool,
+                        side: str | None) -> dict[str, Any]:
+        """The stack's parameter overrides (:func:`stack_parameters`) for the boxes' and
+        buses' addresses."""
+        return stack_parameters(self.namespace, self.config, ft, buses, fault_compensation,
+                                side, self.observations)
+
     # --- set-up -----------------------------------------------------------
     def _start_devices(self) -> None:
-        for s in self.config.sensors:
+        for s in self.box_sensors():
             box = NetFTEmulator(records_per_packet=1, lockstep=True, host=LOCALHOST)
             self.boxes[s] = box.__enter__()
         joint = {}
-        for ids in BUS_LAYOUT:
+        for ids in self.bus_layout:
             bus = EmulatedDriveBus(f"udp-hub://{LOCALHOST}:0", list(ids), interface="exo_udp",
-                                   listen_sync=False, threads=False)
+                                   listen_sync=False, threads=False,
+                                   rated_torque=self.rated_torque())
             self.buses.append(bus)
             self.pump.add(bus)
             for nid in ids:
                 joint[nid] = bus.drives[nid]
-        for j, nid in enumerate(sorted(joint)):
+        for j, nid in enumerate(self.node_ids):
             drive = joint[nid]
-            drive.state_source = lambda j=j: (int(self._counts[j]), 0)  # velocity: not mapped
-            drive.torque_sink = lambda permille, j=j: self._applied.__setitem__(
-                j, SCALINGS[j].torque(permille))
+            self.wire_drive(drive, j)
             self.drives.append(drive)
 
     def _start_sim_node(self) -> None:
@@ -462,12 +511,12 @@ class LockstepGraph:
         self.sim = node
         if self.clock is None:  # an arm alone: its own
             self.clock = SimClock(node)
-        self.wrenches: dict[str, WrenchStamped | None] = {s: None for s in self.config.sensors}
+        self.wrenches: dict[str, WrenchStamped | None] = {s: None for s in self.boxes}
         #: Readers of the stack's best-effort streams and cycle topics, the bag's too: each
         #: must have matched its writer before the first period (a best-effort sample sent
         #: before the match is lost: CI saw a bag with 4999 of 5000 wrenches).
         self._stream_subs: list[Any] = []
-        for s in self.config.sensors:
+        for s in self.boxes:
             self._stream_subs.append(node.create_subscription(
                 WrenchStamped, topics.wrench(s), lambda m, s=s: self.wrenches.__setitem__(s, m),
                 qos(STREAM)))
