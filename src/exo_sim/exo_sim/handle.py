@@ -42,12 +42,17 @@ The sensors
   in the sensor frame ([f; τ], the wrench the operator applies, the convention of
   :mod:`exo_fusion.kinematics`), plus Gaussian noise of ``wrench_noise``'s
   variances and a constant bias (removed by the cycle's tare at rest, as EXO's
-  Mini40s). Read only when it is in the active set.
+  Mini40s). Read only when it is in the active set. The stack gets it as an RDT
+  record carries it: whole counts (the F/T node's ``counts_per_force`` and
+  ``counts_per_torque``, 1e6 per N and N·m), :func:`rdt_wrench`.
 * Each joint torque sensor: τ_J, the torque the drive applies to the link
   through it (what M q̈ + C q̇ + g = τ_J + Γ says), over the period before the
   SYNC, plus noise of variance :data:`TORQUE_SENSOR_VARIANCE` (1.6e-3 N²·m²,
-  docs/panda-sources.md §1.2); its bias is taken as tared. A joint without an
-  active torque sensor reports the drive's torque actual (joint_can's effort).
+  docs/panda-sources.md §1.2); its bias is taken as tared. Its drive reports it
+  as torque actual (0x6077, whole ‰ of the rated torque: 0.02 N·m on the Panda,
+  the sensor's resolution), which joint_can puts in the joint state's effort
+  (:meth:`HandleDrives.feedback`). A joint without an active torque sensor
+  reports the drive's applied torque there.
 
 The metrics (:class:`HandleTrialResult`), over the moving part
 --------------------------------------------------------------
@@ -61,6 +66,10 @@ The metrics (:class:`HandleTrialResult`), over the moving part
   (URDF effort limits: 87 / 12 N·m on the Panda) [%] per joint, mean over the task.
 * The fused torque's error: the RMS of Γ̂ − Γ per joint [N·m], Γ = Jᵀ F the true
   interaction torque of the hand's wrench.
+
+The same trial through the stack's nodes in a process of their own, lock-step
+on ``/clock`` behind the device emulators: :mod:`exo_sim.handle_graph`; both take
+their set-up from :func:`handle_setup`.
 
 Pure module (numpy, pinocchio): no ROS.
 """
@@ -78,8 +87,10 @@ import pinocchio as pin
 
 from exo_bringup.cycle import ControlCycle, node_values
 from exo_core.params import table_values
-from exo_drivers.cia402 import FeedbackDecoder, joint_scalings
+from exo_drivers.cia402 import FeedbackDecoder, joint_scalings, permille_of
+from exo_drivers.ft_sensor_params import parameter_table as ft_parameters
 from exo_drivers.joint_can_params import PARAMETERS as CAN_PARAMETERS
+from exo_drivers.rdt import Calibration
 from exo_drivers.stages import DriveCommandStage
 from exo_fusion.kinematics import ArmKinematics
 from exo_fusion.metrics import mean_power
@@ -370,11 +381,12 @@ class HandlePlant:
             self.ft_reading = (self.body_wrench + self.ft_bias
                                + self.ft_sd * self._ft_rng.standard_normal(6))
 
-    def torque_readings(self, drive_effort: np.ndarray) -> np.ndarray:
-        """The joint state's effort [N·m]: τ_J plus the sensor's noise on a joint with an
-        active torque sensor, the drive's torque actual ``drive_effort`` on the others."""
-        noisy = self.link_torque + self.tau_sd * self._tau_rng.standard_normal(self.n)
-        return np.where(self.torque_sensed, noisy, drive_effort)
+    def torque_readings(self) -> np.ndarray:
+        """What each joint's torque sensor reads at this SYNC [N·m]: τ_J over the period
+        just ended plus the sensor's noise (drawn for every joint, one draw a call). Only
+        a joint with an active sensor (:attr:`torque_sensed`) reports it, through its
+        drive's torque actual (:meth:`HandleDrives.feedback`)."""
+        return self.link_torque + self.tau_sd * self._tau_rng.standard_normal(self.n)
 
     def friction(self, v: np.ndarray) -> np.ndarray:
         """The gears' friction torque [N·m] at joint velocities ``v`` [rad/s]."""
@@ -406,35 +418,67 @@ class HandlePlant:
 
 # --- the drives ---------------------------------------------------------------------
 
+def encoder_counts(q: np.ndarray, rad_per_count: np.ndarray, offset: np.ndarray
+                   ) -> np.ndarray:
+    """Joint positions [rad] as the drives report them (counts, integers as floats):
+    what :meth:`~exo_drivers.cia402.JointScaling.position_counts` gives per joint."""
+    return np.rint((q - offset) / rad_per_count)
+
+
+def rdt_wrench(reading: np.ndarray, calibration: Calibration) -> np.ndarray:
+    """An F/T reading [N, N·m] as the F/T node gets it from an RDT record: rounded to the
+    box's counts and back (:meth:`~exo_drivers.rdt.Calibration.to_counts`, ``to_si``:
+    the Net F/T emulator's encoding and the driver's decoding). The emulator's range
+    clip (a Mini40's, ±40 N / ±2 N·m in x, y) is not modelled: the hand stays far
+    inside it."""
+    return calibration.to_si(calibration.to_counts(reading))
+
+
 class HandleDrives:
     """The arm's drives as the fast path sees them, with joint_can's decoding.
 
     As :class:`exo_sim.trial.SimDrives` with the arm's own scalings: the drives apply the
     last RPDO's target torque at each SYNC and report encoder counts, decoded by
-    :class:`~exo_drivers.cia402.FeedbackDecoder` (velocity: backward difference).
+    :class:`~exo_drivers.cia402.FeedbackDecoder` (velocity: backward difference), and
+    torque actual (0x6077): a joint torque sensor's reading where ``torque_sensed``
+    (whole ‰ of the rated torque, as the drive's TPDO carries it), else the applied
+    target torque.
     """
 
     def __init__(self, drive: DriveCommandStage, can: Mapping[str, Any], n: int,
-                 sync_period: float) -> None:
+                 sync_period: float, torque_sensed: np.ndarray | None = None) -> None:
         self.drive = drive
         scalings = joint_scalings(can, n)
         self.rad_per_count = np.array([s.rad_per_count for s in scalings])
         self.offset = np.array([s.offset for s in scalings])
+        self.nm_per_permille = np.array([s.nm_per_permille for s in scalings])
+        self.torque_sensed = (np.zeros(n, dtype=bool) if torque_sensed is None
+                              else np.asarray(torque_sensed, dtype=bool))
         self.decoder = FeedbackDecoder(scalings, sync_period)
         self.pending = np.zeros(n)  # the drives' target torque [‰], for the next SYNC
         self.q, self.dq, self.effort = np.zeros(n), np.zeros(n), np.zeros(n)
 
     def counts(self, q: np.ndarray) -> np.ndarray:
         """Joint positions [rad] as the drives report them (counts, integers)."""
-        return np.rint((q - self.offset) / self.rad_per_count)
+        return encoder_counts(q, self.rad_per_count, self.offset)
 
     def applied(self) -> np.ndarray:
         """The torque [N·m] the drives apply at this SYNC (the last RPDO's)."""
         return self.drive.applied(self.pending)
 
-    def feedback(self, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions [rad], velocities [rad/s] and torque actual [N·m] at this SYNC."""
-        self.decoder.decode(counts, self.pending, self.q, self.dq, self.effort)
+    def feedback(self, counts: np.ndarray, sensed: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions [rad], velocities [rad/s] and torque actual [N·m] at this SYNC.
+
+        :param sensed: the joint torque sensors' readings [N·m]
+            (:meth:`HandlePlant.torque_readings`): the torque actual of the joints with
+            an active sensor, in whole ‰ (None: every drive reports its applied torque).
+        """
+        actual = self.pending
+        if sensed is not None and self.torque_sensed.any():
+            actual = np.where(self.torque_sensed, permille_of(sensed, self.nm_per_permille),
+                              self.pending)
+        self.decoder.decode(counts, actual, self.q, self.dq, self.effort)
         return self.q, self.dq, self.effort
 
     def command(self, torque: np.ndarray) -> None:
@@ -468,6 +512,8 @@ class HandleTrialResult:
     torque_gain: list[float] = field(default_factory=list)
     trace: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[tuple[float, str]] = field(default_factory=list)  # [s], the fusion's
+    #: The node graph's diagnostics at the end (status name -> key values; graph only).
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         """The metrics as JSON-ready values (``exo sim --json``)."""
@@ -583,24 +629,26 @@ def start_posture(arm: ArmKinematics, rest: Sequence[float], frame: int,
     return q
 
 
-def run_handle_trial(config: FusionConfig | str | Path, seed: int,
-                     segments: int = DEFAULT_SEGMENTS, record: bool = False,
-                     values: Mapping[str, Mapping[str, Any]] | None = None,
-                     arm: ArmKinematics | None = None) -> HandleTrialResult:
-    """One handle trial (fast path): :class:`~exo_bringup.cycle.ControlCycle` on
-    :class:`HandlePlant`, one period at a time, as :func:`exo_sim.trial.run_trial`.
+@dataclass
+class HandleSetup:
+    """One handle trial before its first period (:func:`handle_setup`): what the fast
+    path and the node graph (:mod:`exo_sim.handle_graph`) share."""
 
-    :param config: the fusion contract, or a parameter file (then ``values`` default
-        to its nodes', :func:`~exo_bringup.cycle.node_values`).
-    :param seed: the path's variation and the sensors' noise and bias.
-    :param segments: reaches (1-16; 4 make the loop).
-    :param record: keep the time series.
-    :param values: per node its parameter values (``joint_can``'s drives, ``pd_bridge``'s
-        gains): required with a :class:`FusionConfig`.
-    :param arm: the kinematics (default: built from ``config.arm``).
-    :raises HandleError: for an arm without a wrench sensor, a path out of reach or no
-        ``values`` with a FusionConfig; TaskError for ``segments`` out of 1-16.
-    """
+    config: FusionConfig
+    values: Mapping[str, Mapping[str, Any]]  # per node its parameter values
+    arm: ArmKinematics
+    plant: HandlePlant
+    can: dict[str, Any]  # joint_can's values (the file's over the defaults)
+    calibration: Calibration  # the F/T node's counts per N and N·m
+    rest: int  # the period of the tare and the release (:func:`tare_steps`)
+
+
+def handle_setup(config: FusionConfig | str | Path, seed: int,
+                 segments: int = DEFAULT_SEGMENTS,
+                 values: Mapping[str, Mapping[str, Any]] | None = None,
+                 arm: ArmKinematics | None = None) -> HandleSetup:
+    """The path, start posture and plant of one handle trial (:func:`run_handle_trial`'s
+    parameters; the same checks and errors)."""
     if isinstance(config, (str, Path)):
         values = node_values(config) if values is None else values
         config = load_config(config)
@@ -614,13 +662,47 @@ def run_handle_trial(config: FusionConfig | str | Path, seed: int,
     path = reach_path(rotation, np.random.default_rng([seed, 0]), segments)
     start = start_posture(arm, config.rest_posture, frame, path)
     check_reach(arm, frame, path, start)
-    cycle = ControlCycle.build(config, values, arm)
     p = HandlePlant(arm, config, path, start, seed)
     can = table_values(CAN_PARAMETERS, values.get("joint_can"))
-    drives = HandleDrives(cycle.drive, can, arm.n_joints, p.dt)
-    tare = int(values.get("ft", {}).get("tare_samples", 100))
-    rest = tare_steps(p.dt, tare)
+    ft = table_values(ft_parameters(), {k: v for k, v in values.get("ft", {}).items()
+                                        if k in ("counts_per_force", "counts_per_torque",
+                                                 "tare_samples")})
+    calibration = Calibration(ft["counts_per_force"], ft["counts_per_torque"])
+    rest = tare_steps(p.dt, int(ft["tare_samples"]))
+    return HandleSetup(config, values, arm, p, can, calibration, rest)
+
+
+def run_handle_trial(config: FusionConfig | str | Path, seed: int,
+                     segments: int = DEFAULT_SEGMENTS, record: bool = False,
+                     values: Mapping[str, Mapping[str, Any]] | None = None,
+                     arm: ArmKinematics | None = None,
+                     hold_until_release: bool = True) -> HandleTrialResult:
+    """One handle trial (fast path): :class:`~exo_bringup.cycle.ControlCycle` on
+    :class:`HandlePlant`, one period at a time, as :func:`exo_sim.trial.run_trial`.
+
+    :param config: the fusion contract, or a parameter file (then ``values`` default
+        to its nodes', :func:`~exo_bringup.cycle.node_values`).
+    :param seed: the path's variation and the sensors' noise and bias.
+    :param segments: reaches (1-16; 4 make the loop).
+    :param record: keep the time series.
+    :param values: per node its parameter values (``joint_can``'s drives, ``pd_bridge``'s
+        gains): required with a :class:`FusionConfig`.
+    :param arm: the kinematics (default: built from ``config.arm``).
+    :param hold_until_release: the cycle only holds the braked arm until the release
+        (True: a set without an F/T, which has nothing to tare, would otherwise fuse and
+        integrate the admittance on the braked arm for :data:`TARE_TIME`); False: it runs
+        as soon as it is ready (:attr:`~exo_bringup.cycle.ControlCycle.ready`: every F/T
+        tared), as the composed stack does, and so the node graph
+        (:mod:`exo_sim.handle_graph`). The two differ only for a set without an F/T.
+    :raises HandleError: for an arm without a wrench sensor, a path out of reach or no
+        ``values`` with a FusionConfig; TaskError for ``segments`` out of 1-16.
+    """
+    s = handle_setup(config, seed, segments, values, arm)
+    config, arm, p, rest = s.config, s.arm, s.plant, s.rest
+    cycle = ControlCycle.build(config, s.values, arm)
+    drives = HandleDrives(cycle.drive, s.can, arm.n_joints, p.dt, p.torque_sensed)
     metrics = HandleMetrics(p, arm.effort_limits, record)
+    sensor = p.sensor
     for _ in range(p.steps):
         p.measure()
         if p.k == rest:  # the brakes release on a tared sensor (the cycle holds until then)
@@ -628,13 +710,16 @@ def run_handle_trial(config: FusionConfig | str | Path, seed: int,
             p.released = True
         applied = drives.applied()
         stamp = p.stamp()
-        wrench = cycle.sample(sensor, stamp, p.ft_reading) if p.reads_ft else None
-        q, dq, torque_actual = drives.feedback(drives.counts(p.q))
-        if p.released:
-            effort = p.torque_readings(torque_actual)
+        wrench = (cycle.sample(sensor, stamp, rdt_wrench(p.ft_reading, s.calibration))
+                  if p.reads_ft else None)
+        counts = drives.counts(p.q)
+        if p.released or (not hold_until_release and cycle.ready):
+            q, dq, effort = drives.feedback(counts, p.torque_readings())
             drives.command(cycle.step(stamp, q, dq, effort))
         else:  # braked: the drives hold (plus g), the cycle starts at the release (a set
-            # without an F/T has nothing to tare and would otherwise run braked)
+            # without an F/T has nothing to tare and would otherwise run braked; the stack
+            # does run it: hold_until_release=False)
+            q, dq, _ = drives.feedback(counts)
             drives.command(cycle.drive.limit(cycle.pd.hold(q, dq)))
         if p.released:
             metrics.add(p, wrench, cycle.gamma, applied)
