@@ -6,6 +6,10 @@ readings (0x6077). Real processes, sockets and DDS, no mocks."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -83,3 +87,11 @@ def test_joint_torques_only_through_the_graph_equals_the_fast_path_as_the_stack_
     held = run_handle_trial(config, SEED, segments=1, record=True, values=values)
     assert np.abs(held.trace["torque"] - graph.trace["torque"]).max() > 1.0  # [N·m]
 
+
+def test_exo_sim_runs_the_pandas_handle_trial_through_the_node_graph():
+    out = subprocess.run([sys.executable, "-m", "exo_tools.cli", "sim", str(PANDA),
+                          "--segments", "1", "--seed", str(SEED)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "(node graph)" in out.stdout and "handle path error" in out.stdout, out.stdout
+    assert "no node graph" not in out.stderr and "fast path" not in out.stdout

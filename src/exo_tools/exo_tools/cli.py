@@ -335,8 +335,8 @@ def _is_exo_ul8(params: str) -> bool:
 
 def _sim_handle(args: argparse.Namespace) -> int:
     """``exo sim PARAMS`` for an arm that is not EXO-UL8: one trial of a hand guiding it by
-    a handle at its F/T sensor (:mod:`exo_sim.handle`), on the fast path (the node graph
-    of another arm is not there yet)."""
+    a handle at its F/T sensor (:mod:`exo_sim.handle`), through the node graph lock-step
+    (:mod:`exo_sim.handle_graph`) or the fast path."""
     from exo_bringup.cycle import node_values
     from exo_fusion.sensors import FusionError
     from exo_sim.handle import HandleError, run_handle_trial
@@ -346,20 +346,32 @@ def _sim_handle(args: argparse.Namespace) -> int:
         given = _one_arm_flags(args)
         if given:
             raise ValueError(f"{', '.join(given)}: EXO-UL8's trial only (this arm runs the "
-                             "handle trial, fast path)")
+                             "handle trial)")
         if not 1 <= args.segments <= 16:
             raise TaskError(f"--segments must be 1-16, not {args.segments}")
         config = _config(args)
         values = node_values(args.params)
+        if not args.fast:
+            from exo_bringup.twin import twin_arm
+            from exo_sim.graph import arm_consumer_time
+
+            twin_arm(args.params)  # the drives and buses the graph emulates
+            arm_consumer_time(args.params)  # what the graph reads of joint_can
     except (FusionError, TaskError, ValueError) as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
-    if not args.fast:
-        print("exo sim: note: another arm than EXO-UL8 runs the handle trial on the fast "
-              "path (no node graph for it yet)", file=sys.stderr)
+
+    def graph_trial(stop: Any) -> Any:
+        from exo_sim.handle_graph import HandleGraph, run_handle_graph_trial
+
+        return run_handle_graph_trial(args.params, config, args.seed, args.segments,
+                                      values=values,
+                                      graph_class=_stoppable_graph(stop, HandleGraph))
+
     try:
-        ran = _run_sim(lambda: run_handle_trial(config, args.seed, segments=args.segments,
-                                                values=values), None, json_out=args.json)
+        ran = _run_sim((lambda: run_handle_trial(config, args.seed, segments=args.segments,
+                                                 values=values)) if args.fast else None,
+                       graph_trial, json_out=args.json)
     except HandleError as exc:
         print("exo sim: " + " ".join(str(exc).split()), file=sys.stderr)
         return EXIT_INVALID
@@ -370,8 +382,8 @@ def _sim_handle(args: argparse.Namespace) -> int:
     print(f"exo sim: {args.params}: handle trial at {result.sensor}, sensors "
           f"{', '.join(config.sensors)}, "
           f"{'compensated' if config.compensate else 'uncompensated'}, seed {args.seed}, "
-          f"{result.duration:.1f} s simulated (fast path) in {wall:.1f} s "
-          f"({result.duration / wall:.2f}× real time)")
+          f"{result.duration:.1f} s simulated {'(fast path)' if args.fast else '(node graph)'}"
+          f" in {wall:.1f} s ({result.duration / wall:.2f}× real time)")
     for where, power in result.power_exchange.items():
         print(f"  power exchange {where:5s} {power * 1e3:8.3f} mW")
     print("  drive effort |τ|/limit [%] " + " ".join(
@@ -530,13 +542,13 @@ def _signal_name(signum: int | None) -> str:
     return signal.Signals(signum).name if signum is not None else "a signal"
 
 
-def _stoppable_graph(stop: Any) -> Any:
-    """:class:`exo_sim.graph.LockstepGraph` ended by ``stop`` (a threading.Event): its
-    :meth:`~exo_sim.graph.LockstepGraph.poll_stop`, in every wait (start-up included),
-    raises :class:`SimStopped`."""
+def _stoppable_graph(stop: Any, base: Any = None) -> Any:
+    """``base`` (default :class:`exo_sim.graph.LockstepGraph`) ended by ``stop`` (a
+    threading.Event): its :meth:`~exo_sim.graph.LockstepGraph.poll_stop`, in every wait
+    (start-up included), raises :class:`SimStopped`."""
     from exo_sim.graph import LockstepGraph
 
-    class StoppableGraph(LockstepGraph):
+    class StoppableGraph(base or LockstepGraph):  # type: ignore[misc, valid-type]
         def poll_stop(self) -> None:  # start-up included
             if stop.is_set():
                 raise SimStopped(self.plant.k)
