@@ -6,7 +6,6 @@ readings (0x6077). Real processes, sockets and DDS, no mocks."""
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 

@@ -9,7 +9,10 @@ composed_arm`` starts: the nodes ``ft_<sensor>``, ``joint_can``,
 control path run per SYNC, :mod:`exo_bringup.composed`). They talk over the
 real protocols on 127.0.0.1: RDT over UDP to this process's Net F/T
 emulators, CANopen over ``exo_udp`` (:mod:`exo_drivers.udpcan`) to its
-CiA 402 drive emulators, whose state and torque are the plant's.
+CiA 402 drive emulators, whose state and torque are the plant's. Another arm's
+handle trial (:mod:`exo_sim.handle`) runs on the same graph, a subclass of
+:class:`LockstepGraph` with that trial's plant and metrics
+(:mod:`exo_sim.handle_graph`).
 
 Each period k this process
 1. publishes ``/clock`` = k·Δt (the stack's cycle waits for it to move on);

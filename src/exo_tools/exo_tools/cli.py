@@ -343,7 +343,7 @@ def _sim_handle(args: argparse.Namespace) -> int:
     from exo_sim.task import TaskError
 
     try:
-        given = _one_arm_flags(args)
+        given = [flag for flag in _one_arm_flags(args) if flag != "--realtime"]
         if given:
             raise ValueError(f"{', '.join(given)}: EXO-UL8's trial only (this arm runs the "
                              "handle trial)")
@@ -365,7 +365,7 @@ def _sim_handle(args: argparse.Namespace) -> int:
         from exo_sim.handle_graph import HandleGraph, run_handle_graph_trial
 
         return run_handle_graph_trial(args.params, config, args.seed, args.segments,
-                                      values=values,
+                                      values=values, realtime=args.realtime,
                                       graph_class=_stoppable_graph(stop, HandleGraph))
 
     try:
