@@ -365,7 +365,7 @@ def test_exo_sim_runs_the_pandas_handle_trial():
                           "--segments", "1", "--seed", "3", "--json"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "runs the handle trial on the fast path" in out.stderr  # no --fast given
+    assert out.stderr == "", out.stderr  # no --fast: the node graph, no note about it
     report = json.loads(out.stdout)
     assert report["handle_sensor"] == "ft" and report["seed"] == 3
     assert len(report["torque_error"]) == 7 and report["path_error_m"] < 0.05
