@@ -292,3 +292,50 @@ def test_the_four_joint_arm_composed_against_its_twin_follows_a_push_as_eq_16_sa
         np.testing.assert_allclose(moved, predicted, atol=0.005)
     finally:
         graph.close()
+
+
+def test_the_composed_arm_holds_until_every_drive_is_operation_enabled(tmp_path):
+    """The Panda with its joint torque sensors alone (no F/T, so no tare to wait for)
+    composed in this process against its twin: until every drive has reported Operation
+    Enabled the cycle holds (no Γ̂, no reference: eq. 15 must not integrate a push the
+    brakes carry); from then on it runs."""
+    import rclpy
+
+    from exo_bringup.composed import ComposedArm
+    from exo_bringup.twin import twin_overrides
+
+    text = PANDA.read_text(encoding="utf-8")
+    alone = text.replace("sensors: [t1, t2, t3, t4, t5, t6, t7, ft]",
+                         "sensors: [t1, t2, t3, t4, t5, t6, t7]")
+    assert alone != text
+    params = tmp_path / "panda_torques.yaml"
+    params.write_text(alone, encoding="utf-8")
+    base = free_port_base()
+    log: list[tuple[bool, bool, bool]] = []  # (released, reference given, operational)
+    with TwinProcess(params, "panda", port_base=base):
+        context = rclpy.Context()
+        rclpy.init(args=["--ros-args", "--params-file", str(params)], context=context)
+        arm = None
+        try:  # (no executor: the cycle runs in the CAN thread, on the drives' TPDOs)
+            arm = ComposedArm(context, namespace="panda",
+                              overrides=twin_overrides("panda", base, params))
+            cycle = arm._cycle
+
+            def logged(fb):
+                stamp = cycle(fb)
+                log.append((arm._released, arm.cycle.reference is not None,
+                            arm.can.master.operational))
+                return stamp
+
+            arm._cycle = logged
+            assert wait_for(lambda: sum(r for _, r, _ in log) > 200, 30), log[:20]
+        finally:  # as composed.main ends: the arm (torque off), then the context
+            if arm is not None:
+                arm.close()
+            rclpy.try_shutdown(context=context)
+            context.destroy()
+    held = [entry for entry in log if not entry[0]]
+    assert held, "no cycle before the drives were up: the test cannot see the hold"
+    assert not any(reference for _, reference, _ in held), held
+    assert all(log[i][0] for i in range(len(held), len(log)))  # latched from then on
+    assert all(operational for released, _, operational in log if released)

@@ -156,6 +156,10 @@ class ComposedArm:
             #: The drives' torque actual goes to the fusion (an arm with joint torque
             #: sensors); None: EXO-UL8's, whose drives' torque is no sensor's.
             self._with_effort = bool(self.fusion.stage.torque_sensors)
+            #: Every drive has reached Operation Enabled (latched): until then the cycle
+            #: holds, eq. 15 idle (the brakes carry any push; a set without an F/T has
+            #: no tare to wait for).
+            self._released = False
             self._clock = self.can.get_clock()
             self._last_stamp = -1
             self._fresh = {s: False for s in self.ft}
@@ -246,8 +250,11 @@ class ComposedArm:
             fresh[s] = wrench is not None
             if wrench is not None:
                 cycle.sample_tared(s, stamp, wrench)
+        if not self._released:
+            self._released = self.can.master.operational
         torque = cycle.step(stamp, fb.position, fb.velocity,  # 2. Procedure 1
-                            fb.effort if self._with_effort else None, fb.periods)
+                            fb.effort if self._with_effort else None, fb.periods,
+                            self._released)
         self.can.master.command(torque)  # 3. the RPDOs, for SYNC k+1
         self.cycles += 1
         # 4. what a person or a bag looks at; the observation topics decimated

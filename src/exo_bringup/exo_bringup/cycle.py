@@ -175,17 +175,21 @@ class ControlCycle:
             self.fusion.sample(sensor, stamp, wrench)
 
     def step(self, stamp: int, q: np.ndarray, dq: np.ndarray,
-             effort: np.ndarray | None = None, periods: int | None = None) -> np.ndarray:
+             effort: np.ndarray | None = None, periods: int | None = None,
+             released: bool = True) -> np.ndarray:
         """Fusion, admittance, PD and the drive limit on the joint state at ``stamp`` [ns]
         (positions ``q`` [rad], velocities ``dq`` [rad/s], and the joint torque sensors'
         readings ``effort`` [N·m] on an arm that has them; ``periods``: the SYNC periods
         the joint state spans, :attr:`JointFeedback.periods
         <exo_drivers.canopen_master.JointFeedback.periods>`; None: from the stamps).
+        Not ``released`` (the drives not yet up, their brakes on): hold, as before the
+        tare; eq. 15 must not integrate a push the brakes carry (a set without an F/T
+        has no tare to wait for).
 
         :returns: the command [N·m] for the drives (the drive stage's buffer).
         """
         self.admittance.observe(q)  # the admittance model starts from the measured posture
-        if not self.ready:  # hold where the arm is (plus its weight), fuse nothing
+        if not (self.ready and released):  # hold where the arm is (plus its weight)
             self.gamma, self.reference = None, None
             return self.drive.limit(self.pd.hold(q, dq))
         gamma = self.fusion.cycle(stamp, q, effort, dq, periods)

@@ -918,6 +918,14 @@ class CiA402Master:
         return unconfirmed
 
     @property
+    def operational(self) -> bool:
+        """True once every drive has reported Operation Enabled since the last (re)start:
+        the drives apply torque, and a drive's brake is released (a torque-off, a fault
+        or a drive leaving Operation Enabled makes it False until the drives are up
+        again)."""
+        return self._operational
+
+    @property
     def receiving(self) -> bool:
         """True while every bus's receive thread runs (none was stopped or
         ended by an exception)."""

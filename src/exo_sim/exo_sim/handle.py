@@ -676,7 +676,8 @@ def run_handle_trial(config: FusionConfig | str | Path, seed: int,
                      segments: int = DEFAULT_SEGMENTS, record: bool = False,
                      values: Mapping[str, Mapping[str, Any]] | None = None,
                      arm: ArmKinematics | None = None,
-                     hold_until_release: bool = True) -> HandleTrialResult:
+                     hold_until_release: bool = True,
+                     drives_up: int = 0) -> HandleTrialResult:
     """One handle trial (fast path): :class:`~exo_bringup.cycle.ControlCycle` on
     :class:`HandlePlant`, one period at a time, as :func:`exo_sim.trial.run_trial`.
 
@@ -692,8 +693,13 @@ def run_handle_trial(config: FusionConfig | str | Path, seed: int,
         (True: a set without an F/T, which has nothing to tare, would otherwise fuse and
         integrate the admittance on the braked arm for :data:`TARE_TIME`); False: it runs
         as soon as it is ready (:attr:`~exo_bringup.cycle.ControlCycle.ready`: every F/T
-        tared), as the composed stack does, and so the node graph
-        (:mod:`exo_sim.handle_graph`). The two differ only for a set without an F/T.
+        tared) and the drives are up (``drives_up``), as the composed stack does, and so
+        the node graph (:mod:`exo_sim.handle_graph`). The two differ only for a set
+        without an F/T.
+    :param drives_up: the period from which every drive reports Operation Enabled: the
+        stack's cycle holds before it (:meth:`ControlCycle.step
+        <exo_bringup.cycle.ControlCycle.step>`'s ``released``; the node graph's drives
+        are up after :data:`~exo_sim.handle_graph.DRIVES_UP` periods).
     :raises HandleError: for an arm without a wrench sensor, a path out of reach or no
         ``values`` with a FusionConfig; TaskError for ``segments`` out of 1-16.
     """
@@ -715,7 +721,7 @@ def run_handle_trial(config: FusionConfig | str | Path, seed: int,
         counts = drives.counts(p.q)
         if p.released or (not hold_until_release and cycle.ready):
             q, dq, effort = drives.feedback(counts, p.torque_readings())
-            drives.command(cycle.step(stamp, q, dq, effort))
+            drives.command(cycle.step(stamp, q, dq, effort, released=p.k >= drives_up))
         else:  # braked: the drives hold (plus g), the cycle starts at the release (a set
             # without an F/T has nothing to tare and would otherwise run braked; the stack
             # does run it: hold_until_release=False)

@@ -27,9 +27,11 @@ with the torques the drives applied.
 The same seed gives the same trial as :func:`~exo_sim.handle.run_handle_trial` to
 round-off (tests/test_handle_graph.py): the fast path models what the wire carries
 (the RDT's counts, 0x6077's ‰), so both paths feed the cycle the same numbers. For a
-set without an F/T, the fast path's with ``hold_until_release=False``: the stack's
-cycle is ready from its first period (nothing to tare) and fuses and integrates on
-the braked arm, where the fast path by default only holds it until the release.
+set without an F/T, the fast path's with ``hold_until_release=False`` and
+``drives_up=DRIVES_UP``: the stack's cycle runs once the drives are up (nothing to
+tare), a few periods in, and fuses and integrates on the arm the simulated brakes
+still hold until the tare period, where the fast path by default holds it until the
+release.
 """
 
 from __future__ import annotations
@@ -49,6 +51,12 @@ from exo_fusion.params import FusionConfig, load_config
 from .graph import LockstepGraph, SimRobot, stack_parameters
 from .handle import (DEFAULT_SEGMENTS, HandleError, HandleMetrics, HandleTrialResult,
                      encoder_counts, handle_setup)
+
+#: The periods before every drive reports Operation Enabled in the lock-step graph (the
+#: master's CiA 402 walk, one controlword a SYNC: Shutdown, Switch On, Enable Operation):
+#: the composed cycle holds until then. Measured: the fast path with ``drives_up`` 3
+#: gives the graph's trial bit for bit, 0-2 and 4-8 do not.
+DRIVES_UP = 3
 
 
 class HandleGraph(LockstepGraph):
