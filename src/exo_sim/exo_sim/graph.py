@@ -698,6 +698,16 @@ class LockstepGraph:
             if not future.result().success:
                 raise LockstepError(f"{ft_node(s)}/tare refused: {future.result().message}")
 
+    def run_closed(self) -> Any:
+        """:meth:`run`, then :meth:`close` (also on an error); the result carries the
+        events the simulation saw (:meth:`result_events`)."""
+        try:
+            result = self.run()
+        finally:
+            self.close()
+        result.events = self.result_events()
+        return result
+
     def run(self) -> TrialResult:
         """The whole trial; the same metrics as :func:`exo_sim.trial.run_trial`.
 
@@ -966,12 +976,6 @@ def run_graph_trial(models: Models, params: str | Path, config: FusionConfig, se
     :param steps: only the first periods (see :func:`exo_sim.trial.run_trial`).
     :raises LockstepError: when the stack's process does not come up or stops answering.
     """
-    graph = LockstepGraph(models, params, config, seed, segments, record, bag=bag,
-                          faults=faults, detach=detach, fault_compensation=fault_compensation,
-                          realtime=realtime, steps=steps)
-    try:
-        result = graph.run()
-    finally:
-        graph.close()
-    result.events = graph.result_events()
-    return result
+    return LockstepGraph(models, params, config, seed, segments, record, bag=bag,
+                         faults=faults, detach=detach, fault_compensation=fault_compensation,
+                         realtime=realtime, steps=steps).run_closed()

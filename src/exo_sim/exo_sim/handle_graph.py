@@ -206,12 +206,6 @@ def run_handle_graph_trial(params: str | Path, config: FusionConfig | None = Non
     :raises HandleError, ValueError: as :class:`HandleGraph`.
     :raises LockstepError: when the stack's process does not come up or stops answering.
     """
-    graph = graph_class(params, config, seed, segments, record, values=values,
-                        realtime=realtime, steps=steps)
-    try:
-        result = graph.run()
-    finally:
-        graph.close()
-    result.events = graph.result_events()
-    return result
+    return graph_class(params, config, seed, segments, record, values=values,
+                       realtime=realtime, steps=steps).run_closed()
 
