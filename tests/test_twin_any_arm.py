@@ -245,7 +245,7 @@ def test_exo_bringup_of_the_panda_fuses_its_torques_and_ends_on_sigint(tmp_path)
         start, first_state, t0 = len(fused), len(states), time.monotonic()
         probe.spin_until(lambda: time.monotonic() - t0 > 2.0, 6)
         rate = (len(fused) - start) / (time.monotonic() - t0)
-        # Still: within a few mrad (measured 0.1-1.4) and |Γ̂| the model's error (measured
+        # Still: within a few mrad (measured 0.1-1.4 across runs) and |Γ̂| the model's error (measured
         # < 0.07 N·m), where the swing was 0.3 rad and 6 N·m.
         swing = np.ptp([m.position for m in states[first_state:]], axis=0)
         gamma = np.abs([m.effort for m in fused[start:]]).max(axis=0)
@@ -296,9 +296,10 @@ def test_the_four_joint_arm_composed_against_its_twin_follows_a_push_as_eq_16_sa
 
 def test_the_composed_arm_holds_until_every_drive_is_operation_enabled(tmp_path):
     """The Panda with its joint torque sensors alone (no F/T, so no tare to wait for)
-    composed in this process against its twin: until every drive has reported Operation
-    Enabled the cycle holds (no Γ̂, no reference: eq. 15 must not integrate a push the
-    brakes carry); from then on it runs."""
+    composed in this process against its twin: until every drive reports Operation
+    Enabled the cycle holds (no reference: eq. 15 must not integrate a push the brakes
+    carry), at the start and again while joint_can's reset walks the drives back up
+    after a torque-off; otherwise it runs."""
     import rclpy
 
     from exo_bringup.composed import ComposedArm
@@ -311,31 +312,46 @@ def test_the_composed_arm_holds_until_every_drive_is_operation_enabled(tmp_path)
     params = tmp_path / "panda_torques.yaml"
     params.write_text(alone, encoding="utf-8")
     base = free_port_base()
-    log: list[tuple[bool, bool, bool]] = []  # (released, reference given, operational)
+    #: Each cycle: (released, reference given, every drive up, no torque-off latched).
+    log: list[tuple[bool, bool, bool, bool]] = []
+
+    class Logged(ComposedArm):
+        def _cycle(self, fb):  # every cycle from the first (the hook calls this)
+            stamp = super()._cycle(fb)
+            master = self.can.master
+            log.append((self._released, self.cycle.reference is not None,
+                        master.operational, master.fault is None))
+            return stamp
+
+    def references_after(n: int) -> int:
+        return sum(reference for _, reference, _, _ in log[n:])
+
     with TwinProcess(params, "panda", port_base=base):
         context = rclpy.Context()
         rclpy.init(args=["--ros-args", "--params-file", str(params)], context=context)
         arm = None
         try:  # (no executor: the cycle runs in the CAN thread, on the drives' TPDOs)
-            arm = ComposedArm(context, namespace="panda",
-                              overrides=twin_overrides("panda", base, params))
-            cycle = arm._cycle
-
-            def logged(fb):
-                stamp = cycle(fb)
-                log.append((arm._released, arm.cycle.reference is not None,
-                            arm.can.master.operational))
-                return stamp
-
-            arm._cycle = logged
-            assert wait_for(lambda: sum(r for _, r, _ in log) > 200, 30), log[:20]
+            arm = Logged(context, namespace="panda",
+                         overrides=twin_overrides("panda", base, params))
+            assert wait_for(lambda: references_after(0) > 200, 30), log[:20]
+            master = arm.can.master
+            master.torque_off("test: a torque-off, then joint_can's reset")
+            off = len(log)
+            assert wait_for(lambda: len(log) > off + 50, 10)
+            master.reset(force=True)
+            again = len(log)
+            assert wait_for(lambda: references_after(again) > 200, 30), log[again:again + 20]
+            entries = list(log)  # before the close's torque-off
         finally:  # as composed.main ends: the arm (torque off), then the context
             if arm is not None:
                 arm.close()
             rclpy.try_shutdown(context=context)
             context.destroy()
-    held = [entry for entry in log if not entry[0]]
-    assert held, "no cycle before the drives were up: the test cannot see the hold"
-    assert not any(reference for _, reference, _ in held), held
-    assert all(log[i][0] for i in range(len(held), len(log)))  # latched from then on
-    assert all(operational for released, _, operational in log if released)
+    start = [e for e in entries[:off] if not e[0]]
+    assert start, "no cycle before the drives were up: the test cannot see the hold"
+    walk = [e for e in entries[again:] if not e[0]]
+    assert walk, "no cycle while the reset walked the drives up"
+    assert not any(reference for _, reference, _, _ in start + walk), start + walk
+    # Released only with every drive up, unless a torque-off is latched (kept through it).
+    assert all(up for released, _, up, clear in entries if released and clear)
+    assert all(e[0] for e in entries[off:again])  # through the latched torque-off

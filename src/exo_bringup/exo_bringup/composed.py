@@ -27,7 +27,9 @@ per cycle on the 1 kHz path.
 
 Until every F/T node is tared (its ``~/tare``; with ``tare_on_start``, by
 itself once its tare buffer is full) the cycle only holds the arm where it is
-(:attr:`~exo_bringup.cycle.ControlCycle.ready`).
+(:attr:`~exo_bringup.cycle.ControlCycle.ready`); so it does, too, until every
+drive reports Operation Enabled (at the start and while joint_can's reset
+walks them back up: the brakes carry any push, which eq. 15 must not integrate).
 
 With ``use_sim_time`` and ``sim_clock_wait`` > 0 (the simulation's lock-step
 graph, :mod:`exo_sim.graph`) each cycle waits up to that long for ``/clock``
@@ -156,9 +158,11 @@ class ComposedArm:
             #: The drives' torque actual goes to the fusion (an arm with joint torque
             #: sensors); None: EXO-UL8's, whose drives' torque is no sensor's.
             self._with_effort = bool(self.fusion.stage.torque_sensors)
-            #: Every drive has reached Operation Enabled (latched): until then the cycle
-            #: holds, eq. 15 idle (the brakes carry any push; a set without an F/T has
-            #: no tare to wait for).
+            #: Every drive is in Operation Enabled: until then the cycle holds, eq. 15
+            #: idle (the brakes carry any push; a set without an F/T has no tare to wait
+            #: for). Followed while no torque-off is latched (the start, the walk back up
+            #: after joint_can's ~/reset); kept through a latched one (the drives' torque
+            #: is off, the fusion's safe state holds the arm).
             self._released = False
             self._clock = self.can.get_clock()
             self._last_stamp = -1
@@ -250,8 +254,9 @@ class ComposedArm:
             fresh[s] = wrench is not None
             if wrench is not None:
                 cycle.sample_tared(s, stamp, wrench)
-        if not self._released:
-            self._released = self.can.master.operational
+        master = self.can.master
+        if master.fault is None:
+            self._released = master.operational
         torque = cycle.step(stamp, fb.position, fb.velocity,  # 2. Procedure 1
                             fb.effort if self._with_effort else None, fb.periods,
                             self._released)

@@ -15,7 +15,9 @@ Until every F/T stage is tared (``~/tare``, or :meth:`ControlCycle.tare`)
 the cycle only holds the arm where it is (the PD bridge's bounded hold plus
 g(θ): enabled drives do not let it sag) and the fusion sees no sample: an
 untared sensor reads its cuff's weight and its offset as an interaction
-wrench, which the admittance model would follow (:attr:`ControlCycle.ready`).
+wrench, which the admittance model would follow (:attr:`ControlCycle.ready`). It
+holds, too, while the caller says the drives are not up (``released`` False: their
+brakes carry any push, and a joint torque sensor would read it).
 
 Per cycle (:meth:`ControlCycle.step`, on the joint state of SYNC k):
 

@@ -201,10 +201,10 @@ class RigidBodyPlant:
         #: τ_J over the period just ended [N·m] (held still: the gravity the links carry).
         self.link_torque = np.array(pin.computeGeneralizedGravity(self.model, self.data,
                                                                   self.position))
-        #: What the torque sensors read at this SYNC [N·m]: τ_J of the period that ended
-        #: at it, latched at the SYNC's first drive (the last drive's torque moves the
-        #: arm on, and its sensor must not read the period to come).
-        self.sensed = self.link_torque
+        #: What each torque sensor reads at this SYNC [N·m]: τ_J of the period that ended
+        #: at it, taken as its drive hands in its torque (the last drive's torque moves
+        #: the arm on, and its sensor must not read the period to come).
+        self.sensed = self.link_torque.copy()
         self.torque_sensors = frozenset(int(j) for j in torque_sensors)
 
     def connect(self, drive: Any, j: int, scaling: Any) -> None:
@@ -227,8 +227,7 @@ class RigidBodyPlant:
 
     def take(self, j: int, torque: float, enabled: bool = True) -> None:
         """Drive j's torque [N·m] for this SYNC; the last drive's advances the arm."""
-        if not self._taken.any():  # the SYNC's first drive: the period that just ended
-            self.sensed = self.link_torque
+        self.sensed[j] = self.link_torque[j]  # before this torque may advance the arm
         self.applied[j], self._enabled[j], self._taken[j] = torque, enabled, True
         if self._taken.all():
             self._taken[:] = False
