@@ -361,11 +361,11 @@ def test_joint_torques_only_follows_the_hand_through_the_observer(values, panda)
 # --- the command line -----------------------------------------------------------------
 
 def test_exo_sim_runs_the_pandas_handle_trial():
+    # (without --fast it runs the node graph: tests/test_handle_graph.py)
     out = subprocess.run([sys.executable, "-m", "exo_tools.cli", "sim", str(PANDA),
-                          "--segments", "1", "--seed", "3", "--json"],
+                          "--segments", "1", "--seed", "3", "--json", "--fast"],
                          capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stderr == "", out.stderr  # no --fast: the node graph, no note about it
+    assert out.returncode == 0 and out.stderr == "", out.stderr
     report = json.loads(out.stdout)
     assert report["handle_sensor"] == "ft" and report["seed"] == 3
     assert len(report["torque_error"]) == 7 and report["path_error_m"] < 0.05
