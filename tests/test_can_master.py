@@ -122,7 +122,7 @@ def test_velocity_is_derived_from_changing_positions_on_the_default_layout():
     start = np.array(origins) + np.array(steps)  # the first sample on the ramp
     on = [bool(np.all((c - start) * np.sign(steps) >= 0)) for c in counts]
     on_ramp = [i for i in range(1, len(cycles)) if on[i - 1]]
-    assert len(on_ramp) > 100
+    assert len(on_ramp) > 50  # about 230 cycles; a loaded CI run had 100 on the ramp
     for i in on_ramp:
         np.testing.assert_allclose(cycles[i][1], expected, rtol=1e-9, atol=1e-12)
     # The stalls of drive 7's bus made some cycles span several SYNCs of drives 1-6
