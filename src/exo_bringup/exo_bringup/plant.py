@@ -40,6 +40,18 @@ FRICTION_TIME = 0.1
 GravityModel = Callable[[np.ndarray], np.ndarray]
 
 
+def wire(plant: Any, drive: Any, j: int, scaling: Any, sink: Callable[[float], None]) -> None:
+    """Joint j's emulated CiA 402 drive on ``plant`` (its ``position``, ``velocity``,
+    ``torque_sensors`` and ``torque_reading``): the joint's state in counts, the applied
+    torque [N·m] to ``sink``, and on a joint with a torque sensor its reading as torque
+    actual (``scaling``: the joint's :class:`~exo_drivers.cia402.JointScaling`)."""
+    drive.state_source = lambda: (scaling.position_counts(plant.position[j]),
+                                  scaling.velocity_counts(plant.velocity[j]))
+    drive.torque_sink = lambda permille: sink(scaling.torque(permille))
+    if j in plant.torque_sensors:
+        drive.torque_source = lambda: scaling.torque_permille(plant.torque_reading(j))
+
+
 class JointPlant:
     """Decoupled joint dynamics.
 
@@ -123,11 +135,7 @@ class JointPlant:
         (``scaling``: the joint's :class:`~exo_drivers.cia402.JointScaling`); a joint
         with a torque sensor reports the sensor's reading as torque actual
         (:meth:`torque_reading`)."""
-        drive.state_source = lambda: (scaling.position_counts(self.position[j]),
-                                      scaling.velocity_counts(self.velocity[j]))
-        drive.torque_sink = lambda permille: self.step_joint(j, scaling.torque(permille))
-        if j in self.torque_sensors:
-            drive.torque_source = lambda: scaling.torque_permille(self.torque_reading(j))
+        wire(self, drive, j, scaling, lambda torque: self.step_joint(j, torque))
 
     def torque_reading(self, j: int) -> float:
         """What joint j's torque sensor reads now [N·m]: the drive's torque on the link
@@ -213,12 +221,8 @@ class RigidBodyPlant:
         from exo_drivers.cia402 import State
 
         enabled = State.OPERATION_ENABLED
-        drive.state_source = lambda: (scaling.position_counts(self.position[j]),
-                                      scaling.velocity_counts(self.velocity[j]))
-        drive.torque_sink = lambda permille: self.take(j, scaling.torque(permille),
-                                                       drive.state == enabled)
-        if j in self.torque_sensors:
-            drive.torque_source = lambda: scaling.torque_permille(self.torque_reading(j))
+        wire(self, drive, j, scaling,
+             lambda torque: self.take(j, torque, drive.state == enabled))
 
     def torque_reading(self, j: int) -> float:
         """Joint j's torque sensor at this SYNC [N·m]: τ_J of the period just ended

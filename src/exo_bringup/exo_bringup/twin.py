@@ -322,22 +322,27 @@ def twin_overrides(namespace: str, port_base: int | None = None,
 
     :raises exo_fusion.sensors.FusionError, ValueError: for a refused ``params``.
     """
-    addresses = (twin_addresses(namespace, port_base) if params is None
-                 else arm_addresses(params, namespace, port_base))
+    if params is None:
+        addresses, heavy = twin_addresses(namespace, port_base), False
+    else:  # the file read once: its boxes and buses, and whether it has torque sensors
+        arm = twin_arm(params)
+        addresses = twin_addresses(namespace, port_base, sensors=arm.ft_names,
+                                   buses=arm.buses)
+        # An arm with joint torque sensors has the rigid-body twin, which feels gravity:
+        # its PD bridge keeps the gravity feed-forward (default_plant's test).
+        heavy = bool(arm.torque_joints)
     out = {k: list(v) for k, v in host_overrides(addresses).items()}
-    # An arm with joint torque sensors has the rigid-body twin, which feels gravity:
-    # its PD bridge keeps the gravity feed-forward (default_plant).
-    heavy = params is not None and _has_torque_sensors(params)
     for node, values in TWIN_OVERRIDES.items():
         out.setdefault(node, []).extend(
             v for v in values if not (heavy and v[0] == "gravity_compensation"))
     return out
 
 
-def _has_torque_sensors(params: str | Path) -> bool:
-    """Whether the twin of ``params`` is the rigid-body plant (:func:`default_plant`'s
-    test: an active joint torque sensor)."""
-    return bool(twin_arm(params).torque_joints)
+def rated_torque_mnm(rated: Sequence[float], joint_of: Mapping[int, int]) -> dict[int, int]:
+    """Each drive's rated torque as its object 0x6076 holds it [mN·m, integer], by node
+    id, from joint_can's ``rated_torque`` [N·m] per joint (``joint_of``: node id ->
+    joint index)."""
+    return {nid: int(round(rated[j] * 1000)) for nid, j in joint_of.items()}
 
 
 def drive_defaults() -> dict[str, list[Any]]:
@@ -615,8 +620,7 @@ class Twin:
             self._box_list = tuple(self.boxes.values())
             scalings = joint_scalings(self.defaults, len(self.node_ids))
             self.started = time.time()
-            rated = {nid: int(round(self.defaults["rated_torque"][j] * 1000))  # [mN·m]
-                     for nid, j in self._joint.items()}
+            rated = rated_torque_mnm(self.defaults["rated_torque"], self._joint)
             for hub, (_, ids) in zip(self.addresses.hub_channels, self.addresses.buses):
                 bus = EmulatedDriveBus(hub, list(ids), interface="exo_udp", listen_sync=False,
                                        threads=False,  # the clock's thread reads them

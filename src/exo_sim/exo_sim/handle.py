@@ -418,6 +418,13 @@ class HandlePlant:
 
 # --- the drives ---------------------------------------------------------------------
 
+def encoder_units(scalings: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Each joint's encoder unit [rad/count] and offset [rad] from its
+    :class:`~exo_drivers.cia402.JointScaling`: :func:`encoder_counts`' arguments."""
+    return (np.array([s.rad_per_count for s in scalings]),
+            np.array([s.offset for s in scalings]))
+
+
 def encoder_counts(q: np.ndarray, rad_per_count: np.ndarray, offset: np.ndarray
                    ) -> np.ndarray:
     """Joint positions [rad] as the drives report them (counts, integers as floats):
@@ -449,8 +456,7 @@ class HandleDrives:
                  sync_period: float, torque_sensed: np.ndarray | None = None) -> None:
         self.drive = drive
         scalings = joint_scalings(can, n)
-        self.rad_per_count = np.array([s.rad_per_count for s in scalings])
-        self.offset = np.array([s.offset for s in scalings])
+        self.rad_per_count, self.offset = encoder_units(scalings)
         self.nm_per_permille = np.array([s.nm_per_permille for s in scalings])
         self.torque_sensed = (np.zeros(n, dtype=bool) if torque_sensed is None
                               else np.asarray(torque_sensed, dtype=bool))

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from exo_bringup.twin import twin_arm
+from exo_bringup.twin import rated_torque_mnm, twin_arm
 from exo_core.messages import wrench_vector
 from exo_drivers.cia402 import joint_scalings
 from exo_fusion.kinematics import ArmKinematics
@@ -50,7 +50,7 @@ from exo_fusion.params import FusionConfig, load_config
 
 from .graph import LockstepGraph, SimRobot, stack_parameters
 from .handle import (DEFAULT_SEGMENTS, HandleError, HandleMetrics, HandleTrialResult,
-                     encoder_counts, handle_setup)
+                     encoder_counts, encoder_units, handle_setup)
 
 #: The periods before every drive reports Operation Enabled in the lock-step graph (the
 #: master's CiA 402 walk, one controlword a SYNC: Shutdown, Switch On, Enable Operation):
@@ -99,8 +99,7 @@ class HandleGraph(LockstepGraph):
         self._node_ids = drives.node_ids
         self.n_joints = n = setup.arm.n_joints
         self.scalings = joint_scalings(setup.can, n)  # the fast path's (HandleDrives)
-        self._rad_per_count = np.array([s.rad_per_count for s in self.scalings])
-        self._offset = np.array([s.offset for s in self.scalings])
+        self._rad_per_count, self._offset = encoder_units(self.scalings)
         #: The joint torque sensors' readings at this SYNC [N·m] (torque_source's).
         self._readings = np.array(plant.link_torque, dtype=float)
         super().__init__(None, params, config, seed, segments, record, namespace=namespace,
@@ -121,8 +120,8 @@ class HandleGraph(LockstepGraph):
         return list(self._node_ids)
 
     def rated_torque(self) -> dict[int, int]:
-        rated = self.setup.can["rated_torque"]  # [N·m] per joint; 0x6076 is in mN·m
-        return {nid: int(round(rated[j] * 1000)) for j, nid in enumerate(self._node_ids)}
+        return rated_torque_mnm(self.setup.can["rated_torque"],
+                                {nid: j for j, nid in enumerate(self._node_ids)})
 
     def wire_drive(self, drive: Any, j: int) -> None:
         """Joint j's drive: the plant's position; its torque into :attr:`_applied`; with
